@@ -1,0 +1,26 @@
+# Two entry points (README): `make demo` runs the main job, `make test` runs the tests.
+# Each builds its own virtual environment in .venv from pyproject.toml on first use.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed-stamp
+export MAVLINK20 := 1
+
+.PHONY: demo test bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/python -m examples.demo
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q
+
+bench: $(STAMP)
+	$(VENV)/bin/python -m bench.run_all
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -1,0 +1,564 @@
+"""ArduPilot DataFlash (``.bin``) reader: bytes only, no meaning.
+
+The layout of every message comes from the log's own FMT records (``A3 95 <id>`` + payload, no length byte, no CRC;
+LOGS.md §B.5). Ids and layouts drift across firmware, so nothing here knows a message by its id.
+
+How a log is walked, in the same way pymavlink's sequential reader walks it:
+
+* a position that is not ``A3 95`` followed by an id whose FMT has been read is skipped one byte at a time;
+* a record whose FMT says it runs past the end of the file ends the log (a truncated last record is dropped);
+* an FMT record whose format string has a character no firmware writes is not a record: scanning resumes just after
+  its 3-byte header;
+* a record whose FMT length disagrees with its format string is not decodable: scanning resumes after its header,
+  or the log ends there when fewer than 528 bytes are left (pymavlink's end-of-log garbage rule).
+
+The walk is vectorised: every ``A3 95`` position is a candidate, each candidate's successor is computed at once, and
+only the rare places where the chain does not step to the very next candidate are followed in Python. The FMT records
+that are really on the chain are found by a fixed-point iteration; a log on which that does not settle is walked by
+the plain sequential loop (:func:`_walk_sequential`), which is also the reference the tests hold the fast one to.
+
+Decoding is per message type: the rows of one layout are gathered with one fancy index over the file and viewed as a
+numpy structured dtype; the scalings of the format characters ``c C e E L`` are applied as pymavlink applies them, so
+values equal pymavlink's ``DFMessage`` attributes exactly. FMTU/UNIT/MULT are read after the whole pass (4.6 logs write
+them lazily) and exposed as metadata; applying them is the job of :mod:`logtools.channels`.
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from logtools.errors import LogError
+
+HEAD1 = 0xA3
+HEAD2 = 0x95
+FMT_ID = 0x80
+FMT_LEN = 89
+# pymavlink treats undecodable data within this many bytes of the end as end-of-log garbage.
+_TAIL_GARBAGE_BYTES = 528
+
+# Format character -> (numpy dtype, pymavlink scaling). 'M' is signed in pymavlink's table, so it is here too.
+_FORMAT_DTYPES: dict[str, object] = {
+    "a": ("<i2", (32,)), "b": "i1", "B": "u1", "g": "<f2", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4",
+    "f": "<f4", "n": "S4", "N": "S16", "Z": "S64", "c": "<i2", "C": "<u2", "e": "<i4", "E": "<u4", "L": "<i4",
+    "d": "<f8", "M": "i1", "q": "<i8", "Q": "<u8",
+}
+_FORMAT_SCALE = {"c": 0.01, "C": 0.01, "e": 0.01, "E": 0.01, "L": 1.0e-7}
+_STRING_FORMATS = frozenset("nNZ")
+
+
+def _decode_text(raw: bytes) -> str:
+    """Bytes of a char[] field to str as pymavlink does: UTF-8, else Latin-1, then cut at the first NUL."""
+    try:
+        s = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        s = raw.decode("ISO-8859-1")
+    i = s.find("\0")
+    return s if i < 0 else s[:i]
+
+
+def _null_term_lenient(raw: bytes) -> str:
+    """FMT header strings: decoded with backslash escapes for bad bytes, then cut at the first NUL (pymavlink rule)."""
+    s = raw.decode(errors="backslashreplace")
+    i = s.find("\0")
+    return s if i < 0 else s[:i]
+
+
+@dataclass(frozen=True)
+class MessageFormat:
+    """One FMT definition as the log states it.
+
+    Attributes
+    ----------
+    type_id : int
+        Message id (0..255) in this log.
+    name : str
+    length : int
+        Total record length in bytes including the 3-byte header.
+    format : str
+        Format characters, one per field.
+    columns : tuple of str
+        Field names, as many as the log gives (may disagree with ``format`` in a corrupt log).
+    """
+
+    type_id: int
+    name: str
+    length: int
+    format: str
+    columns: tuple[str, ...]
+
+    @property
+    def dtype(self) -> np.dtype:
+        """Packed structured dtype of a whole record (header bytes first)."""
+        fields = [("_hdr", "u1", (3,))]
+        for i, ch in enumerate(self.format):
+            spec = _FORMAT_DTYPES[ch]
+            if isinstance(spec, tuple):
+                fields.append((self.field_name(i), spec[0], spec[1]))
+            else:
+                fields.append((self.field_name(i), spec))
+        return np.dtype(fields)
+
+    def field_name(self, i: int) -> str:
+        """Name of field ``i``: the logged column, or a placeholder where the log names none or repeats one."""
+        if i < len(self.columns) and self.columns[i] and self.columns[i] not in self.columns[:i]:
+            return self.columns[i]
+        return f"_f{i}"
+
+    @property
+    def decodable(self) -> bool:
+        """True when the format string's size matches the stated record length."""
+        return self.length >= 3 and self.dtype.itemsize == self.length
+
+
+def _parse_format(type_id: int, name: bytes, length: int, fmt: bytes, cols: bytes) -> MessageFormat | None:
+    """Build a MessageFormat from FMT fields, or None where pymavlink's DFFormat would reject it."""
+    fmt_s = _null_term_lenient(fmt)
+    if any(ch not in _FORMAT_DTYPES for ch in fmt_s):
+        return None
+    cols_s = _null_term_lenient(cols)
+    columns = tuple(cols_s.split(",")) if cols_s else ()
+    return MessageFormat(type_id, _null_term_lenient(name), int(length), fmt_s, columns)
+
+
+_FMT_SELF = MessageFormat(FMT_ID, "FMT", FMT_LEN, "BBnNZ", ("Type", "Length", "Name", "Format", "Columns"))
+
+
+def _is_fmt_self(f: MessageFormat) -> bool:
+    """Logs begin with an FMT describing FMT itself; any other layout for id 128 is refused.
+
+    A log that redefined FMT would change how every later FMT is read. No firmware does it, so rather than follow a
+    corrupt byte into reinterpreting the whole log, such a record is treated as a rejected FMT.
+    """
+    return (f.name, f.length, f.format) == ("FMT", FMT_LEN, "BBnNZ")
+
+
+_FMT_BODY = np.dtype([("type", "u1"), ("length", "u1"), ("name", "V4"), ("format", "V16"), ("columns", "V64")])
+
+
+def _find_candidates(buf: np.ndarray, block: int = 1 << 25) -> np.ndarray:
+    """Positions p of every ``A3 95`` pair with p + 3 <= len(buf), in order; scanned in blocks to bound memory."""
+    n = buf.shape[0]
+    out = []
+    for start in range(0, max(n - 1, 0), block):
+        blk = buf[start:min(start + block + 1, n)]
+        hits = np.flatnonzero((blk[:-1] == HEAD1) & (blk[1:] == HEAD2))
+        if hits.size:
+            out.append(hits.astype(np.int64) + start)
+    if not out:
+        return np.zeros(0, np.int64)
+    cand = np.concatenate(out)
+    return cand[cand + 3 <= n]
+
+
+@dataclass
+class _Walk:
+    """Result of walking a log: record offsets, the format in force for each, and what was skipped."""
+
+    offsets: np.ndarray  # int64 positions of records, in file order
+    fmt_index: np.ndarray  # int32 index into ``formats`` for each record
+    formats: list[MessageFormat]
+    skipped_bytes: int
+    truncated_tail: bool  # a record was cut by the end of the file (or undecodable garbage ended it)
+    end_offset: int  # where decoding stopped
+
+
+def _fmt_definitions(buf: np.ndarray, fpos: np.ndarray) -> tuple[list[MessageFormat | None], np.ndarray]:
+    """Parse the FMT candidates at ``fpos`` (all with 89 bytes available). Returns formats (None = rejected), types."""
+    if fpos.size == 0:
+        return [], np.zeros(0, np.int64)
+    rows = buf[fpos[:, None] + np.arange(3, FMT_LEN)]
+    body = np.ascontiguousarray(rows).view(_FMT_BODY).reshape(-1)
+    cache: dict[bytes, MessageFormat | None] = {}
+    defs: list[MessageFormat | None] = []
+    raw = np.ascontiguousarray(rows)
+    for i in range(fpos.size):
+        key = raw[i].tobytes()
+        if key not in cache:
+            b = body[i]
+            f = _parse_format(int(b["type"]), bytes(b["name"]), int(b["length"]), bytes(b["format"]),
+                              bytes(b["columns"]))
+            if f is not None and f.type_id == FMT_ID and not _is_fmt_self(f):
+                f = None
+            cache[key] = f
+        defs.append(cache[key])
+    return defs, body["type"].astype(np.int64)
+
+
+def _walk_vectorised(buf: np.ndarray, max_rounds: int = 8) -> _Walk | None:
+    n = buf.shape[0]
+    cand = _find_candidates(buf)
+    nc = cand.size
+    if nc == 0:
+        return _Walk(np.zeros(0, np.int64), np.zeros(0, np.int32), [], n, False, n)
+    ctype = buf[cand + 2].astype(np.int64)
+
+    fmt_mask = (ctype == FMT_ID) & (cand + FMT_LEN <= n)
+    fmt_ci = np.flatnonzero(fmt_mask)  # candidate indexes of FMT-looking records
+    fdefs, ftypes = _fmt_definitions(buf, cand[fmt_ci])
+    fvalid = np.array([d is not None for d in fdefs], bool)
+
+    # Distinct formats, and for each FMT candidate the index of its definition.
+    formats: list[MessageFormat] = [_FMT_SELF]
+    fidx_of = {}
+    fdef_idx = np.full(fmt_ci.size, -1, np.int64)
+    for k, d in enumerate(fdefs):
+        if d is None:
+            continue
+        if d not in fidx_of:
+            fidx_of[d] = len(formats)
+            formats.append(d)
+        fdef_idx[k] = fidx_of[d]
+    flen = np.array([f.length for f in formats], np.int64)
+    fok = np.array([f.decodable for f in formats], bool)
+
+    on_chain_fmt = fvalid.copy()  # assumption to be checked
+    arange_c = np.arange(nc, dtype=np.int64)
+    for _ in range(max_rounds):
+        # Format in force at each candidate: last on-chain FMT defining its type at an earlier position.
+        use = np.flatnonzero(on_chain_fmt)
+        dkey = ftypes[use] * (np.int64(1) << 40) + cand[fmt_ci[use]]
+        order = np.argsort(dkey, kind="stable")
+        dkey = dkey[order]
+        ddef = fdef_idx[use][order]
+        ckey = ctype * (np.int64(1) << 40) + cand
+        j = np.searchsorted(dkey, ckey, side="left") - 1
+        jc = np.clip(j, 0, max(dkey.size - 1, 0))
+        known = (j >= 0) & (dkey.size > 0)
+        if dkey.size:
+            known &= (dkey[jc] >> 40) == ctype
+        fi = np.where(known, ddef[jc] if dkey.size else 0, -1)
+        fi = np.where(ctype == FMT_ID, 0, fi)  # FMT is always known
+        known = fi >= 0
+
+        length = np.where(known, flen[np.maximum(fi, 0)], 0)
+        decodable = known & fok[np.maximum(fi, 0)]
+        # FMT candidates whose own definition pymavlink would reject are skipped past their header.
+        bad_fmt = np.zeros(nc, bool)
+        bad_fmt[fmt_ci[~fvalid]] = True
+        fits = cand + length <= n
+
+        stop = known & ~fits  # truncated: ends the log
+        undec = known & fits & ~decodable
+        stop |= undec & (n - cand - 3 < _TAIL_GARBAGE_BYTES)
+        undec &= ~stop
+        undec |= known & fits & bad_fmt  # a rejected FMT never ends the log
+        is_rec = known & fits & ~undec & ~stop
+
+        nxt = np.where(is_rec, cand + length, np.where(undec, cand + 3, cand + 1))
+        step = np.searchsorted(cand, nxt, side="left")
+        step = np.where(stop, -1, step)
+
+        # Follow the chain from the first candidate, jumping over runs that step to the very next candidate.
+        jumps = np.flatnonzero(step != arange_c + 1)
+        visited_lo, visited_hi = [], []
+        c = 0
+        stopped = False
+        while 0 <= c < nc:
+            k = np.searchsorted(jumps, c)
+            if k == jumps.size:
+                visited_lo.append(c)
+                visited_hi.append(nc - 1)
+                break
+            e = int(jumps[k])
+            visited_lo.append(c)
+            visited_hi.append(e)
+            c = int(step[e])
+            if c < 0:
+                stopped = True
+        marks = np.zeros(nc + 1, np.int64)
+        np.add.at(marks, np.asarray(visited_lo, np.int64), 1)
+        np.add.at(marks, np.asarray(visited_hi, np.int64) + 1, -1)
+        visited = np.cumsum(marks[:-1]) > 0
+        rec = visited & is_rec
+
+        new_on_chain = np.zeros(fmt_ci.size, bool)
+        new_on_chain[:] = rec[fmt_ci] & fvalid
+        if np.array_equal(new_on_chain, on_chain_fmt):
+            ri = np.flatnonzero(rec)
+            offsets = cand[ri]
+            last_stop = np.flatnonzero(visited & stop)
+            truncated = bool(last_stop.size) or stopped
+            end = int(cand[last_stop[0]]) if last_stop.size else n
+            covered = int(length[ri].sum())
+            return _Walk(offsets, fi[ri].astype(np.int32), formats, end - covered if end >= covered else 0,
+                         truncated, end)
+        on_chain_fmt = new_on_chain
+    return None
+
+
+def _walk_sequential(buf: np.ndarray) -> _Walk:
+    """The plain byte-by-byte walk (reference semantics; also the fallback of the vectorised walk)."""
+    data = buf.tobytes() if not isinstance(buf, (bytes, bytearray)) else bytes(buf)
+    n = len(data)
+    formats: list[MessageFormat] = [_FMT_SELF]
+    index_of: dict[MessageFormat, int] = {_FMT_SELF: 0}
+    in_force: dict[int, int] = {FMT_ID: 0}
+    offsets: list[int] = []
+    fmt_index: list[int] = []
+    p = 0
+    covered = 0
+    truncated = False
+    while n - p >= 3:
+        if data[p] != HEAD1 or data[p + 1] != HEAD2 or data[p + 2] not in in_force:
+            p += 1
+            continue
+        f = formats[in_force[data[p + 2]]]
+        if p + f.length > n:
+            truncated = True
+            break
+        new_def = None
+        if f.type_id == FMT_ID:
+            body = data[p + 3:p + FMT_LEN]
+            new_def = _parse_format(body[0], body[2:6], body[1], body[6:22], body[22:86])
+            if new_def is None or (new_def.type_id == FMT_ID and not _is_fmt_self(new_def)):
+                p += 3  # a rejected FMT never ends the log
+                continue
+        elif not f.decodable:
+            if n - p - 3 < _TAIL_GARBAGE_BYTES:
+                truncated = True
+                break
+            p += 3
+            continue
+        offsets.append(p)
+        fmt_index.append(in_force[data[p + 2]])
+        covered += f.length
+        if new_def is not None and new_def.type_id != FMT_ID:
+            if new_def not in index_of:
+                index_of[new_def] = len(formats)
+                formats.append(new_def)
+            in_force[new_def.type_id] = index_of[new_def]
+        p += f.length
+    end = p if truncated else n
+    return _Walk(np.asarray(offsets, np.int64), np.asarray(fmt_index, np.int32), formats, end - covered, truncated,
+                 end)
+
+
+@dataclass
+class MessageTable:
+    """All records of one message name with one layout: columns as numpy arrays in file order.
+
+    ``columns`` maps field name to values as pymavlink gives them (``c C e E L`` scaled; strings decoded).
+    ``offsets`` are the byte offsets of the records in the file.
+    """
+
+    name: str
+    format: MessageFormat
+    offsets: np.ndarray
+    columns: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.offsets.size)
+
+
+class DataFlashLog:
+    """An opened ``.bin`` log. Nothing is read until :meth:`open` is called (constructors do no I/O).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    vectorised : bool
+        Use the vectorised walk (default). False forces the sequential reference walk.
+    """
+
+    def __init__(self, path: str | os.PathLike, vectorised: bool = True):
+        self.path = os.fspath(path)
+        self.vectorised = vectorised
+        self._buf: np.ndarray | None = None
+        self._walk: _Walk | None = None
+        self._mm = None
+        self._file = None
+
+    # -- life cycle --------------------------------------------------------------------------------------------
+    def open(self) -> "DataFlashLog":
+        try:
+            self._file = open(self.path, "rb")
+        except FileNotFoundError:
+            raise LogError(self.path, "no such file") from None
+        except IsADirectoryError:
+            raise LogError(self.path, "is a directory, not a log") from None
+        except PermissionError:
+            raise LogError(self.path, "permission denied") from None
+        size = os.fstat(self._file.fileno()).st_size
+        if size == 0:
+            self.close()
+            raise LogError(self.path, "empty file")
+        self._mm = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
+        self._buf = np.frombuffer(self._mm, dtype=np.uint8)
+        walk = _walk_vectorised(self._buf) if self.vectorised else None
+        if walk is None:
+            walk = _walk_sequential(self._buf)
+        if walk.offsets.size == 0 or not np.any(walk.fmt_index == 0):
+            self.close()
+            raise LogError(self.path, "not an ArduPilot DataFlash log (no FMT records found)")
+        self._walk = walk
+        return self
+
+    def close(self) -> None:
+        self._buf = None
+        if self._mm is not None:
+            try:
+                self._mm.close()
+            except BufferError:  # a caller still holds a view; the map goes with it
+                pass
+            self._mm = None
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> "DataFlashLog":
+        return self.open() if self._walk is None else self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- structure ---------------------------------------------------------------------------------------------
+    @property
+    def size_bytes(self) -> int:
+        return int(self._buf.shape[0])
+
+    @property
+    def skipped_bytes(self) -> int:
+        """Bytes between records that were not part of any record (stray bytes, junk, a dropped tail)."""
+        return self._walk.skipped_bytes + (self.size_bytes - self._walk.end_offset)
+
+    @property
+    def truncated(self) -> bool:
+        """True when the last record was cut by the end of the file and dropped."""
+        return self._walk.truncated_tail
+
+    def formats_by_name(self) -> dict[str, list[MessageFormat]]:
+        """Every layout used by at least one record, per message name, in order of first use."""
+        out: dict[str, list[MessageFormat]] = {}
+        for i in np.unique(self._walk.fmt_index):
+            f = self._walk.formats[int(i)]
+            out.setdefault(f.name, []).append(f)
+        return out
+
+    def counts(self) -> dict[str, int]:
+        """Number of records per message name (as pymavlink counts when iterating the whole log)."""
+        idx, cnt = np.unique(self._walk.fmt_index, return_counts=True)
+        out: dict[str, int] = {}
+        for i, c in zip(idx, cnt):
+            name = self._walk.formats[int(i)].name
+            out[name] = out.get(name, 0) + int(c)
+        return dict(sorted(out.items()))
+
+    def names(self) -> list[str]:
+        return list(self.counts())
+
+    # -- decoding ----------------------------------------------------------------------------------------------
+    def _tables_for(self, name: str) -> list[MessageTable]:
+        walk = self._walk
+        out = []
+        for fi in np.unique(walk.fmt_index):
+            f = walk.formats[int(fi)]
+            if f.name != name:
+                continue
+            offs = walk.offsets[walk.fmt_index == fi]
+            out.append(self._decode(f, offs))
+        out.sort(key=lambda t: int(t.offsets[0]))
+        return out
+
+    def _decode(self, f: MessageFormat, offs: np.ndarray) -> MessageTable:
+        dt = f.dtype
+        rows = self._buf[offs[:, None] + np.arange(f.length, dtype=np.int64)]
+        rec = np.ascontiguousarray(rows).view(dt).reshape(-1)
+        table = MessageTable(f.name, f, offs)
+        for i, ch in enumerate(f.format):
+            key = f.field_name(i)
+            col = rec[key]
+            if ch in _STRING_FORMATS:
+                # Decode per distinct value: strings repeat a lot (PARM names, MSG texts).
+                off = dt.fields[key][1]
+                raw = np.ascontiguousarray(rows[:, off:off + col.dtype.itemsize])
+                keys = raw.view(f"V{col.dtype.itemsize}").reshape(-1)
+                uniq, inv = np.unique(keys, return_inverse=True)
+                texts = np.array([_decode_text(bytes(u)) for u in uniq], dtype=object)
+                table.columns[key] = texts[inv.reshape(-1)]
+            elif ch in _FORMAT_SCALE:
+                table.columns[key] = col.astype(np.float64) / (1.0 / _FORMAT_SCALE[ch])
+            elif ch == "a":
+                table.columns[key] = col.copy()
+            else:
+                table.columns[key] = col.copy()
+        return table
+
+    def read(self, name: str) -> MessageTable | None:
+        """All records of ``name`` as one table, or None when the log has none.
+
+        Where a log redefines a message with another layout (replayed or appended logs), the columns common to all
+        layouts are kept and the table's ``format`` is the first layout.
+        """
+        tables = self._tables_for(name)
+        if not tables:
+            return None
+        if len(tables) == 1:
+            return tables[0]
+        common = [c for c in tables[0].columns if all(c in t.columns for t in tables[1:])]
+        offs = np.concatenate([t.offsets for t in tables])
+        order = np.argsort(offs, kind="stable")
+        merged = MessageTable(name, tables[0].format, offs[order])
+        for c in common:
+            merged.columns[c] = np.concatenate([t.columns[c] for t in tables])[order]
+        return merged
+
+    def records(self):
+        """Every record in file order as ``(offset, name, {field: value})`` (slow; for tests and dumps)."""
+        tables = []
+        for name in self.names():
+            tables.extend(self._tables_for(name))
+        items = []
+        for t in tables:
+            cols = list(t.columns.items())
+            for r in range(len(t)):
+                items.append((int(t.offsets[r]), t.name, {k: v[r] for k, v in cols}))
+        items.sort(key=lambda x: x[0])
+        return items
+
+    # -- units -------------------------------------------------------------------------------------------------
+    def units(self) -> dict[str, dict[str, tuple[str | None, float | None]]]:
+        """Per message name, per field: (unit label, multiplier) as the log's FMTU/UNIT/MULT state them.
+
+        Multiplier None means the log gives none (``-``, or no FMTU at all). Resolved after the whole log is walked,
+        because firmware 4.6 writes UNIT and MULT after many data records.
+        """
+        unit_lookup: dict[str, str] = {}
+        mult_lookup: dict[str, float] = {}
+        t = self.read("UNIT")
+        if t is not None and "Id" in t.columns and "Label" in t.columns:
+            for i, lab in zip(t.columns["Id"], t.columns["Label"]):
+                unit_lookup[chr(int(i) & 0xFF)] = lab
+        t = self.read("MULT")
+        if t is not None and "Id" in t.columns and "Mult" in t.columns:
+            for i, m in zip(t.columns["Id"], t.columns["Mult"]):
+                mult_lookup[chr(int(i) & 0xFF)] = float("%.7g" % m)
+        out: dict[str, dict[str, tuple[str | None, float | None]]] = {}
+        t = self.read("FMTU")
+        if t is None or "FmtType" not in t.columns:
+            return out
+        by_id: dict[int, MessageFormat] = {}
+        for f in self._walk.formats:
+            by_id.setdefault(f.type_id, f)
+        for ftype, uids, mids in zip(t.columns["FmtType"], t.columns.get("UnitIds", []),
+                                     t.columns.get("MultIds", [])):
+            f = by_id.get(int(ftype))
+            if f is None:
+                continue
+            fields = {}
+            for i, col in enumerate(f.columns):
+                u = unit_lookup.get(uids[i]) if i < len(uids) else None
+                m = mult_lookup.get(mids[i]) if i < len(mids) else None
+                if m == 0.0:
+                    m = None
+                fields[col] = (u, m)
+            out[f.name] = fields
+        return out
+
+
+def open_dataflash(path: str | os.PathLike) -> DataFlashLog:
+    """Open and walk a DataFlash log; raises :class:`LogError` for anything that is not one."""
+    return DataFlashLog(path).open()
