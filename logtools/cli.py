@@ -1,0 +1,128 @@
+"""``logtools`` command line: ``ingest`` and ``info`` (identify, report and view join them as they land).
+
+Exit codes (DESIGN.md): 0 done; 2 bad input or usage, with one line on stderr naming the file and the problem and no
+partial output; 1 a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+from logtools.errors import LogError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, like every other bad input
+        sys.stderr.write(f"{self.prog}: {message}\n")
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="logtools", description="Flight logs to the canonical hybrid-uav dataset.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    ing = sub.add_parser("ingest", help="logs (.bin, .tlog, .ulg) to canonical Parquet datasets")
+    ing.add_argument("logs", nargs="+", metavar="LOG")
+    ing.add_argument("-o", "--out", required=True,
+                     help="output .parquet file (one log) or folder (one .parquet per log)")
+    ing.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="grid rate (default 10 Hz)")
+    ing.add_argument("--mass-kg", type=float, default=None,
+                     help="vehicle mass, to reconstruct the force inputs fx_n/fy_n from attitude")
+    ing.add_argument("-q", "--quiet", action="store_true", help="no summary on stdout")
+    inf = sub.add_parser("info", help="what a log holds")
+    inf.add_argument("log", metavar="LOG")
+    inf.add_argument("--json", action="store_true", help="machine-readable output")
+    return p
+
+
+def _summary(path: str, out: str, meta: dict, frame_rows: int) -> str:
+    lines = [f"{path} -> {out}",
+             f"  {meta.get('vendor')} {meta.get('vehicle') or ''} {meta.get('firmware') or ''}".rstrip(),
+             f"  {frame_rows} rows at {meta['rate_hz']:g} Hz"]
+    for col, src in sorted(meta["sources"].items()):
+        lines.append(f"  {col:<15} <- {src}")
+    if meta["missing_columns"]:
+        lines.append("  no data: " + ", ".join(meta["missing_columns"]))
+    for o in meta["unit_overrides"]:
+        lines.append(f"  unit override: {o}")
+    return "\n".join(lines)
+
+
+def _ingest(args) -> int:
+    from logtools.pipeline import ingest_with_metadata
+    from logtools.dataset import write_parquet
+
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        raise LogError(None, f"--rate must be a positive number of Hz, got {args.rate}")
+    if args.mass_kg is not None and not (args.mass_kg > 0 and math.isfinite(args.mass_kg)):
+        raise LogError(None, f"--mass-kg must be a positive mass, got {args.mass_kg}")
+    many = len(args.logs) > 1 or os.path.isdir(args.out) or args.out.endswith(os.sep)
+    if many:
+        os.makedirs(args.out, exist_ok=True)
+    failed = 0
+    for path in args.logs:
+        out = os.path.join(args.out, os.path.splitext(os.path.basename(path))[0] + ".parquet") if many else args.out
+        try:
+            frame, meta = ingest_with_metadata(path, args.rate, args.mass_kg)
+            for w in meta["warnings"]:
+                sys.stderr.write(f"logtools: {path}: warning: {w}\n")
+            write_parquet(frame, meta, out)
+        except LogError as e:
+            if not many:
+                raise
+            failed += 1
+            sys.stderr.write(f"logtools: {e.line()}\n")
+            continue
+        if not args.quiet:
+            print(_summary(path, out, meta, len(frame)))
+    return 2 if failed else 0
+
+
+def _info(args) -> int:
+    from logtools.pipeline import info
+
+    d = info(args.log)
+    if args.json:
+        print(json.dumps(d, indent=2, sort_keys=True))
+        return 0
+    print(f"{d['file']}: {d['format']}, {d['size_bytes']} bytes")
+    print(f"  vendor {d['vendor']}, vehicle {d['vehicle']}, firmware {d['firmware']}")
+    if d["start_s"] is not None:
+        print(f"  time {d['start_s']:.3f} .. {d['end_s']:.3f} s since boot ({d['duration_s']:.1f} s)")
+    for k, v in sorted(d["notes"].items()):
+        print(f"  {k}: {v}")
+    print("  canonical channels:")
+    for col, src in d["channels"].items():
+        print(f"    {col:<22} <- {src}")
+    print(f"  messages ({sum(d['message_counts'].values())} in {len(d['message_counts'])} types):")
+    items = sorted(d["message_counts"].items())
+    for i in range(0, len(items), 4):
+        print("    " + "  ".join(f"{n}:{c}" for n, c in items[i:i + 4]))
+    for o in d["unit_overrides"]:
+        print(f"  unit override: {o}")
+    for w in d["warnings"]:
+        print(f"  warning: {w}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "ingest":
+            return _ingest(args)
+        if args.command == "info":
+            return _info(args)
+    except LogError as e:
+        sys.stderr.write(f"logtools: {e.line()}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("logtools: interrupted\n")
+        return 130
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
