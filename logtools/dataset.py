@@ -79,13 +79,15 @@ def resample(s: Series, grid: np.ndarray, max_gap_s: float | None = None) -> tup
     step = float(grid[1] - grid[0]) if grid.size > 1 else 1.0
     if max_gap_s is None:
         max_gap_s = max(GAP_SOURCE_INTERVALS * _source_interval(t), 1.5 * step) if t.size > 1 else step
-    inside = (grid >= t[0]) & (grid <= t[-1])
+    # 1 µs of slack at the ends: the logs' own time resolution, so float rounding of the grid never drops a sample.
+    inside = (grid >= t[0] - 1e-6) & (grid <= t[-1] + 1e-6)
     if t.size == 1:
         out[np.abs(grid - t[0]) <= step / 2] = v[0]
         return out, []
     j = np.clip(np.searchsorted(t, grid, side="right"), 1, t.size - 1)
     span = t[j] - t[j - 1]
-    fill = inside & (span <= max_gap_s)
+    on_sample = np.minimum(np.abs(grid - t[j - 1]), np.abs(grid - t[j])) <= 1e-6
+    fill = inside & ((span <= max_gap_s) | on_sample)
     if s.rule == "hold":
         jj = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, t.size - 1)
         out[fill] = v[jj[fill]]
