@@ -5,7 +5,9 @@ LOGS.md §B.5). Ids and layouts drift across firmware, so nothing here knows a m
 
 How a log is walked, in the same way pymavlink's sequential reader walks it:
 
-* a position that is not ``A3 95`` followed by an id whose FMT has been read is skipped one byte at a time;
+* a position that is not ``A3 95`` followed by an id whose FMT has been read is skipped one byte at a time (a record
+  is decoded only after its FMT, as firmware writes them; pymavlink, which learns every FMT while opening the file,
+  would turn stray ``A3 95 <id>`` bytes ahead of that id's FMT into a garbage record);
 * a record whose FMT says it runs past the end of the file ends the log (a truncated last record is dropped);
 * an FMT record whose format string has a character no firmware writes is not a record: scanning resumes just after
   its 3-byte header;
@@ -103,8 +105,12 @@ class MessageFormat:
         return np.dtype(fields)
 
     def field_name(self, i: int) -> str:
-        """Name of field ``i``: the logged column, or a placeholder where the log names none or repeats one."""
-        if i < len(self.columns) and self.columns[i] and self.columns[i] not in self.columns[:i]:
+        """Name of field ``i``: the logged column, or ``_f<i>`` where the log names none.
+
+        Some real layouts repeat a name (3.8's NKF4 has two ``SV``); as in pymavlink the name means its last field and
+        the earlier ones get the placeholder.
+        """
+        if i < len(self.columns) and self.columns[i] and self.columns[i] not in self.columns[i + 1:len(self.format)]:
             return self.columns[i]
         return f"_f{i}"
 
@@ -133,7 +139,7 @@ def _is_fmt_self(f: MessageFormat) -> bool:
     A log that redefined FMT would change how every later FMT is read. No firmware does it, so rather than follow a
     corrupt byte into reinterpreting the whole log, such a record is treated as a rejected FMT.
     """
-    return (f.name, f.length, f.format) == ("FMT", FMT_LEN, "BBnNZ")
+    return (f.name, f.length, f.format, f.columns) == ("FMT", FMT_LEN, "BBnNZ", _FMT_SELF.columns)
 
 
 _FMT_BODY = np.dtype([("type", "u1"), ("length", "u1"), ("name", "V4"), ("format", "V16"), ("columns", "V64")])
