@@ -18,24 +18,25 @@ import numpy as np
 # --- units -----------------------------------------------------------------------------------------------------------
 DEG = math.pi / 180.0
 
-# Unit-label corrections for ArduPilot logs (LOGS.md §B.1, §B.5): (message, field) -> (label the log gives, true unit).
-# The FMTU label of these fields disagrees with what the firmware actually stores.
-UNIT_OVERRIDES: dict[tuple[str, str], tuple[str, str]] = {
-    ("LOEG", "FF"): ("l/s", "l/h"),  # Loweheiser fuel flow is forwarded from LOWEHEISER_GOV_EFI in l/h
-    ("LOEG", "PW"): ("µs", "ms"),  # injector pulse width
-    ("LOEG", "EP"): ("Pa", "kPa"),  # baro
-    ("EFI", "ATM"): ("Pa", "kPa"),
-    ("EFI", "IMP"): ("Pa", "kPa"),
-    ("EFI", "OilP"): ("Pa", "kPa"),
-    ("EFI", "FP"): ("Pa", "kPa"),
-    ("EFI", "IMT"): ("degC", "K"),  # EFI_State stores kelvin
-    ("EFI", "ECT"): ("degC", "K"),
-    ("EFI", "OilT"): ("degC", "K"),
-    ("ECYL", "CHT"): ("degC", "K"),
-    ("ECYL", "EGT"): ("degC", "K"),
-    ("IEFC", "Tank"): ("%", "fraction"),  # 0..1 despite the label
-    ("IE24", "FUEL"): ("%", "fraction"),  # 0..1; the mult '2' would make it percent
-    ("POS", "Lng"): ("us", "deglongitude"),  # 3.6-era logs reuse 'U' for longitude
+# Unit corrections for ArduPilot logs (LOGS.md §B.1, §B.5): (message, field) -> (true unit, true multiplier).
+# The FMTU label (and sometimes the multiplier) of these fields disagrees with what the firmware actually stores;
+# the true ones apply whatever the log says, and a log that says otherwise gets the override recorded.
+UNIT_OVERRIDES: dict[tuple[str, str], tuple[str, float]] = {
+    ("LOEG", "FF"): ("l/h", 1.0),  # labelled l/s; forwarded from LOWEHEISER_GOV_EFI in l/h
+    ("LOEG", "PW"): ("ms", 1.0),  # labelled s x 1e-6 (µs); injector pulse width in ms
+    ("LOEG", "EP"): ("kPa", 1.0),  # labelled Pa
+    ("EFI", "ATM"): ("kPa", 1.0),  # pressures labelled Pa
+    ("EFI", "IMP"): ("kPa", 1.0),
+    ("EFI", "OilP"): ("kPa", 1.0),
+    ("EFI", "FP"): ("kPa", 1.0),
+    ("EFI", "IMT"): ("K", 1.0),  # EFI_State stores kelvin; labelled degC
+    ("EFI", "ECT"): ("K", 1.0),
+    ("EFI", "OilT"): ("K", 1.0),
+    ("ECYL", "CHT"): ("K", 1.0),
+    ("ECYL", "EGT"): ("K", 1.0),
+    ("IEFC", "Tank"): ("fraction", 1.0),  # 0..1 despite the % label
+    ("IE24", "FUEL"): ("fraction", 1.0),  # 0..1; the logged multiplier 1e2 would make it percent
+    ("POS", "Lng"): ("deglongitude", 1.0),  # 3.6-era logs reuse 'U' (us) for longitude; 'L' carries its own scale
 }
 
 # BATTn_MONITOR types whose BAT instance is not an electrical battery (LOGS.md §B.2).
@@ -142,22 +143,29 @@ class _ArduPilotFields:
 
         The multiplier comes from the log's FMTU where there is one and the format character carries no scaling of
         its own (LOGS.md §B.5: never both); logs older than FMTU use ``legacy_scale`` keyed by format character.
+        Fields in :data:`UNIT_OVERRIDES` take the true unit and multiplier instead.
         """
         v = t.columns[fld].astype(np.float64)
         fch = t.format.format[t.format.columns.index(fld)]
         label, mult = self.units.get(t.name, {}).get(fld, (None, None))
+        key = (t.name, fld)
+        if key in UNIT_OVERRIDES:
+            true_unit, true_mult = UNIT_OVERRIDES[key]
+            if fch not in _SCALED_FORMATS:
+                v = v * true_mult
+            logged_mult = 1.0 if mult is None else mult
+            if label is not None and (label != true_unit or (fch not in _SCALED_FORMATS and logged_mult != true_mult)) \
+                    and key not in self._overrides_seen:
+                self._overrides_seen.add(key)
+                shown = label if logged_mult == 1.0 or fch in _SCALED_FORMATS else f"{label} x {logged_mult:g}"
+                self.ex.unit_overrides.append(f"{t.name}.{fld}: logged as '{shown}', read as '{true_unit}'")
+            return v
         if fch not in _SCALED_FORMATS:
             if mult is not None:
                 v = v * mult
             elif not self.units.get(t.name) and legacy_scale and fch in legacy_scale:
                 v = v * legacy_scale[fch]
-        key = (t.name, fld)
-        if key in UNIT_OVERRIDES and label is not None:
-            wrong, true = UNIT_OVERRIDES[key]
-            if label == wrong and key not in self._overrides_seen:
-                self._overrides_seen.add(key)
-                self.ex.unit_overrides.append(f"{t.name}.{fld}: logged as '{wrong}', read as '{true}'")
-        elif label is not None and expect and label != expect and (t.name, fld) not in self._overrides_seen:
+        if label is not None and expect and label != expect and key not in self._overrides_seen:
             self._overrides_seen.add(key)
             self.ex.warnings.append(f"{t.name}.{fld}: the log labels it '{label}', read as '{expect}'")
         return v
@@ -418,8 +426,7 @@ def _extract_generators(f: _ArduPilotFields, ex: Extraction) -> None:
         ts = f.time_s(t)
         ex.notes["generator"] = "Intelligent Energy fuel cell"
         if tank in t.columns and "fuel_frac" not in ex.series:
-            ex.put("fuel_frac", ts, t.columns[tank].astype(float), f"{name}.{tank}")
-            f.value(t, tank, "fraction")
+            ex.put("fuel_frac", ts, f.value(t, tank, "fraction"), f"{name}.{tank}")
         if pout in t.columns and "gen_power_w" not in ex.series:
             ex.put("gen_power_w", ts, t.columns[pout].astype(float), f"{name}.{pout}")
 
