@@ -529,6 +529,48 @@ def _vehicle_system(tlog):
     return sysid, int(np.bincount(hb.columns["autopilot"][sel]).argmax()), int(np.bincount(hb.columns["type"][sel]).argmax())
 
 
+class _BootClock:
+    """Maps tlog receive times to the vehicle's time since boot, for the longest boot session in the log.
+
+    Messages with ``time_boot_ms`` give the map directly; others (SYS_STATUS, BATTERY_STATUS, ...) are placed by
+    interpolating the receive-time -> boot-time pairs of the session. A reboot shows as boot time going back.
+    """
+
+    def __init__(self, recv_us, boot_s, boots, t0_us, t1_us):
+        self.recv_us, self.boot, self.boots, self.t0_us, self.t1_us = recv_us, boot_s, boots, t0_us, t1_us
+
+    @classmethod
+    def from_tables(cls, tables):
+        recv, boot = [], []
+        for t, m in tables:
+            if t is not None:
+                recv.append(t.timestamp_us[m].astype(np.int64))
+                boot.append(t.columns["time_boot_ms"][m] * 1e-3)
+        if not recv:
+            return None
+        recv = np.concatenate(recv)
+        boot = np.concatenate(boot)
+        order = np.argsort(recv, kind="stable")
+        recv, boot = recv[order], boot[order]
+        cuts = np.flatnonzero(np.diff(boot) < -1.0) + 1  # boot time going back by more than 1 s: a reboot
+        edges = np.concatenate([[0], cuts, [recv.size]])
+        k = int(np.argmax([recv[e - 1] - recv[s] for s, e in zip(edges[:-1], edges[1:])]))
+        s, e = edges[k], edges[k + 1]
+        # Within a session the boot time is monotone; a stray late packet must not fold the map.
+        b = np.maximum.accumulate(boot[s:e])
+        return cls(recv[s:e], b, len(edges) - 1, int(recv[s]), int(recv[e - 1]))
+
+    def boot_s(self, recv_us, time_boot_ms=None):
+        recv_us = np.asarray(recv_us, np.int64)
+        inside = (recv_us >= self.t0_us - 500_000) & (recv_us <= self.t1_us + 500_000)
+        if time_boot_ms is not None:
+            b = np.asarray(time_boot_ms, float) * 1e-3
+            expect = np.interp(recv_us, self.recv_us, self.boot)
+            ok = inside & (np.abs(b - expect) < 5.0)  # a message from another boot session
+            return np.where(ok, b, np.nan)
+        return np.where(inside, np.interp(recv_us, self.recv_us, self.boot), np.nan)
+
+
 def extract_tlog(tlog) -> Extraction:
     """Canonical channels of an opened :class:`~logtools.readers.tlog.TlogLog`."""
     sysid, autopilot, mav_type = _vehicle_system(tlog)
@@ -543,23 +585,18 @@ def extract_tlog(tlog) -> Extraction:
         mask = (t.sysid == sysid) if sysid is not None else np.ones(len(t), bool)
         return (t, mask) if mask.any() else (None, None)
 
-    # Boot time of messages that carry none: the median offset between the tlog clock and time_boot_ms.
-    offsets = []
-    for name in ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT"):
-        t, m = table(name)
-        if t is not None:
-            offsets.append(t.timestamp_us[m] * 1e-6 - t.columns["time_boot_ms"][m] * 1e-3)
-    boot_offset = float(np.median(np.concatenate(offsets))) if offsets else None
+    clock = _BootClock.from_tables([table(n) for n in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")])
+    if clock is None:
+        ex.notes["time_base"] = "no message with time_boot_ms: time_s counts from the first tlog record"
+    elif clock.boots > 1:
+        ex.warnings.append(f"the vehicle booted {clock.boots} times during this log; the dataset holds the longest "
+                           f"boot session ({clock.t0_us * 1e-6:.0f}..{clock.t1_us * 1e-6:.0f} s UNIX time)")
 
     def boot_time(t, m):
-        if "time_boot_ms" in t.columns:
-            return t.columns["time_boot_ms"][m] * 1e-3
-        if boot_offset is None:
+        """Seconds since boot of the selected rows, NaN for rows outside the boot session kept."""
+        if clock is None:
             return t.timestamp_us[m] * 1e-6 - t.timestamp_us[0] * 1e-6
-        return t.timestamp_us[m] * 1e-6 - boot_offset
-
-    if boot_offset is None:
-        ex.notes["time_base"] = "no message with time_boot_ms: time_s counts from the first tlog record"
+        return clock.boot_s(t.timestamp_us[m], t.columns["time_boot_ms"][m] if "time_boot_ms" in t.columns else None)
 
     params = {}
     t, m = table("PARAM_VALUE")
@@ -613,7 +650,7 @@ def extract_tlog(tlog) -> Extraction:
         if t is not None:
             ts = boot_time(t, m)
             v = t.columns["voltage_battery"][m].astype(float)
-            v = np.where(v == _UINT16_MAX, np.nan, v / 1000.0)
+            v = np.where((v == _UINT16_MAX) | (v <= 0), np.nan, v / 1000.0)  # 0: no monitor
             i = t.columns["current_battery"][m].astype(float)
             i = np.where(i == -1, np.nan, i / 100.0)
             rem = t.columns["battery_remaining"][m].astype(float)
