@@ -62,6 +62,8 @@ def _ingest(args) -> int:
     many = len(args.logs) > 1 or os.path.isdir(args.out) or args.out.endswith(os.sep)
     if many:
         os.makedirs(args.out, exist_ok=True)
+    elif not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+        raise LogError(args.out, "output folder does not exist")  # before any work, so it is the only line
     failed = 0
     for path in args.logs:
         out = os.path.join(args.out, os.path.splitext(os.path.basename(path))[0] + ".parquet") if many else args.out
