@@ -194,22 +194,59 @@ def _fmt_definitions(buf: np.ndarray, fpos: np.ndarray) -> tuple[list[MessageFor
     return defs, body["type"].astype(np.int64)
 
 
-def _walk_vectorised(buf: np.ndarray, max_rounds: int = 8) -> _Walk | None:
-    n = buf.shape[0]
-    cand = _find_candidates(buf)
-    nc = cand.size
-    if nc == 0:
-        return _Walk(np.zeros(0, np.int64), np.zeros(0, np.int32), [], n, False, n)
-    ctype = buf[cand + 2].astype(np.int64)
+def _walk_vectorised(buf: np.ndarray, block: int = 1 << 25, max_rounds: int = 8) -> _Walk | None:
+    """The walk, vectorised over blocks of ``block`` bytes so memory stays bounded on logs of any size.
 
-    fmt_mask = (ctype == FMT_ID) & (cand + FMT_LEN <= n)
-    fmt_ci = np.flatnonzero(fmt_mask)  # candidate indexes of FMT-looking records
+    Within a block every candidate's successor is computed at once; the formats in force at the block's start
+    are carried over from the previous one. Returns None where the FMT fixed point does not settle.
+    """
+    n = buf.shape[0]
+    formats: list[MessageFormat] = [_FMT_SELF]
+    fidx_of: dict[MessageFormat, int] = {_FMT_SELF: 0}
+    in_force = np.full(256, -1, np.int64)
+    in_force[FMT_ID] = 0
+    offs_out: list[np.ndarray] = []
+    fi_out: list[np.ndarray] = []
+    covered = 0
+    pos = 0
+    truncated = False
+    end = n
+    while pos <= n - 3:
+        hi = min(pos + block, n)
+        cand = _find_candidates(buf[pos:min(hi + 1, n)]) + pos
+        cand = cand[(cand < hi) & (cand + 3 <= n)]
+        if cand.size == 0:
+            pos = hi
+            continue
+        res = _walk_block(buf, cand, formats, fidx_of, in_force, max_rounds)
+        if res is None:
+            return None
+        ri, rfi, rlen, resume, stopped_at = res
+        offs_out.append(cand[ri])
+        fi_out.append(rfi)
+        covered += int(rlen.sum())
+        if stopped_at is not None:
+            truncated = True
+            end = stopped_at
+            break
+        pos = resume
+    offsets = np.concatenate(offs_out) if offs_out else np.zeros(0, np.int64)
+    fmt_index = np.concatenate(fi_out).astype(np.int32) if fi_out else np.zeros(0, np.int32)
+    return _Walk(offsets, fmt_index, formats, max(end - covered, 0), truncated, end)
+
+
+def _walk_block(buf, cand, formats, fidx_of, in_force, max_rounds):
+    """Walk the candidates of one block. Updates ``formats``/``fidx_of``/``in_force`` in place.
+
+    Returns (record candidate indexes, their format indexes, their lengths, position to resume at, stop position or
+    None), or None when the FMT fixed point does not settle.
+    """
+    n = buf.shape[0]
+    nc = cand.size
+    ctype = buf[cand + 2].astype(np.int64)
+    fmt_ci = np.flatnonzero((ctype == FMT_ID) & (cand + FMT_LEN <= n))
     fdefs, ftypes = _fmt_definitions(buf, cand[fmt_ci])
     fvalid = np.array([d is not None for d in fdefs], bool)
-
-    # Distinct formats, and for each FMT candidate the index of its definition.
-    formats: list[MessageFormat] = [_FMT_SELF]
-    fidx_of = {}
     fdef_idx = np.full(fmt_ci.size, -1, np.int64)
     for k, d in enumerate(fdefs):
         if d is None:
@@ -220,35 +257,34 @@ def _walk_vectorised(buf: np.ndarray, max_rounds: int = 8) -> _Walk | None:
         fdef_idx[k] = fidx_of[d]
     flen = np.array([f.length for f in formats], np.int64)
     fok = np.array([f.decodable for f in formats], bool)
+    bad_fmt = np.zeros(nc, bool)
+    bad_fmt[fmt_ci[~fvalid]] = True
+    arange_c = np.arange(nc, dtype=np.int64)
+    shift = np.int64(1) << 40
 
     on_chain_fmt = fvalid.copy()  # assumption to be checked
-    arange_c = np.arange(nc, dtype=np.int64)
     for _ in range(max_rounds):
-        # Format in force at each candidate: last on-chain FMT defining its type at an earlier position.
+        # Format in force at each candidate: the last on-chain FMT of its type earlier in this block, else the
+        # one carried in from before the block.
         use = np.flatnonzero(on_chain_fmt)
-        dkey = ftypes[use] * (np.int64(1) << 40) + cand[fmt_ci[use]]
+        dkey = ftypes[use] * shift + cand[fmt_ci[use]]
         order = np.argsort(dkey, kind="stable")
         dkey = dkey[order]
         ddef = fdef_idx[use][order]
-        ckey = ctype * (np.int64(1) << 40) + cand
-        j = np.searchsorted(dkey, ckey, side="left") - 1
-        jc = np.clip(j, 0, max(dkey.size - 1, 0))
-        known = (j >= 0) & (dkey.size > 0)
+        fi = in_force[ctype].copy()
         if dkey.size:
-            known &= (dkey[jc] >> 40) == ctype
-        fi = np.where(known, ddef[jc] if dkey.size else 0, -1)
-        fi = np.where(ctype == FMT_ID, 0, fi)  # FMT is always known
+            j = np.searchsorted(dkey, ctype * shift + cand, side="left") - 1
+            jc = np.maximum(j, 0)
+            hit = (j >= 0) & ((dkey[jc] >> 40) == ctype)
+            fi = np.where(hit, ddef[jc], fi)
+        fi[ctype == FMT_ID] = 0  # FMT is always known
         known = fi >= 0
-
-        length = np.where(known, flen[np.maximum(fi, 0)], 0)
-        decodable = known & fok[np.maximum(fi, 0)]
-        # FMT candidates whose own definition pymavlink would reject are skipped past their header.
-        bad_fmt = np.zeros(nc, bool)
-        bad_fmt[fmt_ci[~fvalid]] = True
+        fis = np.maximum(fi, 0)
+        length = np.where(known, flen[fis], 0)
         fits = cand + length <= n
 
         stop = known & ~fits  # truncated: ends the log
-        undec = known & fits & ~decodable
+        undec = known & fits & ~fok[fis]
         stop |= undec & (n - cand - 3 < _TAIL_GARBAGE_BYTES)
         undec &= ~stop
         undec |= known & fits & bad_fmt  # a rejected FMT never ends the log
@@ -258,40 +294,30 @@ def _walk_vectorised(buf: np.ndarray, max_rounds: int = 8) -> _Walk | None:
         step = np.searchsorted(cand, nxt, side="left")
         step = np.where(stop, -1, step)
 
-        # Follow the chain from the first candidate, jumping over runs that step to the very next candidate.
+        # Follow the chain, jumping over runs that step to the very next candidate.
         jumps = np.flatnonzero(step != arange_c + 1)
-        visited_lo, visited_hi = [], []
+        lo, hi = [], []
         c = 0
-        stopped = False
+        last = nc - 1
         while 0 <= c < nc:
             k = np.searchsorted(jumps, c)
-            if k == jumps.size:
-                visited_lo.append(c)
-                visited_hi.append(nc - 1)
-                break
-            e = int(jumps[k])
-            visited_lo.append(c)
-            visited_hi.append(e)
-            c = int(step[e])
-            if c < 0:
-                stopped = True
+            e = int(jumps[k]) if k < jumps.size else nc - 1
+            lo.append(c)
+            hi.append(e)
+            last = e
+            c = int(step[e]) if k < jumps.size else nc
         marks = np.zeros(nc + 1, np.int64)
-        np.add.at(marks, np.asarray(visited_lo, np.int64), 1)
-        np.add.at(marks, np.asarray(visited_hi, np.int64) + 1, -1)
+        np.add.at(marks, np.asarray(lo, np.int64), 1)
+        np.add.at(marks, np.asarray(hi, np.int64) + 1, -1)
         visited = np.cumsum(marks[:-1]) > 0
         rec = visited & is_rec
-
-        new_on_chain = np.zeros(fmt_ci.size, bool)
-        new_on_chain[:] = rec[fmt_ci] & fvalid
+        new_on_chain = rec[fmt_ci] & fvalid
         if np.array_equal(new_on_chain, on_chain_fmt):
             ri = np.flatnonzero(rec)
-            offsets = cand[ri]
-            last_stop = np.flatnonzero(visited & stop)
-            truncated = bool(last_stop.size) or stopped
-            end = int(cand[last_stop[0]]) if last_stop.size else n
-            covered = int(length[ri].sum())
-            return _Walk(offsets, fi[ri].astype(np.int32), formats, end - covered if end >= covered else 0,
-                         truncated, end)
+            for k in np.flatnonzero(new_on_chain):  # file order: the last FMT of a type wins
+                in_force[ftypes[k]] = fdef_idx[k]
+            stopped_at = int(cand[last]) if c < 0 else None
+            return ri, fi[ri], length[ri], int(nxt[last]), stopped_at
         on_chain_fmt = new_on_chain
     return None
 
@@ -439,16 +465,17 @@ class DataFlashLog:
     def formats_by_name(self) -> dict[str, list[MessageFormat]]:
         """Every layout used by at least one record, per message name, in order of first use."""
         out: dict[str, list[MessageFormat]] = {}
-        for i in np.unique(self._walk.fmt_index):
+        for i in np.flatnonzero(np.bincount(self._walk.fmt_index, minlength=len(self._walk.formats))):
             f = self._walk.formats[int(i)]
             out.setdefault(f.name, []).append(f)
         return out
 
     def counts(self) -> dict[str, int]:
         """Number of records per message name (as pymavlink counts when iterating the whole log)."""
-        idx, cnt = np.unique(self._walk.fmt_index, return_counts=True)
+        cnt = np.bincount(self._walk.fmt_index, minlength=len(self._walk.formats))
         out: dict[str, int] = {}
-        for i, c in zip(idx, cnt):
+        for i in np.flatnonzero(cnt):
+            c = cnt[i]
             name = self._walk.formats[int(i)].name
             out[name] = out.get(name, 0) + int(c)
         return dict(sorted(out.items()))
@@ -460,7 +487,7 @@ class DataFlashLog:
     def _tables_for(self, name: str) -> list[MessageTable]:
         walk = self._walk
         out = []
-        for fi in np.unique(walk.fmt_index):
+        for fi in np.flatnonzero(np.bincount(walk.fmt_index, minlength=len(walk.formats))):
             f = walk.formats[int(fi)]
             if f.name != name:
                 continue

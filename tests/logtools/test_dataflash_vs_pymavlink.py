@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from logtools.readers.dataflash import DataFlashLog
+from logtools.readers.dataflash import DataFlashLog, _walk_vectorised
 from tests.logpaths import LARGE_BIN, SMALL_BIN, any_log
 
 
@@ -76,6 +76,10 @@ def test_vectorised_walk_equals_sequential_walk(name):
         assert np.array_equal(fast._walk.offsets, slow._walk.offsets)
         assert fast.counts() == slow.counts()
         assert fast.truncated == slow.truncated
+        # Block boundaries inside records, FMT tables and the truncated tail.
+        for block in ((89, 1000, 65536) if slow.size_bytes < 200_000 else (65536,)):
+            w = _walk_vectorised(slow._buf, block=block)
+            assert np.array_equal(w.offsets, slow._walk.offsets) and np.array_equal(w.fmt_index, fast._walk.fmt_index)
 
 
 # Reference counts published with the fixtures (MANIFEST.md), as pymavlink counts them.
