@@ -88,7 +88,8 @@ class Extraction:
         t = np.asarray(time_s, np.float64)
         v = np.asarray(values, np.float64)
         ok = np.isfinite(t)
-        t, v = t[ok], v[ok]
+        if not ok.all():  # keep the time array shared between channels of one message where possible
+            t, v = t[ok], v[ok]
         if t.size == 0:
             return
         if np.any(np.diff(t) < 0):

@@ -60,7 +60,8 @@ def _source_interval(t: np.ndarray) -> float:
     return float(np.median(d)) if d.size else np.inf
 
 
-def resample(s: Series, grid: np.ndarray, max_gap_s: float | None = None) -> tuple[np.ndarray, list[list[float]]]:
+def resample(s: Series, grid: np.ndarray, max_gap_s: float | None = None, _plan_cache: dict | None = None
+             ) -> tuple[np.ndarray, list[list[float]]]:
     """Values of ``s`` on ``grid`` by its rule, NaN where the log has no sample close enough.
 
     A grid point is filled when it lies inside the logged span and the two logged samples around it are at most
@@ -69,33 +70,43 @@ def resample(s: Series, grid: np.ndarray, max_gap_s: float | None = None) -> tup
     """
     t, v = s.time_s, s.values
     ok = np.isfinite(v)
-    t, v = t[ok], v[ok]
     out = np.full(grid.shape, np.nan)
+    if not ok.all():
+        t, v = t[ok], v[ok]
     if t.size == 0:
         return out, []
     # Duplicate timestamps (two records in one microsecond): keep the last, as a reader of the log would.
     keep = np.append(np.diff(t) > 0, True)
-    t, v = t[keep], v[keep]
+    if not keep.all():
+        t, v = t[keep], v[keep]
     step = float(grid[1] - grid[0]) if grid.size > 1 else 1.0
-    if max_gap_s is None:
-        max_gap_s = max(GAP_SOURCE_INTERVALS * _source_interval(t), 1.5 * step) if t.size > 1 else step
-    # 1 µs of slack at the ends: the logs' own time resolution, so float rounding of the grid never drops a sample.
-    inside = (grid >= t[0] - 1e-6) & (grid <= t[-1] + 1e-6)
     if t.size == 1:
         out[np.abs(grid - t[0]) <= step / 2] = v[0]
         return out, []
-    j = np.clip(np.searchsorted(t, grid, side="right"), 1, t.size - 1)
-    span = t[j] - t[j - 1]
-    on_sample = np.minimum(np.abs(grid - t[j - 1]), np.abs(grid - t[j])) <= 1e-6
-    fill = inside & ((span <= max_gap_s) | on_sample)
+    # Channels from one message share their sample times: the grid lookup is done once per time array.
+    cacheable = _plan_cache is not None and t is s.time_s
+    plan = _plan_cache.get((id(t), max_gap_s)) if cacheable else None
+    if plan is None or plan[0] is not t:
+        gap = max(GAP_SOURCE_INTERVALS * _source_interval(t), 1.5 * step) if max_gap_s is None else max_gap_s
+        # 1 µs of slack at the ends: the logs' own time resolution, so float rounding never drops a sample.
+        inside = (grid >= t[0] - 1e-6) & (grid <= t[-1] + 1e-6)
+        j = np.clip(np.searchsorted(t, grid, side="right"), 1, t.size - 1)
+        span = t[j] - t[j - 1]
+        on_sample = np.minimum(np.abs(grid - t[j - 1]), np.abs(grid - t[j])) <= 1e-6
+        fill = np.flatnonzero(inside & ((span <= gap) | on_sample))
+        jf = j[fill]
+        w = np.clip((grid[fill] - t[jf - 1]) / (t[jf] - t[jf - 1]), 0.0, 1.0)
+        hold = np.where(grid[fill] >= t[jf] - 1e-6, jf, jf - 1)
+        plan = (t, gap, fill, jf, w, hold)
+        if cacheable:
+            _plan_cache[(id(t), max_gap_s)] = plan
+    _, max_gap_s, fill, jf, w, hold = plan
     if s.rule == "hold":
-        jj = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, t.size - 1)
-        out[fill] = v[jj[fill]]
-    elif s.rule == "angle":
-        u = np.unwrap(v)
-        out[fill] = wrap_pi(np.interp(grid[fill], t, u))
+        out[fill] = v[hold]
     else:
-        out[fill] = np.interp(grid[fill], t, v)
+        u = np.unwrap(v) if s.rule == "angle" else v
+        val = u[jf - 1] + w * (u[jf] - u[jf - 1])
+        out[fill] = wrap_pi(val) if s.rule == "angle" else val
     big = np.flatnonzero(np.diff(t) > max_gap_s)
     gaps = [[float(t[k]), float(t[k + 1])] for k in big]
     return out, gaps
@@ -123,8 +134,9 @@ def build_frame(ex: Extraction, rate_hz: float, mass_kg: float | None = None) ->
     cols: dict[str, np.ndarray] = {"time_s": grid}
     sources: dict[str, str] = {}
     gaps: dict[str, list] = {}
+    plans: dict = {}
     for name, s in ex.series.items():
-        vals, g = resample(s, grid)
+        vals, g = resample(s, grid, _plan_cache=plans)
         cols[name] = vals
         sources[name] = s.source
         if g:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import mmap
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -151,7 +152,8 @@ def _find_candidates(buf: np.ndarray, block: int = 1 << 25) -> np.ndarray:
     out = []
     for start in range(0, max(n - 1, 0), block):
         blk = buf[start:min(start + block + 1, n)]
-        hits = np.flatnonzero((blk[:-1] == HEAD1) & (blk[1:] == HEAD2))
+        first = np.flatnonzero(blk[:-1] == HEAD1)  # sparse: one byte in ~256 besides the headers
+        hits = first[blk[first + 1] == HEAD2]
         if hits.size:
             out.append(hits.astype(np.int64) + start)
     if not out:
@@ -273,10 +275,18 @@ def _walk_block(buf, cand, formats, fidx_of, in_force, max_rounds):
         ddef = fdef_idx[use][order]
         fi = in_force[ctype].copy()
         if dkey.size:
-            j = np.searchsorted(dkey, ctype * shift + cand, side="left") - 1
+            # Only candidates up to the block's last FMT can see an in-block definition; after it, the table of
+            # formats in force at that point answers directly.
+            last_fmt = int(cand[fmt_ci[use]].max())
+            upto = int(np.searchsorted(cand, last_fmt, side="right"))
+            j = np.searchsorted(dkey, ctype[:upto] * shift + cand[:upto], side="left") - 1
             jc = np.maximum(j, 0)
-            hit = (j >= 0) & ((dkey[jc] >> 40) == ctype)
-            fi = np.where(hit, ddef[jc], fi)
+            hit = (j >= 0) & ((dkey[jc] >> 40) == ctype[:upto])
+            fi[:upto] = np.where(hit, ddef[jc], fi[:upto])
+            after = in_force.copy()
+            for k in use:  # file order: the last FMT of a type wins
+                after[ftypes[k]] = fdef_idx[k]
+            fi[upto:] = after[ctype[upto:]]
         fi[ctype == FMT_ID] = 0  # FMT is always known
         known = fi >= 0
         fis = np.maximum(fi, 0)
@@ -291,7 +301,12 @@ def _walk_block(buf, cand, formats, fidx_of, in_force, max_rounds):
         is_rec = known & fits & ~undec & ~stop
 
         nxt = np.where(is_rec, cand + length, np.where(undec, cand + 3, cand + 1))
-        step = np.searchsorted(cand, nxt, side="left")
+        # Successor candidate of each: nearly always the very next one; search only where it is not.
+        step = arange_c + 1
+        direct = np.zeros(nc, bool)
+        direct[:-1] = nxt[:-1] == cand[1:]
+        other = np.flatnonzero(~direct)
+        step[other] = np.searchsorted(cand, nxt[other], side="left")
         step = np.where(stop, -1, step)
 
         # Follow the chain, jumping over runs that step to the very next candidate.
@@ -369,6 +384,69 @@ def _walk_sequential(buf: np.ndarray) -> _Walk:
                  end)
 
 
+def _gather_records(buf: np.ndarray, f: MessageFormat, offs: np.ndarray) -> np.ndarray:
+    """The records at ``offs`` as a structured array of layout ``f``.
+
+    Rows are gathered through an overlapping strided view of the file: one fancy index along axis 0 copies a whole
+    record per offset, about 20x faster than indexing every byte, and one pass serves every field of the type.
+    """
+    view = np.lib.stride_tricks.as_strided(buf, shape=(buf.shape[0] - f.length + 1, f.length), strides=(1, 1),
+                                           writeable=False)
+    return view[offs].view(f.dtype).reshape(-1)
+
+
+def _field_values(rec: np.ndarray, f: MessageFormat, i: int) -> np.ndarray:
+    """Field ``i`` of gathered records, as pymavlink gives it (``c C e E L`` scaled, text decoded)."""
+    key = f.field_name(i)
+    col = rec[key]
+    ch = f.format[i]
+    if ch in _STRING_FORMATS:
+        # Decode per distinct value: strings repeat a lot (PARM names, MSG texts).
+        keys = np.ascontiguousarray(col).view(f"V{col.dtype.itemsize}").reshape(-1)
+        uniq, inv = np.unique(keys, return_inverse=True)
+        texts = np.array([_decode_text(bytes(u)) for u in uniq], dtype=object)
+        return texts[inv.reshape(-1)]
+    if ch in _FORMAT_SCALE:
+        return col.astype(np.float64) / (1.0 / _FORMAT_SCALE[ch])
+    return np.ascontiguousarray(col)
+
+
+class _LazyColumns(Mapping):
+    """Field name -> values, decoded on first access from one or more layouts of a message (then cached)."""
+
+    def __init__(self, buf, parts: list[tuple[MessageFormat, np.ndarray]], order: np.ndarray | None):
+        self._buf = buf
+        self._parts = parts
+        self._order = order
+        names = [[p[0].field_name(i) for i in range(len(p[0].format))] for p in parts]
+        self._names = [n for n in names[0] if all(n in other for other in names[1:])]
+        self._cache: dict[str, np.ndarray] = {}
+        self._records: list[np.ndarray] | None = None
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self._cache:
+            if key not in self._names:
+                raise KeyError(key)
+            if self._records is None:
+                self._records = [_gather_records(self._buf, f, offs) for f, offs in self._parts]
+            vals = []
+            for (f, offs), rec in zip(self._parts, self._records):
+                i = [f.field_name(k) for k in range(len(f.format))].index(key)
+                vals.append(_field_values(rec, f, i))
+            v = vals[0] if len(vals) == 1 else np.concatenate(vals)
+            self._cache[key] = v if self._order is None else v[self._order]
+        return self._cache[key]
+
+    def __contains__(self, key) -> bool:
+        return key in self._names
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+
 @dataclass
 class MessageTable:
     """All records of one message name with one layout: columns as numpy arrays in file order.
@@ -380,7 +458,7 @@ class MessageTable:
     name: str
     format: MessageFormat
     offsets: np.ndarray
-    columns: dict[str, np.ndarray] = field(default_factory=dict)
+    columns: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.offsets.size)
@@ -484,60 +562,43 @@ class DataFlashLog:
         return list(self.counts())
 
     # -- decoding ----------------------------------------------------------------------------------------------
+    def _offsets_of(self, fi: int) -> np.ndarray:
+        cache = self.__dict__.setdefault("_offs_cache", {})
+        if fi not in cache:
+            cache[fi] = self._walk.offsets[self._walk.fmt_index == fi]
+        return cache[fi]
+
+    def _used_formats(self) -> np.ndarray:
+        if "_used" not in self.__dict__:
+            self._used = np.flatnonzero(np.bincount(self._walk.fmt_index, minlength=len(self._walk.formats)))
+        return self._used
+
     def _tables_for(self, name: str) -> list[MessageTable]:
-        walk = self._walk
         out = []
-        for fi in np.flatnonzero(np.bincount(walk.fmt_index, minlength=len(walk.formats))):
-            f = walk.formats[int(fi)]
-            if f.name != name:
-                continue
-            offs = walk.offsets[walk.fmt_index == fi]
-            out.append(self._decode(f, offs))
+        for fi in self._used_formats():
+            f = self._walk.formats[int(fi)]
+            if f.name == name:
+                offs = self._offsets_of(int(fi))
+                out.append(MessageTable(f.name, f, offs, _LazyColumns(self._buf, [(f, offs)], None)))
         out.sort(key=lambda t: int(t.offsets[0]))
         return out
-
-    def _decode(self, f: MessageFormat, offs: np.ndarray) -> MessageTable:
-        dt = f.dtype
-        rows = self._buf[offs[:, None] + np.arange(f.length, dtype=np.int64)]
-        rec = np.ascontiguousarray(rows).view(dt).reshape(-1)
-        table = MessageTable(f.name, f, offs)
-        for i, ch in enumerate(f.format):
-            key = f.field_name(i)
-            col = rec[key]
-            if ch in _STRING_FORMATS:
-                # Decode per distinct value: strings repeat a lot (PARM names, MSG texts).
-                off = dt.fields[key][1]
-                raw = np.ascontiguousarray(rows[:, off:off + col.dtype.itemsize])
-                keys = raw.view(f"V{col.dtype.itemsize}").reshape(-1)
-                uniq, inv = np.unique(keys, return_inverse=True)
-                texts = np.array([_decode_text(bytes(u)) for u in uniq], dtype=object)
-                table.columns[key] = texts[inv.reshape(-1)]
-            elif ch in _FORMAT_SCALE:
-                table.columns[key] = col.astype(np.float64) / (1.0 / _FORMAT_SCALE[ch])
-            elif ch == "a":
-                table.columns[key] = col.copy()
-            else:
-                table.columns[key] = col.copy()
-        return table
 
     def read(self, name: str) -> MessageTable | None:
         """All records of ``name`` as one table, or None when the log has none.
 
-        Where a log redefines a message with another layout (replayed or appended logs), the columns common to all
-        layouts are kept and the table's ``format`` is the first layout.
+        Columns are decoded when first looked at, so a caller pays only for the fields it uses. Where a log
+        redefines a message with another layout (replayed or appended logs), the columns common to all layouts are
+        kept and the table's ``format`` is the first layout.
         """
         tables = self._tables_for(name)
         if not tables:
             return None
         if len(tables) == 1:
             return tables[0]
-        common = [c for c in tables[0].columns if all(c in t.columns for t in tables[1:])]
         offs = np.concatenate([t.offsets for t in tables])
         order = np.argsort(offs, kind="stable")
-        merged = MessageTable(name, tables[0].format, offs[order])
-        for c in common:
-            merged.columns[c] = np.concatenate([t.columns[c] for t in tables])[order]
-        return merged
+        parts = [(t.format, t.offsets) for t in tables]
+        return MessageTable(name, tables[0].format, offs[order], _LazyColumns(self._buf, parts, order))
 
     def records(self):
         """Every record in file order as ``(offset, name, {field: value})`` (slow; for tests and dumps)."""
