@@ -108,6 +108,18 @@ def wrap_pi(angle_rad):
 _SCALED_FORMATS = set("cCeEL")
 
 
+# The fields this module reads of each message (the reader then decodes just these, in one pass).
+_TIME = ("TimeUS", "TimeMS")
+_FIELDS_USED = {
+    "XKF1": _TIME + ("C", "PN", "PE", "PD", "VN", "VE", "VD", "Roll", "Pitch", "Yaw"),
+    "NKF1": _TIME + ("PN", "PE", "PD", "VN", "VE", "VD", "Roll", "Pitch", "Yaw"),
+    "EKF1": _TIME + ("PN", "PE", "PD", "VN", "VE", "VD", "Roll", "Pitch", "Yaw"),
+    "ATT": _TIME + ("Roll", "Pitch", "Yaw"),
+    "BAT": _TIME + ("Inst", "Instance", "Volt", "Curr", "CurrTot", "RemPct"),
+    "CURR": _TIME + ("Volt", "Curr", "CurrTot"),
+}
+
+
 def battery_param_prefix(instance: int) -> str:
     """ArduPilot's parameter prefix of battery monitor ``instance`` (0-based): BATT_, BATT2_ .. BATT9_, BATTA_ .."""
     if instance == 0:
@@ -129,7 +141,7 @@ class _ArduPilotFields:
 
     def table(self, name):
         if name not in self._tables:
-            self._tables[name] = self.log.read(name)
+            self._tables[name] = self.log.read(name, fields=_FIELDS_USED.get(name))
         return self._tables[name]
 
     def time_s(self, t) -> np.ndarray:

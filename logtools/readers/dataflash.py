@@ -196,7 +196,7 @@ def _fmt_definitions(buf: np.ndarray, fpos: np.ndarray) -> tuple[list[MessageFor
     return defs, body["type"].astype(np.int64)
 
 
-def _walk_vectorised(buf: np.ndarray, block: int = 1 << 25, max_rounds: int = 8) -> _Walk | None:
+def _walk_vectorised(buf: np.ndarray, block: int = 1 << 25, max_rounds: int = 8, release=None) -> _Walk | None:
     """The walk, vectorised over blocks of ``block`` bytes so memory stays bounded on logs of any size.
 
     Within a block every candidate's successor is computed at once; the formats in force at the block's start
@@ -224,6 +224,8 @@ def _walk_vectorised(buf: np.ndarray, block: int = 1 << 25, max_rounds: int = 8)
         if res is None:
             return None
         ri, rfi, rlen, resume, stopped_at = res
+        if release is not None:
+            release(pos, hi - pos)
         offs_out.append(cand[ri])
         fi_out.append(rfi)
         covered += int(rlen.sum())
@@ -384,15 +386,27 @@ def _walk_sequential(buf: np.ndarray) -> _Walk:
                  end)
 
 
-def _gather_records(buf: np.ndarray, f: MessageFormat, offs: np.ndarray) -> np.ndarray:
+def _gather_records(buf: np.ndarray, f: MessageFormat, offs: np.ndarray, release=None,
+                    span: int = 1 << 26) -> np.ndarray:
     """The records at ``offs`` as a structured array of layout ``f``.
 
     Rows are gathered through an overlapping strided view of the file: one fancy index along axis 0 copies a whole
     record per offset, about 20x faster than indexing every byte, and one pass serves every field of the type.
+    The gather goes through the file in spans of ``span`` bytes, handing each span to ``release`` so that the
+    pages read do not pile up in memory on a large log (even a 1 Hz message touches every page of a log).
     """
     view = np.lib.stride_tricks.as_strided(buf, shape=(buf.shape[0] - f.length + 1, f.length), strides=(1, 1),
                                            writeable=False)
-    return view[offs].view(f.dtype).reshape(-1)
+    out = np.empty((offs.size, f.length), np.uint8)
+    if offs.size == 0:
+        return out.view(f.dtype).reshape(-1)
+    cuts = np.searchsorted(offs, np.arange(int(offs[0]) + span, int(offs[-1]) + 1, span))
+    for a, b in zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [offs.size]])):
+        if b > a:
+            out[a:b] = view[offs[a:b]]
+            if release is not None:
+                release(int(offs[a]), int(offs[b - 1] - offs[a]) + f.length)
+    return out.view(f.dtype).reshape(-1)
 
 
 def _field_values(rec: np.ndarray, f: MessageFormat, i: int) -> np.ndarray:
@@ -414,8 +428,11 @@ def _field_values(rec: np.ndarray, f: MessageFormat, i: int) -> np.ndarray:
 class _LazyColumns(Mapping):
     """Field name -> values, decoded on first access from one or more layouts of a message (then cached)."""
 
-    def __init__(self, buf, parts: list[tuple[MessageFormat, np.ndarray]], order: np.ndarray | None):
+    def __init__(self, buf, parts: list[tuple[MessageFormat, np.ndarray]], order: np.ndarray | None, release=None,
+                 fields=None):
         self._buf = buf
+        self._release = release
+        self._eager = None if fields is None else list(fields)
         self._parts = parts
         self._order = order
         names = [[p[0].field_name(i) for i in range(len(p[0].format))] for p in parts]
@@ -427,14 +444,20 @@ class _LazyColumns(Mapping):
         if key not in self._cache:
             if key not in self._names:
                 raise KeyError(key)
-            if self._records is None:
-                self._records = [_gather_records(self._buf, f, offs) for f, offs in self._parts]
-            vals = []
-            for (f, offs), rec in zip(self._parts, self._records):
-                i = [f.field_name(k) for k in range(len(f.format))].index(key)
-                vals.append(_field_values(rec, f, i))
-            v = vals[0] if len(vals) == 1 else np.concatenate(vals)
-            self._cache[key] = v if self._order is None else v[self._order]
+            records = self._records
+            if records is None:
+                records = [_gather_records(self._buf, f, offs, self._release) for f, offs in self._parts]
+            wanted = [key] if self._eager is None else [key] + [k for k in self._eager
+                                                             if k in self._names and k not in self._cache]
+            for k in wanted:
+                vals = []
+                for (f, offs), rec in zip(self._parts, records):
+                    i = [f.field_name(j) for j in range(len(f.format))].index(k)
+                    vals.append(_field_values(rec, f, i))
+                v = vals[0] if len(vals) == 1 else np.concatenate(vals)
+                self._cache[k] = v if self._order is None else v[self._order]
+            # With a declared field list the gathered records are not kept: memory stays at the columns used.
+            self._records = None if self._eager is not None else records
         return self._cache[key]
 
     def __contains__(self, key) -> bool:
@@ -498,7 +521,7 @@ class DataFlashLog:
             raise LogError(self.path, "empty file")
         self._mm = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
         self._buf = np.frombuffer(self._mm, dtype=np.uint8)
-        walk = _walk_vectorised(self._buf) if self.vectorised else None
+        walk = _walk_vectorised(self._buf, release=self._release_pages) if self.vectorised else None
         if walk is None:
             walk = _walk_sequential(self._buf)
         if walk.offsets.size == 0 or not np.any(walk.fmt_index == 0):
@@ -506,6 +529,20 @@ class DataFlashLog:
             raise LogError(self.path, "not an ArduPilot DataFlash log (no FMT records found)")
         self._walk = walk
         return self
+
+    def _release_pages(self, start: int = 0, length: int = 0) -> None:
+        """Drop mapped pages of the file from this process (they stay in the page cache).
+
+        The walk reads every byte once and each decode reads the records it gathers; without this, every page
+        read stays counted in the process's memory and a 1 GB log costs 1 GB of resident memory.
+        """
+        if self._mm is not None and hasattr(self._mm, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
+            page = mmap.PAGESIZE
+            lo = (start // page) * page
+            if length:
+                self._mm.madvise(mmap.MADV_DONTNEED, lo, min(length + start - lo, len(self._mm) - lo))
+            else:
+                self._mm.madvise(mmap.MADV_DONTNEED, lo)
 
     def close(self) -> None:
         self._buf = None
@@ -573,17 +610,18 @@ class DataFlashLog:
             self._used = np.flatnonzero(np.bincount(self._walk.fmt_index, minlength=len(self._walk.formats)))
         return self._used
 
-    def _tables_for(self, name: str) -> list[MessageTable]:
+    def _tables_for(self, name: str, fields=None) -> list[MessageTable]:
         out = []
         for fi in self._used_formats():
             f = self._walk.formats[int(fi)]
             if f.name == name:
                 offs = self._offsets_of(int(fi))
-                out.append(MessageTable(f.name, f, offs, _LazyColumns(self._buf, [(f, offs)], None)))
+                out.append(MessageTable(f.name, f, offs, _LazyColumns(self._buf, [(f, offs)], None,
+                                                                           self._release_pages, fields)))
         out.sort(key=lambda t: int(t.offsets[0]))
         return out
 
-    def read(self, name: str) -> MessageTable | None:
+    def read(self, name: str, fields=None) -> MessageTable | None:
         """All records of ``name`` as one table, or None when the log has none.
 
         Columns are decoded when first looked at, so a caller pays only for the fields it uses. Where a log
@@ -598,7 +636,8 @@ class DataFlashLog:
         offs = np.concatenate([t.offsets for t in tables])
         order = np.argsort(offs, kind="stable")
         parts = [(t.format, t.offsets) for t in tables]
-        return MessageTable(name, tables[0].format, offs[order], _LazyColumns(self._buf, parts, order))
+        return MessageTable(name, tables[0].format, offs[order], _LazyColumns(self._buf, parts, order, self._release_pages,
+                                                                         fields))
 
     def records(self):
         """Every record in file order as ``(offset, name, {field: value})`` (slow; for tests and dumps)."""
