@@ -8,7 +8,7 @@ run, page cache warm:
   then ``recv_match(type=[...])`` until it returns None, with ``to_dict()`` on every message;
 * ``TlogLog``    ``TlogLog(path).open()`` (walk and CRC-check every frame) and one ``read()`` per type.
 
-Default input: /work/shared/fixtures/logs/pymavlink_swift_flight.tlog (5.9 MB) concatenated in a temporary folder
+Default input: the shared fixture pymavlink_swift_flight.tlog (5.9 MB) concatenated in a temporary folder
 until it reaches ``--target-mb`` (30 MB), as a stand-in for a long hybrid flight. A path given on the command line is
 used as it is.
 
@@ -34,7 +34,9 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from logtools.readers.tlog import TlogLog  # noqa: E402
 
 TYPES = ["LOCAL_POSITION_NED", "ATTITUDE", "SYS_STATUS", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS"]
-DEFAULT_LOG = pathlib.Path("/work/shared/fixtures/logs/pymavlink_swift_flight.tlog")
+from tests.logpaths import SHARED_FIXTURES  # noqa: E402  (the one place that says where the fixtures are)
+
+DEFAULT_LOG = SHARED_FIXTURES / "pymavlink_swift_flight.tlog"
 
 
 def with_pymavlink(path: str) -> dict[str, int]:
