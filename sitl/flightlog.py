@@ -1,0 +1,194 @@
+"""The simulated vehicle's DataFlash log, laid out as ArduCopter 4.6 with a Loweheiser-type hybrid unit writes it.
+
+What goes in (rates as a default-bitmask ArduCopter logs them, at each control period of the vehicle):
+
+* ATT, XKF1 (two EKF3 cores; core 0 primary), POS, CTUN, RCOU (six motors) at the control rate;
+* BAT instance 0: the flight pack (``BATT_MONITOR`` = 4); instance 1: generator electrical (``BATT2_MONITOR`` = 17,
+  bus volts and generator amps); instance 2: fuel flow (``BATT3_MONITOR`` = 11: amps are l/h, mAh are ml consumed,
+  ``BATT3_CAPACITY`` = the tank in ml), as a hybrid is configured (LOGS.md §B.2);
+* LOEG (generator + EFI of the Loweheiser unit, fuel flow in l/h as the firmware stores it) and EFI at the control
+  rate; MODE on every mode change; MSG, VER, ORGN and the PARM table at the start.
+
+Values are the plant's truth plus, unless ``noise`` is off, seeded sensor noise of the size real logs show (EKF
+position 2 cm, velocity 2 cm/s, attitude 0.05 deg, battery 20 mV / 0.1 A, fuel flow 1 %). Records are buffered and
+written in time order every few seconds of flight, so a long flight costs little memory.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+from sitl.dataflash import DataFlashWriter
+
+HOME_LAT_DEG = -35.363261  # ArduPilot SITL's default home (CMAC)
+HOME_LON_DEG = 149.165230
+HOME_ALT_M = 584.0
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius, for the flat-earth offset of POS
+
+NOISE = {"pos_m": 0.02, "vel_m_s": 0.02, "att_deg": 0.05, "volt_v": 0.02, "curr_a": 0.1, "flow_frac": 0.01}
+
+COPTER_MODES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 17: "BRAKE"}
+
+# The parameters a user of this vehicle would find in its log.
+def default_params(tank_l: float, batt_capacity_ah: float) -> dict[str, float]:
+    return {"BATT_MONITOR": 4, "BATT_CAPACITY": batt_capacity_ah * 1000.0, "BATT2_MONITOR": 17,
+            "BATT3_MONITOR": 11, "BATT3_CAPACITY": tank_l * 1000.0, "AHRS_EKF_TYPE": 3, "EK3_ENABLE": 1,
+            "EK3_PRIMARY": 0, "FRAME_CLASS": 2, "FRAME_TYPE": 1, "GEN_TYPE": 6, "EFI_TYPE": 0, "LOG_BITMASK": 176126}
+
+
+class FlightLog:
+    """Streams :class:`sitl.plant.PlantState` snapshots into a DataFlash log at ``path`` (atomic on close).
+
+    Parameters
+    ----------
+    path : output ``.bin``.
+    params : extra or overriding parameters for the PARM table.
+    seed : noise seed; ``noise`` False writes the truth exactly (to the formats' resolution).
+    flush_s : seconds of flight buffered between writes.
+    """
+
+    def __init__(self, path: str | os.PathLike, params: dict | None = None, seed: int = 0, noise: bool = True,
+                 flush_s: float = 5.0):
+        self.path = os.fspath(path)
+        self.params = dict(params or {})
+        self.rng = np.random.default_rng(seed)
+        self.noise = noise
+        self.flush_s = flush_s
+        self._w: DataFlashWriter | None = None
+        self._rows: list[tuple] = []
+        self._last_flush_s = 0.0
+        self._mode = None
+        self._fuel_used0 = None
+
+    def open(self, tank_l: float, batt_capacity_ah: float, time_us: int = 1000) -> "FlightLog":
+        self._w = DataFlashWriter(self.path).open()
+        w = self._w
+        w.message("ArduCopter V4.6.2 (hybrid-uav sitl)", time_us)
+        w.message("Frame: HEXA/X", time_us + 1)
+        w.write("VER", time_us + 2, 3, 0, 4, 6, 2, 255, 0, "hybrid-uav sitl", 0, 0, 0)
+        w.write("ORGN", time_us + 3, 0, HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)
+        p = default_params(tank_l, batt_capacity_ah)
+        p.update(self.params)
+        self.params = p
+        for k, v in sorted(p.items()):
+            w.param(k, float(v), time_us=time_us + 4)
+        return self
+
+    def mode(self, time_s: float, mode_num: int, reason: int = 1) -> None:
+        """A MODE record when the flight mode changes."""
+        if mode_num != self._mode:
+            self._mode = mode_num
+            self._w.write("MODE", int(time_s * 1e6), mode_num, mode_num, reason)
+
+    def message(self, time_s: float, text: str) -> None:
+        self._w.message(text[:64], int(time_s * 1e6))
+
+    def record(self, s, des_roll_rad: float = math.nan, des_pitch_rad: float = math.nan,
+               des_alt_m: float = math.nan) -> None:
+        """Buffer one control period's records from plant state ``s``."""
+        self._rows.append((s.time_s, *s.pos_ned_m, *s.vel_ned_m_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.thrust_n,
+                           s.mass_kg, s.batt_voltage_v, s.batt_current_a, s.batt_consumed_ah, s.soc, s.bus_voltage_v,
+                           s.gen_current_a, s.gen_power_w, s.engine_rpm, s.throttle_pct, s.fuel_flow_l_h,
+                           s.fuel_used_l, s.batt_power_w, des_roll_rad, des_pitch_rad, des_alt_m))
+        if s.time_s - self._last_flush_s >= self.flush_s:
+            self._flush()
+            self._last_flush_s = s.time_s
+
+    def _n(self, scale: float, n: int) -> np.ndarray:
+        return self.rng.normal(0.0, scale, n) if self.noise and scale > 0 else np.zeros(n)
+
+    def _flush(self) -> None:
+        if not self._rows:
+            return
+        a = np.array(self._rows, dtype=np.float64)
+        self._rows = []
+        (t, pn, pe, pd, vn, ve, vd, roll, pitch, yaw, thrust, mass, bv, bi, bah, soc, busv, gi, gp, rpm, thr, flow,
+         used, bp, droll, dpitch, dalt) = a.T
+        n = t.size
+        us = np.round(t * 1e6).astype(np.int64)
+        nz = NOISE
+        deg = 180.0 / math.pi
+        r_deg = roll * deg + self._n(nz["att_deg"], n)
+        p_deg = pitch * deg + self._n(nz["att_deg"], n)
+        y_deg = np.mod(yaw * deg + self._n(nz["att_deg"], n), 360.0)
+        dr = np.where(np.isfinite(droll), droll * deg, r_deg)
+        dp = np.where(np.isfinite(dpitch), dpitch * deg, p_deg)
+        batches = [("ATT", {"TimeUS": us, "DesRoll": dr, "Roll": r_deg, "DesPitch": dp, "Pitch": p_deg,
+                            "DesYaw": y_deg, "Yaw": y_deg, "AEKF": 3})]
+        for core, bias in ((0, 0.0), (1, 0.05)):
+            batches.append(("XKF1", {
+                "TimeUS": us + 1 + core, "C": core, "Roll": r_deg, "Pitch": p_deg, "Yaw": y_deg,
+                "VN": vn + self._n(nz["vel_m_s"], n), "VE": ve + self._n(nz["vel_m_s"], n),
+                "VD": vd + self._n(nz["vel_m_s"], n), "dPD": vd, "PN": pn + bias + self._n(nz["pos_m"], n),
+                "PE": pe + bias + self._n(nz["pos_m"], n), "PD": pd + self._n(nz["pos_m"], n),
+                "GX": 0.0, "GY": 0.0, "GZ": 0.0, "OH": 0.0}))
+        lat = HOME_LAT_DEG + np.degrees(pn / EARTH_RADIUS_M)
+        lon = HOME_LON_DEG + np.degrees(pe / (EARTH_RADIUS_M * math.cos(math.radians(HOME_LAT_DEG))))
+        batches.append(("POS", {"TimeUS": us + 3, "Lat": lat, "Lng": lon, "Alt": HOME_ALT_M - pd,
+                                "RelHomeAlt": -pd, "RelOriginAlt": -pd}))
+        thr_out = np.clip(thr / 100.0, 0.0, 1.0)
+        batches.append(("CTUN", {"TimeUS": us + 4, "ThI": thr_out, "ABst": 0.0, "ThO": thr_out, "ThH": 0.5,
+                                 "DAlt": np.where(np.isfinite(dalt), dalt, -pd), "Alt": -pd, "BAlt": -pd,
+                                 "DSAlt": 0.0, "SAlt": 0.0, "TAlt": -pd, "DCRt": np.round(-vd * 100),
+                                 "CRt": np.round(-vd * 100)}))
+        pwm = np.round(1100 + 800 * np.clip(thrust / (mass * 9.80665 * 2.0), 0.0, 1.0))
+        rc = {"TimeUS": us + 5}
+        for k in range(1, 15):
+            rc[f"C{k}"] = pwm if k <= 6 else 0
+        batches.append(("RCOU", rc))
+        volt = bv + self._n(nz["volt_v"], n)
+        curr = bi + self._n(nz["curr_a"], n)
+        batches.append(("BAT", {"TimeUS": us + 6, "Inst": 0, "Volt": volt, "VoltR": volt, "Curr": curr,
+                                "CurrTot": bah * 1000.0, "EnrgTot": 0.0, "Temp": 35.0, "Res": 0.05,
+                                "RemPct": np.clip(np.round(soc * 100), 0, 100), "H": 1, "SH": 100}))
+        gv = busv + self._n(nz["volt_v"], n)
+        gc = gi + self._n(nz["curr_a"], n)
+        batches.append(("BAT", {"TimeUS": us + 7, "Inst": 1, "Volt": gv, "VoltR": gv, "Curr": gc,
+                                "CurrTot": 0.0, "EnrgTot": 0.0, "Temp": 60.0, "Res": 0.06, "RemPct": 0, "H": 1,
+                                "SH": 100}))
+        fl = flow * (1.0 + self._n(nz["flow_frac"], n))
+        batches.append(("BAT", {"TimeUS": us + 8, "Inst": 2, "Volt": 1.0, "VoltR": 1.0, "Curr": fl,
+                                "CurrTot": used * 1000.0, "EnrgTot": used * 1000.0, "Temp": 25.0, "Res": 0.0,
+                                "RemPct": 0, "H": 1, "SH": 100}))
+        batches.append(("LOEG", {"TimeUS": us + 9, "I": 0, "VB": gv, "CB": curr, "CG": gc, "Th": thr, "EB": 12.0,
+                                 "RPM": rpm, "PW": 2.0, "FF": fl, "FC": used, "EP": 101.3, "EMT": 30.0,
+                                 "CHT": 150.0, "TPS": thr}))
+        batches.append(("EFI", {"TimeUS": us + 10, "LP": np.clip(np.round(thr), 0, 100), "Rpm": np.round(rpm),
+                                "SDT": 1.0, "ATM": 101.3, "IMP": 80.0, "IMT": 303.15, "ECT": 363.15, "OilP": 0.0,
+                                "OilT": 0.0, "FP": 300.0, "FCR": fl / 0.06, "CFV": used * 1000.0,
+                                "TPS": np.clip(np.round(thr), 0, 100), "IDX": 0}))
+        self._w.write_records_interleaved(batches)
+
+    def close(self) -> None:
+        if self._w is not None:
+            self._flush()
+            self._w.close()
+            self._w = None
+
+    def abort(self) -> None:
+        if self._w is not None:
+            self._w.abort()
+            self._w = None
+
+
+def write_log(path, states, modes=None, params=None, seed: int = 0, noise: bool = True) -> None:
+    """Write a whole flight at once: ``states`` a sequence of PlantState, ``modes`` an optional parallel sequence
+    of ArduCopter mode numbers."""
+    states = list(states)
+    if not states:
+        raise ValueError("no states to log")
+    s0 = states[0]
+    cap_ah = (params or {}).get("BATT_CAPACITY", 5000.0) / 1000.0
+    log = FlightLog(path, params=params, seed=seed, noise=noise).open(s0.fuel_capacity_l, cap_ah)
+    try:
+        for k, s in enumerate(states):
+            if modes is not None:
+                log.mode(s.time_s, int(modes[k]))
+            log.record(s)
+        log.close()
+    except BaseException:
+        log.abort()
+        raise
