@@ -27,7 +27,6 @@ them lazily) and exposed as metadata; applying them is the job of :mod:`logtools
 
 from __future__ import annotations
 
-import mmap
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -35,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from logtools.errors import LogError
+from logtools.readers.mapped import MappedFile
 
 HEAD1 = 0xA3
 HEAD2 = 0x95
@@ -487,7 +487,7 @@ class MessageTable:
         return int(self.offsets.size)
 
 
-class DataFlashLog:
+class DataFlashLog(MappedFile):
     """An opened ``.bin`` log. Nothing is read until :meth:`open` is called (constructors do no I/O).
 
     Parameters
@@ -498,69 +498,24 @@ class DataFlashLog:
     """
 
     def __init__(self, path: str | os.PathLike, vectorised: bool = True):
-        self.path = os.fspath(path)
+        super().__init__(path)
         self.vectorised = vectorised
-        self._buf: np.ndarray | None = None
         self._walk: _Walk | None = None
-        self._mm = None
-        self._file = None
 
     # -- life cycle --------------------------------------------------------------------------------------------
     def open(self) -> "DataFlashLog":
-        try:
-            self._file = open(self.path, "rb")
-        except FileNotFoundError:
-            raise LogError(self.path, "no such file") from None
-        except IsADirectoryError:
-            raise LogError(self.path, "is a directory, not a log") from None
-        except PermissionError:
-            raise LogError(self.path, "permission denied") from None
-        size = os.fstat(self._file.fileno()).st_size
-        if size == 0:
-            self.close()
-            raise LogError(self.path, "empty file")
-        self._mm = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
-        self._buf = np.frombuffer(self._mm, dtype=np.uint8)
-        walk = _walk_vectorised(self._buf, release=self._release_pages) if self.vectorised else None
+        buf = self._map()
+        walk = _walk_vectorised(buf, release=self._release_pages) if self.vectorised else None
         if walk is None:
-            walk = _walk_sequential(self._buf)
+            walk = _walk_sequential(buf)
         if walk.offsets.size == 0 or not np.any(walk.fmt_index == 0):
             self.close()
             raise LogError(self.path, "not an ArduPilot DataFlash log (no FMT records found)")
         self._walk = walk
         return self
 
-    def _release_pages(self, start: int = 0, length: int = 0) -> None:
-        """Drop mapped pages of the file from this process (they stay in the page cache).
-
-        The walk reads every byte once and each decode reads the records it gathers; without this, every page
-        read stays counted in the process's memory and a 1 GB log costs 1 GB of resident memory.
-        """
-        if self._mm is not None and hasattr(self._mm, "madvise") and hasattr(mmap, "MADV_DONTNEED"):
-            page = mmap.PAGESIZE
-            lo = (start // page) * page
-            if length:
-                self._mm.madvise(mmap.MADV_DONTNEED, lo, min(length + start - lo, len(self._mm) - lo))
-            else:
-                self._mm.madvise(mmap.MADV_DONTNEED, lo)
-
-    def close(self) -> None:
-        self._buf = None
-        if self._mm is not None:
-            try:
-                self._mm.close()
-            except BufferError:  # a caller still holds a view; the map goes with it
-                pass
-            self._mm = None
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-
     def __enter__(self) -> "DataFlashLog":
         return self.open() if self._walk is None else self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     # -- structure ---------------------------------------------------------------------------------------------
     @property

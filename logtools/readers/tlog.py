@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import functools
 import importlib
-import mmap
 import os
 import re
 from dataclasses import dataclass, field
@@ -53,6 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from logtools.errors import LogError
+from logtools.readers.mapped import MappedFile
 
 MARKER_V1 = 0xFE
 MARKER_V2 = 0xFD
@@ -576,7 +576,7 @@ class TlogTable:
         return int(self.timestamp_us.size)
 
 
-class TlogLog:
+class TlogLog(MappedFile):
     """An opened ``.tlog``. Nothing is read until :meth:`open` is called (constructors do no I/O).
 
     Parameters
@@ -597,15 +597,12 @@ class TlogLog:
     """
 
     def __init__(self, path: str | os.PathLike, dialect: str = "ardupilotmega"):
-        self.path = os.fspath(path)
+        super().__init__(path)
         self.dialect = dialect
         self.size_bytes = 0
         self.bad_frames = 0
         self.mavlink_versions: set[int] = set()
         self._dia: Dialect | None = None
-        self._file = None
-        self._mm = None
-        self._buf: np.ndarray | None = None
         self._counts: dict[int, int] | None = None  # valid messages per message id, once open
 
     # -- life cycle --------------------------------------------------------------------------------------------
@@ -613,28 +610,17 @@ class TlogLog:
         """Walk the file and check every frame. Raises :class:`LogError` for anything that is not a usable tlog."""
         self._dia = dialect(self.dialect)
         self.close()  # opening twice re-reads the file
+        buf = self._map()
         try:
-            self._file = open(self.path, "rb")
-        except FileNotFoundError:
-            raise LogError(self.path, "no such file") from None
-        except IsADirectoryError:
-            raise LogError(self.path, "is a directory, not a log") from None
-        except PermissionError:
-            raise LogError(self.path, "permission denied") from None
-        try:
-            self._index()
+            self._index(buf)
         except BaseException:
             self.close()
             raise
         return self
 
-    def _index(self) -> None:
-        size = os.fstat(self._file.fileno()).st_size
+    def _index(self, buf: np.ndarray) -> None:
+        size = buf.shape[0]
         self.size_bytes = int(size)
-        if size == 0:
-            raise LogError(self.path, "empty file")
-        self._mm = mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ)
-        buf = self._buf = np.frombuffer(self._mm, dtype=np.uint8)
         fr, valid, msgid, walk = _walk_vectorised(buf, self._dia)
         # A cut last frame counts as tlog structure too: a short log cut inside a long frame is still a log.
         covered = min(size, int(fr.flen.sum(dtype=np.int64)) + TIME_BYTES * fr.pos.size + walk.cut_bytes)
@@ -654,23 +640,8 @@ class TlogLog:
         hist = np.bincount(self._code, minlength=self._dia.ids.size)
         self._counts = {int(self._dia.ids[c]): int(hist[c]) for c in np.flatnonzero(hist)}
 
-    def close(self) -> None:
-        self._buf = None
-        if self._mm is not None:
-            try:
-                self._mm.close()
-            except BufferError:  # a caller still holds a view; the map goes with it
-                pass
-            self._mm = None
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-
     def __enter__(self) -> "TlogLog":
         return self.open() if self._counts is None else self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     # -- contents ----------------------------------------------------------------------------------------------
     def _require_open(self) -> None:
