@@ -25,7 +25,7 @@ def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="logtools", description="Flight logs to the canonical hybrid-uav dataset.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     ing = sub.add_parser("ingest", help="logs (.bin, .tlog, .ulg) to canonical Parquet datasets")
-    ing.add_argument("logs", nargs="+", metavar="LOG")
+    ing.add_argument("logs", nargs="+", metavar="LOG_OR_DIR")
     ing.add_argument("-o", "--out", required=True,
                      help="output .parquet file (one log) or folder (one .parquet per log)")
     ing.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="grid rate (default 10 Hz)")
@@ -51,6 +51,21 @@ def _summary(path: str, out: str, meta: dict, frame_rows: int) -> str:
     return "\n".join(lines)
 
 
+LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
+
+
+def _expand(paths: list[str]) -> list[str]:
+    """Logs named on the command line; a folder stands for the logs below it (by suffix, sorted)."""
+    out = []
+    for p in paths:
+        if os.path.isdir(p):
+            for root, _, files in sorted(os.walk(p)):
+                out.extend(os.path.join(root, f) for f in sorted(files) if f.lower().endswith(LOG_SUFFIXES))
+        else:
+            out.append(p)
+    return out
+
+
 def _ingest(args) -> int:
     from logtools.pipeline import ingest_with_metadata
     from logtools.dataset import write_parquet
@@ -59,13 +74,17 @@ def _ingest(args) -> int:
         raise LogError(None, f"--rate must be a positive number of Hz, got {args.rate}")
     if args.mass_kg is not None and not (args.mass_kg > 0 and math.isfinite(args.mass_kg)):
         raise LogError(None, f"--mass-kg must be a positive mass, got {args.mass_kg}")
-    many = len(args.logs) > 1 or os.path.isdir(args.out) or args.out.endswith(os.sep)
+    logs = _expand(args.logs)
+    if not logs:
+        raise LogError(args.logs[0], "no .bin, .tlog or .ulg files in this folder")
+    many = len(logs) > 1 or any(os.path.isdir(p) for p in args.logs) or os.path.isdir(args.out) \
+        or args.out.endswith(os.sep)
     if many:
         os.makedirs(args.out, exist_ok=True)
     elif not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
         raise LogError(args.out, "output folder does not exist")  # before any work, so it is the only line
     failed = 0
-    for path in args.logs:
+    for path in logs:
         out = os.path.join(args.out, os.path.splitext(os.path.basename(path))[0] + ".parquet") if many else args.out
         try:
             frame, meta = ingest_with_metadata(path, args.rate, args.mass_kg)

@@ -119,3 +119,16 @@ def test_any_truncation_or_corruption_is_ingested_or_cleanly_refused(name, frac,
         df, _ = read_parquet(str(out))
         assert list(df.columns)[0] == "time_s"
     assert [f for f in os.listdir(tmp_path) if f.startswith(".tmp-")] == []
+
+
+def test_a_folder_stands_for_its_logs(tmp_path):
+    import shutil
+
+    src = tmp_path / "logs" / "day1"
+    src.mkdir(parents=True)
+    shutil.copy(small_log("spark404_log.bin"), src / "a.bin")
+    shutil.copy(small_log("uavlogviewer_vtol.tlog"), src / "b.tlog")
+    (src / "notes.txt").write_text("not a log")
+    out = tmp_path / "out"
+    assert main(["ingest", str(tmp_path / "logs"), "-o", str(out), "-q"]) == 0
+    assert sorted(os.listdir(out)) == ["a.parquet", "b.parquet"]
