@@ -49,3 +49,48 @@ def horizontal_force_from_attitude(mass_kg, roll_rad, pitch_rad, yaw_rad, accel_
     zx = cpsi * sth * cphi + spsi * sphi
     zy = spsi * sth * cphi - cpsi * sphi
     return -thrust * zx, -thrust * zy
+
+
+# ------------------------------------------------------------------------------------------------------- drag
+# Scalar (float) functions: the plant calls them 10^5 times per mission, where math on floats beats numpy.
+
+def smoothstep(u: float) -> float:
+    """3u² − 2u³ on [0, 1], clamped outside."""
+    if u <= 0.0:
+        return 0.0
+    if u >= 1.0:
+        return 1.0
+    return u * u * (3.0 - 2.0 * u)
+
+
+def drag_axis_n(v_air_m_s: float, b_lin_n_s_m: float, cda_m2: float, rho_kg_m3: float,
+                v_lo_m_s: float, v_hi_m_s: float) -> float:
+    """Drag force along one axis, N, positive along the air-relative velocity (subtract it from the thrust).
+
+    Linear ``b v`` below ``v_lo``, quadratic ``½ρ C_D A |v| v`` above ``v_hi``, smoothstep blend between
+    (CONTROL_AND_MODEL §3.2, §2.4; the thesis's linear fit holds below ~6 m/s).
+    """
+    speed = abs(v_air_m_s)
+    s = smoothstep((speed - v_lo_m_s) / (v_hi_m_s - v_lo_m_s))
+    lin = b_lin_n_s_m * v_air_m_s
+    if s == 0.0:
+        return lin
+    quad = 0.5 * rho_kg_m3 * cda_m2 * speed * v_air_m_s
+    return lin + s * (quad - lin)
+
+
+def drag_axis_derivative(v_air_m_s: float, b_lin_n_s_m: float, cda_m2: float, rho_kg_m3: float,
+                         v_lo_m_s: float, v_hi_m_s: float) -> float:
+    """d(drag_axis_n)/dv, N·s/m (analytic, for the Jacobians)."""
+    speed = abs(v_air_m_s)
+    width = v_hi_m_s - v_lo_m_s
+    u = (speed - v_lo_m_s) / width
+    k = 0.5 * rho_kg_m3 * cda_m2
+    if u <= 0.0:
+        return b_lin_n_s_m
+    if u >= 1.0:
+        return 2.0 * k * speed
+    s = u * u * (3.0 - 2.0 * u)
+    ds_dspeed = 6.0 * u * (1.0 - u) / width
+    # F = (1−s) b v + s k |v| v ;  d/dv s(|v|) = s'·sign(v), and sign(v)·(k|v|v − b v) = k v² − b|v|
+    return (1.0 - s) * b_lin_n_s_m + s * 2.0 * k * speed + ds_dspeed * (k * v_air_m_s * v_air_m_s - b_lin_n_s_m * speed)
