@@ -1,0 +1,309 @@
+"""``logtools identify``: joint state-parameter estimation of the flight-and-fuel model from a canonical dataset.
+
+Work in progress (issue 4): the thesis model (eq. 2.26-2.30) is identified here by
+
+1. an equation-error least-squares fit on differenced data, to start the filter near the answer;
+2. an extended Kalman filter (filterpy) on the augmented state ``[x, y, vx, vy, f, log m, log b_x, log b_y, α, β,
+   γ, log T_f]`` (thesis eq. 3.18-3.20; positive parameters in log space, constant parameters with a small random
+   walk), followed by a Rauch-Tung-Striebel pass, so the estimate uses the whole log;
+3. an output-error fit (scipy.optimize.least_squares, simulating the model on the log's inputs) as an independent
+   cross-check, reported next to the filter's figures.
+
+The model itself is not written here: every prediction calls :func:`sitl.model.thesis.f` and its Jacobians.
+
+Noise rule (documented, from the data): the measurement noise variance of each measured state is var(Δ²y)/6, the
+variance of the second difference of the signal over 6 (for white noise n on a smooth signal, Δ²n has variance
+6σ²). The process noise of each state is the variance of the equation-error residual of step 1 per sample.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+
+import numpy as np
+
+from logtools.errors import LogError
+
+THESIS_PARAMS = ("m", "b_x", "b_y", "alpha", "beta", "gamma", "T_f")
+_FIELD = {"m": "m_kg", "b_x": "b_x_n_s_m", "b_y": "b_y_n_s_m", "alpha": "alpha", "beta": "beta", "gamma": "gamma",
+          "T_f": "t_f_s"}
+_UNITS = {"m": "kg", "b_x": "N s/m", "b_y": "N s/m", "alpha": "(fuel unit)/(N m)", "beta": "(fuel unit)/(N m)",
+          "gamma": "(fuel unit)/J", "T_f": "s"}
+_LOG = {"m", "b_x", "b_y"}  # kept positive by estimating their logarithm
+# T_f enters eq. 2.30 as 1/T_f: estimating its inverse keeps that equation linear in every parameter, which the
+# EKF's linearisation needs (in log space its estimate locked in a bias while the fuel state was still uncertain).
+_INV = {"T_f"}
+NEEDED = ("time_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l", "fx_n", "fy_n", "batt_power_w")
+MIN_SAMPLES = 300  # 30 s at 10 Hz: below that no time constant of ~10 s can be told apart
+
+
+def _noise_var(y: np.ndarray) -> float:
+    """Measurement noise variance from the data: var(second difference) / 6 (module docstring)."""
+    d2 = np.diff(y, 2)
+    return float(np.var(d2) / 6.0) if d2.size > 3 else 0.0
+
+
+def _prepare(df, segment):
+    missing = [c for c in NEEDED if c not in df.columns]
+    if missing:
+        raise LogError(None, "dataset lacks the columns " + ", ".join(missing))
+    d = df
+    if segment is not None:
+        t0, t1 = segment
+        d = df[(df["time_s"] >= t0) & (df["time_s"] <= t1)]
+    arr = {c: d[c].to_numpy(np.float64) for c in NEEDED}
+    ok = np.all([np.isfinite(arr[c]) for c in NEEDED], axis=0)
+    if ok.sum() < MIN_SAMPLES:
+        raise LogError(None, f"too few complete samples to identify ({int(ok.sum())}; at least {MIN_SAMPLES} "
+                             "with every needed column present)")
+    # The longest run of complete samples: the filter needs a continuous record.
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(int), [0]])))
+    runs = list(zip(edges[::2], edges[1::2]))
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    if b - a < MIN_SAMPLES:
+        raise LogError(None, f"no gap-free stretch of {MIN_SAMPLES} samples (longest is {b - a})")
+    arr = {c: v[a:b] for c, v in arr.items()}
+    for c in ("fx_n", "fy_n"):
+        if np.std(arr[c]) < 1e-6 * max(1.0, np.abs(arr[c]).mean()):
+            raise LogError(None, f"input {c} is constant: not persistently exciting, nothing to identify from")
+    return arr, (float(arr["time_s"][0]), float(arr["time_s"][-1])), (b - a) < ok.sum()
+
+
+def _params_from_vector(base, names, theta):
+    vals = {}
+    for n, v in zip(names, theta):
+        vals[_FIELD[n]] = math.exp(v) if n in _LOG else (1.0 / v if v != 0 else 1e300) if n in _INV else v
+    return dataclasses.replace(base, **vals)
+
+
+def _equation_error_fit(d, dt):
+    """Least squares on differenced data (a starting point, and the process-noise rule)."""
+    vx, vy, f = d["vx_m_s"], d["vy_m_s"], d["fuel_l"]
+    fx, fy, pb = d["fx_n"], d["fy_n"], d["batt_power_w"]
+    ax = np.gradient(vx, dt)
+    ay = np.gradient(vy, dt)
+    df = np.gradient(f, dt)
+    # ax = fx/m - (b_x/m) vx
+    cx, rx = np.linalg.lstsq(np.column_stack([fx, -vx]), ax, rcond=None)[:2]
+    cy, ry = np.linalg.lstsq(np.column_stack([fy, -vy]), ay, rcond=None)[:2]
+    m_x = 1.0 / cx[0] if cx[0] > 0 else np.nan
+    m_y = 1.0 / cy[0] if cy[0] > 0 else np.nan
+    m = np.nanmean([m_x, m_y])
+    bx = cx[1] * m
+    by = cy[1] * m
+    # df = -alpha fx vx - beta fy vy - gamma pb - f / T_f
+    cf = np.linalg.lstsq(np.column_stack([-fx * vx, -fy * vy, -pb, -f]), df, rcond=None)[0]
+    tf = 1.0 / cf[3] if cf[3] > 0 else 1e4
+    res = {"vx": ax - (fx / m - bx / m * vx), "vy": ay - (fy / m - by / m * vy),
+           "f": df - (-cf[0] * fx * vx - cf[1] * fy * vy - cf[2] * pb - f / tf)}
+    return {"m": m, "b_x": max(bx, 1e-3), "b_y": max(by, 1e-3), "alpha": cf[0], "beta": cf[1], "gamma": cf[2],
+            "T_f": tf}, res
+
+
+def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | None = None) -> dict:
+    """Identify the model's parameters from a canonical dataset.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame with the canonical columns (``logtools.ingest``).
+    model : "thesis" (eq. 2.26-2.30 as printed, f = ``fuel_l``). The corrected "hybrid" model lands with issue 4.
+    segment : optional (t0_s, t1_s) to use only part of the log.
+    mass_known_kg : when the force inputs were reconstructed from attitude with an assumed mass, that mass; m is then
+        fixed to it and reported as not identifiable.
+
+    Returns
+    -------
+    dict with, per parameter, ``{"value", "std", "std_output_error", "value_output_error", "unit"}``, plus the model
+    name, the dataset hash, fit metrics and the identifiability notes.
+    """
+    if model != "thesis":
+        raise LogError(None, f"model {model!r} is not available yet (only 'thesis')")
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from sitl.model import thesis
+
+    d, span, trimmed = _prepare(df, segment)
+    t = d["time_s"]
+    dt = float(np.median(np.diff(t)))
+    n = t.size
+    init, res = _equation_error_fit(d, dt)
+    names = list(THESIS_PARAMS)
+    notes = []
+    if mass_known_kg is not None:
+        names.remove("m")
+        notes.append(f"m is not identifiable: the force inputs were reconstructed with m = {mass_known_kg} kg, "
+                     "so the mass cancels; it is fixed to that value")
+    if not np.isfinite(init["m"]) or init["m"] <= 0:
+        init["m"] = mass_known_kg or 10.0
+    base = thesis.ThesisParams(m_kg=mass_known_kg or init["m"], b_x_n_s_m=init["b_x"], b_y_n_s_m=init["b_y"],
+                               alpha=init["alpha"], beta=init["beta"], gamma=init["gamma"], t_f_s=init["T_f"])
+    theta0 = np.array([math.log(init[k]) if k in _LOG else 1.0 / init[k] if k in _INV else init[k] for k in names])
+    ns, npar = 5, len(names)
+    nz = ns + npar
+    meas = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], d["fuel_l"]])
+    u = np.column_stack([d["fx_n"], d["fy_n"], d["batt_power_w"]])
+    r_var = np.array([max(_noise_var(meas[:, k]), 1e-12) for k in range(ns)])
+    # Process noise: what the equation-error residual holds beyond the measurement noise's own share (a central
+    # difference of white noise of variance r has variance r / (2 dt^2)), per step. An excess smaller than four
+    # standard errors of the variance estimate (sqrt(2/N) of it) is indistinguishable from none: the floor, 1e-4 R.
+    q_rate = np.zeros(ns)
+    for k, key in ((2, "vx"), (3, "vy"), (4, "f")):
+        v_res = float(np.var(res[key]))
+        excess = v_res - r_var[k] / (2 * dt * dt)
+        if excess > 4.0 * math.sqrt(2.0 / n) * v_res:
+            q_rate[k] = excess
+    q_state = np.maximum(q_rate * dt * dt, r_var * 1e-4)
+    # Parameters: constant in the model; a tiny random walk (1e-6 of the prior spread per step) keeps P regular.
+    prior_sd = np.array([1.0 if k in _LOG else 2.0 / abs(init[k]) if k in _INV else max(abs(init[k]), 1e-9) * 2.0
+                         for k in names])
+    q = np.concatenate([q_state, (prior_sd * 1e-6) ** 2])
+
+    def step_fn(z, uk, uk1):
+        # Heun (2nd order) over one sample with the inputs at both ends: the model's discretisation error stays well
+        # below the sensor noise at 10 Hz.
+        p = _params_from_vector(base, names, z[ns:])
+        um = 0.5 * (uk + uk1)
+        k1 = thesis.f(z[:ns], uk, p)
+        k2 = thesis.f(z[:ns] + dt * k1, uk1, p)
+        return p, z[:ns] + 0.5 * dt * (k1 + k2), um
+
+    def jac(z, p, um):
+        a, _ = thesis.jacobians(z[:ns], um, p)
+        fz = np.eye(nz)
+        fz[:ns, :ns] += dt * a + 0.5 * dt * dt * (a @ a)
+        f0 = thesis.f(z[:ns], um, p)
+        for j, name in enumerate(names):
+            h = 1e-6 * max(1.0, abs(z[ns + j]))
+            zz = z[ns:].copy()
+            zz[j] += h
+            fp = thesis.f(z[:ns], um, _params_from_vector(base, names, zz))
+            fz[:ns, ns + j] = dt * (fp - f0) / h
+        return fz
+
+    H = np.hstack([np.eye(ns), np.zeros((ns, npar))])
+    I = np.eye(nz)
+
+    def filter_pass(theta_init, p0_par):
+        """One EKF pass over the log and its RTS smoothing; returns smoothed states and covariances."""
+        ekf = ExtendedKalmanFilter(dim_x=nz, dim_z=ns)
+        ekf.x = np.concatenate([meas[0], theta_init])
+        ekf.P = np.diag(np.concatenate([r_var * 4.0, p0_par]))
+        ekf.R = np.diag(r_var)
+        ekf.Q = np.diag(q)
+        xs = np.empty((n, nz))
+        ps = np.empty((n, nz, nz))
+        xp = np.empty((n, nz))
+        pp = np.empty((n, nz, nz))
+        fs = np.empty((n, nz, nz))
+        xs[0], ps[0] = ekf.x, ekf.P
+        for k in range(1, n):
+            z = ekf.x
+            p, xn, um = step_fn(z, u[k - 1], u[k])
+            F = jac(z, p, um)
+            x_pred = np.concatenate([xn, z[ns:]])
+            P_pred = F @ ekf.P @ F.T + ekf.Q
+            y = meas[k] - x_pred[:ns]
+            S = P_pred[:ns, :ns] + ekf.R
+            K = np.linalg.solve(S, P_pred[:ns, :]).T
+            IKH = I - K @ H
+            ekf.x = x_pred + K @ y
+            ekf.P = IKH @ P_pred @ IKH.T + K @ ekf.R @ K.T  # Joseph form: stays symmetric positive definite
+            xs[k], ps[k], xp[k], pp[k], fs[k] = ekf.x, ekf.P, x_pred, P_pred, F
+        # Rauch-Tung-Striebel pass (extended form: the prediction is the model's, not F x).
+        xsm, psm = xs.copy(), ps.copy()
+        for k in range(n - 2, -1, -1):
+            C = np.linalg.solve(pp[k + 1].T, (ps[k] @ fs[k + 1].T).T).T
+            xsm[k] = xs[k] + C @ (xsm[k + 1] - xp[k + 1])
+            psm[k] = ps[k] + C @ (psm[k + 1] - pp[k + 1]) @ C.T
+        return xsm, psm, xs, ps
+
+    # Iterated filtering: the second pass starts from the first pass's smoothed parameters, with the prior spread
+    # kept, so that the early transient of a far-off start does not bias the estimate of the weak parameters.
+    xsm, psm, xs, ps = filter_pass(theta0, prior_sd ** 2)
+    xsm, psm, xs, ps = filter_pass(xsm[0, ns:], prior_sd ** 2)
+    theta = xsm[0, ns:]
+    cov = psm[0, ns:, ns:]
+    out = {"model": "thesis", "equations": "thesis eq. 2.26-2.30 (sitl.model.thesis)", "notes": notes,
+           "segment_s": list(span), "samples": int(n), "dt_s": dt, "trimmed_to_longest_gap_free_stretch": trimmed,
+           "noise": {"measurement_var": r_var.tolist(), "process_var": q_state.tolist(),
+                     "rule": "R: var(second difference)/6; Q: equation-error residual variance x dt^2"}}
+    oe_val, oe_sd = _output_error(d, dt, base, names, theta, thesis)
+    params = {}
+    for j, name in enumerate(names):
+        v, sd = theta[j], math.sqrt(max(cov[j, j], 0.0))
+        if name in _LOG:
+            val, std = math.exp(v), math.exp(v) * sd  # delta method
+        elif name in _INV:
+            val, std = 1.0 / v, sd / (v * v)
+        else:
+            val, std = v, sd
+        params[name] = {"value": val, "std": std, "value_output_error": oe_val[j], "std_output_error": oe_sd[j],
+                        "unit": _UNITS[name], "identifiable": True}
+    if mass_known_kg is not None:
+        params["m"] = {"value": None, "std": None, "unit": "kg", "identifiable": False, "fixed_to": mass_known_kg}
+    out["params"] = {k: params[k] for k in THESIS_PARAMS}
+    disagree = [k for k in names if params[k]["std"] and params[k]["std_output_error"] is not None
+                and abs(params[k]["value"] - params[k]["value_output_error"])
+                > 3.0 * math.hypot(params[k]["std"], params[k]["std_output_error"])]
+    out["filter_vs_output_error_disagree"] = disagree
+    innov = meas - xsm[:, :ns]
+    out["fit"] = {"rms_residual": np.sqrt(np.mean(innov ** 2, axis=0)).tolist(),
+                  "states": ["x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l"]}
+    h = hashlib.sha256()
+    for c in NEEDED:
+        h.update(np.ascontiguousarray(d[c]).tobytes())
+    out["dataset_sha256"] = h.hexdigest()
+    return out
+
+
+def _output_error(d, dt, base, names, theta, thesis):
+    """Output-error fit: simulate velocity and fuel on the log's inputs; returns (values, stds) per parameter."""
+    from scipy.optimize import least_squares
+
+    meas = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], d["fuel_l"]])
+    u = np.column_stack([d["fx_n"], d["fy_n"], d["batt_power_w"]])
+    n = meas.shape[0]
+    um = 0.5 * (u[:-1] + u[1:])
+    scale = np.array([max(np.std(meas[:, k]), 1e-9) for k in range(5)])
+
+    def simulate(th):
+        p = _params_from_vector(base, names, th)
+        x = meas[0].copy()
+        out = np.empty((n, 5))
+        out[0] = x
+        for k in range(n - 1):
+            k1 = thesis.f(x, u[k], p)
+            x = x + 0.5 * dt * (k1 + thesis.f(x + dt * k1, u[k + 1], p))
+            out[k + 1] = x
+        return out
+
+    def resid(th):
+        sim = simulate(th)
+        return ((sim[:, 2:] - meas[:, 2:]) / scale[2:]).ravel()
+
+    try:
+        sol = least_squares(resid, theta, method="lm", x_scale="jac", max_nfev=200)
+    except Exception:
+        return [None] * len(names), [None] * len(names)
+    r = sol.fun
+    dof = max(r.size - len(names), 1)
+    s2 = float(r @ r) / dof
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
+    except np.linalg.LinAlgError:
+        return [float(v) for v in sol.x], [None] * len(names)
+    vals, sds = [], []
+    for j, name in enumerate(names):
+        v, sd = sol.x[j], math.sqrt(max(cov[j, j], 0.0))
+        if name in _LOG:
+            vals.append(math.exp(v))
+            sds.append(math.exp(v) * sd)
+        elif name in _INV:
+            vals.append(1.0 / v)
+            sds.append(sd / (v * v))
+        else:
+            vals.append(float(v))
+            sds.append(sd)
+    return vals, sds

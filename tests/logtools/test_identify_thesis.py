@@ -1,0 +1,44 @@
+"""Identification of the thesis model on datasets simulated with it (known truth). Work in progress (issue 4):
+this checks what is built so far, the thesis model's EKF + RTS and its output-error cross-check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from logtools.errors import LogError
+from logtools.identify import identify
+from sitl.model.thesis import THESIS_TABLE_6_1 as P
+from tests.logtools.simdata import thesis_dataset
+
+TRUTH = {"m": P.m_kg, "b_x": P.b_x_n_s_m, "b_y": P.b_y_n_s_m, "alpha": P.alpha, "beta": P.beta, "gamma": P.gamma,
+         "T_f": P.t_f_s}
+
+
+def test_well_excited_parameters_recovered_with_honest_bands():
+    inside = []
+    for seed in (0, 1, 2):
+        r = identify(thesis_dataset(P, seed=seed))
+        for k in ("m", "b_x", "b_y", "T_f"):
+            v = r["params"][k]
+            assert abs(v["value"] - TRUTH[k]) / TRUTH[k] < 0.03, (seed, k, v)  # the issue's 3 %
+        assert abs(r["params"]["gamma"]["value"] - P.gamma) / P.gamma < 0.10
+        inside += [abs(v["value"] - TRUTH[k]) <= 2.0 * v["std"] for k, v in r["params"].items()]
+    # The 2-sigma bands hold the truth in at least 90 % of (parameter, seed) cases: the covariance is consistent.
+    # (alpha and beta are not yet within 10 % on these 15-minute logs: their bands are wide, honestly so.)
+    assert np.mean(inside) >= 0.9, np.mean(inside)
+
+
+def test_constant_input_is_refused():
+    df = thesis_dataset(P, seed=0)
+    df["fx_n"] = 3.0
+    with pytest.raises(LogError, match="not persistently exciting"):
+        identify(df)
+
+
+def test_too_short_or_missing_columns():
+    df = thesis_dataset(P, seed=0, duration_s=20.0)
+    with pytest.raises(LogError, match="too few"):
+        identify(df)
+    with pytest.raises(LogError, match="lacks the columns"):
+        identify(df.drop(columns=["fuel_l"]))
