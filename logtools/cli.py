@@ -32,6 +32,11 @@ def _parser() -> argparse.ArgumentParser:
     ing.add_argument("--mass-kg", type=float, default=None,
                      help="vehicle mass, to reconstruct the force inputs fx_n/fy_n from attitude")
     ing.add_argument("-q", "--quiet", action="store_true", help="no summary on stdout")
+    idf = sub.add_parser("identify", help="identify the flight-and-fuel model from a dataset (work in progress)")
+    idf.add_argument("dataset", metavar="DATASET.parquet")
+    idf.add_argument("-o", "--out", required=True, metavar="params.json")
+    idf.add_argument("--model", choices=["thesis", "hybrid"], default="thesis")
+    idf.add_argument("--segment", default=None, metavar="T0:T1", help="use only this time span (s since boot)")
     inf = sub.add_parser("info", help="what a log holds")
     inf.add_argument("log", metavar="LOG")
     inf.add_argument("--json", action="store_true", help="machine-readable output")
@@ -102,6 +107,42 @@ def _ingest(args) -> int:
     return 2 if failed else 0
 
 
+def _identify(args) -> int:
+    import tempfile
+
+    from logtools.dataset import read_parquet
+    from logtools.identify import identify
+
+    segment = None
+    if args.segment:
+        try:
+            a, b = (float(x) for x in args.segment.split(":"))
+        except ValueError:
+            raise LogError(None, f"--segment must be T0:T1 in seconds, got {args.segment!r}") from None
+        segment = (a, b)
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    if not os.path.isdir(out_dir):
+        raise LogError(args.out, "output folder does not exist")
+    df, meta = read_parquet(args.dataset)
+    mass = meta.get("mass_kg") if any("thrust from attitude" in str(v) for v in meta.get("sources", {}).values()) \
+        else None
+    try:
+        result = identify(df, model=args.model, segment=segment, mass_known_kg=mass)
+    except LogError as e:
+        raise LogError(args.dataset, e.problem) from None
+    result["dataset_source_sha256"] = meta.get("source_sha256")
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=out_dir)
+    with os.fdopen(fd, "w") as f:
+        json.dump(result, f, indent=2, default=float)
+    os.replace(tmp, args.out)
+    for k, v in result["params"].items():
+        if v.get("value") is None:
+            print(f"  {k:<6} not identifiable (fixed to {v.get('fixed_to')} {v['unit']})")
+        else:
+            print(f"  {k:<6} {v['value']:.6g} ± {v['std']:.2g} {v['unit']}")
+    return 0
+
+
 def _info(args) -> int:
     from logtools.pipeline import info
 
@@ -136,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
             return _ingest(args)
         if args.command == "info":
             return _info(args)
+        if args.command == "identify":
+            return _identify(args)
     except LogError as e:
         sys.stderr.write(f"logtools: {e.line()}\n")
         return 2

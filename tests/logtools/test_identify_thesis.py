@@ -42,3 +42,22 @@ def test_too_short_or_missing_columns():
         identify(df)
     with pytest.raises(LogError, match="lacks the columns"):
         identify(df.drop(columns=["fuel_l"]))
+
+
+def test_cli_writes_params_json(tmp_path):
+    import json
+
+    from logtools.cli import main
+    from logtools.dataset import write_parquet
+
+    ds = tmp_path / "d.parquet"
+    write_parquet(thesis_dataset(P, seed=0, duration_s=300.0), {"sources": {}}, str(ds))
+    out = tmp_path / "params.json"
+    assert main(["identify", str(ds), "-o", str(out), "--model", "thesis"]) == 0
+    r = json.loads(out.read_text())
+    assert set(r["params"]) == set(TRUTH) and r["model"] == "thesis"
+    assert abs(r["params"]["b_x"]["value"] - P.b_x_n_s_m) / P.b_x_n_s_m < 0.03
+    bad = tmp_path / "bad.parquet"
+    bad.write_bytes(b"nope")
+    assert main(["identify", str(bad), "-o", str(tmp_path / "x.json")]) == 2
+    assert not (tmp_path / "x.json").exists()
