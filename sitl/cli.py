@@ -1,14 +1,226 @@
-"""``sitl`` command line. Its subcommands arrive with their issues; until then it says so and exits 2."""
+"""``sitl`` command line: ``sitl run`` serves the simulated hybrid multirotor over MAVLink.
+
+    sitl run [--mission M1..M5] [--out udp:HOST:PORT ...] [--lockstep | --speed N|max] [--duration S]
+             [--log OUT.bin] [--seed N] [--params FILE] [--rate HZ] [--auto]
+
+``--rate`` is the control rate (one lockstep period is ``1/rate`` s, default 10 Hz). ``--auto`` arms the vehicle and
+flies the mission in AUTO from the start (no companion needed). ``--params`` takes an ArduPilot-style parameter file
+(``.parm``/``.param``: ``NAME VALUE`` or ``NAME,VALUE`` lines, ``#`` comments) for the vehicle's own parameters, or a
+``.toml`` plant parameter file (:func:`sitl.model.params.load_params`); it may be given more than once.
+Exit codes as DESIGN.md: 0 done, 2 bad usage (one line on stderr), 3 lockstep companion lost (10 s of silence
+after it started the clock), 1 a bug.
+"""
 
 from __future__ import annotations
 
+import argparse
+import importlib
+import math
+import os
 import sys
+
+os.environ.setdefault("MAVLINK20", "1")
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        raise UsageError(message)
+
+
+def _speed(text: str):
+    if text == "max":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed must be a number or 'max', got {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"--speed must be > 0, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="sitl", description="Simulated hybrid multirotor over MAVLink.")
+    sub = p.add_subparsers(dest="command")
+    r = sub.add_parser("run", help="serve the simulated vehicle")
+    r.add_argument("--mission", help="mission name (M1..M5) to preload")
+    r.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="send to a listening GCS/companion (repeatable); default udp:127.0.0.1:14550")
+    clock = r.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true", help="advance one period per companion setpoint")
+    clock.add_argument("--speed", type=_speed, default=1.0, metavar="N|max", help="real time x N, or max")
+    r.add_argument("--duration", type=float, help="simulated seconds to run (default: the mission's duration)")
+    r.add_argument("--log", metavar="OUT.bin", help="write a DataFlash log")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--params", metavar="FILE", action="append", default=[],
+                   help="vehicle parameters (.parm) or plant parameters (.toml, sitl.model.params); repeatable")
+    r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
+    r.add_argument("--auto", action="store_true", help="arm and fly the mission in AUTO at start")
+    r.add_argument("--wall-timeout", type=float, help=argparse.SUPPRESS)
+    r.add_argument("--plant", default="sitl.plant:Plant", help=argparse.SUPPRESS)  # MODULE:CLASS, for tests
+    return p
+
+
+def read_param_file(path: str) -> dict[str, float]:
+    """``NAME VALUE`` / ``NAME,VALUE`` lines (ArduPilot .parm); raises UsageError naming the bad line."""
+    out: dict[str, float] = {}
+    try:
+        with open(path, encoding="utf-8") as f:
+            lines = f.readlines()
+    except OSError as exc:
+        raise UsageError(f"cannot read --params {path}: {exc.strerror}") from None
+    for k, line in enumerate(lines, 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.replace(",", " ").split()
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            out[parts[0]] = float(parts[1])
+        except ValueError:
+            raise UsageError(f"{path}:{k}: expected NAME VALUE") from None
+    return out
+
+
+def _load_plant_class(spec: str):
+    mod_name, _, cls_name = spec.partition(":")
+    try:
+        mod = importlib.import_module(mod_name)
+    except ImportError as exc:
+        raise UsageError(f"plant {mod_name} not available: {exc}") from None
+    return getattr(mod, cls_name or "Plant")
+
+
+def run(args) -> int:
+    from sitl.mavlink_vehicle import Clock, MavlinkVehicle, parse_out
+    from sitl.vehicle import PARAMS, Vehicle, mission_items_from_waypoints
+
+    if not (args.rate > 0 and math.isfinite(args.rate)) or args.rate > 400:
+        raise UsageError(f"--rate must be in (0, 400] Hz, got {args.rate}")
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    outs = args.out or ["udp:127.0.0.1:14550"]
+    try:
+        outs = [parse_out(o) for o in outs]
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    vparams, plant_params = {}, None
+    for path in args.params:
+        if path.endswith((".parm", ".param", ".params")):
+            got = read_param_file(path)
+            unknown = sorted(set(got) - set(PARAMS))
+            if unknown:
+                raise UsageError(f"--params {path}: unknown parameter {unknown[0]}")
+            vparams.update(got)
+        elif path.endswith(".toml"):
+            from sitl.model.params import load_params
+            try:
+                plant_params = load_params(path)
+            except OSError as exc:
+                raise UsageError(f"cannot read --params {path}: {exc.strerror}") from None
+            except (ValueError, TypeError) as exc:
+                raise UsageError(f"--params {path}: {exc}") from None
+        else:
+            raise UsageError(f"--params {path}: expected a .parm (vehicle) or .toml (plant) file")
+    mission = None
+    if args.mission:
+        try:
+            from sitl.model.missions import get_mission
+        except ImportError:
+            raise UsageError("--mission: sitl.model.missions is not available yet") from None
+        try:
+            mission = get_mission(args.mission, args.seed)
+        except (KeyError, ValueError) as exc:
+            raise UsageError(f"--mission {args.mission}: {exc}") from None
+    elif args.auto:
+        raise UsageError("--auto needs --mission")
+    plant_cls = _load_plant_class(args.plant)
+    kw = {"seed": args.seed}
+    if plant_params is not None:
+        kw["params"] = plant_params
+    if mission is not None and getattr(mission, "wind", None) is not None:
+        kw["wind"] = mission.wind
+    plant = plant_cls(**kw)
+    items = None
+    if mission is not None:
+        items = mission_items_from_waypoints(mission.waypoints, getattr(mission, "altitude_m", None),
+                                             getattr(mission, "payload_drop", None))
+    vehicle = Vehicle(plant, period_s=1.0 / args.rate, params=vparams, mission=items)
+    duration = args.duration if args.duration is not None else getattr(mission, "duration_s", None)
+    log = _open_log(args.log, vehicle, args.seed)
+    if args.auto:
+        vehicle.arm(True)
+        vehicle.set_mode("AUTO")
+    clock = Clock(speed=None if args.lockstep else args.speed, lockstep=args.lockstep)
+    endpoint = MavlinkVehicle(vehicle, outs, clock)
+    ok = False
+    try:
+        endpoint.run(duration_s=duration, wall_timeout_s=args.wall_timeout)
+        ok = True
+    except KeyboardInterrupt:
+        ok = True
+    finally:
+        endpoint.close()
+        if log is not None:
+            if ok:
+                log.close()
+            else:
+                log.abort()
+    s = vehicle.state
+    sys.stderr.write(f"sitl: {vehicle.steps} periods, t={s.time_s:.1f} s, mode {vehicle.mode}, "
+                     f"fuel used {s.fuel_used_l:.3f} l, rejected {dict(sorted(endpoint.counters.items()))}\n")
+    if endpoint.link_lost:
+        sys.stderr.write("sitl: lockstep companion lost\n")
+        return 3
+    return 0
+
+
+def _open_log(path, vehicle, seed):
+    if not path:
+        return None
+    try:
+        from sitl import flightlog
+    except ImportError:
+        sys.stderr.write("sitl: --log is not implemented (no sitl.flightlog)\n")
+        return None
+    if not hasattr(flightlog, "FlightLog"):
+        sys.stderr.write("sitl: --log is not implemented (sitl.flightlog has no FlightLog)\n")
+        return None
+    s = vehicle.state
+    battery = getattr(getattr(vehicle.plant, "params", None), "battery", None)
+    cap_ah = float(getattr(battery, "capacity_ah", None) or getattr(vehicle.plant, "capacity_ah", 5.0))
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise UsageError(f"--log {path}: no folder {folder}")
+    try:
+        log = flightlog.FlightLog(path, params=dict(vehicle.params), seed=seed).open(float(s.fuel_capacity_l),
+                                                                                    cap_ah)
+    except OSError as exc:
+        raise UsageError(f"--log {path}: {exc.strerror}") from None
+
+    def hook(v):
+        log.mode(v.time_s, v.mode_number)
+        log.record(v.state)
+
+    vehicle.on_step.append(hook)
+    return log
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    sys.stderr.write("sitl: no subcommands yet (see the project's open issues)\n")
-    return 2
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = build_parser().parse_args(argv)
+        if args.command != "run":
+            raise UsageError("expected a subcommand: run")
+        return run(args)
+    except UsageError as exc:
+        sys.stderr.write(f"sitl: {exc}\n")
+        return 2
 
 
 if __name__ == "__main__":
