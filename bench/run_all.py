@@ -5,7 +5,8 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHES = ["bench.bench_ingest", "bench.bench_tlog", "bench.bench_memory", "bench.bench_dataflash_writer"]
+BENCHES = ["bench.bench_ingest", "bench.bench_tlog", "bench.bench_memory", "bench.bench_dataflash_writer",
+           "bench.bench_sitl"]
 
 
 def main() -> int:
