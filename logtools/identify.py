@@ -36,6 +36,7 @@ _LOG = {"m", "b_x", "b_y"}  # kept positive by estimating their logarithm
 # EKF's linearisation needs (in log space its estimate locked in a bias while the fuel state was still uncertain).
 _INV = {"T_f"}
 NEEDED = ("time_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l", "fx_n", "fy_n", "batt_power_w")
+VALIDATION_FRAC = 0.2
 MIN_SAMPLES = 300  # 30 s at 10 Hz: below that no time constant of ~10 s can be told apart
 
 
@@ -74,7 +75,12 @@ def _prepare(df, segment):
 def _params_from_vector(base, names, theta):
     vals = {}
     for n, v in zip(names, theta):
-        vals[_FIELD[n]] = math.exp(v) if n in _LOG else (1.0 / v if v != 0 else 1e300) if n in _INV else v
+        if n in _LOG:
+            vals[_FIELD[n]] = np.exp(v)
+        elif n in _INV:
+            vals[_FIELD[n]] = 1.0 / v  # v is 1/T_f, never 0 here: the prior starts it at a finite T_f
+        else:
+            vals[_FIELD[n]] = v
     return dataclasses.replace(base, **vals)
 
 
@@ -128,7 +134,11 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
     t = d["time_s"]
     dt = float(np.median(np.diff(t)))
     n = t.size
-    init, res = _equation_error_fit(d, dt)
+    # The last VALIDATION_FRAC of the log is held back: the filter's estimate just before it (first pass, started
+    # from an equation-error fit of the training part only) is simulated open loop over it.
+    k_split = int(round(n * (1.0 - VALIDATION_FRAC)))
+    train = {c: v[:k_split] for c, v in d.items()}
+    init, res = _equation_error_fit(train, dt)
     names = list(THESIS_PARAMS)
     notes = []
     if mass_known_kg is not None:
@@ -144,7 +154,7 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
     nz = ns + npar
     meas = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], d["fuel_l"]])
     u = np.column_stack([d["fx_n"], d["fy_n"], d["batt_power_w"]])
-    r_var = np.array([max(_noise_var(meas[:, k]), 1e-12) for k in range(ns)])
+    r_var = np.array([max(_noise_var(meas[:k_split, k]), 1e-12) for k in range(ns)])
     # Process noise: what the equation-error residual holds beyond the measurement noise's own share (a central
     # difference of white noise of variance r has variance r / (2 dt^2)), per step. An excess smaller than four
     # standard errors of the variance estimate (sqrt(2/N) of it) is indistinguishable from none: the floor, 1e-4 R.
@@ -152,7 +162,7 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
     for k, key in ((2, "vx"), (3, "vy"), (4, "f")):
         v_res = float(np.var(res[key]))
         excess = v_res - r_var[k] / (2 * dt * dt)
-        if excess > 4.0 * math.sqrt(2.0 / n) * v_res:
+        if excess > 4.0 * math.sqrt(2.0 / k_split) * v_res:
             q_rate[k] = excess
     q_state = np.maximum(q_rate * dt * dt, r_var * 1e-4)
     # Parameters: constant in the model; a tiny random walk (1e-6 of the prior spread per step) keeps P regular.
@@ -173,13 +183,16 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
         a, _ = thesis.jacobians(z[:ns], um, p)
         fz = np.eye(nz)
         fz[:ns, :ns] += dt * a + 0.5 * dt * dt * (a @ a)
-        f0 = thesis.f(z[:ns], um, p)
-        for j, name in enumerate(names):
-            h = 1e-6 * max(1.0, abs(z[ns + j]))
-            zz = z[ns:].copy()
-            zz[j] += h
-            fp = thesis.f(z[:ns], um, _params_from_vector(base, names, zz))
-            fz[:ns, ns + j] = dt * (fp - f0) / h
+        # Parameter sensitivities by forward differences through the model, all in one call: the model's functions
+        # take array-valued parameters, so column 0 is the nominal point and column j+1 has parameter j nudged.
+        th = z[ns:]
+        h = 1e-6 * np.maximum(1.0, np.abs(th))
+        cols = np.repeat(th[:, None], npar + 1, axis=1)
+        cols[np.arange(npar), np.arange(npar) + 1] += h
+        zs = np.repeat(z[:ns, None], npar + 1, axis=1)
+        us = np.repeat(um[:, None], npar + 1, axis=1)
+        fv = thesis.f(zs, us, _params_from_vector(base, names, cols))
+        fz[:ns, ns:] = dt * (fv[:, 1:] - fv[:, :1]) / h
         return fz
 
     H = np.hstack([np.eye(ns), np.zeros((ns, npar))])
@@ -222,6 +235,7 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
     # Iterated filtering: the second pass starts from the first pass's smoothed parameters, with the prior spread
     # kept, so that the early transient of a far-off start does not bias the estimate of the weak parameters.
     xsm, psm, xs, ps = filter_pass(theta0, prior_sd ** 2)
+    theta_train = xs[k_split - 1, ns:].copy()
     xsm, psm, xs, ps = filter_pass(xsm[0, ns:], prior_sd ** 2)
     theta = xsm[0, ns:]
     cov = psm[0, ns:, ns:]
@@ -248,6 +262,7 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
                 and abs(params[k]["value"] - params[k]["value_output_error"])
                 > 3.0 * math.hypot(params[k]["std"], params[k]["std_output_error"])]
     out["filter_vs_output_error_disagree"] = disagree
+    out["validation"] = _validate(meas, u, dt, k_split, _params_from_vector(base, names, theta_train), thesis)
     innov = meas - xsm[:, :ns]
     out["fit"] = {"rms_residual": np.sqrt(np.mean(innov ** 2, axis=0)).tolist(),
                   "states": ["x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l"]}
@@ -258,6 +273,35 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
     return out
 
 
+STATE_NAMES = ("x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l")
+
+
+def _simulate(x0, u, dt, p, model):
+    """Open-loop Heun simulation of ``model.f`` from ``x0`` on the inputs ``u`` (one row per sample)."""
+    x = np.array(x0, float)
+    out = np.empty((u.shape[0], x.size))
+    out[0] = x
+    for k in range(u.shape[0] - 1):
+        k1 = model.f(x, u[k], p)
+        x = x + 0.5 * dt * (k1 + model.f(x + dt * k1, u[k + 1], p))
+        out[k + 1] = x
+    return out
+
+
+def _validate(meas, u, dt, k_split, p_train, model) -> dict:
+    """NRMSE and fit % (as system-identification tools report them) of the held-back part, per state."""
+    sim = _simulate(meas[k_split], u[k_split:], dt, p_train, model)
+    y = meas[k_split:]
+    out = {"held_back_s": float((y.shape[0] - 1) * dt), "from_sample": int(k_split), "states": {}}
+    for j, name in enumerate(STATE_NAMES):
+        err = sim[:, j] - y[:, j]
+        spread = float(np.std(y[:, j]))
+        rmse = float(np.sqrt(np.mean(err ** 2)))
+        fit = 100.0 * (1.0 - np.linalg.norm(err) / max(np.linalg.norm(y[:, j] - y[:, j].mean()), 1e-300))
+        out["states"][name] = {"rmse": rmse, "nrmse": rmse / spread if spread > 0 else None, "fit_percent": fit}
+    return out
+
+
 def _output_error(d, dt, base, names, theta, thesis):
     """Output-error fit: simulate velocity and fuel on the log's inputs; returns (values, stds) per parameter."""
     from scipy.optimize import least_squares
@@ -265,22 +309,10 @@ def _output_error(d, dt, base, names, theta, thesis):
     meas = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], d["fuel_l"]])
     u = np.column_stack([d["fx_n"], d["fy_n"], d["batt_power_w"]])
     n = meas.shape[0]
-    um = 0.5 * (u[:-1] + u[1:])
     scale = np.array([max(np.std(meas[:, k]), 1e-9) for k in range(5)])
 
-    def simulate(th):
-        p = _params_from_vector(base, names, th)
-        x = meas[0].copy()
-        out = np.empty((n, 5))
-        out[0] = x
-        for k in range(n - 1):
-            k1 = thesis.f(x, u[k], p)
-            x = x + 0.5 * dt * (k1 + thesis.f(x + dt * k1, u[k + 1], p))
-            out[k + 1] = x
-        return out
-
     def resid(th):
-        sim = simulate(th)
+        sim = _simulate(meas[0], u, dt, _params_from_vector(base, names, th), thesis)
         return ((sim[:, 2:] - meas[:, 2:]) / scale[2:]).ravel()
 
     try:

@@ -61,3 +61,26 @@ def test_cli_writes_params_json(tmp_path):
     bad.write_bytes(b"nope")
     assert main(["identify", str(bad), "-o", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_held_back_validation_predicts_to_the_noise_level():
+    r = identify(thesis_dataset(P, seed=1))
+    v = r["validation"]
+    assert v["held_back_s"] == pytest.approx(180.0, abs=0.2)  # the last 20 % of a 15-minute log
+    # Open-loop over 3 minutes the velocity prediction error is the 2 cm/s sensor noise (+30 % for the
+    # estimation error of the model fitted on the first 80 %): the model explains everything but the noise.
+    for s in ("vx_m_s", "vy_m_s"):
+        assert 0.014 < v["states"][s]["rmse"] < 0.026, (s, v["states"][s])
+    assert v["states"]["fuel_l"]["fit_percent"] > 95.0
+
+
+def test_wrong_model_validates_worse():
+    # A log whose drag is doubled half-way cannot be predicted by one constant model: the held-back error grows.
+    import dataclasses
+
+    df = thesis_dataset(P, seed=1)
+    df2 = thesis_dataset(dataclasses.replace(P, b_x_n_s_m=2 * P.b_x_n_s_m), seed=1)
+    k = int(len(df) * 0.8)
+    df.iloc[k:, df.columns.get_loc("vx_m_s")] = df2["vx_m_s"].to_numpy()[k:]
+    r = identify(df)
+    assert r["validation"]["states"]["vx_m_s"]["rmse"] > 0.1
