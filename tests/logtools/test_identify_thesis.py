@@ -3,6 +3,8 @@ this checks what is built so far, the thesis model's EKF + RTS and its output-er
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -15,18 +17,41 @@ TRUTH = {"m": P.m_kg, "b_x": P.b_x_n_s_m, "b_y": P.b_y_n_s_m, "alpha": P.alpha, 
          "T_f": P.t_f_s}
 
 
-def test_well_excited_parameters_recovered_with_honest_bands():
+SETS = {
+    "table_6_1": P,
+    "heavier": dataclasses.replace(P, m_kg=22.0, b_x_n_s_m=2.5, b_y_n_s_m=1.1, alpha=1.5e-5, beta=6e-6, gamma=5e-4,
+                                   t_f_s=900.0),
+    "lighter": dataclasses.replace(P, m_kg=12.0, b_x_n_s_m=1.2, b_y_n_s_m=0.9, alpha=4e-6, beta=4e-6, gamma=9e-4,
+                                   t_f_s=250.0),
+}
+FIELDS = {"m": "m_kg", "b_x": "b_x_n_s_m", "b_y": "b_y_n_s_m", "alpha": "alpha", "beta": "beta", "gamma": "gamma",
+          "T_f": "t_f_s"}
+
+
+def test_recovery_on_three_parameter_sets_with_honest_bands():
+    """The issue's goals: m, b_x, b_y, T_f within 3 %, alpha, beta, gamma within 10 %, 2-sigma bands holding the truth
+    in at least 90 % of cases. 30-minute flights; sensors: EKF position 2 cm, velocity 2 cm/s, fuel 0.005 (a consumed
+    -fuel counter integrated from a flow meter; a coarse level sensor leaves alpha and beta of this model
+    undetermined, which the bands then show)."""
     inside = []
-    for seed in (0, 1, 2):
-        r = identify(thesis_dataset(P, seed=seed))
-        for k in ("m", "b_x", "b_y", "T_f"):
-            v = r["params"][k]
-            assert abs(v["value"] - TRUTH[k]) / TRUTH[k] < 0.03, (seed, k, v)  # the issue's 3 %
-        assert abs(r["params"]["gamma"]["value"] - P.gamma) / P.gamma < 0.10
-        inside += [abs(v["value"] - TRUTH[k]) <= 2.0 * v["std"] for k, v in r["params"].items()]
-    # The 2-sigma bands hold the truth in at least 90 % of (parameter, seed) cases: the covariance is consistent.
-    # (alpha and beta are not yet within 10 % on these 15-minute logs: their bands are wide, honestly so.)
+    for name, p in SETS.items():
+        for seed in (0, 1):
+            r = identify(thesis_dataset(p, seed=seed, duration_s=1800.0, noise=(0.02, 0.02, 0.005)))
+            for k, v in r["params"].items():
+                truth = getattr(p, FIELDS[k])
+                tol = 0.03 if k in ("m", "b_x", "b_y", "T_f") else 0.10
+                assert abs(v["value"] - truth) / abs(truth) < tol, (name, seed, k, v["value"], truth)
+                inside.append(abs(v["value"] - truth) <= 2.0 * v["std"])
     assert np.mean(inside) >= 0.9, np.mean(inside)
+
+
+def test_bands_are_wide_when_the_fuel_sensor_is_coarse():
+    # 15 minutes with a 0.02 fuel noise: beta is not pinned down, and the filter says so (std > 10 % of the value)
+    # instead of printing a confident wrong number.
+    r = identify(thesis_dataset(P, seed=2))
+    beta = r["params"]["beta"]
+    assert beta["std"] > 0.1 * P.beta
+    assert abs(beta["value"] - P.beta) <= 2.5 * beta["std"]
 
 
 def test_constant_input_is_refused():
