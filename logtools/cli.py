@@ -37,6 +37,11 @@ def _parser() -> argparse.ArgumentParser:
     idf.add_argument("-o", "--out", required=True, metavar="params.json")
     idf.add_argument("--model", choices=["thesis", "hybrid"], default="thesis")
     idf.add_argument("--segment", default=None, metavar="T0:T1", help="use only this time span (s since boot)")
+    rep = sub.add_parser("report", help="PNG figures and report.html for a dataset (and its identified model)")
+    rep.add_argument("dataset", metavar="DATASET.parquet")
+    rep.add_argument("params", nargs="?", default=None, metavar="params.json")
+    rep.add_argument("-o", "--out", default=None, metavar="DIR", help="default: DATASET_report beside it")
+    rep.add_argument("-q", "--quiet", action="store_true")
     inf = sub.add_parser("info", help="what a log holds")
     inf.add_argument("log", metavar="LOG")
     inf.add_argument("--json", action="store_true", help="machine-readable output")
@@ -143,6 +148,15 @@ def _identify(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from logtools.report import render_report
+
+    r = render_report(args.dataset, params_path=args.params, out_dir=args.out, progress=not args.quiet)
+    if not args.quiet:
+        print(r["html"])
+    return 0
+
+
 def _info(args) -> int:
     from logtools.pipeline import info
 
@@ -179,6 +193,8 @@ def main(argv: list[str] | None = None) -> int:
             return _info(args)
         if args.command == "identify":
             return _identify(args)
+        if args.command == "report":
+            return _report(args)
     except LogError as e:
         sys.stderr.write(f"logtools: {e.line()}\n")
         return 2

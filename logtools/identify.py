@@ -270,6 +270,9 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
     for c in NEEDED:
         h.update(np.ascontiguousarray(d[c]).tobytes())
     out["dataset_sha256"] = h.hexdigest()
+    from logtools.timescale import timescale_analysis
+
+    out["timescale"] = timescale_analysis(df[(df["time_s"] >= span[0]) & (df["time_s"] <= span[1])], out)
     return out
 
 

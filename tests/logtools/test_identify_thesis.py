@@ -109,3 +109,21 @@ def test_wrong_model_validates_worse():
     df.iloc[k:, df.columns.get_loc("vx_m_s")] = df2["vx_m_s"].to_numpy()[k:]
     r = identify(df)
     assert r["validation"]["states"]["vx_m_s"]["rmse"] > 0.1
+
+
+def test_cli_report_after_identify(tmp_path):
+    from logtools.cli import main
+    from logtools.dataset import write_parquet
+
+    ds = tmp_path / "d.parquet"
+    write_parquet(thesis_dataset(P, seed=0, duration_s=300.0), {"sources": {}}, str(ds))
+    params = tmp_path / "params.json"
+    assert main(["identify", str(ds), "-o", str(params)]) == 0
+    out = tmp_path / "rep"
+    assert main(["report", str(ds), str(params), "-o", str(out), "-q"]) == 0
+    html = (out / "report.html").read_text()
+    assert "fit" in html and (out / "report.html").exists()
+    import json
+
+    r = json.loads(params.read_text())
+    assert r["timescale"]["verdict"] == "justified"
