@@ -18,6 +18,10 @@ The model is :mod:`sitl.model.hybrid` and is never re-derived here: every predic
    by ~1 % and cannot be told from the intercept θ0. 1/T_f is identified only on logs longer than ``LONG_LOG_S``
    (jointly with θ0); on shorter ones it is fixed at its physical value 0 (CAM §2.3.3).
 
+Cross-check: where the log has ``gen_power_w``, γ (= θ1 = dṁ_f/dP_g) is estimated a second way, as the slope of the
+fuel flow against the generator power; a disagreement flags the fuel map (``disagrees_with_generator_slope`` and a
+note), as does a battery power that follows the load (a passive bus, where P_b is not an independent input).
+
 Uncertainties are heteroscedasticity- and autocorrelation-consistent (Newey-West, Bartlett weights) sandwich
 covariances of the least-squares estimates, so coloured residuals (turbulence, engine lag) widen the bands rather
 than make them lie.
