@@ -474,7 +474,12 @@ def extract_ulog(ulog) -> Extraction:
     info = ulog.msg_info_dict
     fw = info.get("ver_sw_release") or info.get("ver_sw")
     fw = f"PX4 {info.get('ver_sw', '')}".strip() if fw is not None else None
-    params = {k: float(v) for k, v in ulog.initial_parameters.items()}
+    params = {}
+    for k, v in ulog.initial_parameters.items():
+        try:
+            params[k] = float(v)
+        except (TypeError, ValueError):  # a corrupt parameter record decodes as bytes
+            continue
     mav_type = params.get("MAV_TYPE")
     vehicle = _MAV_TYPES.get(int(mav_type), f"MAV_TYPE {int(mav_type)}") if mav_type is not None else None
     counts = {}

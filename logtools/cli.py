@@ -35,7 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     idf = sub.add_parser("identify", help="identify the flight-and-fuel model from a dataset (work in progress)")
     idf.add_argument("dataset", metavar="DATASET.parquet")
     idf.add_argument("-o", "--out", required=True, metavar="params.json")
-    idf.add_argument("--model", choices=["thesis", "hybrid"], default="thesis")
+    idf.add_argument("--model", choices=["thesis", "hybrid"], default="hybrid")
+    idf.add_argument("--dry-mass-kg", type=float, default=None,
+                     help="hybrid model: the vehicle's mass without fuel, when the forces come from attitude")
     idf.add_argument("--segment", default=None, metavar="T0:T1", help="use only this time span (s since boot)")
     rep = sub.add_parser("report", help="PNG figures and report.html for a dataset (and its identified model)")
     rep.add_argument("dataset", metavar="DATASET.parquet")
@@ -132,7 +134,8 @@ def _identify(args) -> int:
     mass = meta.get("mass_kg") if any("thrust from attitude" in str(v) for v in meta.get("sources", {}).values()) \
         else None
     try:
-        result = identify(df, model=args.model, segment=segment, mass_known_kg=mass)
+        kw = {"dry_mass_kg": args.dry_mass_kg} if args.model == "hybrid" and args.dry_mass_kg else {}
+        result = identify(df, model=args.model, segment=segment, mass_known_kg=mass, **kw)
     except LogError as e:
         raise LogError(args.dataset, e.problem) from None
     result["dataset_source_sha256"] = meta.get("source_sha256")
@@ -142,9 +145,10 @@ def _identify(args) -> int:
     os.replace(tmp, args.out)
     for k, v in result["params"].items():
         if v.get("value") is None:
-            print(f"  {k:<6} not identifiable (fixed to {v.get('fixed_to')} {v['unit']})")
+            print(f"  {k:<8} not identifiable (fixed to {v.get('fixed_to')} {v.get('unit', '')})")
         else:
-            print(f"  {k:<6} {v['value']:.6g} ± {v['std']:.2g} {v['unit']}")
+            std = v.get("std")
+            print(f"  {k:<8} {v['value']:.6g} ± {std if std is None else f'{std:.2g}'} {v.get('unit', '')}")
     return 0
 
 

@@ -108,13 +108,14 @@ def _equation_error_fit(d, dt):
             "T_f": tf}, res
 
 
-def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | None = None) -> dict:
+def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | None = None, **kw) -> dict:
     """Identify the model's parameters from a canonical dataset.
 
     Parameters
     ----------
     df : pandas.DataFrame with the canonical columns (``logtools.ingest``).
-    model : "thesis" (eq. 2.26-2.30 as printed, f = ``fuel_l``). The corrected "hybrid" model lands with issue 4.
+    model : "hybrid" (default: the corrected model, :mod:`logtools.identify_hybrid`) or "thesis" (eq. 2.26-2.30 as
+        printed, f = ``fuel_l``).
     segment : optional (t0_s, t1_s) to use only part of the log.
     mass_known_kg : when the force inputs were reconstructed from attitude with an assumed mass, that mass; m is then
         fixed to it and reported as not identifiable.
@@ -124,8 +125,12 @@ def identify(df, model: str = "thesis", segment=None, mass_known_kg: float | Non
     dict with, per parameter, ``{"value", "std", "std_output_error", "value_output_error", "unit"}``, plus the model
     name, the dataset hash, fit metrics and the identifiability notes.
     """
+    if model == "hybrid":
+        from logtools.identify_hybrid import identify_hybrid
+
+        return identify_hybrid(df, segment=segment, mass_known_kg=mass_known_kg, **kw)
     if model != "thesis":
-        raise LogError(None, f"model {model!r} is not available yet (only 'thesis')")
+        raise LogError(None, f"unknown model {model!r} (thesis or hybrid)")
     from filterpy.kalman import ExtendedKalmanFilter
 
     from sitl.model import thesis

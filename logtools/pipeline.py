@@ -35,7 +35,12 @@ def extract(path: str | os.PathLike) -> channels.Extraction:
         return ex
     from logtools.readers.ulog import open_ulog
 
-    return channels.extract_ulog(open_ulog(path))
+    ulog = open_ulog(path)
+    try:
+        return channels.extract_ulog(ulog)
+    except (ValueError, TypeError, KeyError, IndexError) as e:
+        # pyulog parses damaged files leniently; what it hands back can then be inconsistent.
+        raise LogError(path, f"corrupt ULog ({type(e).__name__}: {str(e)[:80]})") from None
 
 
 def ingest_with_metadata(path: str | os.PathLike, rate_hz: float = 10.0,

@@ -36,7 +36,7 @@ def test_recovery_on_three_parameter_sets_with_honest_bands():
     inside = []
     for name, p in SETS.items():
         for seed in (0, 1):
-            r = identify(thesis_dataset(p, seed=seed, duration_s=1800.0, noise=(0.02, 0.02, 0.005)))
+            r = identify(thesis_dataset(p, seed=seed, duration_s=1800.0, noise=(0.02, 0.02, 0.005)), model="thesis")
             for k, v in r["params"].items():
                 truth = getattr(p, FIELDS[k])
                 tol = 0.03 if k in ("m", "b_x", "b_y", "T_f") else 0.10
@@ -48,7 +48,7 @@ def test_recovery_on_three_parameter_sets_with_honest_bands():
 def test_bands_are_wide_when_the_fuel_sensor_is_coarse():
     # 15 minutes with a 0.02 fuel noise: beta is not pinned down, and the filter says so (std > 10 % of the value)
     # instead of printing a confident wrong number.
-    r = identify(thesis_dataset(P, seed=2))
+    r = identify(thesis_dataset(P, seed=2), model="thesis")
     beta = r["params"]["beta"]
     assert beta["std"] > 0.1 * P.beta
     assert abs(beta["value"] - P.beta) <= 2.5 * beta["std"]
@@ -58,15 +58,15 @@ def test_constant_input_is_refused():
     df = thesis_dataset(P, seed=0)
     df["fx_n"] = 3.0
     with pytest.raises(LogError, match="not persistently exciting"):
-        identify(df)
+        identify(df, model="thesis")
 
 
 def test_too_short_or_missing_columns():
     df = thesis_dataset(P, seed=0, duration_s=20.0)
     with pytest.raises(LogError, match="too few"):
-        identify(df)
+        identify(df, model="thesis")
     with pytest.raises(LogError, match="lacks the columns"):
-        identify(df.drop(columns=["fuel_l"]))
+        identify(df.drop(columns=["fuel_l"]), model="thesis")
 
 
 def test_cli_writes_params_json(tmp_path):
@@ -89,7 +89,7 @@ def test_cli_writes_params_json(tmp_path):
 
 
 def test_held_back_validation_predicts_to_the_noise_level():
-    r = identify(thesis_dataset(P, seed=1))
+    r = identify(thesis_dataset(P, seed=1), model="thesis")
     v = r["validation"]
     assert v["held_back_s"] == pytest.approx(180.0, abs=0.2)  # the last 20 % of a 15-minute log
     # Open-loop over 3 minutes the velocity prediction error is the 2 cm/s sensor noise (+30 % for the
@@ -107,7 +107,7 @@ def test_wrong_model_validates_worse():
     df2 = thesis_dataset(dataclasses.replace(P, b_x_n_s_m=2 * P.b_x_n_s_m), seed=1)
     k = int(len(df) * 0.8)
     df.iloc[k:, df.columns.get_loc("vx_m_s")] = df2["vx_m_s"].to_numpy()[k:]
-    r = identify(df)
+    r = identify(df, model="thesis")
     assert r["validation"]["states"]["vx_m_s"]["rmse"] > 0.1
 
 
@@ -118,7 +118,7 @@ def test_cli_report_after_identify(tmp_path):
     ds = tmp_path / "d.parquet"
     write_parquet(thesis_dataset(P, seed=0, duration_s=300.0), {"sources": {}}, str(ds))
     params = tmp_path / "params.json"
-    assert main(["identify", str(ds), "-o", str(params)]) == 0
+    assert main(["identify", str(ds), "-o", str(params), "--model", "thesis"]) == 0
     out = tmp_path / "rep"
     assert main(["report", str(ds), str(params), "-o", str(out), "-q"]) == 0
     html = (out / "report.html").read_text()

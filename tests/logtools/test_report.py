@@ -68,7 +68,7 @@ def sim_dataset(tmp_path_factory):
     df = thesis_dataset(P, seed=1, duration_s=300.0)
     path = d / "sim.parquet"
     write_parquet(df, {"sources": {}}, str(path))
-    res = identify(df)
+    res = identify(df, model="thesis")
     params = d / "params.json"
     params.write_text(json.dumps(res, default=float))
     return path, params, df, res

@@ -48,7 +48,7 @@ def test_epsilon_eigenvalues_and_verdict_on_table_6_1(sim):
 def test_identified_parameters_give_the_same_epsilon(sim):
     from logtools.identify import identify
 
-    r = timescale_analysis(sim, identify(sim))
+    r = timescale_analysis(sim, identify(sim, model="thesis"))
     assert r["epsilon"]["x"] == pytest.approx(0.023, rel=0.05)
     assert r["epsilon"]["y"] == pytest.approx(0.063, rel=0.05)
     assert r["verdict"] == "justified"
