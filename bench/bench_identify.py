@@ -73,7 +73,21 @@ def main(argv=None) -> int:
           f"(ratio to anchor {t_ours / t_anchor:.2f}; target < 10 s: {'ok' if t_ours < 10.0 else 'MISSED'})")
     b = r["params"]["b_x"]
     print(f"check: b_x = {b['value']:.4f} ± {b['std']:.4f} (truth {p.b_x_n_s_m})")
-    return 0 if t_ours < 10.0 else 1
+    # The thesis model: augmented-state EKF (two passes) + RTS + output-error cross-check + validation.
+    from logtools.identify import identify
+    from sitl.model.thesis import THESIS_TABLE_6_1
+    from tests.logtools.simdata import thesis_dataset
+
+    dft = thesis_dataset(THESIS_TABLE_6_1, seed=0, duration_s=args.minutes * 60.0)
+    tt = []
+    for _ in range(max(1, args.repeat - 1)):
+        t0 = time.perf_counter()
+        identify(dft, model="thesis")
+        tt.append(time.perf_counter() - t0)
+    t_th = min(tt)
+    print(f"identify --model thesis (EKF x2 + RTS + output error + validation): {t_th:.2f} s "
+          f"(ratio to anchor {t_th / t_anchor:.2f}; target < 10 s: {'ok' if t_th < 10.0 else 'MISSED'})")
+    return 0 if max(t_ours, t_th) < 10.0 else 1
 
 
 if __name__ == "__main__":
