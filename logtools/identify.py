@@ -3,7 +3,7 @@
 Work in progress (issue 4): the thesis model (eq. 2.26-2.30) is identified here by
 
 1. an equation-error least-squares fit on differenced data, to start the filter near the answer;
-2. an extended Kalman filter (filterpy) on the augmented state ``[x, y, vx, vy, f, log m, log b_x, log b_y, α, β,
+2. an extended Kalman filter (:mod:`logtools.ekf`, filterpy's update) on the augmented state ``[x, y, vx, vy, f, log m, log b_x, log b_y, α, β,
    γ, log T_f]`` (thesis eq. 3.18-3.20; positive parameters in log space, constant parameters with a small random
    walk), followed by a Rauch-Tung-Striebel pass, so the estimate uses the whole log;
 3. an output-error fit (scipy.optimize.least_squares, simulating the model on the log's inputs) as an independent
@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from logtools.ekf import ekf_rts
 from logtools.errors import LogError
 
 THESIS_PARAMS = ("m", "b_x", "b_y", "alpha", "beta", "gamma", "T_f")
@@ -131,8 +132,6 @@ def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | Non
         return identify_hybrid(df, segment=segment, mass_known_kg=mass_known_kg, **kw)
     if model != "thesis":
         raise LogError(None, f"unknown model {model!r} (thesis or hybrid)")
-    from filterpy.kalman import ExtendedKalmanFilter
-
     from sitl.model import thesis
 
     d, span, trimmed = _prepare(df, segment)
@@ -175,73 +174,20 @@ def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | Non
                          for k in names])
     q = np.concatenate([q_state, (prior_sd * 1e-6) ** 2])
 
-    def step_fn(z, uk, uk1):
-        # Heun (2nd order) over one sample with the inputs at both ends: the model's discretisation error stays well
-        # below the sensor noise at 10 Hz.
-        p = _params_from_vector(base, names, z[ns:])
-        um = 0.5 * (uk + uk1)
-        k1 = thesis.f(z[:ns], uk, p)
-        k2 = thesis.f(z[:ns] + dt * k1, uk1, p)
-        return p, z[:ns] + 0.5 * dt * (k1 + k2), um
-
-    def jac(z, p, um):
-        a, _ = thesis.jacobians(z[:ns], um, p)
-        fz = np.eye(nz)
-        fz[:ns, :ns] += dt * a + 0.5 * dt * dt * (a @ a)
-        # Parameter sensitivities by forward differences through the model, all in one call: the model's functions
-        # take array-valued parameters, so column 0 is the nominal point and column j+1 has parameter j nudged.
-        th = z[ns:]
+    def param_jac(x, um, th):
+        # ∂f/∂θ by forward differences through the model, in one call: thesis.f takes array-valued parameters, so
+        # column 0 is the nominal point and column j+1 has parameter j nudged.
         h = 1e-6 * np.maximum(1.0, np.abs(th))
         cols = np.repeat(th[:, None], npar + 1, axis=1)
         cols[np.arange(npar), np.arange(npar) + 1] += h
-        zs = np.repeat(z[:ns, None], npar + 1, axis=1)
-        us = np.repeat(um[:, None], npar + 1, axis=1)
-        fv = thesis.f(zs, us, _params_from_vector(base, names, cols))
-        fz[:ns, ns:] = dt * (fv[:, 1:] - fv[:, :1]) / h
-        return fz
+        fv = thesis.f(np.repeat(x[:, None], npar + 1, axis=1), np.repeat(um[:, None], npar + 1, axis=1),
+                      _params_from_vector(base, names, cols))
+        return (fv[:, 1:] - fv[:, :1]) / h
 
-    H = np.hstack([np.eye(ns), np.zeros((ns, npar))])
-    I = np.eye(nz)
-
-    def filter_pass(theta_init, p0_par):
-        """One EKF pass over the log and its RTS smoothing; returns smoothed states and covariances."""
-        ekf = ExtendedKalmanFilter(dim_x=nz, dim_z=ns)
-        ekf.x = np.concatenate([meas[0], theta_init])
-        ekf.P = np.diag(np.concatenate([r_var * 4.0, p0_par]))
-        ekf.R = np.diag(r_var)
-        ekf.Q = np.diag(q)
-        xs = np.empty((n, nz))
-        ps = np.empty((n, nz, nz))
-        xp = np.empty((n, nz))
-        pp = np.empty((n, nz, nz))
-        fs = np.empty((n, nz, nz))
-        xs[0], ps[0] = ekf.x, ekf.P
-        for k in range(1, n):
-            z = ekf.x
-            p, xn, um = step_fn(z, u[k - 1], u[k])
-            F = jac(z, p, um)
-            x_pred = np.concatenate([xn, z[ns:]])
-            P_pred = F @ ekf.P @ F.T + ekf.Q
-            y = meas[k] - x_pred[:ns]
-            S = P_pred[:ns, :ns] + ekf.R
-            K = np.linalg.solve(S, P_pred[:ns, :]).T
-            IKH = I - K @ H
-            ekf.x = x_pred + K @ y
-            ekf.P = IKH @ P_pred @ IKH.T + K @ ekf.R @ K.T  # Joseph form: stays symmetric positive definite
-            xs[k], ps[k], xp[k], pp[k], fs[k] = ekf.x, ekf.P, x_pred, P_pred, F
-        # Rauch-Tung-Striebel pass (extended form: the prediction is the model's, not F x).
-        xsm, psm = xs.copy(), ps.copy()
-        for k in range(n - 2, -1, -1):
-            C = np.linalg.solve(pp[k + 1].T, (ps[k] @ fs[k + 1].T).T).T
-            xsm[k] = xs[k] + C @ (xsm[k + 1] - xp[k + 1])
-            psm[k] = ps[k] + C @ (psm[k + 1] - pp[k + 1]) @ C.T
-        return xsm, psm, xs, ps
-
-    # Iterated filtering: the second pass starts from the first pass's smoothed parameters, with the prior spread
-    # kept, so that the early transient of a far-off start does not bias the estimate of the weak parameters.
-    xsm, psm, xs, ps = filter_pass(theta0, prior_sd ** 2)
-    theta_train = xs[k_split - 1, ns:].copy()
-    xsm, psm, xs, ps = filter_pass(xsm[0, ns:], prior_sd ** 2)
+    res_ekf = ekf_rts(meas, u, dt, thesis.f, thesis.jacobians, lambda th: _params_from_vector(base, names, th),
+                      theta0, prior_sd ** 2, r_var, q, ns, keep_at=(k_split - 1,), param_jac=param_jac)
+    xsm, psm = res_ekf.smoothed, res_ekf.smoothed_cov
+    theta_train = res_ekf.theta_before[k_split - 1]
     theta = xsm[0, ns:]
     cov = psm[0, ns:, ns:]
     out = {"model": "thesis", "equations": "thesis eq. 2.26-2.30 (sitl.model.thesis)", "notes": notes,
