@@ -198,6 +198,64 @@ def _generator_cross_check(d, has_flow, rho_f, dt, gamma, gamma_sd, notes) -> di
     return out
 
 
+_LOG_EKF = {"b_x", "b_y", "cda_x", "cda_y", "m_dry"}  # estimated as logarithms in the filter (positive)
+
+
+def _ekf_estimate(hybrid, base, d, X, U, dt, names, r_vel, nw, L, r_fuel, has_flow):
+    """The EKF/RTS estimate of ``names`` (value, std in the parameters' own units), or None if it fails.
+
+    Noise from the data, by the rule of :mod:`logtools.identify`: R = var(Δ²y)/6 per measured state; Q from the
+    least-squares residuals (velocity: the window residual variance spread over the window's steps; fuel mass: the
+    fuel-row residual variance × dt²).
+    """
+    from logtools.ekf import ekf_rts
+
+    prior = hybrid.model_params()
+    th0 = []
+    sd0 = []
+    for nm in names:
+        v = getattr(prior, _FIELD[nm]) if nm != "m_dry" else base.dry_mass_kg
+        if nm in _LOG_EKF:
+            th0.append(math.log(max(v, 1e-6)))
+            sd0.append(1.0)
+        elif nm.startswith("wind"):
+            th0.append(0.0)
+            sd0.append(5.0)
+        else:
+            th0.append(v)
+            sd0.append(max(abs(v), 1e-9) * 2.0)
+    th0, sd0 = np.array(th0), np.array(sd0)
+
+    def params_of(th):
+        vals = [math.exp(v) if nm in _LOG_EKF else v for nm, v in zip(names, th)]
+        return _replace(base, names, vals)
+
+    meas = X[:, :5]
+    r_var = np.array([max(_noise_var(meas[:, k]), 1e-14) for k in range(5)])
+    q_v = np.var(r_vel[:nw]) / L, np.var(r_vel[nw:]) / L
+    q = np.concatenate([[r_var[0] * 1e-4, r_var[1] * 1e-4, max(q_v[0], r_var[2] * 1e-4),
+                         max(q_v[1], r_var[3] * 1e-4), max(np.var(r_fuel) * dt * dt if has_flow else 0.0,
+                                                           r_var[4] * 1e-4), 1.0], (sd0 * 1e-6) ** 2])
+    try:
+        res = ekf_rts(meas, U, dt, hybrid.f, hybrid.jacobians, params_of, th0, sd0 ** 2, r_var, q, 6)
+    except (np.linalg.LinAlgError, ValueError, OverflowError):
+        return None
+    th = res.smoothed[0, 6:]
+    cov = res.smoothed_cov[0, 6:, 6:]
+    val, sd = [], []
+    for j, nm in enumerate(names):
+        s_j = math.sqrt(max(cov[j, j], 0.0))
+        if nm in _LOG_EKF:
+            val.append(math.exp(th[j]))
+            sd.append(math.exp(th[j]) * s_j)
+        else:
+            val.append(float(th[j]))
+            sd.append(s_j)
+    if not np.all(np.isfinite(val)):
+        return None
+    return {"value": np.array(val), "std": np.array(sd)}
+
+
 def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_mass_kg: float | None = None,
                     fuel_density_kg_l: float | None = None) -> dict:
     """Identify the corrected hybrid model (:mod:`sitl.model.hybrid`) from a canonical dataset.
@@ -417,6 +475,10 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
                 "r2": float(1.0 - np.var(rf) / max(np.var(rhs), 1e-300)),
                 "mean_burn_kg_s": float(np.mean(burn_fit))}
 
+    # ---- 3. extended Kalman filter + RTS (logtools.ekf), started from the model's physical prior --------------
+    ekf_names = list(vel_names) + list(fuel_names)
+    ekf = _ekf_estimate(hybrid, base, d, X, U, dt, ekf_names, r, nw, L, rf, has_flow)
+
     # ---- report ---------------------------------------------------------------------------------------------
     params = {}
     for names, theta, cov in ((vel_names, theta_v, cov_v), (fuel_names, sol, cov_f)):
@@ -440,6 +502,14 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
         params["inv_T_f"] = {"value": None, "std": None, "unit": "1/s", "identifiable": False, "fixed_to": 0.0,
                              "reason": f"log of {duration:.0f} s: 1/T_f is identified jointly with θ0 only on "
                                        f"logs longer than {LONG_LOG_S:.0f} s; fixed at its physical value 0"}
+    if ekf is not None:
+        for j, nm in enumerate(ekf_names):
+            params[nm]["value_ekf"] = float(ekf["value"][j])
+            params[nm]["std_ekf"] = float(ekf["std"][j])
+        disagree = [nm for j, nm in enumerate(ekf_names)
+                    if abs(ekf["value"][j] - params[nm]["value"]) > 3.0 * math.hypot(ekf["std"][j], params[nm]["std"])]
+    else:
+        disagree = []
     if cross.get("gamma_disagrees"):
         params["gamma"]["disagrees_with_generator_slope"] = True
         params["theta1"]["disagrees_with_generator_slope"] = True
@@ -460,10 +530,13 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
         "segment_s": list(span), "samples": int(n), "dt_s": dt, "duration_s": duration,
         "trimmed_to_longest_gap_free_stretch": bool(trimmed),
         "cross_check": cross,
+        "ekf_vs_least_squares_disagree": disagree,
         "fit": {"velocity": vel_fit, "fuel": fuel_fit,
                 "measurement_noise_var": {c: _noise_var(d[c]) for c in ("vx_m_s", "vy_m_s")}},
         "method": "velocity: integral equation error (trapezoid windows) + Gauss-Newton through sitl.model.hybrid.f; "
-                  "fuel: linear least squares on the fuel row of f; std: Newey-West sandwich",
+                  "fuel: linear least squares on the fuel row of f; std: Newey-West sandwich. Cross-check: an EKF "
+                  "on the augmented state with an RTS pass (logtools.ekf), started from the model's physical "
+                  "prior (value_ekf, std_ekf)",
     }
     if trimmed:
         notes.append("the log has gaps (NaN or time jumps): only its longest gap-free airborne stretch was used")

@@ -42,6 +42,15 @@ def test_recovery_on_hybrid_model_data_known_dry_mass():
             assert r["params"]["inv_T_f"]["identifiable"] is False and r["params"]["inv_T_f"]["fixed_to"] == 0.0
             assert r["params"]["theta1"]["tied_to"] == "gamma"
             assert r["params"]["gamma"]["value"] > 0  # the physical sign: discharge saves fuel
+            # The EKF + RTS cross-check, started from the physical prior (not from the fit), lands on the same
+            # answer within the bands, and its own bands hold the truth as well.
+            assert r["ekf_vs_least_squares_disagree"] == [], (name, seed, r["ekf_vs_least_squares_disagree"])
+            for k in TOL:
+                v = r["params"][k]
+                if "value_ekf" in v:
+                    truth = getattr(p, FIELD[k])
+                    assert abs(v["value_ekf"] - truth) <= TOL[k] * abs(truth), (name, seed, k, v["value_ekf"])
+                    inside.append(abs(v["value_ekf"] - truth) <= 2.0 * v["std_ekf"])
     assert np.mean(inside) >= 0.9, np.mean(inside)
 
 
