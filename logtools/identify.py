@@ -242,12 +242,16 @@ def _simulate(x0, u, dt, p, model):
     return out
 
 
-def _validate(meas, u, dt, k_split, p_train, model) -> dict:
-    """NRMSE and fit % (as system-identification tools report them) of the held-back part, per state."""
-    sim = _simulate(meas[k_split], u[k_split:], dt, p_train, model)
+def _validate(meas, u, dt, k_split, p_train, model, x0=None, names=STATE_NAMES) -> dict:
+    """NRMSE and fit % (as system-identification tools report them) of the held-back part, per measured state.
+
+    ``meas`` holds the measured states (the first columns of the model's state); ``x0`` the full initial state
+    where the model has unmeasured ones (default: the measured states at the split)."""
+    x_start = meas[k_split] if x0 is None else x0
+    sim = _simulate(x_start, u[k_split:], dt, p_train, model)
     y = meas[k_split:]
     out = {"held_back_s": float((y.shape[0] - 1) * dt), "from_sample": int(k_split), "states": {}}
-    for j, name in enumerate(STATE_NAMES):
+    for j, name in enumerate(names):
         err = sim[:, j] - y[:, j]
         spread = float(np.std(y[:, j]))
         rmse = float(np.sqrt(np.mean(err ** 2)))

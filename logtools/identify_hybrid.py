@@ -198,6 +198,23 @@ def _generator_cross_check(d, has_flow, rho_f, dt, gamma, gamma_sd, notes) -> di
     return out
 
 
+def _held_back_validation(df, d, X, U, dt, span, mass_known_kg, dry_mass_kg, rho_f, hybrid) -> dict | None:
+    """Fit on the first 80 % of the stretch, simulate the model open loop over the last 20 %: NRMSE per state."""
+    from logtools.identify import VALIDATION_FRAC, _validate
+
+    n = X.shape[0]
+    k_split = int(round(n * (1.0 - VALIDATION_FRAC)))
+    t_split = float(d["time_s"][k_split])
+    try:
+        train = identify_hybrid(df, segment=(span[0], t_split), mass_known_kg=mass_known_kg, dry_mass_kg=dry_mass_kg,
+                                fuel_density_kg_l=rho_f, _with_checks=False)
+    except LogError as e:
+        return {"skipped": f"training part not identifiable: {e.problem}"}
+    p_train = hybrid.HybridModelParams(**train["hybrid_model_params"])
+    names = ("x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_kg")
+    return _validate(X[:, :5], U, dt, k_split, p_train, hybrid, x0=X[k_split], names=names)
+
+
 _LOG_EKF = {"b_x", "b_y", "cda_x", "cda_y", "m_dry"}  # estimated as logarithms in the filter (positive)
 
 
@@ -257,7 +274,7 @@ def _ekf_estimate(hybrid, base, d, X, U, dt, names, r_vel, nw, L, r_fuel, has_fl
 
 
 def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_mass_kg: float | None = None,
-                    fuel_density_kg_l: float | None = None) -> dict:
+                    fuel_density_kg_l: float | None = None, _with_checks: bool = True) -> dict:
     """Identify the corrected hybrid model (:mod:`sitl.model.hybrid`) from a canonical dataset.
 
     Parameters
@@ -477,7 +494,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
 
     # ---- 3. extended Kalman filter + RTS (logtools.ekf), started from the model's physical prior --------------
     ekf_names = list(vel_names) + list(fuel_names)
-    ekf = _ekf_estimate(hybrid, base, d, X, U, dt, ekf_names, r, nw, L, rf, has_flow)
+    ekf = _ekf_estimate(hybrid, base, d, X, U, dt, ekf_names, r, nw, L, rf, has_flow) if _with_checks else None
 
     # ---- report ---------------------------------------------------------------------------------------------
     params = {}
@@ -540,6 +557,8 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
     }
     if trimmed:
         notes.append("the log has gaps (NaN or time jumps): only its longest gap-free airborne stretch was used")
+    if _with_checks:
+        out["validation"] = _held_back_validation(df, d, X, U, dt, span, mass_known_kg, dry_mass_kg, rho_f, hybrid)
     h = hashlib.sha256()
     for c in sorted(d):
         h.update(c.encode())

@@ -280,3 +280,14 @@ def test_mass_from_attrs_matches_explicit_argument():
     a = identify_hybrid(df)
     b = identify_hybrid(df, mass_known_kg=18.0)
     assert a["params"]["b_x"]["value"] == b["params"]["b_x"]["value"] and a["params"]["m_dry"]["value"] is None
+
+
+def test_held_back_validation_of_the_hybrid_model():
+    p = param_sets()["plant"]
+    r = identify_hybrid(hybrid_dataset(p, seed=0), dry_mass_kg=p.dry_mass_kg)
+    v = r["validation"]
+    assert v["held_back_s"] == pytest.approx(0.2 * r["duration_s"], abs=0.5)
+    # Fitted on the first 80 % only, the model predicts the last 20 % open loop: velocity to a few cm/s (the
+    # simulated turbulence is not in the inputs), burnt fuel to 0.1 %.
+    assert v["states"]["vx_m_s"]["fit_percent"] > 80.0 and v["states"]["vy_m_s"]["fit_percent"] > 80.0
+    assert v["states"]["fuel_kg"]["fit_percent"] > 99.0
