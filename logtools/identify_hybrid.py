@@ -559,6 +559,13 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
         notes.append("the log has gaps (NaN or time jumps): only its longest gap-free airborne stretch was used")
     if _with_checks:
         out["validation"] = _held_back_validation(df, d, X, U, dt, span, mass_known_kg, dry_mass_kg, rho_f, hybrid)
+        from logtools.timescale import timescale_analysis
+
+        # Slow/fast split of the lateral dynamics: m/b against the position time scale (1/T_f is 0 here).
+        mass = float(p_final.dry_mass_kg + np.mean(m_f))
+        seg = df[(df["time_s"] >= span[0]) & (df["time_s"] <= span[1])]
+        out["timescale"] = timescale_analysis(seg, {"m": mass, "b_x": params["b_x"]["value"],
+                                                    "b_y": params["b_y"]["value"]})
     h = hashlib.sha256()
     for c in sorted(d):
         h.update(c.encode())

@@ -291,3 +291,14 @@ def test_held_back_validation_of_the_hybrid_model():
     # simulated turbulence is not in the inputs), burnt fuel to 0.1 %.
     assert v["states"]["vx_m_s"]["fit_percent"] > 80.0 and v["states"]["vy_m_s"]["fit_percent"] > 80.0
     assert v["states"]["fuel_kg"]["fit_percent"] > 99.0
+
+
+def test_timescale_check_uses_the_position_time_scale():
+    # With 1/T_f = 0 the slow time scale is the position's; m/b_y ~ 26 s against ~60 s does not separate, and the
+    # result says so with the numbers (the thesis's ε used T_f = 398 s, an artefact of its fuel equation).
+    p = param_sets()["plant"]
+    r = identify_hybrid(hybrid_dataset(p, seed=0), dry_mass_kg=p.dry_mass_kg)
+    ts = r["timescale"]
+    assert ts["t_slow_source"] == "position"
+    assert ts["epsilon"]["y"] == pytest.approx((p.dry_mass_kg + 2.0) / p.b_y_n_s_m / ts["t_slow_s"]["y"], rel=0.3)
+    assert ts["verdict"] in ("justified", "not justified") and "ε" in ts["summary"]
