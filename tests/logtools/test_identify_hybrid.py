@@ -225,6 +225,10 @@ def test_sitl_vehicle_log_end_to_end(tmp_path):
     assert abs(P["b_x"]["value"] - truth.b_x_n_s_m) < 0.06 * truth.b_x_n_s_m, P["b_x"]
     assert abs(P["b_y"]["value"] - truth.b_y_n_s_m) < 0.06 * truth.b_y_n_s_m, P["b_y"]
     assert abs(P["gamma"]["value"] - truth.gamma_kg_j) < 0.15 * truth.gamma_kg_j, P["gamma"]
+    # The EKF cross-check meets the same tolerances on the vehicle's log.
+    for k, tol in (("b_x", 0.06), ("b_y", 0.06), ("gamma", 0.15)):
+        want_k = getattr(truth, FIELD[k])
+        assert abs(P[k]["value_ekf"] - want_k) < tol * want_k, (k, P[k])
     m = truth.dry_mass_kg + fuel0_kg
     hover = lambda th0, th1: th0 + th1 * hybrid.hover_power_w(m, truth)  # noqa: E731
     got, want = hover(P["theta0"]["value"], P["theta1"]["value"]), hover(truth.theta0_kg_s, truth.theta1_kg_j)
