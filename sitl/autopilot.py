@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sitl.model.constants import GRAVITY_M_S2
+from sitl.plant import Command
 
 # MAV_CMD numbers of the mission items the autopilot understands (common.xml).
 CMD_NAV_WAYPOINT = 16
@@ -131,18 +132,6 @@ class ModeState:
     governor_rpm: float | None = None
     release_payload: bool = False
     events: list[tuple[str, object]] = field(default_factory=list)
-
-
-@dataclass
-class Command:
-    """The plant command, as ``sitl.plant.Command`` defines it; used only when no plant class is given."""
-
-    accel_ned_m_s2: np.ndarray
-    yaw_rad: float = 0.0
-    batt_power_setpoint_w: float | None = None
-    engine: str = "run"
-    governor_rpm: float | None = None
-    release_payload: bool = False
 
 
 def sqrt_controller(error: float, p: float, accel_max: float) -> float:

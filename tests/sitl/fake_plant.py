@@ -8,53 +8,11 @@ bus load is hover power plus a term in the acceleration, and the generator cover
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from sitl.model.constants import GRAVITY_M_S2
-
-
-@dataclass
-class Command:
-    accel_ned_m_s2: np.ndarray
-    yaw_rad: float = 0.0
-    batt_power_setpoint_w: float | None = None
-    engine: str = "run"
-    governor_rpm: float | None = None
-    release_payload: bool = False
-
-
-@dataclass(frozen=True)
-class PlantState:
-    time_s: float
-    pos_ned_m: np.ndarray
-    vel_ned_m_s: np.ndarray
-    accel_ned_m_s2: np.ndarray
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    thrust_n: float
-    mass_kg: float
-    on_ground: bool
-    load_power_w: float
-    gen_power_w: float
-    batt_power_w: float
-    bus_voltage_v: float
-    batt_voltage_v: float
-    batt_current_a: float
-    gen_current_a: float
-    soc: float
-    batt_consumed_ah: float
-    engine_rpm: float
-    engine_on: bool
-    throttle_pct: float
-    fuel_l: float
-    fuel_used_l: float
-    fuel_flow_l_h: float
-    fuel_capacity_l: float
-    wind_ned_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    payload_kg: float = 0.0
+from sitl.plant import Command, PlantState  # noqa: F401  (the same API as the real plant)
 
 
 class Plant:
