@@ -414,6 +414,10 @@ def _field_values(rec: np.ndarray, f: MessageFormat, i: int) -> np.ndarray:
     key = f.field_name(i)
     col = rec[key]
     ch = f.format[i]
+    if ch == "Z" and f.name == "FILE":
+        # FILE records carry file contents: bytes, kept whole (as pymavlink gives them).
+        return np.array([bytes(v) for v in np.ascontiguousarray(col).view(f"V{col.dtype.itemsize}").reshape(-1)],
+                        dtype=object)
     if ch in _STRING_FORMATS:
         # Decode per distinct value: strings repeat a lot (PARM names, MSG texts).
         keys = np.ascontiguousarray(col).view(f"V{col.dtype.itemsize}").reshape(-1)

@@ -99,6 +99,7 @@ LOGS = {n: small_log(n).read_bytes() for n in ("amc_backend_log_80k.bin", "uavlo
 
 
 @settings(max_examples=int(os.environ.get("HYBRID_UAV_EXAMPLES", "25")), deadline=None,
+          derandomize="HYBRID_UAV_EXPLORE" not in os.environ,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(name=st.sampled_from(sorted(LOGS)), frac=st.floats(0.0, 1.0), flips=st.lists(st.floats(0, 1), max_size=5))
 def test_any_truncation_or_corruption_is_ingested_or_cleanly_refused(name, frac, flips, tmp_path):

@@ -158,8 +158,11 @@ def check(data: bytes, tmp_path):
 
 
 source = st.sampled_from(sorted(SOURCES))
-SETTINGS = dict(max_examples=int(os.environ.get("HYBRID_UAV_EXAMPLES", "40")), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                        HealthCheck.too_slow])
+# Derandomized (the same examples every run, so CI is repeatable); HYBRID_UAV_EXPLORE=1 HYBRID_UAV_EXAMPLES=1000
+# explores new ones.
+SETTINGS = dict(max_examples=int(os.environ.get("HYBRID_UAV_EXAMPLES", "40")), deadline=None,
+                derandomize="HYBRID_UAV_EXPLORE" not in os.environ,
+                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
 @settings(**SETTINGS)
