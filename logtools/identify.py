@@ -47,16 +47,24 @@ def _noise_var(y: np.ndarray) -> float:
     return float(np.var(d2) / 6.0) if d2.size > 3 else 0.0
 
 
-def _prepare(df, segment):
-    missing = [c for c in NEEDED if c not in df.columns]
+def select_columns(df, segment, cols, missing=()):
+    """The rows of ``segment`` (t0, t1 in s) as float arrays of ``cols``, their all-finite mask, and the frame.
+
+    LogError naming the missing columns (``cols`` absent from ``df`` plus the caller's own ``missing``)."""
+    missing = [c for c in cols if c not in df.columns] + list(missing)
     if missing:
         raise LogError(None, "dataset lacks the columns " + ", ".join(missing))
     d = df
     if segment is not None:
         t0, t1 = segment
         d = df[(df["time_s"] >= t0) & (df["time_s"] <= t1)]
-    arr = {c: d[c].to_numpy(np.float64) for c in NEEDED}
-    ok = np.all([np.isfinite(arr[c]) for c in NEEDED], axis=0)
+    arr = {c: d[c].to_numpy(np.float64) for c in cols}
+    ok = np.all([np.isfinite(arr[c]) for c in cols], axis=0)
+    return arr, ok, d
+
+
+def _prepare(df, segment):
+    arr, ok, _ = select_columns(df, segment, NEEDED)
     if ok.sum() < MIN_SAMPLES:
         raise LogError(None, f"too few complete samples to identify ({int(ok.sum())}; at least {MIN_SAMPLES} "
                              "with every needed column present)")

@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from logtools.errors import LogError
-from logtools.identify import MIN_SAMPLES, _noise_var
+from logtools.identify import MIN_SAMPLES, _noise_var, select_columns
 
 WINDOW_S = 1.0          # integral-equation-error window
 LONG_LOG_S = 3600.0     # 1/T_f is identified only on logs longer than this (CAM §2.4)
@@ -95,20 +95,10 @@ def _sandwich(J, r, lag):
 
 
 def _prepare(df, segment):
-    missing = [c for c in BASE_NEEDED if c not in df.columns]
     has_flow = "fuel_flow_l_h" in df.columns and np.isfinite(df["fuel_flow_l_h"].to_numpy(float)).mean() > 0.5
     has_level = "fuel_l" in df.columns and np.isfinite(df["fuel_l"].to_numpy(float)).mean() > 0.5
-    if not (has_flow or has_level):
-        missing.append("fuel_flow_l_h or fuel_l")
-    if missing:
-        raise LogError(None, "dataset lacks the columns " + ", ".join(missing))
-    d = df
-    if segment is not None:
-        t0, t1 = segment
-        d = df[(df["time_s"] >= t0) & (df["time_s"] <= t1)]
     cols = list(BASE_NEEDED) + (["fuel_flow_l_h"] if has_flow else []) + (["fuel_l"] if has_level else [])
-    arr = {c: d[c].to_numpy(np.float64) for c in cols}
-    ok = np.all([np.isfinite(arr[c]) for c in cols], axis=0)
+    arr, ok, d = select_columns(df, segment, cols, () if (has_flow or has_level) else ("fuel_flow_l_h or fuel_l",))
     if "z_m" in d.columns:
         z = d["z_m"].to_numpy(np.float64)
         ok &= np.isfinite(z) & (-z > AIRBORNE_M)
