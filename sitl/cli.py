@@ -202,13 +202,7 @@ def _open_log(path, vehicle, seed):
                                                                                     cap_ah)
     except OSError as exc:
         raise UsageError(f"--log {path}: {exc.strerror}") from None
-
-    def hook(v):
-        log.mode(v.time_s, v.mode_number)
-        log.record(v.state)
-
-    vehicle.on_step.append(hook)
-    return log
+    return log.attach(vehicle)
 
 
 def main(argv: list[str] | None = None) -> int:

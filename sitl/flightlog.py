@@ -97,6 +97,16 @@ class FlightLog:
             self._flush()
             self._last_flush_s = s.time_s
 
+    def attach(self, vehicle) -> "FlightLog":
+        """Log every control period of ``vehicle`` (a :class:`sitl.vehicle.Vehicle`): its mode and plant state."""
+
+        def on_step(v):
+            self.mode(v.time_s, v.mode_number)
+            self.record(v.state)
+
+        vehicle.on_step.append(on_step)
+        return self
+
     def _n(self, scale: float, n: int) -> np.ndarray:
         return self.rng.normal(0.0, scale, n) if self.noise and scale > 0 else np.zeros(n)
 

@@ -3,36 +3,13 @@
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
 
 from logtools.readers.dataflash import DataFlashLog, _walk_vectorised
 from tests.logpaths import LARGE_BIN, SMALL_BIN, any_log
-
-
-def pymavlink_records(path, fast_index: bool):
-    """Every message pymavlink yields when iterating the whole log, as (name, to_dict())."""
-    from pymavlink import DFReader
-
-    old = os.environ.get("PYMAVLINK_FAST_INDEX")
-    os.environ["PYMAVLINK_FAST_INDEX"] = "1" if fast_index else "0"
-    try:
-        r = DFReader.DFReader_binary(str(path), zero_time_base=True)
-    finally:
-        if old is None:
-            os.environ.pop("PYMAVLINK_FAST_INDEX")
-        else:
-            os.environ["PYMAVLINK_FAST_INDEX"] = old
-    out = []
-    while True:
-        m = r.recv_msg()
-        if m is None:
-            break
-        out.append((m.get_type(), m.to_dict()))
-    r.close() if hasattr(r, "close") else None
-    return out
+from tests.pymavlink_ref import pymavlink_records
 
 
 def same_value(ref, ours) -> bool:

@@ -207,13 +207,12 @@ def test_sitl_vehicle_log_end_to_end(tmp_path):
     log = FlightLog(path, params=dict(v.params), seed=0, noise=True).open(plant.state.fuel_capacity_l, 5.0)
     ems = np.random.default_rng(1)
 
-    def hook(veh):
+    def step_battery(veh):
         if veh.time_s > 20.0 and int(round(veh.time_s * 10)) % 150 == 0:
             veh.set_battery_setpoint(float(ems.uniform(-500.0, 500.0)))
-        log.mode(veh.time_s, veh.mode_number)
-        log.record(veh.state)
 
-    v.on_step.append(hook)
+    v.on_step.append(step_battery)
+    log.attach(v)
     assert v.arm(True).ok and v.set_mode("AUTO").ok
     v.advance(600.0)
     log.close()
@@ -259,12 +258,7 @@ def test_sitl_passive_bus_fuel_map_is_flagged_not_silently_wrong(tmp_path):
     v = Vehicle(plant, period_s=0.1, mission=mission_items_from_waypoints(ms.waypoints, ms.altitude_m, None))
     path = tmp_path / "m1.bin"
     log = FlightLog(path, params=dict(v.params), seed=0, noise=True).open(plant.state.fuel_capacity_l, 5.0)
-
-    def hook(veh):
-        log.mode(veh.time_s, veh.mode_number)
-        log.record(veh.state)
-
-    v.on_step.append(hook)
+    log.attach(v)
     assert v.arm(True).ok and v.set_mode("AUTO").ok
     v.advance(400.0)
     log.close()

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from logtools.readers.dataflash import DataFlashLog
+from tests.pymavlink_ref import pymavlink_records
 from sitl.dataflash import DataFlashWriter
 from sitl.logformats import FROM_462_LOG, FROM_LOGS_MD, LAYOUTS, MULTS, UNITS
 from tests.logpaths import REPO, small_log
@@ -133,19 +134,6 @@ def hybrid_log(tmp_path_factory):
 
 def _data_records(records):
     return [(n, d) for n, d in records if n not in ("FMT", "FMTU", "UNIT", "MULT")]
-
-
-def pymavlink_records(path):
-    from pymavlink import DFReader
-
-    r = DFReader.DFReader_binary(str(path), zero_time_base=True)
-    out = []
-    while True:
-        m = r.recv_msg()
-        if m is None:
-            break
-        out.append((m.get_type(), m.to_dict()))
-    return out
 
 
 def assert_value(name, col, ch, written, read):

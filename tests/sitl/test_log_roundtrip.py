@@ -17,14 +17,9 @@ def fly(tmp_path, seconds=150.0, noise=False):
     v = Vehicle(plant, period_s=0.1, mission=mission_items_from_waypoints(m.waypoints, m.altitude_m, m.payload_drop))
     path = tmp_path / "m1.bin"
     log = FlightLog(path, params=dict(v.params), seed=0, noise=noise).open(plant.state.fuel_capacity_l, 5.0)
+    log.attach(v)
     truth = []
-
-    def hook(veh):
-        log.mode(veh.time_s, veh.mode_number)
-        log.record(veh.state)
-        truth.append(veh.state)
-
-    v.on_step.append(hook)
+    v.on_step.append(lambda veh: truth.append(veh.state))
     assert v.arm(True).ok and v.set_mode("AUTO").ok
     v.advance(seconds)
     log.close()
