@@ -3,8 +3,8 @@
 Scales (h in ft): L_w = h, L_u = L_v = h / (0.177 + 0.000823 h)^1.2, σ_w = 0.1 W20,
 σ_u = σ_v = σ_w / (0.177 + 0.000823 h)^0.4. The longitudinal component is an exact AR(1),
 u ← a u + σ_u sqrt(1 − a²) η with a = exp(−V Δt / L_u); v and w use the 2nd-order Dryden filter
-(1 + √3 (L/V) s) / (1 + (L/V) s)², discretised with scipy.signal.cont2discrete (ZOH) and scaled so that the discrete
-process has exactly the variance σ² (discrete Lyapunov equation). Frozen turbulence fails near hover, so
+(1 + √3 (L/V) s) / (1 + (L/V) s)², realised as two unit-variance lags in series (so a change of V does not rescale the
+state) and scaled so that the discrete process has exactly the variance σ² (discrete Lyapunov equation). Frozen turbulence fails near hover, so
 V = max(|v_a|, |w̄|, 1 m/s). u is along the mean wind (north if calm), v across it, w down.
 """
 
@@ -14,7 +14,6 @@ import math
 
 import numpy as np
 from scipy.linalg import solve_discrete_lyapunov
-from scipy.signal import cont2discrete
 
 from sitl.model.params import KT_TO_M_S, WindParams
 
@@ -35,13 +34,19 @@ def dryden_scales(altitude_m: float, w20_kt: float) -> tuple[float, float, float
 
 def second_order_filter(length_m: float, sigma_m_s: float, airspeed_m_s: float, dt_s: float):
     """Discrete (Ad, Bd, Cd) of the Dryden v/w shaping filter for a unit-variance white input, with the output
-    variance exactly σ² (CAM §3.6: "discretise the 2nd-order v and w filters with cont2discrete")."""
+    variance exactly σ² (CAM §3.6).
+
+    H(s) = (1 + √3 τ s) / (1 + τ s)², τ = L/V, is realised as two unit lags in series, x1 = n/(1 + τs),
+    x2 = x1/(1 + τs), with y = √3 x1 + (1 − √3) x2 (which is exactly H). Each lag is stepped as an AR(1) whose
+    input is scaled to keep x1's variance at 1 whatever τ is, so when V (hence τ) changes from one step to the next
+    the state keeps its meaning and scale: a canonical-form state computed for one τ and read through another τ's
+    output matrix gives gusts of tens of m/s (seen at the end of a hover in M3 before this realisation).
+    """
     tau = length_m / airspeed_m_s
-    # H(s) = (1 + √3 τ s) / (1 + τ s)² in controllable canonical form
-    a = np.array([[0.0, 1.0], [-1.0 / tau ** 2, -2.0 / tau]])
-    b = np.array([[0.0], [1.0 / tau ** 2]])
-    c = np.array([[1.0, math.sqrt(3.0) * tau]])
-    ad, bd, cd, _, _ = cont2discrete((a, b, c, np.zeros((1, 1))), dt_s, method="zoh")
+    a = math.exp(-dt_s / tau)
+    ad = np.array([[a, 0.0], [1.0 - a, a]])
+    bd = np.array([[math.sqrt(1.0 - a * a)], [0.0]])
+    cd = np.array([[math.sqrt(3.0), 1.0 - math.sqrt(3.0)]])
     p = solve_discrete_lyapunov(ad, bd @ bd.T)
     var = (cd @ p @ cd.T).item()
     return ad, bd[:, 0], cd[0] * (sigma_m_s / math.sqrt(var) if var > 0 else 0.0)
@@ -51,7 +56,7 @@ class DrydenWind:
     """Stateful shell: ``step(dt_s, airspeed_m_s, altitude_m) -> wind_ned (3,)`` (mean + turbulence), m/s.
 
     The random generator is passed in (seeded by the caller); filter coefficients are cached per
-    (V rounded to 0.25 m/s, h rounded to 1 m, Δt), so a plant run costs one cont2discrete per new key."""
+    (V rounded to 0.25 m/s, h rounded to 1 m, Δt), so a plant run costs one Lyapunov solve per new key."""
 
     def __init__(self, params: WindParams, rng: np.random.Generator):
         self.params = params
