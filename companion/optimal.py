@@ -42,6 +42,7 @@ class Result(NamedTuple):
     fuel_kg: float                  # fuel over the mission on the map the solver used
     status: str                     # "optimal" or the solver's message
     lam: float = float("nan")       # λ, fuel J per chemical J: dual of SOC_N ≥ soc_end_min (LP only; nan if slack)
+    costate: np.ndarray | None = None   # fuel J per chemical J of E[k+1], k = 0..N−1 (LP energy-row duals)
 
 
 class _Battery(NamedTuple):
@@ -119,7 +120,7 @@ def generator_only_fuel_kg(load_w, dt_s: float, params: HybridParams, pwl=None, 
 
 
 # ------------------------------------------------------------------------------------------------ feasibility
-def _check_feasible(load: np.ndarray, dt_s: float, params: HybridParams, soc0: float, soc_end: float,
+def _check_feasible(load: np.ndarray, dt_s, params: HybridParams, soc0: float, soc_end: float,
                     bat: _Battery) -> None:
     bp = params.battery
     p_rated = params.generator.rated_power_w
@@ -151,9 +152,10 @@ def _check_feasible(load: np.ndarray, dt_s: float, params: HybridParams, soc0: f
 
 
 # -------------------------------------------------------------------------------------------------------- LP
-def optimal_dispatch_lp(load_w, dt_s: float, params: HybridParams, soc0: float, soc_end_min: float | None = None,
+def optimal_dispatch_lp(load_w, dt_s, params: HybridParams, soc0: float, soc_end_min: float | None = None,
                         n_segments: int = 8, pwl=None, eta_batt: float | None = None,
-                        ramp_w_per_s: float | None = None) -> Result:
+                        ramp_w_per_s: float | None = None, terminal_price: float | None = None,
+                        soc_ocv: float | None = None, p_gen_prev_w: float | None = None) -> Result:
     """Clairvoyant fuel-optimal dispatch over the whole load profile (HiGHS LP, sparse, filling form).
 
     ``load_w``: bus load per step (W), ``dt_s`` step length; ``soc_end_min`` defaults to ``soc0`` (charge
@@ -162,13 +164,26 @@ def optimal_dispatch_lp(load_w, dt_s: float, params: HybridParams, soc0: float, 
     (the equivalence factor for :func:`corrected_fuel_kg`); when the battery idles the optimum is degenerate and λ
     may be either one-sided value (F'·η_dis or F'/η_chg). ``ramp_w_per_s`` adds ``|P_g[k+1] − P_g[k]| ≤ r Δt``
     (LIMITS OPT: 300 W/s); its infeasibility is reported by the solver, not pre-checked.
+
+    ``dt_s`` may be an array (one length per step: the receding-horizon policy uses fine steps near and coarse ones
+    far). ``terminal_price`` (fuel J per chemical J) replaces the hard end bound by a value on the end energy,
+    ``min fuel − price·E_N`` (the end bound then defaults to soc_min): the MPC's co-state. ``soc_ocv`` fixes the
+    OCV of the planning model (default soc0). ``p_gen_prev_w`` (with a ramp) ties the first step to the generator's
+    present power.
     """
     load = np.asarray(load_w, dtype=float).ravel()
     n = load.size
     if n == 0:
         raise ValueError("optimal_dispatch_lp: empty load profile")
-    soc_end = soc0 if soc_end_min is None else float(soc_end_min)
-    bat = _battery(params, soc0, eta_batt)
+    dts = np.broadcast_to(np.asarray(dt_s, dtype=float), (n,)).copy()
+    if np.any(~np.isfinite(dts)) or np.any(dts <= 0.0):
+        raise ValueError("optimal_dispatch_lp: step lengths must be finite and > 0")
+    if terminal_price is not None:
+        soc_end = params.battery.soc_min if soc_end_min is None else float(soc_end_min)
+    else:
+        soc_end = soc0 if soc_end_min is None else float(soc_end_min)
+    bat = _battery(params, soc0 if soc_ocv is None else soc_ocv, eta_batt)
+    dt_s = dts
     _check_feasible(load, dt_s, params, soc0, soc_end, bat)
     bps, slopes, intercepts = fuel_map_pwl(params, n_segments) if pwl is None else pwl
     if np.any(np.diff(slopes) < -1e-12):
@@ -183,7 +198,9 @@ def optimal_dispatch_lp(load_w, dt_s: float, params: HybridParams, soc0: float, 
     i_d, i_c, i_e = n * m, n * m + n, n * m + 2 * n
     nv = n * m + 3 * n
     c = np.zeros(nv)
-    c[:n * m] = np.tile(slopes, n) * dt_s         # fuel J (kg costs ~1e-7: below HiGHS's tolerances)
+    c[:n * m] = (dt_s[:, None] * slopes[None, :]).ravel()   # fuel J (kg costs ~1e-7: below HiGHS's tolerances)
+    if terminal_price is not None:
+        c[-1] = -float(terminal_price)
     k = np.arange(n)
     # bus rows: Σ_j δ[k,j] + P_d[k] − P_c[k] = P_L[k] − bps[0]
     rows_bus = np.concatenate([np.repeat(k, m), k, k])
@@ -192,8 +209,7 @@ def optimal_dispatch_lp(load_w, dt_s: float, params: HybridParams, soc0: float, 
     # energy rows: E[k+1] − E[k] + Δt P_d/η_dis − Δt η_chg P_c = 0 (E[0] = E0 moved to the right-hand side)
     rows_e = np.concatenate([k, k[1:], k, k]) + n
     cols_e = np.concatenate([i_e + k, i_e + k[:-1], i_d + k, i_c + k])
-    vals_e = np.concatenate([np.ones(n), -np.ones(n - 1), np.full(n, dt_s / bat.eta_dis),
-                             np.full(n, -dt_s * bat.eta_chg)])
+    vals_e = np.concatenate([np.ones(n), -np.ones(n - 1), dt_s / bat.eta_dis, -dt_s * bat.eta_chg])
     a_eq = sp.csr_matrix((np.concatenate([vals_bus, vals_e]), (np.concatenate([rows_bus, rows_e]),
                                                                 np.concatenate([cols_bus, cols_e]))),
                          shape=(2 * n, nv))
@@ -218,7 +234,14 @@ def optimal_dispatch_lp(load_w, dt_s: float, params: HybridParams, soc0: float, 
         d = sp.csr_matrix((np.concatenate([np.ones(r.size), -np.ones(r.size)]),
                            (np.concatenate([r, r]), np.concatenate([cols_next, cols_now]))), shape=(n - 1, nv))
         a_ub = sp.vstack([d, -d]).tocsr()
-        b_ub = np.full(2 * (n - 1), float(ramp_w_per_s) * dt_s)
+        b_ub = np.tile(float(ramp_w_per_s) * dt_s[1:], 2)
+    if ramp_w_per_s is not None and p_gen_prev_w is not None:
+        first = sp.csr_matrix((np.ones(m), (np.zeros(m, int), np.arange(m))), shape=(1, nv))
+        rows0 = sp.vstack([first, -first]).tocsr()
+        r0 = float(ramp_w_per_s) * dt_s[0]
+        b0 = np.array([p_gen_prev_w + r0 - bps[0], -(p_gen_prev_w - r0 - bps[0])])
+        a_ub = rows0 if a_ub is None else sp.vstack([a_ub, rows0]).tocsr()
+        b_ub = b0 if b_ub is None else np.concatenate([b_ub, b0])
     res = linprog(c, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
     if res.status != 0:
         what = " (generator ramp limit with the battery limits)" if ramp_w_per_s is not None and res.status == 2 \
@@ -229,13 +252,21 @@ def optimal_dispatch_lp(load_w, dt_s: float, params: HybridParams, soc0: float, 
     p_gen = x[:n * m].reshape(n, m).sum(axis=1) + bps[0]
     p_batt = pd_bus / bat.eta_conv - pc_bus * bat.eta_conv
     soc = np.concatenate([[e0], x[i_e:]]) / bat.e_per_soc_j
-    fuel = float((res.fun + n * dt_s * f0) / lhv)
+    fuel = float((float(c[:n * m] @ x[:n * m]) + float(np.sum(dt_s)) * f0) / lhv)
     lam = float("nan")
+    if terminal_price is not None:
+        lam = float(terminal_price)
+    else:
+        try:
+            lam = float(res.lower.marginals[-1])      # d(fuel J)/d(E_N lower bound, J)
+        except AttributeError:
+            pass
+    costate = None
     try:
-        lam = float(res.lower.marginals[-1])          # d(fuel J)/d(E_N lower bound, J)
+        costate = -np.asarray(res.eqlin.marginals[n:2 * n], float)
     except AttributeError:
         pass
-    return Result(p_batt, p_gen, soc, fuel, "optimal", lam)
+    return Result(p_batt, p_gen, soc, fuel, "optimal", lam, costate)
 
 
 # -------------------------------------------------------------------------------------------------------- DP
@@ -319,6 +350,111 @@ def optimal_dispatch_dp(load_w, dt_s: float, params: HybridParams, soc0: float, 
     return Result(p_batt, load - ub, soc, fuel, "optimal")
 
 
+class OnOffResult(NamedTuple):
+    battery_power_w: np.ndarray     # bus-side battery power per step (> 0 discharging), W
+    generator_power_w: np.ndarray   # W, 0 while the engine is off
+    engine_on: np.ndarray           # bool per step
+    soc: np.ndarray                 # N+1 step boundaries (planning model)
+    fuel_kg: float
+    restarts: int
+    status: str
+
+
+def optimal_dispatch_dp_onoff(load_w, dt_s: float, params: HybridParams, soc0: float,
+                              soc_end_min: float | None = None, soc_grid_n: int = 2001, n_controls: int = 61,
+                              fuel_map: Callable | None = None, eta_batt: float | None = None,
+                              engine_on0: bool = True) -> OnOffResult:
+    """DP over (SOC, engine on/off) for the engine-off optimum (LIMITS map iv; Sundström & Guzzella style).
+
+    Engine on: as :func:`optimal_dispatch_dp` (generator ``P_L − u``, fuel ``F(P_g)``, idle fuel included at
+    ``P_g = 0``). Engine off: the battery carries the whole load through the converter (bus-side ``u = P_L`` within the
+    discharge limit), no fuel. Off → on costs ``engine.restart_fuel_j`` of fuel and ``engine.cranking_energy_j`` from
+    the battery; on → off is free. ``fuel_map`` defaults to the plant's own map (:func:`fuel_power_curve`). LIMITS
+    "Timing": a 401-point grid misjudges on/off plans by up to 0.5 pp, hence 2001 by default. The forward pass
+    re-optimises against the interpolated cost-to-go from the true state.
+    """
+    load = np.asarray(load_w, dtype=float).ravel()
+    n = load.size
+    if n == 0:
+        raise ValueError("optimal_dispatch_dp_onoff: empty load profile")
+    soc_end = soc0 if soc_end_min is None else float(soc_end_min)
+    bat = _battery(params, soc0, eta_batt)
+    _check_feasible(load, dt_s, params, soc0, soc_end, bat)
+    bp, ep = params.battery, params.engine
+    p_rated = params.generator.rated_power_w
+    lhv = params.fuel.lhv_j_kg
+    fuel_map = fuel_power_curve(params) if fuel_map is None else fuel_map
+    e_scale = bat.e_per_soc_j
+    s_lo, s_hi = bp.soc_min, bp.soc_max
+    grid = np.unique(np.concatenate([np.linspace(s_lo, s_hi, soc_grid_n), [soc0, max(soc_end, s_lo)]]))
+    n_neg = max(1, int(round(n_controls * bat.pc_max_bus_w / (bat.pc_max_bus_w + bat.pd_max_bus_w))))
+    u = np.unique(np.concatenate([np.linspace(-bat.pc_max_bus_w, 0.0, n_neg + 1),
+                                  np.linspace(0.0, bat.pd_max_bus_w, max(2, n_controls - n_neg))]))
+    dsoc_on = -dt_s * np.where(u > 0.0, u / bat.eta_dis, u * bat.eta_chg) / e_scale
+    dsoc_off = -dt_s * load / bat.eta_dis / e_scale
+    ok_off = load <= bat.pd_max_bus_w + 1e-9
+    crank_dsoc = ep.cranking_energy_j / bat.eta_dis / e_scale
+    restart_kg = ep.restart_fuel_j / lhv
+    big = 1e30
+    nxt_on = grid[:, None] + dsoc_on[None, :]
+    out_on = (nxt_on < s_lo - 1e-12) | (nxt_on > s_hi + 1e-12)
+
+    def stage_on(k):
+        pg = load[k] - u
+        ok = (pg >= -1e-9) & (pg <= p_rated + 1e-9)
+        return np.where(ok, fuel_map(np.clip(pg, 0.0, p_rated)) * dt_s / lhv, big)
+
+    def interp(values, s):
+        r = np.interp(s, grid, values)
+        return np.where((s < s_lo - 1e-12) | (s > s_hi + 1e-12), big, r)
+
+    v_on = np.where(grid >= soc_end - 1e-12, 0.0, big)
+    v_off = v_on.copy()
+    vals_on = np.empty((n + 1, grid.size))
+    vals_off = np.empty((n + 1, grid.size))
+    vals_on[n], vals_off[n] = v_on, v_off
+    for k in range(n - 1, -1, -1):
+        tot = stage_on(k)[None, :] + np.interp(nxt_on, grid, vals_on[k + 1])
+        tot[out_on] = big
+        best_on = np.minimum(tot.min(axis=1), big)
+        best_off = interp(vals_off[k + 1], grid + dsoc_off[k]) if ok_off[k] else np.full(grid.size, big)
+        vals_on[k] = np.minimum(best_on, best_off)
+        vals_off[k] = np.minimum(np.minimum(best_off, interp(best_on, grid - crank_dsoc) + restart_kg), big)
+    soc = np.empty(n + 1)
+    soc[0] = soc0
+    ub = np.empty(n)
+    on = np.empty(n, bool)
+    fuel = 0.0
+    restarts = 0
+    state_on = bool(engine_on0)
+    for k in range(n):
+        s = soc[k]
+        # candidate: engine on this step (restarting if it was off)
+        s_on = s - (0.0 if state_on else crank_dsoc)
+        c_on = stage_on(k) + interp(vals_on[k + 1], s_on + dsoc_on)
+        j = int(np.argmin(c_on))
+        cost_on = c_on[j] + (0.0 if state_on else restart_kg)
+        cost_off = big
+        if ok_off[k]:
+            cost_off = float(interp(vals_off[k + 1], np.array([s + dsoc_off[k]]))[0])
+        if min(cost_on, cost_off) >= big / 2:
+            raise ValueError(f"optimal_dispatch_dp_onoff: no feasible control at step {k} on the SOC grid")
+        if cost_off < cost_on:
+            on[k], ub[k] = False, load[k]
+            soc[k + 1] = s + dsoc_off[k]
+            state_on = False
+        else:
+            if not state_on:
+                restarts += 1
+                fuel += restart_kg
+            on[k], ub[k] = True, u[j]
+            soc[k + 1] = s_on + dsoc_on[j]
+            fuel += float(fuel_map(min(max(load[k] - u[j], 0.0), p_rated))) * dt_s / lhv
+            state_on = True
+    p_gen = np.where(on, load - ub, 0.0)
+    return OnOffResult(ub, p_gen, on, soc, fuel, restarts, "optimal")
+
+
 # ---------------------------------------------------------------------------------------------- SOC correction
 def battery_chem_energy_j(soc_a: float, soc_b: float, params: HybridParams, n: int = 201) -> float:
     """∫ OCV dQ from soc_a to soc_b, J (Q · 3600 · ∫OCV(SOC) dSOC, trapezoid on the OCV table)."""
@@ -338,15 +474,46 @@ def default_equivalence(params: HybridParams, p_ref_w: float = 1500.0, eta_batt:
 
 
 def corrected_fuel_kg(fuel_kg: float, soc_start: float, soc_end: float, params: HybridParams,
-                      equivalence: float | None = None) -> float:
+                      equivalence: float | None = None, equivalence_surplus: float | None = None) -> float:
     """§4.5 rule 2: m_corr = m + s·ΔE_b,chem / H_LV with ΔE = E(soc_start) − E(soc_end) (a battery ending lower is
     charged, one ending higher credited). ``equivalence`` s in fuel J per chemical J (LP: ``Result.lam``); default
-    :func:`default_equivalence`."""
+    :func:`default_equivalence`. ``equivalence_surplus``, if given, prices a battery that ended *higher* (the
+    end-energy value function has a kink at E_0 when the optimum leaves the battery idle: a deficit costs the
+    recharge price F'/η_chg, a surplus is worth only what it can displace, F'·η_dis; :func:`end_energy_prices`)."""
     s = default_equivalence(params) if equivalence is None else float(equivalence)
     d_e = battery_chem_energy_j(soc_end, soc_start, params)
+    if d_e < 0.0 and equivalence_surplus is not None:
+        s = float(equivalence_surplus)
     return float(fuel_kg + s * d_e / params.fuel.lhv_j_kg)
 
 
+def end_energy_prices(load_w, dt_s, params: HybridParams, soc0: float, d_soc: float = 0.01,
+                      base: Result | None = None, **lp_kw) -> tuple[float, float]:
+    """(deficit price, surplus price), fuel J per chemical J: one-sided slopes of the charge-sustaining optimum's
+    fuel versus its end-SOC bound, by re-solving the LP with ``SOC_N ≥ soc0 ± d_soc``. The value function is convex,
+    so the deficit price is ≥ the surplus price; charging a deficit at the first and crediting a surplus at the
+    second is the conservative §4.5 correction (no policy gains by ending off SOC0)."""
+    bat = _battery(params, soc0, lp_kw.get("eta_batt"))
+    base = optimal_dispatch_lp(load_w, dt_s, params, soc0, **lp_kw) if base is None else base
+    lhv = params.fuel.lhv_j_kg
+    bp = params.battery
+    up_soc = min(soc0 + d_soc, bp.soc_max)
+    dn_soc = max(soc0 - d_soc, bp.soc_min)
+    prices = []
+    for s_end in (up_soc, dn_soc):
+        if abs(s_end - soc0) < 1e-9:
+            prices.append(float("nan"))
+            continue
+        r = optimal_dispatch_lp(load_w, dt_s, params, soc0, soc_end_min=s_end, **lp_kw)
+        prices.append((r.fuel_kg - base.fuel_kg) * lhv / ((s_end - soc0) * bat.e_per_soc_j))
+    up, dn = prices
+    if not math.isfinite(up):
+        up = dn
+    if not math.isfinite(dn):
+        dn = up
+    return float(up), float(min(dn, up))
+
+
 __all__ = ["Result", "fuel_map_pwl", "pwl_fuel_power_w", "generator_only_fuel_kg", "optimal_dispatch_lp",
-           "fuel_power_curve", "optimal_dispatch_dp", "battery_chem_energy_j", "default_equivalence",
-           "corrected_fuel_kg"]
+           "fuel_power_curve", "optimal_dispatch_dp", "OnOffResult", "optimal_dispatch_dp_onoff", "battery_chem_energy_j", "default_equivalence",
+           "corrected_fuel_kg", "end_energy_prices"]

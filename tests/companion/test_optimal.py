@@ -204,3 +204,107 @@ def test_one_hour_one_second_profile_solves():
                    f"saving {saving_pct(p, load, res):.4f} %")
         assert res.battery_power_w.size == 3600 and res.soc[-1] >= SOC0 - 1e-9
     print("1-h LP: " + "; ".join(out))
+
+
+# ------------------------------------------------------------------------- receding-horizon pieces (mpc policy)
+def test_variable_steps_equal_the_uniform_lp_when_uniform():
+    """An array of equal step lengths is the scalar case: same fuel and plan to solver tolerance."""
+    p = P.default()
+    load = hover_turns_load(200, seed=2)
+    a = o.optimal_dispatch_lp(load, 1.0, p, SOC0)
+    b = o.optimal_dispatch_lp(load, np.ones(load.size), p, SOC0)
+    assert abs(a.fuel_kg - b.fuel_kg) < 1e-9
+    assert np.max(np.abs(a.soc - b.soc)) < 1e-6
+
+
+def test_coarse_blocks_change_the_fuel_little():
+    """Ten 1-s steps merged into one 10-s step of their mean load: the same energy and a coarser plan. The PWL map
+    is convex, so merging can only lower the fuel (Jensen); the loss of detail on this profile (N(0, 120 W) noise) is
+    bounded by ½F''·Var over the block, well below 0.5 %."""
+    p = P.variable_speed()
+    load = hover_turns_load(600, seed=3)
+    fine = o.optimal_dispatch_lp(load, 1.0, p, SOC0)
+    coarse = o.optimal_dispatch_lp(load.reshape(-1, 10).mean(axis=1), 10.0, p, SOC0)
+    assert coarse.fuel_kg <= fine.fuel_kg + 1e-9
+    assert 100.0 * (fine.fuel_kg - coarse.fuel_kg) / fine.fuel_kg < 0.5
+
+
+def test_terminal_price_at_lambda_is_the_lagrangian_of_the_charge_sustaining_lp():
+    """Pricing the end energy at the dual λ of the charge-sustaining bound is that LP's Lagrangian: by strong
+    duality its value (fuel − λ·E_N, in J) equals the bound's (it is degenerate in E_N, so the end SOC itself may
+    land anywhere in a flat range). A price above λ ends at or above SOC0 (less a planning-model sliver), below it
+    ends lower."""
+    p = P.variable_speed()
+    load = hover_turns_load(300, seed=5)
+    cs = o.optimal_dispatch_lp(load, 1.0, p, SOC0)
+    assert cs.lam > 0
+    bat = o._battery(p, SOC0, None)
+    lhv = p.fuel.lhv_j_kg
+
+    def lagrangian(r):
+        return r.fuel_kg * lhv - cs.lam * r.soc[-1] * bat.e_per_soc_j
+
+    pr = o.optimal_dispatch_lp(load, 1.0, p, SOC0, terminal_price=cs.lam)
+    assert abs(lagrangian(pr) - lagrangian(cs)) < 1e-6 * abs(lagrangian(cs))
+    hi = o.optimal_dispatch_lp(load, 1.0, p, SOC0, terminal_price=1.05 * cs.lam)
+    lo = o.optimal_dispatch_lp(load, 1.0, p, SOC0, terminal_price=0.95 * cs.lam)
+    assert hi.soc[-1] >= SOC0 - 1e-6
+    assert lo.soc[-1] < SOC0 - 0.01          # energy priced low is spent
+
+
+def test_costate_is_the_end_dual_when_no_bound_binds_inside():
+    """With the SOC window slack everywhere, the energy co-state is constant along the plan and equals λ."""
+    p = P.default()
+    load = hover_turns_load(300, seed=6)
+    r = o.optimal_dispatch_lp(load, 1.0, p, SOC0)
+    assert r.costate is not None and r.costate.size == load.size
+    assert np.allclose(r.costate, r.lam, rtol=1e-6)
+
+
+def test_ramp_tied_to_the_present_generator_power():
+    p = P.default()
+    load = np.full(60, 1800.0)
+    r = o.optimal_dispatch_lp(load, 1.0, p, SOC0, ramp_w_per_s=100.0, p_gen_prev_w=1000.0)
+    assert abs(r.generator_power_w[0] - 1000.0) <= 100.0 + 1e-6
+    assert np.all(np.abs(np.diff(r.generator_power_w)) <= 100.0 + 1e-6)
+
+
+def test_end_energy_prices_bracket_the_dual():
+    """Convex value function: deficit price ≥ surplus price, both near F'/η (4-7 fuel J per chemical J)."""
+    p = P.default()
+    load = hover_turns_load(300, seed=7)
+    up, dn = o.end_energy_prices(load, 1.0, p, SOC0)
+    assert up >= dn - 1e-9
+    assert 4.0 < dn <= up < 7.0
+
+
+def test_dp_onoff_never_stops_when_restarts_are_ruinous_and_matches_the_engine_on_dp():
+    """With a restart costing a tank's worth of fuel the on/off DP keeps the engine on: then it is the engine-on DP
+    on the same map and grid (equal to rounding)."""
+    p = replace(P.default(), engine=replace(P.default().engine, restart_fuel_j=1e9))
+    load = hover_turns_load(120, seed=8)
+    curve = o.fuel_power_curve(p)
+    on = o.optimal_dispatch_dp(load, 1.0, p, SOC0, soc_grid_n=401, n_controls=41, fuel_map=curve)
+    onoff = o.optimal_dispatch_dp_onoff(load, 1.0, p, SOC0, soc_grid_n=401, n_controls=41, fuel_map=curve)
+    # it may stop at the very end (no restart is needed then), never mid-way
+    first_off = np.argmax(~onoff.engine_on) if not onoff.engine_on.all() else load.size
+    assert onoff.engine_on[:first_off].all() and not onoff.engine_on[first_off:].any()
+    assert onoff.restarts == 0
+    assert onoff.fuel_kg <= on.fuel_kg + 1e-9
+
+
+def test_dp_onoff_saves_on_a_fixed_speed_engine_and_respects_the_charge_limit():
+    """Fixed 8000 rpm: 350 W friction + 40 W no-load burn (390 W)/e ≈ 1.8 kW of fuel power at zero output, so
+    stopping pays (LIMITS T5 k: 0.5-1.7 %). The plan ends charge-sustaining and never charges above the 1C
+    limit."""
+    p = P.default()
+    load = hover_turns_load(600, seed=9)
+    lp = o.optimal_dispatch_lp(load, 1.0, p, SOC0)
+    r = o.optimal_dispatch_dp_onoff(load, 1.0, p, SOC0, soc_grid_n=1201, n_controls=41)
+    assert r.soc[-1] >= SOC0 - 1e-9
+    assert (~r.engine_on).sum() > 10
+    saving = 100.0 * (lp.fuel_kg - r.fuel_kg) / lp.fuel_kg
+    assert 0.1 < saving < 5.0
+    bat = o._battery(p, SOC0, None)
+    assert np.all(r.battery_power_w >= -bat.pc_max_bus_w - 1e-6)
+    assert np.all(r.battery_power_w[~r.engine_on] <= bat.pd_max_bus_w + 1e-6)
