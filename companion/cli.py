@@ -1,14 +1,145 @@
-"""``companion`` command line. Its subcommands arrive with their issues; until then it says so and exits 2."""
+"""``companion`` command line.
+
+    companion evaluate [--missions M1,M2,...] [--policies P1,P2,...] [--seeds N] [--params PRESET|FILE.toml]
+                       [--soc0 S] [--workers N] [--thesis] [--no-plots] [-q] -o results.csv
+
+``evaluate`` flies every (mission, seed, policy) on the in-process plant (:mod:`companion.evaluate`) and writes the
+CSV, a markdown table beside it (``results.md``) and one plot per (mission, seed) in ``results_plots/``. ``--thesis``
+adds the thesis-reproduction table (:mod:`companion.thesis_repro`) to the markdown and prints it.
+Exit codes as DESIGN.md: 0 done, 2 bad input (one line on stderr, no output file), 1 a bug.
+"""
 
 from __future__ import annotations
 
+import argparse
+import math
+import os
+import pathlib
+import shutil
 import sys
+import tempfile
+
+
+class UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        raise UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="companion", description="Controllers, dispatch and their benchmark for hybrid multirotors.")
+    sub = p.add_subparsers(dest="command")
+    e = sub.add_parser("evaluate", help="benchmark policies on the in-process plant")
+    e.add_argument("--missions", default="M1,M2,M3,M4,M5", help="comma-separated M1..M5 (default all)")
+    e.add_argument("--policies", default=None, help="comma-separated policy names (default all)")
+    e.add_argument("--seeds", type=int, default=1, help="wind seeds per mission, 0..N-1 (default 1)")
+    e.add_argument("--params", default="default",
+                   help="plant parameters: a preset name (default, large_battery, affine_map, variable_speed) or a "
+                        ".toml file")
+    e.add_argument("--soc0", type=float, default=0.8, help="initial SOC for every policy (default 0.8)")
+    e.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
+    e.add_argument("--thesis", action="store_true", help="add the thesis-reproduction table")
+    e.add_argument("--no-plots", action="store_true", help="skip the plots")
+    e.add_argument("-q", "--quiet", action="store_true")
+    e.add_argument("-o", "--output", required=True, help="results CSV path")
+    return p
+
+
+def _load_params(spec: str):
+    from sitl.model import params as P
+    if spec in P.PRESETS:
+        return P.PRESETS[spec]()
+    path = pathlib.Path(spec)
+    if not path.exists():
+        raise UsageError(f"--params {spec}: neither a preset ({', '.join(P.PRESETS)}) nor an existing file")
+    try:
+        return P.load_params(path)
+    except (ValueError, TypeError, OSError) as exc:
+        raise UsageError(f"--params {spec}: {exc}") from None
+
+
+def _names(text: str, known, what: str) -> list[str]:
+    out = [t.strip() for t in text.split(",") if t.strip()]
+    if not out:
+        raise UsageError(f"--{what}: empty list")
+    bad = [t for t in out if t not in known]
+    if bad:
+        raise UsageError(f"--{what}: unknown {', '.join(bad)} (known: {', '.join(known)})")
+    return list(dict.fromkeys(out))
+
+
+def evaluate_cmd(args) -> int:
+    from companion import evaluate as ev
+    from companion import results as res
+    from companion.dispatch import POLICY_NAMES
+    missions = _names(args.missions.upper(), ("M1", "M2", "M3", "M4", "M5"), "missions")
+    policies = _names(args.policies, POLICY_NAMES, "policies") if args.policies else list(POLICY_NAMES)
+    # the generator-only flight is the clairvoyant load profile and the savings' reference: always flown
+    if args.seeds < 1:
+        raise UsageError(f"--seeds must be ≥ 1, got {args.seeds}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
+    params = _load_params(args.params)
+    bp = params.battery
+    if not (math.isfinite(args.soc0) and bp.soc_min <= args.soc0 <= bp.soc_max):
+        raise UsageError(f"--soc0 {args.soc0} outside the battery's SOC window [{bp.soc_min}, {bp.soc_max}]")
+    out = pathlib.Path(args.output)
+    if not out.parent.exists():
+        raise UsageError(f"-o {out}: directory {out.parent} does not exist")
+    for m in missions:                          # infeasible limits fail before anything flies
+        from sitl.model.missions import get_mission
+        try:
+            ev.check_feasible(params, get_mission(m, 0))
+        except ev.EvaluationError as exc:
+            raise UsageError(f"--params {args.params}: {exc}") from None
+
+    def progress(m, s):
+        if not args.quiet:
+            sys.stderr.write(f"companion evaluate: {m} seed {s} done\n")
+
+    try:
+        rows = ev.evaluate(missions, policies, args.seeds, params, args.soc0, args.workers,
+                           traces=not args.no_plots, progress=progress)
+    except ev.EvaluationError as exc:
+        raise UsageError(f"--params {args.params}: {exc}") from None
+    md = res.markdown_table(rows, f"companion evaluate, params {args.params}, SOC0 {args.soc0}, "
+                                  f"{args.seeds} seed(s)")
+    if args.thesis:
+        from companion import thesis_repro
+        md += "\n" + thesis_repro.evaluate_markdown(params, missions=missions, seeds=args.seeds)
+    plots_dir = out.with_name(out.stem + "_plots")
+    tmp_dir = None
+    if not args.no_plots:
+        tmp_dir = pathlib.Path(tempfile.mkdtemp(prefix=f".{plots_dir.name}.", dir=out.parent))
+        groups: dict = {}
+        for r in rows:
+            groups.setdefault((r["mission"], r["seed"]), []).append(r)
+        for (m, s), rs in groups.items():
+            res.plot_group(rs, tmp_dir / f"{m}_seed{s}.png")
+    res.write_csv(out, rows)
+    res.write_text(out.with_suffix(".md"), md)
+    if tmp_dir is not None:
+        if plots_dir.exists():
+            shutil.rmtree(plots_dir)
+        os.replace(tmp_dir, plots_dir)
+    if not args.quiet:
+        sys.stdout.write(md)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    sys.stderr.write("companion: no subcommands yet (see the project's open issues)\n")
-    return 2
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = build_parser().parse_args(argv)
+        if args.command == "evaluate":
+            return evaluate_cmd(args)
+        raise UsageError("expected a subcommand: evaluate")
+    except UsageError as exc:
+        sys.stderr.write(f"companion: {exc}\n")
+        return 2
 
 
 if __name__ == "__main__":

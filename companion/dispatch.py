@@ -1,0 +1,529 @@
+"""Online battery-dispatch policies behind one interface: ``policy.dispatch(obs) -> battery power setpoint``.
+
+Every policy is a thin stateful shell around pure arithmetic over ``sitl.model`` (fuel map, battery ECM limits). The
+setpoint is battery *terminal* power in W (> 0 discharging) for the active DC-DC, or ``None`` for the passive bus
+(no command: Kirchhoff decides). Policies that also choose the generator operating point or stop the engine say so
+through :meth:`DispatchPolicy.engine_command`, which returns ``(engine, governor_rpm)`` (``"run" | "stop"``, ``None``
+= the governor's own schedule).
+
+Policies (CONTROL_AND_MODEL §4, §5.3-5.5, §6; LIMITS "Policies"):
+
+``passive``        B0, no command.
+``gen-only``       B1, battery idle (0 W through the converter); on a variable-speed genset the governor keeps a
+                   torque reserve for the next second's load rise, because nothing else can absorb it.
+``distributed``    D1, thesis eq. 5.25-5.28 as the LP of CAM §5.3, planned once on the mission-plan load forecast
+                   and spending the battery's usable energy (the thesis's rule: no end-of-mission condition).
+``decentralized``  D2, CAM §5.4: the generator (aggregator) publishes the support request
+                   ``P_sup = clip(P_L − P_g,ref)`` with ``P_g,ref = LPF_τ(P_L) + k_soc (SOC_ref − SOC)``.
+``ecms``           E1/E2, minimise ``H = F(P_L − η P_b) + s · P_b,chem`` over a grid of setpoints; ``s`` constant (s0)
+                   or adaptive ``s = s0 (1 + k_p e + k_i ∫e dt)``, ``e = SOC_ref − SOC``; the generator power
+                   moves at most 300 W/s (a penalty outside the ramp window).
+``mpc``            P1, the charge-sustaining LP of :mod:`companion.optimal` on a receding horizon over the mission-plan
+                   forecast (1-s steps near, coarse steps far); its co-state drives the ECMS move.
+``engine-off``     E3+, a mission-end window sized from the forecast and the charge acceptance: pre-charge for it,
+                   land on the battery; on long missions also a thermostat with minimum on/off times.
+``optimal``        the clairvoyant plan (:func:`companion.optimal.optimal_dispatch_lp`) replayed step by step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from companion import optimal as opt
+from sitl.model import powertrain as pt
+from sitl.model.params import HybridParams, RPM_TO_RAD_S
+
+__all__ = ["Observation", "DispatchPolicy", "Passive", "GenOnly", "Distributed", "Decentralized", "Ecms", "Mpc",
+           "EngineOff", "Planned", "PlannedOnOff", "make_policy", "POLICY_NAMES", "DISPATCH_POLICIES",
+           "governor_rpm_for", "soc_limits_w"]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a dispatch policy sees each control period (all from the vehicle's own telemetry)."""
+
+    t_s: float
+    dt_s: float
+    load_w: float           # bus load, mean over the last period
+    gen_w: float
+    batt_w: float           # battery terminal power, > 0 discharging
+    soc: float
+    batt_voltage_v: float
+    bus_voltage_v: float
+    engine_rpm: float
+    engine_on: bool
+    fuel_kg: float
+    mass_kg: float
+
+
+class DispatchPolicy:
+    """Base: a policy is reset once per mission with the plant parameters and the mission-plan forecast."""
+
+    name = "base"
+    active = True            # False: the passive bus (dispatch returns None)
+
+    def reset(self, params: HybridParams, soc0: float, forecast_w: np.ndarray | None = None,
+              forecast_dt_s: float = 1.0, duration_s: float | None = None) -> None:
+        self.params = params
+        self.soc0 = float(soc0)
+        self.forecast_w = None if forecast_w is None else np.asarray(forecast_w, float)
+        self.forecast_dt_s = float(forecast_dt_s)
+        self.duration_s = duration_s
+        self.bat = opt._battery(params, soc0, None)
+        self.fuel_curve = opt.fuel_power_curve(params)
+
+    def dispatch(self, obs: Observation) -> float | None:
+        raise NotImplementedError
+
+    def engine_command(self, obs: Observation) -> tuple[str, float | None]:
+        return "run", None
+
+    # helpers -----------------------------------------------------------------------------------------------
+    def forecast_at(self, t_s: float) -> float:
+        f = self.forecast_w
+        if f is None or f.size == 0:
+            return float("nan")
+        k = int(min(max(t_s / self.forecast_dt_s, 0), f.size - 1))
+        return float(f[k])
+
+
+def soc_limits_w(soc: float, params: HybridParams) -> tuple[float, float]:
+    """(max charge, max discharge) battery terminal power at ``soc``, W, both ≥ 0 (as the converter clamps them)."""
+    e = pt.ocv_v(soc, params.battery)
+    return (-pt.clamp_battery_power_w(-1e9, soc, e, params.battery), pt.clamp_battery_power_w(1e9, soc, e,
+                                                                                             params.battery))
+
+
+def governor_rpm_for(p_gen_w: float, reserve_w: float, params: HybridParams) -> float | None:
+    """Generator operating point as a decision: the lowest governed speed that makes ``p_gen_w`` at the schedule's
+    torque *and* can add ``reserve_w`` at wide-open throttle, rpm; ``None`` on a fixed-speed genset (nothing to
+    choose). The plant's own schedule is the zero-reserve case."""
+    ep, gp = params.engine, params.generator
+    if ep.speed_mode == "fixed":
+        return None
+    p_mech = max(p_gen_w, 0.0) + gp.no_load_loss_w
+    w = pt.speed_schedule_rad_s(p_mech, ep)
+    if reserve_w > 0.0:
+        w = max(w, (p_mech + reserve_w) / ep.wot_torque_nm)
+    return min(w, ep.rated_rad_s) / RPM_TO_RAD_S
+
+
+# ------------------------------------------------------------------------------------------------ the policies
+class Passive(DispatchPolicy):
+    name = "passive"
+    active = False
+
+    def dispatch(self, obs):
+        return None
+
+
+class GenOnly(DispatchPolicy):
+    """B1: the battery idles; on a variable-speed genset the governor keeps ``1.1 ×`` the 99th-percentile 1-s load
+    rise of the forecast as a torque reserve (LIMITS "Engine and generator")."""
+
+    name = "gen-only"
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        self.reserve_w = 0.0
+        if forecast_w is not None and len(forecast_w) > 2:
+            rises = np.diff(np.asarray(forecast_w, float)) / forecast_dt_s
+            self.reserve_w = 1.1 * max(0.0, float(np.percentile(rises, 99)))
+
+    def dispatch(self, obs):
+        return 0.0
+
+    def engine_command(self, obs):
+        return "run", governor_rpm_for(obs.load_w, self.reserve_w, self.params)
+
+
+class Ecms(DispatchPolicy):
+    """ECMS over a 41-point setpoint grid; ``adaptive`` adds the PI correction of the equivalence factor."""
+
+    def __init__(self, adaptive: bool = True, kp: float = 10.0, ki: float = 0.02, soc_ref: float | None = None,
+                 n_grid: int = 41, ramp_w_s: float | None = 300.0):
+        self.adaptive, self.kp, self.ki = adaptive, kp, ki
+        self.ramp_w_s = ramp_w_s
+        self.soc_ref = soc_ref
+        self.n_grid = n_grid
+        self.name = "ecms" if adaptive else "ecms-const"
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        p_ref = float(np.mean(forecast_w)) if forecast_w is not None and len(forecast_w) else 1500.0
+        # s0 = F'(mean load): the middle of the no-arbitrage band [F'·η_dis, F'/η_chg] (fuel J per chemical J),
+        # so on an affine map idling is the unique minimiser and only curvature or the SOC error moves the battery
+        p_ref = min(max(p_ref, 200.0), params.generator.rated_power_w - 20.0)
+        self.s0 = opt.default_equivalence(params, p_ref_w=p_ref, soc_ref=soc0) * self.bat.eta_chg
+        self.ref = self.soc0 if self.soc_ref is None else self.soc_ref
+        self.integral = 0.0
+        bp = params.battery
+        self._grid01 = np.linspace(-1.0, 1.0, self.n_grid)
+        self._q_j = bp.capacity_ah * 3600.0
+        self._r0 = bp.r0_ohm
+        self.pg_prev = None
+
+    def equivalence(self, obs) -> float:
+        if not self.adaptive:
+            return self.s0
+        e = self.ref - obs.soc
+        self.integral += e * obs.dt_s
+        return self.s0 * (1.0 + self.kp * e + self.ki * self.integral)
+
+    def dispatch(self, obs):
+        s = self.equivalence(obs)
+        p = self.params
+        chg_max, dis_max = soc_limits_w(obs.soc, p)
+        eta = p.bus.converter_eff
+        dis_max = min(dis_max, obs.load_w / eta)                  # the rectifier cannot sink power
+        g = self._grid01
+        pb = np.where(g >= 0.0, g * dis_max, g * chg_max)
+        extra = [0.0]
+        if self.ramp_w_s is not None and self.pg_prev is not None:
+            step = self.ramp_w_s * obs.dt_s
+            for pg_c in (self.pg_prev - step, self.pg_prev, self.pg_prev + step):
+                b = obs.load_w - pg_c
+                extra.append(min(max(b / eta if b >= 0.0 else b * eta, -chg_max), dis_max))
+        pb = np.append(pb, extra)
+        bus = np.where(pb >= 0.0, eta * pb, pb / eta)
+        pg = obs.load_w - bus
+        over = pg > p.generator.rated_power_w
+        e_v = pt.ocv_v(obs.soc, p.battery)
+        disc = np.maximum(e_v * e_v - 4.0 * self._r0 * pb, 0.0)
+        i_b = (e_v - np.sqrt(disc)) / (2.0 * self._r0)
+        chem = e_v * i_b                                          # OCV·I: includes the R0 loss (CAM §4)
+        h = self.fuel_curve(np.clip(pg, 0.0, None)) + s * chem
+        h = np.where(over, h + 1e6 * (pg - p.generator.rated_power_w), h)
+        if self.ramp_w_s is not None and self.pg_prev is not None:
+            # generator ramp limit (LIMITS: 300 W/s): a governed engine cannot follow step changes for free
+            step = self.ramp_w_s * obs.dt_s
+            dist = np.maximum(np.abs(pg - self.pg_prev) - step, 0.0)
+            h = h + 1e3 * dist
+        j = int(np.argmin(h))
+        self.pg_prev = float(pg[j])
+        return float(pb[j])
+
+
+class Decentralized(DispatchPolicy):
+    """CAM §5.4 as an online rule: the generator's smooth reference and the support request it publishes; the
+    battery grants the request within its limits (the battery LP's unique solution when energy suffices)."""
+
+    name = "decentralized"
+
+    def __init__(self, tau_s: float = 20.0, k_soc_w: float = 3000.0, ramp_w_s: float = 300.0,
+                 soc_ref: float | None = None):
+        self.tau_s, self.k_soc_w, self.ramp_w_s, self.soc_ref = tau_s, k_soc_w, ramp_w_s, soc_ref
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        self.lpf = None
+        self.p_ref = None
+        self.ref = self.soc0 if self.soc_ref is None else self.soc_ref
+
+    def generator_reference_w(self, obs) -> float:
+        a = 1.0 - math.exp(-obs.dt_s / self.tau_s)
+        self.lpf = obs.load_w if self.lpf is None else self.lpf + a * (obs.load_w - self.lpf)
+        target = self.lpf + self.k_soc_w * (self.ref - obs.soc)
+        target = min(max(target, 0.0), self.params.generator.rated_power_w)
+        if self.p_ref is not None:
+            step = self.ramp_w_s * obs.dt_s
+            target = min(max(target, self.p_ref - step), self.p_ref + step)
+        self.p_ref = target
+        return target
+
+    def support_request_w(self, obs) -> float:
+        """P_sup, bus-side W, published by the generator (aggregator)."""
+        chg_max, dis_max = soc_limits_w(obs.soc, self.params)
+        eta = self.params.bus.converter_eff
+        return min(max(obs.load_w - self.generator_reference_w(obs), -chg_max / eta), dis_max * eta)
+
+    def dispatch(self, obs):
+        p_sup = self.support_request_w(obs)
+        eta = self.params.bus.converter_eff
+        return p_sup / eta if p_sup >= 0.0 else p_sup * eta
+
+
+class Distributed(DispatchPolicy):
+    """Thesis eq. 5.25-5.28 (CAM §5.3): β_k ∈ [0, 1] of the baseline generator output kept by the generator, the
+    battery supplying the rest, spending ``e_avail`` (default: the usable energy down to soc_min, the thesis's
+    rule). The LP is degenerate (objective = energy constraint); HiGHS returns a vertex, planned once on the
+    forecast and replayed. It is a reproduction baseline: its end SOC shows what it substituted."""
+
+    name = "distributed"
+
+    def __init__(self, e_avail_j: float | None = None):
+        self.e_avail_j = e_avail_j
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        from scipy.optimize import linprog
+        f = np.asarray(forecast_w, float)
+        bp = params.battery
+        e_avail = (soc0 - bp.soc_min) * self.bat.e_per_soc_j * self.bat.eta_dis if self.e_avail_j is None \
+            else self.e_avail_j
+        dt = forecast_dt_s
+        p3 = np.maximum(f, 1e-6)                         # baseline generator output = the load (B1)
+        pd_max = self.bat.pd_max_bus_w
+        # battery P2 = P4 − β P3 ≤ pd_max  ⇔  β ≥ (P4 − pd_max)/P3
+        lo = np.clip((f - pd_max) / p3, 0.0, 1.0)
+        res = linprog(c=p3, A_ub=-p3[None, :] * dt, b_ub=[e_avail - float(np.sum(f)) * dt],
+                      bounds=np.column_stack([lo, np.ones_like(lo)]), method="highs")
+        beta = res.x if res.status == 0 else np.ones_like(f)
+        self.plan_bus_w = f - beta * p3
+
+    def dispatch(self, obs):
+        k = int(min(max(obs.t_s / self.forecast_dt_s, 0), self.plan_bus_w.size - 1))
+        bus = min(float(self.plan_bus_w[k]), obs.load_w)
+        return bus / self.params.bus.converter_eff
+
+
+class Planned(DispatchPolicy):
+    """Replay a clairvoyant plan at ``plan_dt_s`` steps as a *generator-power* plan: each period the battery takes
+    ``P_L − P_g,plan`` (so the engine sees the planned, smooth power and the battery absorbs what the plan could not
+    see inside a step), plus a proportional correction towards the plan's SOC so planning-model error does not
+    accumulate."""
+
+    def __init__(self, generator_power_w, soc_plan, plan_dt_s: float = 1.0, name: str = "optimal",
+                 k_soc_w: float = 20000.0):
+        self.plan_gen = np.asarray(generator_power_w, float)
+        self.soc_plan = np.asarray(soc_plan, float)
+        self.plan_dt_s = float(plan_dt_s)
+        self.name = name
+        self.k_soc_w = k_soc_w
+
+    def _k(self, t_s):
+        return int(min(max(t_s / self.plan_dt_s, 0), self.plan_gen.size - 1))
+
+    def dispatch(self, obs):
+        k = self._k(obs.t_s)
+        frac = min(max(obs.t_s / self.plan_dt_s - k, 0.0), 1.0)
+        soc_want = self.soc_plan[k] + frac * (self.soc_plan[k + 1] - self.soc_plan[k])
+        # the plan's step means, interpolated between step centres: the engine sees no step at each boundary
+        n = self.plan_gen.size
+        x = obs.t_s / self.plan_dt_s - 0.5
+        i = int(min(max(math.floor(x), 0), n - 1))
+        w = min(max(x - i, 0.0), 1.0)
+        pg = self.plan_gen[i] + w * (self.plan_gen[min(i + 1, n - 1)] - self.plan_gen[i])
+        bus = obs.load_w - pg + self.k_soc_w * (obs.soc - soc_want)
+        eta = self.params.bus.converter_eff
+        return float(bus / eta if bus >= 0.0 else bus * eta)
+
+
+class PlannedOnOff(Planned):
+    """Replay an engine on/off plan (:func:`companion.optimal.optimal_dispatch_dp_onoff`): the generator-power plan
+    while the engine runs, the battery carrying everything while it is stopped."""
+
+    def __init__(self, result: "opt.OnOffResult", plan_dt_s: float = 1.0, name: str = "optimal-engine-off"):
+        super().__init__(result.generator_power_w, result.soc, plan_dt_s, name)
+        self.engine_on = np.asarray(result.engine_on, bool)
+
+    def dispatch(self, obs):
+        if not self.engine_on[self._k(obs.t_s)]:
+            return obs.load_w / self.params.bus.converter_eff + 500.0     # battery carries everything
+        return super().dispatch(obs)
+
+    def engine_command(self, obs):
+        return ("run" if self.engine_on[self._k(obs.t_s)] else "stop"), None
+
+
+class Mpc(Ecms):
+    """Receding-horizon charge-sustaining LP over the mission-plan forecast (CAM §4 MPC), used for its co-state.
+
+    Every ``resolve_s`` the LP of :func:`companion.optimal.optimal_dispatch_lp` is solved from the present SOC over
+    ``fine_s`` of 1-s steps then ``coarse_dt_s`` blocks up to ``horizon_s`` (end energy priced at the adaptive
+    co-state when the horizon stops short of the mission end, SOC_N ≥ SOC_ref when it reaches it), with the
+    generator's ramp limit tied to its present power. The forecast is the mission plan shifted by the present load
+    error (decaying with ``tau_err_s``). The move applied is the ECMS move at the LP's co-state of the next step's
+    energy, ``s = ∂fuel/∂E_1``: the LP is degenerate inside each linear piece of the fuel map, so its own
+    generator-power vertices jump between breakpoints, while its co-state is well defined (and knows the future:
+    a payload drop ahead lowers it)."""
+
+    def __init__(self, horizon_s: float = 1800.0, fine_s: float = 60.0, coarse_dt_s: float = 10.0,
+                 resolve_s: float = 2.0, tau_err_s: float = 10.0, kp: float = 10.0):
+        super().__init__(adaptive=False)
+        self.name = "mpc"
+        self.horizon_s, self.fine_s, self.coarse_dt_s = horizon_s, fine_s, coarse_dt_s
+        self.resolve_s, self.tau_err_s, self.kp_end = resolve_s, tau_err_s, kp
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        if forecast_w is None:
+            raise ValueError("mpc: needs the mission-plan load forecast")
+        self.pwl = opt.fuel_map_pwl(params, 8)
+        self.next_solve = -1.0
+        self.s_now = self.s0
+        self.solves = 0
+
+    def _solve(self, obs):
+        f = self.forecast_w
+        dtf = self.forecast_dt_s
+        k0 = int(obs.t_s / dtf)
+        end = f.size if self.duration_s is None else min(f.size, int(math.ceil(self.duration_s / dtf)))
+        rest = f[k0:end]
+        if rest.size < 2:
+            return None
+        err = obs.load_w - rest[0]
+        n_fine = int(min(self.fine_s / dtf, rest.size))
+        fine = rest[:n_fine] + err * np.exp(-np.arange(n_fine) * dtf / self.tau_err_s)
+        blk = max(1, int(round(self.coarse_dt_s / dtf)))
+        far = rest[n_fine:int(min(rest.size, self.horizon_s / dtf))]
+        nb = far.size // blk
+        coarse = far[:nb * blk].reshape(nb, blk).mean(axis=1) if nb else np.zeros(0)
+        load = np.concatenate([fine, coarse])
+        dts = np.concatenate([np.full(fine.size, dtf), np.full(coarse.size, blk * dtf)])
+        cap = self.params.generator.rated_power_w + self.bat.pd_max_bus_w - 1.0
+        load = np.clip(load, 0.0, cap)
+        bp = self.params.battery
+        soc = min(max(obs.soc, bp.soc_min + 1e-6), bp.soc_max - 1e-6)
+        price = self.s0 * (1.0 + self.kp_end * (self.ref - obs.soc))
+        end_min = None
+        if self.duration_s is not None and obs.t_s + float(np.sum(dts)) >= self.duration_s - 1.0:
+            price, end_min = None, min(max(self.ref, bp.soc_min), bp.soc_max)   # horizon reaches the end
+        try:
+            r = opt.optimal_dispatch_lp(load, dts, self.params, soc, soc_end_min=end_min, pwl=self.pwl,
+                                        terminal_price=price, soc_ocv=self.soc0, ramp_w_per_s=self.ramp_w_s,
+                                        p_gen_prev_w=obs.gen_w)
+        except ValueError:
+            return None
+        self.solves += 1
+        if r.costate is None or not np.isfinite(r.costate[0]):
+            return None
+        return float(r.costate[0])
+
+    def equivalence(self, obs) -> float:
+        if obs.t_s >= self.next_solve - 1e-9:
+            s = self._solve(obs)
+            self.next_solve = obs.t_s + self.resolve_s
+            if s is not None and s > 0.0:
+                self.s_now = s
+        return self.s_now
+
+
+class EngineOff(Ecms):
+    """Online engine-off (LIMITS E3, with the mission-end plan the DP uses).
+
+    At reset the forecast gives the *landing window*: the longest final stretch ``T`` whose energy the pack can hold
+    above SOC0 and the charger can put in before it at ``charge_share`` of the charge-acceptance limit. While the
+    engine runs, ECMS tracks an SOC reference rising from SOC0 to SOC0 + that energy by the window's start; the
+    engine stops once the pack can carry the forecast rest of the mission down to ``soc_land`` (default SOC0, so
+    the flight stays charge-sustaining) with a ``margin``, and lands on the battery without a restart (what the DP
+    does on 10-minute missions: LIMITS finding 5). On long missions (``duration > midflight_min_s``) a thermostat
+    also stops the engine at ``soc_high`` and restarts it at ``soc_low`` when the forecast leaves time to put the
+    energy back (minimum on / off times ``min_on_s`` / ``min_off_s``). The engine restarts whenever the load exceeds
+    what the pack may give.
+    """
+
+    def __init__(self, soc_high: float = 0.9, soc_low: float = 0.7, soc_land: float | None = None,
+                 min_on_s: float = 30.0, min_off_s: float = 20.0, margin: float = 1.05, midflight: bool = True,
+                 midflight_min_s: float = 1800.0, charge_share: float = 0.7):
+        super().__init__(adaptive=True)
+        self.name = "engine-off"
+        self.soc_high, self.soc_low, self.soc_land = soc_high, soc_low, soc_land
+        self.min_on_s, self.min_off_s, self.margin = min_on_s, min_off_s, margin
+        self.midflight_opt, self.midflight_min_s, self.charge_share = midflight, midflight_min_s, charge_share
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        if forecast_w is None or duration_s is None:
+            raise ValueError("engine-off: needs the mission-plan load forecast and the mission duration")
+        f = np.asarray(forecast_w, float)
+        dt = forecast_dt_s
+        # energy (bus side, J) the rest of the mission needs from each forecast step on
+        self.rest_j = np.concatenate([np.cumsum(f[::-1])[::-1], [0.0]]) * dt
+        self.engine_running = True
+        self.since_switch = 1e9
+        self.landing = False
+        self.land_soc = soc0 if self.soc_land is None else self.soc_land
+        self.midflight = self.midflight_opt and duration_s > self.midflight_min_s
+        # the landing window: largest final stretch the pack can hold and the charger can fill beforehand
+        chg_max, _ = soc_limits_w(soc0, params)
+        room_j = max(params.battery.soc_max - 0.01 - self.land_soc, 0.0) * self.bat.e_per_soc_j * self.bat.eta_dis
+        n = f.size
+        t_start = np.arange(n + 1) * dt                              # window starting at step k
+        fill_j = self.charge_share * chg_max * self.bat.eta_chg * self.bat.eta_dis * t_start
+        need = self.margin * self.rest_j
+        # and no forecast load inside the window the pack could not carry alone (the restart rule below)
+        _, dis_max = soc_limits_w(soc0, params)
+        thr = 0.9 * dis_max * params.bus.converter_eff
+        suffix_max = np.concatenate([np.maximum.accumulate(f[::-1])[::-1], [0.0]])
+        ok = (need <= fill_j) & (need <= room_j) & (suffix_max <= thr)
+        k_win = int(np.argmax(ok)) if ok.any() else n
+        self.window_start_s = k_win * dt
+        self.window_soc = self.land_soc + need[k_win] / (self.bat.e_per_soc_j * self.bat.eta_dis)
+
+    def soc_reference(self, t_s: float) -> float:
+        if self.window_start_s <= 0.0:
+            return self.window_soc
+        return self.soc0 + (self.window_soc - self.soc0) * min(t_s / self.window_start_s, 1.0)
+
+    def _recharge_s(self, obs) -> float:
+        """Time to put a thermostat cycle's energy back at the charge-acceptance limit, s."""
+        chg_max, _ = soc_limits_w(obs.soc, self.params)
+        return (self.soc_high - self.soc_low) * self.bat.e_per_soc_j / max(chg_max * self.bat.eta_chg, 1.0)
+
+    def _usable_j(self, soc: float, floor: float) -> float:
+        return max(soc - floor, 0.0) * self.bat.e_per_soc_j * self.bat.eta_dis
+
+    def engine_command(self, obs):
+        self.since_switch += obs.dt_s
+        k = int(min(max(obs.t_s / self.forecast_dt_s, 0), self.rest_j.size - 1))
+        rest = self.rest_j[k]
+        chg_max, dis_max = soc_limits_w(obs.soc, self.params)
+        thr = 0.9 * dis_max * self.params.bus.converter_eff
+        too_much = obs.load_w > thr
+        bp = self.params.battery
+        if self.engine_running:
+            if self.since_switch >= self.min_on_s and not too_much:
+                if (obs.t_s >= self.window_start_s - 1e-9 and self._usable_j(obs.soc, self.land_soc)
+                        >= self.margin * rest):
+                    self.landing = True
+                elif (self.midflight and obs.soc >= self.soc_high
+                      and self.duration_s - obs.t_s > self._recharge_s(obs) + self.min_off_s + self.min_on_s):
+                    self.landing = False
+                else:
+                    return "run", None
+                self.engine_running, self.since_switch = False, 0.0
+                return "stop", None
+            return "run", None
+        # engine stopped
+        floor = self.land_soc - 0.02 if self.landing else self.soc_low
+        if (self.since_switch >= self.min_off_s and obs.soc <= floor) or too_much or obs.soc <= bp.soc_min + 0.02:
+            self.engine_running, self.since_switch, self.landing = True, 0.0, False
+            return "run", None
+        return "stop", None
+
+    def dispatch(self, obs):
+        if not self.engine_running:
+            return obs.load_w / self.params.bus.converter_eff + 500.0
+        # engine on: ECMS towards the thermostat's top (long missions) or the landing window's pre-charge
+        self.ref = self.soc_high if self.midflight else self.soc_reference(obs.t_s)
+        return super().dispatch(obs)
+
+
+# ------------------------------------------------------------------------------------------------- registry
+DISPATCH_POLICIES: dict[str, Callable[[], DispatchPolicy]] = {
+    "passive": Passive,
+    "gen-only": GenOnly,
+    "distributed": Distributed,
+    "decentralized": Decentralized,
+    "ecms": lambda: Ecms(adaptive=True),
+    "ecms-const": lambda: Ecms(adaptive=False),
+    "mpc": Mpc,
+    "engine-off": EngineOff,
+}
+
+#: Every policy name ``companion evaluate`` knows (the lateral laws and the clairvoyant bounds included).
+POLICY_NAMES = ("passive", "gen-only", "lqr-blind", "lqr-aware", "distributed", "decentralized", "ecms",
+                "ecms-const", "mpc", "engine-off", "optimal", "optimal-engine-off")
+
+
+def make_policy(name: str) -> DispatchPolicy:
+    """A fresh online dispatch policy by name (the clairvoyant ones are built by the harness from a plan)."""
+    try:
+        return DISPATCH_POLICIES[name]()
+    except KeyError:
+        raise ValueError(f"unknown dispatch policy '{name}' (known: {', '.join(DISPATCH_POLICIES)})") from None

@@ -1,0 +1,273 @@
+"""The benchmark harness: every (mission, seed, policy) flown on the in-process plant, scored by the fair rules.
+
+Rules (CONTROL_AND_MODEL §4.5, §6; LIMITS): the same mission, reference, lateral law and wind seed for every dispatch
+policy (the lateral-law rows keep the battery passive); the same initial SOC; fuel corrected for the battery's end
+energy at λ, the dual of the clairvoyant optimum's charge-sustaining bound (``companion.optimal``), so a policy that
+empties the pack pays for it; the gap to the clairvoyant optimum of the same mission and seed.
+
+One *group* is a (mission, seed): it flies the mission-plan forecast once (the mean wind only, no turbulence, the
+generator following the load: what a planner can know), the generator-only flight on the real wind (its 1-s load is
+the clairvoyant profile the optimum plans on: dispatch does not change the load except through the fuel mass), then
+each policy. Groups run in parallel processes. Nothing here talks to a network.
+
+The flight: the baseline lateral law is ``sitl.autopilot.Autopilot.position_control`` on the time-parameterised mission
+reference with its velocity as feed-forward (same path, same arrival times for every policy); yaw faces the
+reference velocity. ``lqr-blind`` / ``lqr-aware`` replace the horizontal acceleration by :mod:`companion.lateral`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import dispatch as dp
+from companion import optimal as opt
+from sitl.autopilot import Autopilot
+from sitl.model import missions as ms
+from sitl.model.params import HybridParams, WindParams
+from sitl.model.rotor import hover_electrical_power_w
+from sitl.plant import Command, Plant
+
+__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "ROW_FIELDS", "check_feasible", "EvaluationError"]
+
+CONTROL_DT_S = 0.1
+PLAN_DT_S = 1.0
+LATERAL_LAWS = ("lqr-blind", "lqr-aware")
+ENGINE_OFF_CLASS = ("engine-off", "optimal-engine-off")
+
+ROW_FIELDS = ("mission", "seed", "policy", "fuel_used_l", "fuel_left_pct", "soc_start", "soc_end",
+              "fuel_used_corrected_l", "gap_to_optimal_pct", "saving_vs_passive_pct", "saving_vs_gen_only_pct",
+              "tracking_rms_m", "violations_s", "undervoltage_s", "gen_overcurrent_s", "charge_overcurrent_s",
+              "discharge_overcurrent_s", "soc_low_s", "thrust_saturated_s", "load_energy_wh", "engine_off_s",
+              "restarts", "lambda", "lambda_surplus", "wall_ms_per_step")
+
+
+class EvaluationError(ValueError):
+    """Infeasible or inconsistent benchmark input; the message names the constraint."""
+
+
+@dataclass
+class Flight:
+    """One flown mission: summary numbers and 1-s traces for plots."""
+
+    mission: str
+    seed: int
+    policy: str
+    fuel_used_kg: float
+    fuel_left_kg: float
+    soc_start: float
+    soc_end: float
+    tracking_rms_m: float
+    violations: dict
+    load_energy_j: float
+    engine_off_s: float
+    restarts: int
+    wall_s_per_step: float
+    trace: dict = field(default_factory=dict)      # t_s, load_w, gen_w, batt_w, soc, fuel_used_l (1 s means)
+
+
+def check_feasible(params: HybridParams, mission: ms.Mission) -> None:
+    """Limits that make a mission impossible before anything flies: the generator below hover power (the battery
+    cannot sustain a charge-neutral mission then)."""
+    ap = params.airframe
+    m0 = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
+    p_hover = float(hover_electrical_power_w(m0, ap))
+    if params.generator.rated_power_w < p_hover:
+        raise EvaluationError(f"generator rating {params.generator.rated_power_w:.0f} W is below the hover power "
+                              f"{p_hover:.0f} W at the take-off mass {m0:.1f} kg ({mission.name} cannot be "
+                              f"flown charge-sustaining)")
+    if not params.battery.soc_min < params.battery.soc_max:
+        raise EvaluationError(f"battery SOC window [{params.battery.soc_min}, {params.battery.soc_max}] is empty")
+
+
+def _yaw_for(vel_ref, yaw_prev):
+    if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
+        return math.atan2(vel_ref[1], vel_ref[0])
+    return yaw_prev
+
+
+def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, soc0: float = 0.8,
+        forecast_w: np.ndarray | None = None, lateral=None, wind: WindParams | None = None,
+        duration_s: float | None = None, label: str | None = None) -> Flight:
+    """Fly ``mission`` on a fresh :class:`sitl.plant.Plant` with ``policy`` dispatching the battery every 0.1 s."""
+    wind = mission.wind if wind is None else wind
+    plant = Plant(params, seed=mission.seed, wind=wind, soc0=soc0)
+    ap = Autopilot()
+    duration = mission.duration_s if duration_s is None else float(duration_s)
+    policy.reset(params, soc0, forecast_w, PLAN_DT_S, duration)
+    if lateral is not None:
+        lateral.reset(mission, params, CONTROL_DT_S)
+    # the reference flies the legs at their speeds; the cascade may go a little faster to make up lag
+    speed_limit = 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0
+    release_t = ms.payload_release_time_s(mission)
+    released = False
+    bp, gp, ap_p = params.battery, params.generator, params.airframe
+    v_min = bp.undervoltage_cell_v * bp.n_series
+    n = int(round(duration / CONTROL_DT_S))
+    per = int(round(PLAN_DT_S / CONTROL_DT_S))
+    viol = dict(undervoltage_s=0.0, gen_overcurrent_s=0.0, charge_overcurrent_s=0.0, discharge_overcurrent_s=0.0,
+                soc_low_s=0.0, thrust_saturated_s=0.0, violations_s=0.0)
+    tr = {k: np.zeros(int(math.ceil(n / per))) for k in ("load_w", "gen_w", "batt_w", "soc", "fuel_used_l",
+                                                              "engine_rpm", "fuel_flow_l_h")}
+    err2 = 0.0
+    load_j = 0.0
+    off_s = 0.0
+    restarts = 0
+    was_on = True
+    yaw = 0.0
+    state = plant.state
+    wall = 0.0
+    for k in range(n):
+        t = k * CONTROL_DT_S
+        pos_ref, vel_ref = ms.reference(mission, t)
+        acc = ap.position_control(state, pos_ref, vel_ff_m_s=vel_ref, dt_s=CONTROL_DT_S, speed_xy_m_s=speed_limit)
+        if lateral is not None and not state.on_ground:
+            acc[:2] = lateral.accel_xy(state, t)
+        yaw = _yaw_for(vel_ref, yaw)
+        obs = dp.Observation(t, CONTROL_DT_S, state.load_power_w, state.gen_power_w, state.batt_power_w, state.soc,
+                             state.batt_voltage_v, state.bus_voltage_v, state.engine_rpm, state.engine_on,
+                             plant.fuel_kg, state.mass_kg)
+        w0 = time.perf_counter()
+        engine, rpm = policy.engine_command(obs)
+        setpoint = policy.dispatch(obs)
+        wall += time.perf_counter() - w0
+        release = False
+        if release_t is not None and not released and t >= release_t:
+            release = released = True
+        state = plant.step(Command(acc, yaw, setpoint, engine, rpm, release), CONTROL_DT_S)
+        e = state.pos_ned_m - pos_ref
+        err2 += float(e @ e)
+        load_j += state.load_power_w * CONTROL_DT_S
+        if not state.engine_on:
+            off_s += CONTROL_DT_S
+        if state.engine_on and not was_on:
+            restarts += 1
+        was_on = state.engine_on
+        flags = (state.bus_voltage_v < v_min and not state.on_ground,
+                 state.gen_current_a > gp.max_current_a + 0.5,
+                 state.batt_current_a < -bp.max_charge_a * 1.01,
+                 state.batt_current_a > bp.max_discharge_a * 1.01,
+                 state.soc < bp.soc_min,
+                 state.thrust_n >= ap_p.max_thrust_n * 0.999)
+        for name, bad in zip(("undervoltage_s", "gen_overcurrent_s", "charge_overcurrent_s",
+                              "discharge_overcurrent_s", "soc_low_s", "thrust_saturated_s"), flags):
+            if bad:
+                viol[name] += CONTROL_DT_S
+        if any(flags):
+            viol["violations_s"] += CONTROL_DT_S
+        j = k // per
+        tr["load_w"][j] += state.load_power_w / per
+        tr["gen_w"][j] += state.gen_power_w / per
+        tr["batt_w"][j] += state.batt_power_w / per
+        tr["engine_rpm"][j] += state.engine_rpm / per
+        tr["fuel_flow_l_h"][j] += state.fuel_flow_l_h / per
+        tr["soc"][j] = state.soc
+        tr["fuel_used_l"][j] = state.fuel_used_l
+    tr["t_s"] = np.arange(tr["soc"].size) * PLAN_DT_S
+    return Flight(mission.name, mission.seed, label or policy.name, plant.fuel_used_kg, plant.fuel_kg, soc0,
+                  state.soc, math.sqrt(err2 / max(n, 1)), viol, load_j, off_s, restarts, wall / max(n, 1), tr)
+
+
+def forecast_load(mission: ms.Mission, params: HybridParams, soc0: float = 0.8) -> np.ndarray:
+    """The mission-plan load forecast, W per second: the mission flown with the mean wind only (no turbulence),
+    generator following the load."""
+    calm = WindParams(mission.wind.mean_ned_m_s, 0.0, mission.wind.min_airspeed_m_s)
+    f = fly(mission, params, dp.GenOnly(), soc0, None, wind=calm)
+    return f.trace["load_w"]
+
+
+def _lateral(name: str):
+    from companion.lateral import make_lateral_law
+    return make_lateral_law(name)
+
+
+def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], params: HybridParams,
+                   soc0: float = 0.8, traces: bool = False) -> list[dict]:
+    """All ``policies`` on one (mission, seed); returns CSV rows (and traces under key ``_trace`` if asked)."""
+    mission = ms.get_mission(mission_name, seed)
+    check_feasible(params, mission)
+    forecast = forecast_load(mission, params, soc0)
+    flights: dict[str, Flight] = {}
+    ref = fly(mission, params, dp.GenOnly(), soc0, forecast)
+    flights["gen-only"] = ref
+    clair = ref.trace["load_w"]
+    try:
+        lp = opt.optimal_dispatch_lp(clair, PLAN_DT_S, params, soc0)
+    except ValueError as exc:
+        raise EvaluationError(f"{mission.name} seed {seed}: {exc}") from None
+    try:
+        lam, lam_surplus = opt.end_energy_prices(clair, PLAN_DT_S, params, soc0, base=lp)
+    except ValueError:                                  # soc0 at a window edge: the dual is all there is
+        lam = lam_surplus = lp.lam if math.isfinite(lp.lam) else opt.default_equivalence(params, soc_ref=soc0)
+    for name in policies:
+        if name in flights:
+            continue
+        if name == "optimal":
+            pol = dp.Planned(lp.generator_power_w, lp.soc, PLAN_DT_S, "optimal")
+            flights[name] = fly(mission, params, pol, soc0, forecast)
+        elif name == "optimal-engine-off":
+            try:
+                r = opt.optimal_dispatch_dp_onoff(clair, PLAN_DT_S, params, soc0)
+            except ValueError as exc:
+                raise EvaluationError(f"{mission.name} seed {seed}: {exc}") from None
+            pol = dp.PlannedOnOff(r, PLAN_DT_S)
+            flights[name] = fly(mission, params, pol, soc0, forecast)
+        elif name in LATERAL_LAWS:
+            flights[name] = fly(mission, params, dp.Passive(), soc0, forecast, lateral=_lateral(name), label=name)
+        else:
+            flights[name] = fly(mission, params, dp.make_policy(name), soc0, forecast)
+    rows = []
+    corr = {k: opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, params, lam, lam_surplus)
+            for k, f in flights.items()}
+    rho = params.fuel.density_kg_l
+    tank_kg = params.fuel.tank_l * rho
+    for name in policies:
+        f = flights[name]
+        c = corr[name]
+        bound = corr.get("optimal-engine-off") if name in ENGINE_OFF_CLASS else corr.get("optimal")
+        row = dict(mission=mission.name, seed=seed, policy=name, fuel_used_l=f.fuel_used_kg / rho,
+                   fuel_left_pct=100.0 * f.fuel_left_kg / tank_kg, soc_start=f.soc_start, soc_end=f.soc_end,
+                   fuel_used_corrected_l=c / rho,
+                   gap_to_optimal_pct=(100.0 * (c - bound) / bound) if bound else float("nan"),
+                   saving_vs_passive_pct=(100.0 * (corr["passive"] - c) / corr["passive"])
+                   if "passive" in corr else float("nan"),
+                   saving_vs_gen_only_pct=100.0 * (corr["gen-only"] - c) / corr["gen-only"],
+                   tracking_rms_m=f.tracking_rms_m, load_energy_wh=f.load_energy_j / 3600.0,
+                   engine_off_s=f.engine_off_s, restarts=f.restarts, **{"lambda": lam},
+                   lambda_surplus=lam_surplus,
+                   wall_ms_per_step=1e3 * f.wall_s_per_step, **f.violations)
+        if traces:
+            row["_trace"] = f.trace
+        rows.append(row)
+    return rows
+
+
+def _group_job(args):
+    return evaluate_group(*args)
+
+
+def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float = 0.8, workers: int | None = None,
+             traces: bool = False, progress=None) -> list[dict]:
+    """Every (mission, seed) group, in parallel processes (``workers`` default: the CPU count)."""
+    jobs = [(m, s, tuple(policies), params, soc0, traces) for m in missions for s in range(seeds)]
+    workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
+    rows: list[dict] = []
+    if workers == 1:
+        for j in jobs:
+            rows += _group_job(j)
+            if progress:
+                progress(j[0], j[1])
+        return rows
+    import multiprocessing as mp
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        for j, out in zip(jobs, ex.map(_group_job, jobs)):
+            rows += out
+            if progress:
+                progress(j[0], j[1])
+    return rows

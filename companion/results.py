@@ -1,0 +1,144 @@
+"""Writing what ``companion evaluate`` measured: the CSV, the markdown table and the per-policy plots.
+
+Every file is written under a temporary name and renamed into place, so an interrupted run leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import pathlib
+import tempfile
+from collections import defaultdict
+
+import numpy as np
+
+from companion.evaluate import ROW_FIELDS
+
+__all__ = ["write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group"]
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if not math.isfinite(v) else f"{v:.6g}"
+    return str(v)
+
+
+def write_text(path, text: str) -> None:
+    path = pathlib.Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_csv(path, rows: list[dict]) -> None:
+    """One row per (mission, seed, policy), columns :data:`companion.evaluate.ROW_FIELDS`."""
+    import io
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(ROW_FIELDS)
+    for r in rows:
+        w.writerow([_fmt(r.get(k, float("nan"))) for k in ROW_FIELDS])
+    write_text(path, buf.getvalue())
+
+
+def read_csv(path) -> list[dict]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        out = []
+        for r in csv.DictReader(fh):
+            row = {}
+            for k, v in r.items():
+                try:
+                    row[k] = int(v) if k in ("seed", "restarts") else (float(v) if k not in ("mission", "policy")
+                                                                        else v)
+                except ValueError:
+                    row[k] = v
+            out.append(row)
+        return out
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """Mean and sample std over seeds per (mission, policy), in first-seen order."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["mission"], r["policy"])].append(r)
+    out = []
+    for (mission, policy), rs in groups.items():
+        s = dict(mission=mission, policy=policy, n=len(rs))
+        for k in ROW_FIELDS[3:]:
+            v = np.array([float(r[k]) for r in rs], float)
+            s[k] = float(np.mean(v))
+            s[k + "_sd"] = float(np.std(v, ddof=1)) if v.size > 1 else 0.0
+        out.append(s)
+    return out
+
+
+def _pm(s: dict, k: str, fmt: str) -> str:
+    v, sd = s[k], s[k + "_sd"]
+    if not math.isfinite(v):
+        return "–"
+    return (fmt.format(v) + (" ± " + fmt.format(sd) if s["n"] > 1 else ""))
+
+
+def _ml(s: dict, k: str) -> dict:
+    return {"n": s["n"], "v": s[k] * 1e3, "v_sd": s[k + "_sd"] * 1e3}
+
+
+def markdown_table(rows: list[dict], title: str | None = None) -> str:
+    """The README table: corrected fuel, savings, gap to optimal, end SOC, tracking, violations per policy."""
+    lines = []
+    if title:
+        lines += [f"**{title}**", ""]
+    lines += ["| mission | policy | seeds | fuel mL (raw) | fuel mL (corrected) | saving vs passive % | "
+              "saving vs gen-only % | gap to optimal % | end SOC | tracking RMS m | violations s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for s in summarise(rows):
+        lines.append("| " + " | ".join([
+            s["mission"], s["policy"], str(s["n"]), _pm(_ml(s, "fuel_used_l"), "v", "{:.1f}"),
+            _pm(_ml(s, "fuel_used_corrected_l"), "v", "{:.2f}"),
+            _pm(s, "saving_vs_passive_pct", "{:+.3f}"), _pm(s, "saving_vs_gen_only_pct", "{:+.3f}"),
+            _pm(s, "gap_to_optimal_pct", "{:+.3f}"), _pm(s, "soc_end", "{:.3f}"),
+            _pm(s, "tracking_rms_m", "{:.2f}"), _pm(s, "violations_s", "{:.1f}")]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_group(rows: list[dict], path) -> None:
+    """Fuel used, SOC, generator and battery power per policy for one (mission, seed) (rows carry ``_trace``)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    path = pathlib.Path(path)
+    fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
+    for r in rows:
+        tr = r.get("_trace")
+        if not tr:
+            continue
+        t = tr["t_s"] / 60.0
+        axes[0].plot(t, np.asarray(tr["fuel_used_l"]) * 1e3, label=r["policy"], lw=1)
+        axes[1].plot(t, tr["soc"], lw=1)
+        axes[2].plot(t, tr["gen_w"], lw=0.8)
+        axes[3].plot(t, tr["batt_w"], lw=0.8)
+    for ax, lab in zip(axes, ("fuel used, mL", "SOC", "generator power, W", "battery power, W (> 0 discharge)")):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time, min")
+    if rows:
+        axes[0].set_title(f"{rows[0]['mission']} seed {rows[0]['seed']}")
+    axes[0].legend(fontsize=7, ncol=4)
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=90)
+        os.replace(tmp, path)
+    except BaseException:
+        pathlib.Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
