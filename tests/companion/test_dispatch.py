@@ -135,21 +135,29 @@ def test_governor_operating_point_keeps_a_reserve_only_when_asked():
 
 
 def test_engine_off_lands_on_the_battery_when_the_pack_can_carry_the_rest():
-    """Engine-off plan: with 60 s left at 1.5 kW (90 kJ) and the pack 10 % above SOC0 (≈ 85 kJ usable... not
-    enough), the engine keeps running; at 20 % above SOC0 it stops and stays stopped to the end."""
+    """Flat 1.5 kW forecast over 600 s: the landing window is the final stretch whose energy (with the 5 % margin)
+    the charger can put in beforehand at 70 % of the 1C limit; at its start the engine stops only if the pack
+    holds that energy above SOC0, and then stays stopped to the end (no restart) while the SOC falls towards
+    SOC0."""
     p = P.default()
     f = np.full(600, 1500.0)
-    pol = dp.EngineOff(midflight=False)
+    pol = dp.EngineOff()
     pol.reset(p, 0.8, f, 1.0, 600.0)
     bat = opt._battery(p, 0.8, None)
-    need = 60.0 * 1500.0 * 1.05
-    soc_ok = 0.8 + need / (bat.e_per_soc_j * bat.eta_dis) + 0.005
+    t0 = pol.window_start_s
+    assert 0.0 < t0 < 600.0
+    need = (600.0 - t0) * 1500.0 * 1.05
+    chg, _ = dp.soc_limits_w(0.8, p)
+    assert need <= 0.7 * chg * bat.eta_chg * bat.eta_dis * t0 + 1500.0 * 1.05   # fillable (one step of slack)
+    soc_ok = 0.8 + need / (bat.e_per_soc_j * bat.eta_dis) + 0.002
     soc_short = 0.8 + 0.5 * need / (bat.e_per_soc_j * bat.eta_dis)
-    assert pol.engine_command(obs(soc=soc_short, t_s=540.0))[0] == "run"
-    assert pol.engine_command(obs(soc=soc_ok, t_s=540.0))[0] == "stop"
-    assert pol.dispatch(obs(soc=soc_ok, t_s=540.1)) > 1500.0 / p.bus.converter_eff
-    for k in range(1, 200):
-        assert pol.engine_command(obs(soc=soc_ok - 0.0002 * k, t_s=540.0 + 0.1 * k))[0] == "stop"
+    assert pol.engine_command(obs(soc=soc_ok, t_s=t0 - 5.0))[0] == "run"      # before the window: keep running
+    assert pol.engine_command(obs(soc=soc_short, t_s=t0))[0] == "run"         # not enough in the pack
+    assert pol.engine_command(obs(soc=soc_ok, t_s=t0))[0] == "stop"
+    assert pol.dispatch(obs(soc=soc_ok, t_s=t0 + 0.1)) > 1500.0 / p.bus.converter_eff
+    drop = (soc_ok - 0.8) / (10.0 * (600.0 - t0))
+    for k in range(1, int(10 * (600.0 - t0))):
+        assert pol.engine_command(obs(soc=soc_ok - drop * k, t_s=t0 + 0.1 * k))[0] == "stop"
 
 
 def test_distributed_spends_the_usable_energy_on_the_forecast():
