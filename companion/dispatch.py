@@ -38,7 +38,7 @@ from sitl.model import powertrain as pt
 from sitl.model.params import HybridParams, RPM_TO_RAD_S
 
 __all__ = ["Observation", "DispatchPolicy", "Passive", "GenOnly", "Distributed", "Decentralized", "Ecms", "Mpc",
-           "EngineOff", "Planned", "PlannedOnOff", "make_policy", "POLICY_NAMES", "DISPATCH_POLICIES",
+           "EngineOff", "Planned", "PlannedCostate", "PlannedOnOff", "make_policy", "POLICY_NAMES", "DISPATCH_POLICIES",
            "governor_rpm_for", "soc_limits_w"]
 
 
@@ -311,6 +311,29 @@ class Planned(DispatchPolicy):
         bus = obs.load_w - pg + self.k_soc_w * (obs.soc - soc_want)
         eta = self.params.bus.converter_eff
         return float(bus / eta if bus >= 0.0 else bus * eta)
+
+
+class PlannedCostate(Ecms):
+    """The clairvoyant optimum applied as Pontryagin's principle says: each period minimise the Hamiltonian with the
+    optimum's own co-state ``s(t)`` (the LP's energy-row duals, fuel J per chemical J), corrected by the error to
+    the optimum's SOC trajectory. Where no SOC bound binds the co-state is constant and this is ECMS at the exact
+    equivalence factor; the move is chosen on the true present load each period, so the sub-second load the 1-s
+    plan cannot see is dispatched too (replaying the plan's powers instead costs 0.1 % on M4: the generator then
+    takes every sub-second step)."""
+
+    def __init__(self, costate, soc_plan, plan_dt_s: float = 1.0, name: str = "optimal", kp: float = 10.0):
+        super().__init__(adaptive=False, kp=kp, ki=0.0)
+        self.name = name
+        self.costate = np.asarray(costate, float)
+        self.soc_plan = np.asarray(soc_plan, float)
+        self.plan_dt_s = float(plan_dt_s)
+
+    def equivalence(self, obs) -> float:
+        x = obs.t_s / self.plan_dt_s
+        k = int(min(max(math.floor(x), 0), self.costate.size - 1))
+        w = min(max(x - k, 0.0), 1.0)
+        soc_want = self.soc_plan[k] + w * (self.soc_plan[k + 1] - self.soc_plan[k])
+        return float(self.costate[k]) * (1.0 + self.kp * (soc_want - obs.soc))
 
 
 class PlannedOnOff(Planned):

@@ -45,7 +45,7 @@ ROW_FIELDS = ("mission", "seed", "policy", "fuel_used_l", "fuel_left_pct", "soc_
               "fuel_used_corrected_l", "gap_to_optimal_pct", "saving_vs_passive_pct", "saving_vs_gen_only_pct",
               "tracking_rms_m", "violations_s", "undervoltage_s", "gen_overcurrent_s", "charge_overcurrent_s",
               "discharge_overcurrent_s", "soc_low_s", "thrust_saturated_s", "load_energy_wh", "engine_off_s",
-              "restarts", "lambda", "lambda_surplus", "wall_ms_per_step")
+              "restarts", "lambda", "lambda_surplus", "wall_ms_per_step", "execution")
 
 
 class EvaluationError(ValueError):
@@ -113,6 +113,7 @@ def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, so
     per = int(round(PLAN_DT_S / CONTROL_DT_S))
     viol = dict(undervoltage_s=0.0, gen_overcurrent_s=0.0, charge_overcurrent_s=0.0, discharge_overcurrent_s=0.0,
                 soc_low_s=0.0, thrust_saturated_s=0.0, violations_s=0.0)
+    load_fine = np.zeros(n)
     tr = {k: np.zeros(int(math.ceil(n / per))) for k in ("load_w", "gen_w", "batt_w", "soc", "fuel_used_l",
                                                               "engine_rpm", "fuel_flow_l_h")}
     err2 = 0.0
@@ -144,6 +145,7 @@ def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, so
         e = state.pos_ned_m - pos_ref
         err2 += float(e @ e)
         load_j += state.load_power_w * CONTROL_DT_S
+        load_fine[k] = state.load_power_w
         if not state.engine_on:
             off_s += CONTROL_DT_S
         if state.engine_on and not was_on:
@@ -170,6 +172,7 @@ def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, so
         tr["soc"][j] = state.soc
         tr["fuel_used_l"][j] = state.fuel_used_l
     tr["t_s"] = np.arange(tr["soc"].size) * PLAN_DT_S
+    tr["load_fine_w"] = load_fine
     return Flight(mission.name, mission.seed, label or policy.name, plant.fuel_used_kg, plant.fuel_kg, soc0,
                   state.soc, math.sqrt(err2 / max(n, 1)), viol, load_j, off_s, restarts, wall / max(n, 1), tr)
 
@@ -205,12 +208,21 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
         lam, lam_surplus = opt.end_energy_prices(clair, PLAN_DT_S, params, soc0, base=lp)
     except ValueError:                                  # soc0 at a window edge: the dual is all there is
         lam = lam_surplus = lp.lam if math.isfinite(lp.lam) else opt.default_equivalence(params, soc_ref=soc0)
+    executions: dict[str, str] = {}
     for name in policies:
         if name in flights:
             continue
         if name == "optimal":
-            pol = dp.Planned(lp.generator_power_w, lp.soc, PLAN_DT_S, "optimal")
-            flights[name] = fly(mission, params, pol, soc0, forecast)
+            # the clairvoyant LP optimum executed two ways, the better one kept: its generator-power plan (the engine
+            # sees the planned power, the battery takes the rest) and its co-state through the Hamiltonian each
+            # period (PMP: the sub-second load is dispatched too). Which one wins depends on the genset: a
+            # variable-speed engine prefers the smooth plan, a fixed-speed one the co-state.
+            a = fly(mission, params, dp.Planned(lp.generator_power_w, lp.soc, PLAN_DT_S, "optimal"), soc0, forecast)
+            b = fly(mission, params, dp.PlannedCostate(lp.costate, lp.soc, PLAN_DT_S, "optimal"), soc0, forecast)
+            ca, cb = (opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, params, lam, lam_surplus)
+                      for f in (a, b))
+            flights[name] = a if ca <= cb else b
+            executions[name] = "plan" if ca <= cb else "costate"
         elif name == "optimal-engine-off":
             try:
                 r = opt.optimal_dispatch_dp_onoff(clair, PLAN_DT_S, params, soc0)
@@ -241,7 +253,8 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
                    tracking_rms_m=f.tracking_rms_m, load_energy_wh=f.load_energy_j / 3600.0,
                    engine_off_s=f.engine_off_s, restarts=f.restarts, **{"lambda": lam},
                    lambda_surplus=lam_surplus,
-                   wall_ms_per_step=1e3 * f.wall_s_per_step, **f.violations)
+                   wall_ms_per_step=1e3 * f.wall_s_per_step, execution=executions.get(name, ""),
+                   **f.violations)
         if traces:
             row["_trace"] = f.trace
         rows.append(row)

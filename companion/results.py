@@ -55,8 +55,8 @@ def read_csv(path) -> list[dict]:
             row = {}
             for k, v in r.items():
                 try:
-                    row[k] = int(v) if k in ("seed", "restarts") else (float(v) if k not in ("mission", "policy")
-                                                                        else v)
+                    row[k] = int(v) if k in ("seed", "restarts") else (
+                        v if k in ("mission", "policy", "execution") else float(v))
                 except ValueError:
                     row[k] = v
             out.append(row)
@@ -72,6 +72,8 @@ def summarise(rows: list[dict]) -> list[dict]:
     for (mission, policy), rs in groups.items():
         s = dict(mission=mission, policy=policy, n=len(rs))
         for k in ROW_FIELDS[3:]:
+            if k == "execution":
+                continue
             v = np.array([float(r[k]) for r in rs], float)
             s[k] = float(np.mean(v))
             s[k + "_sd"] = float(np.std(v, ddof=1)) if v.size > 1 else 0.0

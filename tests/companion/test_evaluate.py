@@ -1,0 +1,165 @@
+"""The benchmark harness (companion/evaluate.py) and `companion evaluate`: fair-comparison properties on M1.
+
+One module-scoped evaluation of M1 seed 0 with every policy on the default plant (about 30 s on one core) feeds
+the property tests; the CLI tests fly M4 with a few policies.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from companion import evaluate as ev
+from companion import optimal as opt
+from companion.dispatch import POLICY_NAMES
+from sitl.model import params as P
+from tests.logpaths import REPO
+
+#: Resolution of "beats": the plant is scored on its full ECM, governor and 0.1-s bus while the optimum plans on a
+#: fixed-OCV, linear-efficiency, 1-s model (LIMITS: ±0.05 %), and its two executions differ by up to 0.1 % on M4;
+#: 0.1 % of M1's ~127 g is 0.13 g.
+BEAT_TOL_PCT = 0.1
+#: Passive is a different bus (no converter); LIMITS finding 3 measures it within ±0.2 % of the active optimum.
+PASSIVE_BAND_PCT = 0.3
+ACTIVE = ("gen-only", "distributed", "decentralized", "ecms", "ecms-const", "mpc", "optimal")
+
+
+@pytest.fixture(scope="module")
+def m1_rows():
+    rows = ev.evaluate_group("M1", 0, POLICY_NAMES, P.default(), 0.8, traces=True)
+    return {r["policy"]: r for r in rows}
+
+
+def test_one_row_per_policy_with_finite_numbers(m1_rows):
+    assert set(m1_rows) == set(POLICY_NAMES)
+    for name, r in m1_rows.items():
+        for k in ev.ROW_FIELDS[3:]:
+            if k in ("saving_vs_passive_pct", "execution"):
+                continue
+            assert math.isfinite(float(r[k])), (name, k)
+        assert r["soc_start"] == 0.8
+        assert 0.0 < r["fuel_used_l"] < 1.0 and 0.0 < r["fuel_left_pct"] < 100.0
+
+
+def test_no_active_policy_beats_the_optimum(m1_rows):
+    """Corrected fuel (both sides priced by the optimum's own one-sided end-energy slopes): every policy on the
+    active converter is at or above `optimal` within the resolution; the engine-off class against its DP bound."""
+    for name in ACTIVE:
+        assert m1_rows[name]["gap_to_optimal_pct"] >= -BEAT_TOL_PCT, (name, m1_rows[name]["gap_to_optimal_pct"])
+    assert m1_rows["engine-off"]["gap_to_optimal_pct"] >= -BEAT_TOL_PCT
+    # the engine-off optimum may stop the engine, so it is the lower bound of the two
+    assert (m1_rows["optimal-engine-off"]["fuel_used_corrected_l"]
+            <= m1_rows["optimal"]["fuel_used_corrected_l"] * (1.0 + BEAT_TOL_PCT / 100.0))
+
+
+def test_passive_is_near_the_active_optimum_and_says_so(m1_rows):
+    """The passive bus has no converter to lose 3.5 % in; it may score on either side of the active optimum."""
+    assert abs(m1_rows["passive"]["gap_to_optimal_pct"]) < PASSIVE_BAND_PCT
+
+
+def test_the_optimum_is_charge_sustaining_and_within_limits(m1_rows):
+    r = m1_rows["optimal"]
+    assert abs(r["soc_end"] - 0.8) < 0.005
+    assert r["charge_overcurrent_s"] == 0.0 and r["soc_low_s"] == 0.0
+    assert r["execution"] in ("plan", "costate")
+
+
+def test_distributed_substitutes_battery_for_fuel_and_pays_for_it(m1_rows):
+    """The thesis's distributed rule empties the pack: far less raw fuel, end SOC at the floor, and once the energy
+    is charged back it is worse than generator-only (LIMITS T4)."""
+    d, g = m1_rows["distributed"], m1_rows["gen-only"]
+    assert d["soc_end"] < 0.25
+    assert d["fuel_used_l"] < 0.75 * g["fuel_used_l"]
+    assert d["fuel_used_corrected_l"] > g["fuel_used_corrected_l"]
+
+
+def test_engine_off_stops_the_engine_without_breaking_the_charge_limit(m1_rows):
+    for name in ("engine-off", "optimal-engine-off"):
+        r = m1_rows[name]
+        assert r["engine_off_s"] > 5.0, name
+        assert r["charge_overcurrent_s"] == 0.0, name
+    # every other policy keeps the engine running
+    assert m1_rows["ecms"]["engine_off_s"] == 0.0
+
+
+def test_lateral_rows_keep_the_battery_passive_and_change_the_energy(m1_rows):
+    """LQR rows vary the lateral law with the battery passive; the aware law tracks better than the blind one, and
+    the electrical energy is what the lateral law changes (same path and arrival times)."""
+    b, a, base = m1_rows["lqr-blind"], m1_rows["lqr-aware"], m1_rows["passive"]
+    assert a["tracking_rms_m"] < b["tracking_rms_m"]
+    for r in (a, b):
+        assert r["load_energy_wh"] != base["load_energy_wh"]
+    # dispatch rows share one lateral law: same tracking to the metre's hundredth... the mass differs a little
+    assert abs(m1_rows["ecms"]["tracking_rms_m"] - base["tracking_rms_m"]) < 0.05
+
+
+def test_corrected_fuel_uses_one_sided_prices(m1_rows):
+    r = m1_rows["passive"]
+    assert r["lambda"] >= r["lambda_surplus"] > 0.0
+    p = P.default()
+    rho = p.fuel.density_kg_l
+    want = opt.corrected_fuel_kg(r["fuel_used_l"] * rho, r["soc_start"], r["soc_end"], p, r["lambda"],
+                                 r["lambda_surplus"]) / rho
+    assert r["fuel_used_corrected_l"] == pytest.approx(want, rel=1e-9)
+
+
+def test_generator_below_hover_is_refused_naming_the_constraint():
+    p = P.default()
+    weak = replace(p, generator=replace(p.generator, rated_power_w=900.0))
+    with pytest.raises(ev.EvaluationError, match="below the hover power"):
+        ev.evaluate_group("M1", 0, ("gen-only",), weak)
+
+
+# ------------------------------------------------------------------------------------------------------- CLI
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True,
+                          cwd=cwd or REPO, timeout=600)
+
+
+def test_cli_writes_csv_markdown_and_plots(tmp_path):
+    out = tmp_path / "results.csv"
+    r = run_cli("evaluate", "--missions", "M4", "--policies", "passive,gen-only,ecms,optimal", "--seeds", "1",
+                "--workers", "1", "-q", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(out.open()))
+    assert [x["policy"] for x in rows] == ["passive", "gen-only", "ecms", "optimal"]
+    assert list(rows[0]) == list(ev.ROW_FIELDS)
+    md = out.with_suffix(".md").read_text()
+    assert "| M4 | optimal | 1 |" in md
+    assert (tmp_path / "results_plots" / "M4_seed0.png").stat().st_size > 10_000
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--missions", "M9"), "unknown M9"),
+    (("--policies", "ecms,fastest"), "unknown fastest"),
+    (("--seeds", "0"), "--seeds must be"),
+    (("--soc0", "0.99"), "outside the battery's SOC window"),
+    (("--params", "no_such_preset"), "neither a preset"),
+])
+def test_cli_bad_input_is_one_line_exit_2_no_output(tmp_path, args, message):
+    out = tmp_path / "r.csv"
+    r = run_cli("evaluate", *args, "-o", str(out))
+    assert r.returncode == 2
+    assert message in r.stderr and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_infeasible_params_name_the_constraint(tmp_path):
+    weak = tmp_path / "weak.toml"
+    weak.write_text("[generator]\nrated_power_w = 900.0\n")
+    out = tmp_path / "r.csv"
+    r = run_cli("evaluate", "--missions", "M1", "--params", str(weak), "-o", str(out))
+    assert r.returncode == 2 and "below the hover power" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[battery]\ncapacity_ahh = 5.0\n")
+    r = run_cli("evaluate", "--missions", "M1", "--params", str(bad), "-o", str(out))
+    assert r.returncode == 2 and "capacity_ahh" in r.stderr
+    assert not out.exists()
