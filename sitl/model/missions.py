@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -150,9 +149,23 @@ def _finish(m: Mission) -> Mission:
     return m
 
 
-@lru_cache(maxsize=64)
+_TIMELINES: dict[int, tuple] = {}
+
+
 def _timeline(waypoints: tuple[Waypoint, ...]):
-    """Per leg: start point, arrival time, departure time (after the hold), unit velocity."""
+    """Per leg: start point, arrival time, departure time (after the hold), unit velocity; cached per waypoint
+    tuple by identity (hashing a 100-waypoint tuple on every call cost more than the lookup it saved)."""
+    hit = _TIMELINES.get(id(waypoints))
+    if hit is not None and hit[0] is waypoints:
+        return hit[1]
+    if len(_TIMELINES) > 256:
+        _TIMELINES.clear()
+    out = _compute_timeline(waypoints)
+    _TIMELINES[id(waypoints)] = (waypoints, out)         # the tuple is kept alive, so its id is not reused
+    return out
+
+
+def _compute_timeline(waypoints: tuple[Waypoint, ...]):
     starts, arrive, depart, vels = [], [], [], []
     p = np.zeros(3)
     t = 0.0
