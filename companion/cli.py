@@ -108,8 +108,7 @@ def evaluate_cmd(args) -> int:
     md = res.markdown_table(rows, f"companion evaluate, params {args.params}, SOC0 {args.soc0}, "
                                   f"{args.seeds} seed(s)")
     if args.thesis:
-        from companion import thesis_repro
-        md += "\n" + thesis_repro.evaluate_markdown(params, missions=missions, seeds=args.seeds)
+        md += "\n" + ev.thesis_markdown(params, rows, "M1" if "M1" in missions else missions[0])
     plots_dir = out.with_name(out.stem + "_plots")
     tmp_dir = None
     if not args.no_plots:

@@ -284,3 +284,44 @@ def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float =
             if progress:
                 progress(j[0], j[1])
     return rows
+
+
+def thesis_markdown(params: HybridParams, rows: list[dict], mission_name: str = "M1",
+                    soc0_values=(0.80, 0.60, 0.40, 0.25)) -> str:
+    """``--thesis``: the thesis's dispatch rules (battery allowed to empty, initial-SOC sweep of figs. 6.7-6.12) on
+    the load of ``mission_name`` flown generator-only, printed next to the thesis's 34.56 % / 50.05 % and then
+    corrected (:mod:`companion.thesis_repro`); and the lateral-law rows of ``rows`` next to its 3.5-4.5 %.
+
+    Savings are given two ways: % of the generator-only fuel of the same flight (the mission's own fuel) and % of
+    the initial fuel in the tank (the thesis's wording); the thesis does not state its tank's content, so the
+    second is only as meaningful as the tank size. The sweep stops at 0.25, not soc_min: take-off draws above the
+    generator rating, which an empty pack cannot cover (the charge-sustaining optimum is then infeasible).
+    """
+    from companion import thesis_repro as tr
+    mission = ms.get_mission(mission_name, 0)
+    load = fly(mission, params, dp.GenOnly(), 0.8).trace["load_w"]
+    trows = tr.thesis_reproduction(load, PLAN_DT_S, params, soc0_values)
+    tank_kg = params.fuel.tank_l * params.fuel.density_kg_l
+    out = [f"**Thesis reproduction: dispatch rules on {mission.name} (seed 0), tank {params.fuel.tank_l:.2f} L**", "",
+           tr.markdown_table(trows), "",
+           "| policy | SOC0 | saved, % of the tank (thesis wording) | saved, λ-corrected, % of the tank |",
+           "|---|---|---|---|"]
+    for r in trows:
+        raw = 100.0 * (r["fuel_gen_only_kg"] - r["fuel_kg"]) / tank_kg
+        corr = 100.0 * (r["fuel_gen_only_kg"] - r["fuel_corrected_kg"]) / tank_kg
+        out.append(f"| {r['policy']} | {r['soc0']:.2f} | {raw:.2f} | {corr:.2f} |")
+    lat = {r["policy"]: r for r in rows if r["mission"] == mission.name and r["seed"] == 0}
+    out += ["", f"**Thesis reproduction: lateral laws on {mission.name} (battery passive)**", "",
+            "| law | thesis claim % | saving vs baseline autopilot, raw % | corrected % | tracking RMS m |",
+            "|---|---|---|---|---|"]
+    base = lat.get("passive")
+    for name, claim in (("lqr-blind", tr.THESIS_CLAIMS["lqr_blind_pct"]),
+                        ("lqr-aware", tr.THESIS_CLAIMS["lqr_aware_pct"])):
+        r = lat.get(name)
+        if r is None or base is None:
+            out.append(f"| {name} | {claim} | – | – | – |")
+            continue
+        raw = 100.0 * (base["fuel_used_l"] - r["fuel_used_l"]) / base["fuel_used_l"]
+        corr = 100.0 * (base["fuel_used_corrected_l"] - r["fuel_used_corrected_l"]) / base["fuel_used_corrected_l"]
+        out.append(f"| {name} | {claim} | {raw:+.2f} | {corr:+.2f} | {r['tracking_rms_m']:.2f} |")
+    return "\n".join(out) + "\n"

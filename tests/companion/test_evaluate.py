@@ -163,3 +163,15 @@ def test_cli_infeasible_params_name_the_constraint(tmp_path):
     r = run_cli("evaluate", "--missions", "M1", "--params", str(bad), "-o", str(out))
     assert r.returncode == 2 and "capacity_ahh" in r.stderr
     assert not out.exists()
+
+
+def test_thesis_markdown_puts_the_claims_beside_our_figures(m1_rows):
+    """`--thesis`: the thesis's rules on M1's load with a full pack give a large raw 'saving' (substitution) that
+    turns negative once the energy is charged back; the LQR rows sit beside the thesis's 3.5 / 4.5 %."""
+    md = ev.thesis_markdown(P.default(), list(m1_rows.values()), "M1")
+    assert "34.56" in md and "50.05" in md
+    assert "| lqr-blind | 3.5 |" in md and "| lqr-aware | 4.5 |" in md
+    full = [line for line in md.splitlines() if line.startswith("| distributed | 0.95 |")]
+    cells = [c.strip() for c in full[0].strip("|").split("|")]
+    thesis_style, corrected = float(cells[4]), float(cells[9])
+    assert thesis_style > 20.0 and corrected < 0.0
