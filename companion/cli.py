@@ -1,7 +1,7 @@
 """``companion`` command line.
 
     companion evaluate [--missions M1,M2,...] [--policies P1,P2,...] [--seeds N] [--params PRESET|FILE.toml]
-                       [--soc0 S] [--workers N] [--thesis] [--no-plots] [-q] -o results.csv
+                       [--model params.json] [--soc0 S] [--workers N] [--thesis] [--no-plots] [-q] -o results.csv
 
 ``evaluate`` flies every (mission, seed, policy) on the in-process plant (:mod:`companion.evaluate`) and writes the
 CSV, a markdown table beside it (``results.md``) and one plot per (mission, seed) in ``results_plots/``. ``--thesis``
@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--params", default="default",
                    help="plant parameters: a preset name (default, large_battery, affine_map, variable_speed) or a "
                         ".toml file")
+    e.add_argument("--model", default=None,
+                   help="params.json from `logtools identify --model hybrid`: the lateral laws are designed on it "
+                        "(the plant stays --params)")
     e.add_argument("--soc0", type=float, default=0.8, help="initial SOC for every policy (default 0.8)")
     e.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
     e.add_argument("--thesis", action="store_true", help="add the thesis-reproduction table")
@@ -86,6 +89,19 @@ def evaluate_cmd(args) -> int:
     bp = params.battery
     if not (math.isfinite(args.soc0) and bp.soc_min <= args.soc0 <= bp.soc_max):
         raise UsageError(f"--soc0 {args.soc0} outside the battery's SOC window [{bp.soc_min}, {bp.soc_max}]")
+    design = None
+    if args.model:
+        import json
+        try:
+            model = json.loads(pathlib.Path(args.model).read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise UsageError(f"--model {args.model}: {exc.strerror}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise UsageError(f"--model {args.model}: not JSON ({exc})") from None
+        try:
+            design = ev.design_params_from_identified(model, params, args.model)
+        except ev.EvaluationError as exc:
+            raise UsageError(str(exc)) from None
     out = pathlib.Path(args.output)
     if not out.parent.exists():
         raise UsageError(f"-o {out}: directory {out.parent} does not exist")
@@ -102,7 +118,7 @@ def evaluate_cmd(args) -> int:
 
     try:
         rows = ev.evaluate(missions, policies, args.seeds, params, args.soc0, args.workers,
-                           traces=not args.no_plots, progress=progress)
+                           traces=not args.no_plots, progress=progress, design_params=design)
     except ev.EvaluationError as exc:
         raise UsageError(f"--params {args.params}: {exc}") from None
     md = res.markdown_table(rows, f"companion evaluate, params {args.params}, SOC0 {args.soc0}, "

@@ -94,15 +94,17 @@ def _yaw_for(vel_ref, yaw_prev):
 
 def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, soc0: float = 0.8,
         forecast_w: np.ndarray | None = None, lateral=None, wind: WindParams | None = None,
-        duration_s: float | None = None, label: str | None = None) -> Flight:
-    """Fly ``mission`` on a fresh :class:`sitl.plant.Plant` with ``policy`` dispatching the battery every 0.1 s."""
+        duration_s: float | None = None, label: str | None = None,
+        design_params: HybridParams | None = None) -> Flight:
+    """Fly ``mission`` on a fresh :class:`sitl.plant.Plant` with ``policy`` dispatching the battery every 0.1 s.
+    ``design_params`` (default ``params``) is the model the lateral law is designed on (an identified one)."""
     wind = mission.wind if wind is None else wind
     plant = Plant(params, seed=mission.seed, wind=wind, soc0=soc0)
     ap = Autopilot()
     duration = mission.duration_s if duration_s is None else float(duration_s)
     policy.reset(params, soc0, forecast_w, PLAN_DT_S, duration)
     if lateral is not None:
-        lateral.reset(mission, params, CONTROL_DT_S)
+        lateral.reset(mission, params if design_params is None else design_params, CONTROL_DT_S)
     # the reference flies the legs at their speeds; the cascade may go a little faster to make up lag
     speed_limit = 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0
     release_t = ms.payload_release_time_s(mission)
@@ -191,7 +193,7 @@ def _lateral(name: str):
 
 
 def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], params: HybridParams,
-                   soc0: float = 0.8, traces: bool = False) -> list[dict]:
+                   soc0: float = 0.8, traces: bool = False, design_params: HybridParams | None = None) -> list[dict]:
     """All ``policies`` on one (mission, seed); returns CSV rows (and traces under key ``_trace`` if asked)."""
     mission = ms.get_mission(mission_name, seed)
     check_feasible(params, mission)
@@ -231,7 +233,8 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
             pol = dp.PlannedOnOff(r, PLAN_DT_S)
             flights[name] = fly(mission, params, pol, soc0, forecast)
         elif name in LATERAL_LAWS:
-            flights[name] = fly(mission, params, dp.Passive(), soc0, forecast, lateral=_lateral(name), label=name)
+            flights[name] = fly(mission, params, dp.Passive(), soc0, forecast, lateral=_lateral(name), label=name,
+                                design_params=design_params)
         else:
             flights[name] = fly(mission, params, dp.make_policy(name), soc0, forecast)
     rows = []
@@ -266,9 +269,9 @@ def _group_job(args):
 
 
 def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float = 0.8, workers: int | None = None,
-             traces: bool = False, progress=None) -> list[dict]:
+             traces: bool = False, progress=None, design_params: HybridParams | None = None) -> list[dict]:
     """Every (mission, seed) group, in parallel processes (``workers`` default: the CPU count)."""
-    jobs = [(m, s, tuple(policies), params, soc0, traces) for m in missions for s in range(seeds)]
+    jobs = [(m, s, tuple(policies), params, soc0, traces, design_params) for m in missions for s in range(seeds)]
     workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
     rows: list[dict] = []
     if workers == 1:
@@ -325,3 +328,47 @@ def thesis_markdown(params: HybridParams, rows: list[dict], mission_name: str = 
         corr = 100.0 * (base["fuel_used_corrected_l"] - r["fuel_used_corrected_l"]) / base["fuel_used_corrected_l"]
         out.append(f"| {name} | {claim} | {raw:+.2f} | {corr:+.2f} | {r['tracking_rms_m']:.2f} |")
     return "\n".join(out) + "\n"
+
+
+_MODEL_KEYS = ("dry_mass_kg", "b_x_n_s_m", "b_y_n_s_m", "cda_x_m2", "cda_y_m2", "blend_lo_m_s", "blend_hi_m_s",
+               "alpha_kg_j", "beta_kg_j", "gamma_kg_j")
+
+
+def design_params_from_identified(model: dict, params: HybridParams, where: str = "params.json") -> HybridParams:
+    """The plant parameters with the airframe the lateral laws design on replaced by an identified model
+    (``logtools identify --model hybrid`` output: its ``hybrid_model_params``). Inconsistent content raises
+    :class:`EvaluationError` naming the field and the constraint it breaks."""
+    if not isinstance(model, dict) or model.get("model") != "hybrid":
+        raise EvaluationError(f"{where}: not a hybrid-model identification (\"model\" must be \"hybrid\"; the "
+                              f"thesis model's printed equations cannot be linearised for the corrected laws)")
+    hmp = model.get("hybrid_model_params")
+    if not isinstance(hmp, dict):
+        raise EvaluationError(f"{where}: no \"hybrid_model_params\" table")
+    vals = {}
+    for k in _MODEL_KEYS:
+        v = hmp.get(k)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise EvaluationError(f"{where}: hybrid_model_params.{k} must be a finite number, got {v!r}")
+        vals[k] = float(v)
+    rules = [("dry_mass_kg", 0.5 <= vals["dry_mass_kg"] <= 500.0, "in [0.5, 500] kg"),
+             ("b_x_n_s_m", vals["b_x_n_s_m"] > 0.0, "> 0 (drag must damp)"),
+             ("b_y_n_s_m", vals["b_y_n_s_m"] > 0.0, "> 0 (drag must damp)"),
+             ("cda_x_m2", vals["cda_x_m2"] >= 0.0, "≥ 0"), ("cda_y_m2", vals["cda_y_m2"] >= 0.0, "≥ 0"),
+             ("blend_hi_m_s", vals["blend_hi_m_s"] > vals["blend_lo_m_s"] >= 0.0, "> blend_lo_m_s ≥ 0"),
+             ("gamma_kg_j", vals["gamma_kg_j"] > 0.0, "> 0 (a discharging battery must reduce fuel flow)"),
+             ("alpha_kg_j", vals["alpha_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)"),
+             ("beta_kg_j", vals["beta_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)")]
+    for k, ok, what in rules:
+        if not ok:
+            raise EvaluationError(f"{where}: hybrid_model_params.{k} = {vals[k]:g} must be {what}")
+    a = params.airframe
+    fuel_kg = params.fuel.tank_l * params.fuel.density_kg_l
+    ident_mass = vals["dry_mass_kg"] + fuel_kg
+    plant_mass = a.dry_mass_kg + a.payload_kg + fuel_kg
+    if not 0.5 * plant_mass <= ident_mass <= 2.0 * plant_mass:
+        raise EvaluationError(f"{where}: identified take-off mass {ident_mass:.1f} kg is not within a factor 2 of "
+                              f"the plant's {plant_mass:.1f} kg (a model of another aircraft?)")
+    air = dataclasses.replace(a, drag_b_x_n_s_m=vals["b_x_n_s_m"], drag_b_y_n_s_m=vals["b_y_n_s_m"],
+                              drag_cda_x_m2=vals["cda_x_m2"], drag_cda_y_m2=vals["cda_y_m2"],
+                              drag_blend_lo_m_s=vals["blend_lo_m_s"], drag_blend_hi_m_s=vals["blend_hi_m_s"])
+    return dataclasses.replace(params, airframe=air)

@@ -175,3 +175,47 @@ def test_thesis_markdown_puts_the_claims_beside_our_figures(m1_rows):
     cells = [c.strip() for c in full[0].strip("|").split("|")]
     thesis_style, corrected = float(cells[4]), float(cells[9])
     assert thesis_style > 20.0 and corrected < 0.0
+
+
+def _identified(**changes):
+    import dataclasses as dc
+    from sitl.model.hybrid import model_params
+    hmp = dc.asdict(model_params(P.default()))
+    hmp.update(changes)
+    return {"model": "hybrid", "hybrid_model_params": hmp}
+
+
+def test_identified_model_sets_the_design_airframe_only():
+    p = P.default()
+    d = ev.design_params_from_identified(_identified(b_x_n_s_m=2.5), p)
+    assert d.airframe.drag_b_x_n_s_m == 2.5 and d.battery == p.battery and d.engine == p.engine
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(b_x_n_s_m=-1.0), "b_x_n_s_m = -1 must be > 0"),
+    (dict(gamma_kg_j=-1e-8), "gamma_kg_j"),
+    (dict(dry_mass_kg=float("nan")), "dry_mass_kg must be a finite number"),
+    (dict(dry_mass_kg=200.0), "not within a factor 2"),
+    (dict(blend_lo_m_s=9.0), "blend_hi_m_s"),
+])
+def test_inconsistent_identified_model_names_the_constraint(change, message):
+    with pytest.raises(ev.EvaluationError, match=message.replace("(", r"\(")):
+        ev.design_params_from_identified(_identified(**change), P.default())
+
+
+def test_thesis_model_identification_is_refused():
+    with pytest.raises(ev.EvaluationError, match="not a hybrid-model identification"):
+        ev.design_params_from_identified({"model": "thesis", "params": {}}, P.default())
+
+
+def test_cli_bad_model_json_exit_2(tmp_path):
+    import json
+    bad = tmp_path / "params.json"
+    bad.write_text(json.dumps(_identified(b_y_n_s_m=0.0)))
+    out = tmp_path / "r.csv"
+    r = run_cli("evaluate", "--missions", "M1", "--model", str(bad), "-o", str(out))
+    assert r.returncode == 2 and "b_y_n_s_m" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
+    bad.write_text("{not json")
+    r = run_cli("evaluate", "--missions", "M1", "--model", str(bad), "-o", str(out))
+    assert r.returncode == 2 and "not JSON" in r.stderr
