@@ -123,6 +123,10 @@ def evaluate_cmd(args) -> int:
         raise UsageError(f"--params {args.params}: {exc}") from None
     md = res.markdown_table(rows, f"companion evaluate, params {args.params}, SOC0 {args.soc0}, "
                                   f"{args.seeds} seed(s)")
+    lat = res.lateral_energy_table(rows)
+    if lat:
+        md += "\n**Lateral energy: the lateral law alone (battery passive, same path and arrival times)**\n\n" + lat
+    md += "\n**Fuel per km versus cruise speed (the airframe)**\n\n" + res.fuel_per_km_markdown(params)
     if args.thesis:
         md += "\n" + ev.thesis_markdown(params, rows, "M1" if "M1" in missions else missions[0])
     plots_dir = out.with_name(out.stem + "_plots")
@@ -134,6 +138,9 @@ def evaluate_cmd(args) -> int:
             groups.setdefault((r["mission"], r["seed"]), []).append(r)
         for (m, s), rs in groups.items():
             res.plot_group(rs, tmp_dir / f"{m}_seed{s}.png")
+        from companion import lateral
+        lateral.plot_fuel_per_km(lateral.fuel_per_km_table(params, [float(v) for v in range(0, 21)]),
+                                 tmp_dir / "fuel_per_km.png")
     res.write_csv(out, rows)
     res.write_text(out.with_suffix(".md"), md)
     if tmp_dir is not None:

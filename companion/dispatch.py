@@ -477,6 +477,9 @@ class EngineOff(Ecms):
         k_win = int(np.argmax(ok)) if ok.any() else n
         self.window_start_s = k_win * dt
         self.window_soc = self.land_soc + need[k_win] / (self.bat.e_per_soc_j * self.bat.eta_dis)
+        # the thermostat hands over to the landing plan in time to fill the window from SOC0 at the charge share
+        fill_rate = max(self.charge_share * chg_max * self.bat.eta_chg, 1.0) / self.bat.e_per_soc_j
+        self.thermostat_until_s = self.window_start_s - (self.window_soc - self.soc0) / fill_rate - self.min_on_s
 
     def soc_reference(self, t_s: float) -> float:
         if self.window_start_s <= 0.0:
@@ -505,7 +508,7 @@ class EngineOff(Ecms):
                         >= self.margin * rest):
                     self.landing = True
                 elif (self.midflight and obs.soc >= self.soc_high
-                      and self.duration_s - obs.t_s > self._recharge_s(obs) + self.min_off_s + self.min_on_s):
+                      and self.thermostat_until_s - obs.t_s > self._recharge_s(obs) + self.min_off_s):
                     self.landing = False
                 else:
                     return "run", None
@@ -523,7 +526,10 @@ class EngineOff(Ecms):
         if not self.engine_running:
             return obs.load_w / self.params.bus.converter_eff + 500.0
         # engine on: ECMS towards the thermostat's top (long missions) or the landing window's pre-charge
-        self.ref = self.soc_high if self.midflight else self.soc_reference(obs.t_s)
+        if self.midflight:
+            self.ref = self.soc_high if obs.t_s < self.thermostat_until_s else self.window_soc
+        else:
+            self.ref = self.soc_reference(obs.t_s)
         return super().dispatch(obs)
 
 

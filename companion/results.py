@@ -16,7 +16,8 @@ import numpy as np
 
 from companion.evaluate import ROW_FIELDS
 
-__all__ = ["write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group"]
+__all__ = ["write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
+           "lateral_energy_table", "fuel_per_km_markdown"]
 
 
 def _fmt(v) -> str:
@@ -107,6 +108,46 @@ def markdown_table(rows: list[dict], title: str | None = None) -> str:
             _pm(s, "saving_vs_passive_pct", "{:+.3f}"), _pm(s, "saving_vs_gen_only_pct", "{:+.3f}"),
             _pm(s, "gap_to_optimal_pct", "{:+.3f}"), _pm(s, "soc_end", "{:.3f}"),
             _pm(s, "tracking_rms_m", "{:.2f}"), _pm(s, "violations_s", "{:.1f}")]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def lateral_energy_table(rows: list[dict]) -> str:
+    """Same path, same arrival times, battery passive: what the lateral law alone does to the electrical energy, the
+    corrected fuel and the tracking (mean over seeds), relative to the baseline autopilot (the ``passive`` row)."""
+    summ = {(s["mission"], s["policy"]): s for s in summarise(rows)}
+    missions = list(dict.fromkeys(s[0] for s in summ))
+    lines = ["| mission | lateral law | electrical energy Wh | vs baseline % | corrected fuel mL | vs baseline % | "
+             "tracking RMS m |", "|---|---|---|---|---|---|---|"]
+    any_row = False
+    for m in missions:
+        base = summ.get((m, "passive"))
+        if base is None:
+            continue
+        for name, label in (("passive", "baseline autopilot"), ("lqr-blind", "lqr-blind"),
+                            ("lqr-aware", "lqr-aware")):
+            s = summ.get((m, name))
+            if s is None:
+                continue
+            any_row = any_row or name != "passive"
+            de = 100.0 * (s["load_energy_wh"] - base["load_energy_wh"]) / base["load_energy_wh"]
+            df = 100.0 * (s["fuel_used_corrected_l"] - base["fuel_used_corrected_l"]) / base["fuel_used_corrected_l"]
+            lines.append(f"| {m} | {label} | {s['load_energy_wh']:.1f} | {de:+.2f} | "
+                         f"{1e3 * s['fuel_used_corrected_l']:.2f} | {df:+.2f} | {s['tracking_rms_m']:.2f} |")
+    return "\n".join(lines) + "\n" if any_row else ""
+
+
+def fuel_per_km_markdown(params) -> str:
+    from companion import lateral
+    speeds = [0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0]
+    rows = lateral.fuel_per_km_table(params, speeds)
+    lines = ["| airspeed m/s | electrical power W | fuel L/h | fuel g/km |", "|---|---|---|---|"]
+    for r in rows:
+        g = r["fuel_per_km_g"]
+        lines.append(f"| {r['speed_m_s']:.0f} | {r['electrical_power_w']:.0f} | {r['fuel_rate_l_h']:.3f} | "
+                     + ("–" if not math.isfinite(g) else f"{g:.1f}") + " |")
+    lines.append("")
+    lines.append(f"Minimum power (endurance) {lateral.min_power_speed_m_s(params):.1f} m/s; minimum fuel per km "
+                 f"(range) {lateral.min_fuel_per_km_speed_m_s(params):.1f} m/s (level, calm, generator only).")
     return "\n".join(lines) + "\n"
 
 
