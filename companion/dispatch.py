@@ -440,14 +440,15 @@ class EngineOff(Ecms):
     what the pack may give.
     """
 
-    def __init__(self, soc_high: float = 0.9, soc_low: float = 0.7, soc_land: float | None = None,
+    def __init__(self, soc_high: float = 0.9, soc_low: float = 0.55, soc_land: float | None = None,
                  min_on_s: float = 30.0, min_off_s: float = 20.0, margin: float = 1.05, midflight: bool = True,
-                 midflight_min_s: float = 1800.0, charge_share: float = 0.7):
+                 midflight_min_s: float = 1800.0, charge_share: float = 0.7, light_load_percentile: float = 50.0):
         super().__init__(adaptive=True)
         self.name = "engine-off"
         self.soc_high, self.soc_low, self.soc_land = soc_high, soc_low, soc_land
         self.min_on_s, self.min_off_s, self.margin = min_on_s, min_off_s, margin
         self.midflight_opt, self.midflight_min_s, self.charge_share = midflight, midflight_min_s, charge_share
+        self.light_load_percentile = light_load_percentile
 
     def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
         super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
@@ -459,6 +460,7 @@ class EngineOff(Ecms):
         self.rest_j = np.concatenate([np.cumsum(f[::-1])[::-1], [0.0]]) * dt
         self.engine_running = True
         self.since_switch = 1e9
+        self.over_s = 0.0
         self.landing = False
         self.land_soc = soc0 if self.soc_land is None else self.soc_land
         self.midflight = self.midflight_opt and duration_s > self.midflight_min_s
@@ -472,19 +474,38 @@ class EngineOff(Ecms):
         # and no forecast load inside the window the pack could not carry alone (the restart rule below)
         _, dis_max = soc_limits_w(soc0, params)
         thr = 0.9 * dis_max * params.bus.converter_eff
+        self.forecast_thr_w = thr
+        # thermostat stops go where the load is light: every off second saves the same idle fuel, while the
+        # battery path's converter and R·I² losses grow with the load carried
+        self.light_load_w = float(np.percentile(f, self.light_load_percentile))
         suffix_max = np.concatenate([np.maximum.accumulate(f[::-1])[::-1], [0.0]])
         ok = (need <= fill_j) & (need <= room_j) & (suffix_max <= thr)
         k_win = int(np.argmax(ok)) if ok.any() else n
         self.window_start_s = k_win * dt
         self.window_soc = self.land_soc + need[k_win] / (self.bat.e_per_soc_j * self.bat.eta_dis)
-        # the thermostat hands over to the landing plan in time to fill the window from SOC0 at the charge share
+        # pre-charging for the window starts when the charge share needs it to; the thermostat hands over to the
+        # landing plan before that
         fill_rate = max(self.charge_share * chg_max * self.bat.eta_chg, 1.0) / self.bat.e_per_soc_j
-        self.thermostat_until_s = self.window_start_s - (self.window_soc - self.soc0) / fill_rate - self.min_on_s
+        self.fill_start_s = self.window_start_s - (self.window_soc - self.soc0) / fill_rate
+        self.thermostat_until_s = self.fill_start_s - self.min_on_s
 
     def soc_reference(self, t_s: float) -> float:
         if self.window_start_s <= 0.0:
             return self.window_soc
         return self.soc0 + (self.window_soc - self.soc0) * min(t_s / self.window_start_s, 1.0)
+
+    def _forecast_mean(self, t_s: float, span_s: float) -> float:
+        f = self.forecast_w
+        k0 = int(max(t_s / self.forecast_dt_s, 0))
+        seg = f[min(k0, f.size - 1):min(k0 + int(span_s / self.forecast_dt_s) + 1, f.size)]
+        return float(seg.mean()) if seg.size else 0.0
+
+    def _forecast_max(self, t_s: float, span_s: float) -> float:
+        f = self.forecast_w
+        k0 = int(max(t_s / self.forecast_dt_s, 0))
+        k1 = int(math.ceil((t_s + span_s) / self.forecast_dt_s)) + 1
+        seg = f[min(k0, f.size - 1):min(k1, f.size)]
+        return float(seg.max()) if seg.size else 0.0
 
     def _recharge_s(self, obs) -> float:
         """Time to put a thermostat cycle's energy back at the charge-acceptance limit, s."""
@@ -500,24 +521,33 @@ class EngineOff(Ecms):
         rest = self.rest_j[k]
         chg_max, dis_max = soc_limits_w(obs.soc, self.params)
         thr = 0.9 * dis_max * self.params.bus.converter_eff
-        too_much = obs.load_w > thr
         bp = self.params.battery
+        # the pack may exceed its continuous rating briefly (burst_discharge_c for 10 s, CAM §3.4): a gust is
+        # ridden through, a sustained excess (2 s) or one beyond the burst rating restarts the engine
+        self.over_s = self.over_s + obs.dt_s if obs.load_w > thr else 0.0
+        burst_w = 0.9 * bp.burst_discharge_c * bp.capacity_ah * obs.batt_voltage_v * self.params.bus.converter_eff
+        too_much = self.over_s > 2.0 or obs.load_w > burst_w
         if self.engine_running:
             if self.since_switch >= self.min_on_s and not too_much:
                 if (obs.t_s >= self.window_start_s - 1e-9 and self._usable_j(obs.soc, self.land_soc)
                         >= self.margin * rest):
                     self.landing = True
                 elif (self.midflight and obs.soc >= self.soc_high
-                      and self.thermostat_until_s - obs.t_s > self._recharge_s(obs) + self.min_off_s):
+                      and self.thermostat_until_s - obs.t_s > self._recharge_s(obs) + self.min_off_s
+                      and self._forecast_max(obs.t_s, self.min_off_s + 5.0) <= self.forecast_thr_w
+                      and self._forecast_mean(obs.t_s, 120.0) <= self.light_load_w):
                     self.landing = False
                 else:
                     return "run", None
                 self.engine_running, self.since_switch = False, 0.0
                 return "stop", None
             return "run", None
-        # engine stopped
+        # engine stopped: restart at the floor, on a load the pack cannot carry, or 3 s before the forecast says one
+        # is coming (cranking and spooling up take that long)
         floor = self.land_soc - 0.02 if self.landing else self.soc_low
-        if (self.since_switch >= self.min_off_s and obs.soc <= floor) or too_much or obs.soc <= bp.soc_min + 0.02:
+        ahead = not self.landing and self._forecast_max(obs.t_s, 3.0) > self.forecast_thr_w
+        if ((self.since_switch >= self.min_off_s and obs.soc <= floor) or too_much or ahead
+                or obs.soc <= bp.soc_min + 0.02):
             self.engine_running, self.since_switch, self.landing = True, 0.0, False
             return "run", None
         return "stop", None
@@ -525,11 +555,18 @@ class EngineOff(Ecms):
     def dispatch(self, obs):
         if not self.engine_running:
             return obs.load_w / self.params.bus.converter_eff + 500.0
-        # engine on: ECMS towards the thermostat's top (long missions) or the landing window's pre-charge
-        if self.midflight:
-            self.ref = self.soc_high if obs.t_s < self.thermostat_until_s else self.window_soc
-        else:
-            self.ref = self.soc_reference(obs.t_s)
+        # engine on: fill the pack at the charge-acceptance limit (within the generator rating) when a stop is
+        # coming (the thermostat's top on long missions, the landing window's pre-charge near the end): on a
+        # Willans engine the marginal fuel of charging is the same at any rate, and fast filling makes the next
+        # stop longer (what the DP does); otherwise ECMS around SOC0
+        thermo = self.midflight and obs.t_s < self.thermostat_until_s
+        target = self.soc_high if thermo else (self.window_soc if obs.t_s >= self.fill_start_s else self.soc0)
+        self.ref = target
+        if (thermo or obs.t_s >= self.fill_start_s) and obs.soc < target - 0.002:
+            chg_max, _ = soc_limits_w(obs.soc, self.params)
+            eta = self.params.bus.converter_eff
+            room_bus = max(self.params.generator.rated_power_w - obs.load_w, 0.0)
+            return -min(chg_max, room_bus * eta)
         return super().dispatch(obs)
 
 

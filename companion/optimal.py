@@ -366,12 +366,15 @@ def optimal_dispatch_dp_onoff(load_w, dt_s: float, params: HybridParams, soc0: f
                               engine_on0: bool = True) -> OnOffResult:
     """DP over (SOC, engine on/off) for the engine-off optimum (LIMITS map iv; Sundström & Guzzella style).
 
-    Engine on: as :func:`optimal_dispatch_dp` (generator ``P_L − u``, fuel ``F(P_g)``, idle fuel included at
-    ``P_g = 0``). Engine off: the battery carries the whole load through the converter (bus-side ``u = P_L`` within the
-    discharge limit), no fuel. Off → on costs ``engine.restart_fuel_j`` of fuel and ``engine.cranking_energy_j`` from
-    the battery; on → off is free. ``fuel_map`` defaults to the plant's own map (:func:`fuel_power_curve`). LIMITS
-    "Timing": a 401-point grid misjudges on/off plans by up to 0.5 pp, hence 2001 by default. The forward pass
-    re-optimises against the interpolated cost-to-go from the true state.
+    Engine on: generator ``P_L − u`` for bus-side battery power ``u`` on a grid, fuel ``F(P_g)`` (idle fuel included
+    at ``P_g = 0``). Engine off: the battery carries the whole load through the converter (bus-side ``u = P_L``
+    within the discharge limit), no fuel; and since the bus then sits at the battery's voltage, a stop is allowed
+    only where ``OCV(SOC) − (R0 + R1)·I ≥`` the undervoltage limit (``undervoltage_cell_v × n_series``) at the load's
+    current. Off → on costs ``engine.restart_fuel_j`` of fuel and ``engine.cranking_energy_j`` from the battery;
+    on → off is free. Unlike the LP's fixed-OCV(SOC0) energy, the SOC moves by ``chemical power / (Q·OCV(SOC))``
+    here: engine-off plans discharge deep, where OCV is 10 % lower. ``fuel_map`` defaults to the plant's own map
+    (:func:`fuel_power_curve`). LIMITS "Timing": a 401-point grid misjudges on/off plans by up to 0.5 pp, hence
+    2001 by default. The forward pass re-optimises against the interpolated cost-to-go from the true state.
     """
     load = np.asarray(load_w, dtype=float).ravel()
     n = load.size
@@ -384,20 +387,39 @@ def optimal_dispatch_dp_onoff(load_w, dt_s: float, params: HybridParams, soc0: f
     p_rated = params.generator.rated_power_w
     lhv = params.fuel.lhv_j_kg
     fuel_map = fuel_power_curve(params) if fuel_map is None else fuel_map
-    e_scale = bat.e_per_soc_j
     s_lo, s_hi = bp.soc_min, bp.soc_max
     grid = np.unique(np.concatenate([np.linspace(s_lo, s_hi, soc_grid_n), [soc0, max(soc_end, s_lo)]]))
+    q_as = bp.capacity_ah * 3600.0
+    ocv_grid = np.array([pt.ocv_v(x, bp) for x in grid])
+    e_per_soc = q_as * ocv_grid                                       # chemical J per unit SOC at each grid point
     n_neg = max(1, int(round(n_controls * bat.pc_max_bus_w / (bat.pc_max_bus_w + bat.pd_max_bus_w))))
     u = np.unique(np.concatenate([np.linspace(-bat.pc_max_bus_w, 0.0, n_neg + 1),
                                   np.linspace(0.0, bat.pd_max_bus_w, max(2, n_controls - n_neg))]))
-    dsoc_on = -dt_s * np.where(u > 0.0, u / bat.eta_dis, u * bat.eta_chg) / e_scale
-    dsoc_off = -dt_s * load / bat.eta_dis / e_scale
+    r_batt = bp.r0_ohm + bp.r1_ohm
+    # terminal power behind the converter, then chemical power = terminal + (R0 + R1) I² at the grid point's OCV:
+    # engine-off steps run the pack at 5-8C, where a linear efficiency fitted at 1C misses most of the loss
+    term_on = np.where(u > 0.0, u / bat.eta_conv, u * bat.eta_conv)
+
+    def chem_w(term, ocv):
+        i = term / ocv
+        return term + r_batt * i * i
+
+    chem_on = chem_w(term_on[None, :], ocv_grid[:, None])             # (G, U)
+    dsoc_on = -dt_s * chem_on / e_per_soc[:, None]
+    v_min = bp.undervoltage_cell_v * bp.n_series
     ok_off = load <= bat.pd_max_bus_w + 1e-9
-    crank_dsoc = ep.cranking_energy_j / bat.eta_dis / e_scale
+    crank_dsoc = ep.cranking_energy_j / bat.eta_dis / e_per_soc       # (G,)
     restart_kg = ep.restart_fuel_j / lhv
     big = 1e30
-    nxt_on = grid[:, None] + dsoc_on[None, :]
+    nxt_on = grid[:, None] + dsoc_on
     out_on = (nxt_on < s_lo - 1e-12) | (nxt_on > s_hi + 1e-12)
+
+    def off_step(k):
+        """(next SOC, feasible) per grid point for an engine-off step k."""
+        term = load[k] / bat.eta_conv
+        i = term / ocv_grid
+        feasible = ok_off[k] & (ocv_grid - r_batt * i >= v_min)
+        return grid - dt_s * chem_w(term, ocv_grid) / e_per_soc, feasible
 
     def stage_on(k):
         pg = load[k] - u
@@ -409,15 +431,15 @@ def optimal_dispatch_dp_onoff(load_w, dt_s: float, params: HybridParams, soc0: f
         return np.where((s < s_lo - 1e-12) | (s > s_hi + 1e-12), big, r)
 
     v_on = np.where(grid >= soc_end - 1e-12, 0.0, big)
-    v_off = v_on.copy()
     vals_on = np.empty((n + 1, grid.size))
     vals_off = np.empty((n + 1, grid.size))
-    vals_on[n], vals_off[n] = v_on, v_off
+    vals_on[n], vals_off[n] = v_on, v_on.copy()
     for k in range(n - 1, -1, -1):
         tot = stage_on(k)[None, :] + np.interp(nxt_on, grid, vals_on[k + 1])
         tot[out_on] = big
         best_on = np.minimum(tot.min(axis=1), big)
-        best_off = interp(vals_off[k + 1], grid + dsoc_off[k]) if ok_off[k] else np.full(grid.size, big)
+        s_off, feas = off_step(k)
+        best_off = np.where(feas, interp(vals_off[k + 1], s_off), big)
         vals_on[k] = np.minimum(best_on, best_off)
         vals_off[k] = np.minimum(np.minimum(best_off, interp(best_on, grid - crank_dsoc) + restart_kg), big)
     soc = np.empty(n + 1)
@@ -429,26 +451,29 @@ def optimal_dispatch_dp_onoff(load_w, dt_s: float, params: HybridParams, soc0: f
     state_on = bool(engine_on0)
     for k in range(n):
         s = soc[k]
-        # candidate: engine on this step (restarting if it was off)
-        s_on = s - (0.0 if state_on else crank_dsoc)
-        c_on = stage_on(k) + interp(vals_on[k + 1], s_on + dsoc_on)
+        ocv = pt.ocv_v(s, bp)
+        eps = q_as * ocv
+        s_on = s - (0.0 if state_on else ep.cranking_energy_j / bat.eta_dis / eps)
+        nxt = s_on - dt_s * chem_w(term_on, ocv) / eps
+        c_on = stage_on(k) + interp(vals_on[k + 1], nxt)
         j = int(np.argmin(c_on))
         cost_on = c_on[j] + (0.0 if state_on else restart_kg)
         cost_off = big
-        if ok_off[k]:
-            cost_off = float(interp(vals_off[k + 1], np.array([s + dsoc_off[k]]))[0])
+        s_off = s - dt_s * chem_w(load[k] / bat.eta_conv, ocv) / eps
+        if ok_off[k] and ocv - r_batt * load[k] / bat.eta_conv / ocv >= v_min:
+            cost_off = float(interp(vals_off[k + 1], np.array([s_off]))[0])
         if min(cost_on, cost_off) >= big / 2:
             raise ValueError(f"optimal_dispatch_dp_onoff: no feasible control at step {k} on the SOC grid")
         if cost_off < cost_on:
             on[k], ub[k] = False, load[k]
-            soc[k + 1] = s + dsoc_off[k]
+            soc[k + 1] = s_off
             state_on = False
         else:
             if not state_on:
                 restarts += 1
                 fuel += restart_kg
             on[k], ub[k] = True, u[j]
-            soc[k + 1] = s_on + dsoc_on[j]
+            soc[k + 1] = nxt[j]
             fuel += float(fuel_map(min(max(load[k] - u[j], 0.0), p_rated))) * dt_s / lhv
             state_on = True
     p_gen = np.where(on, load - ub, 0.0)

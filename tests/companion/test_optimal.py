@@ -298,7 +298,8 @@ def test_dp_onoff_saves_on_a_fixed_speed_engine_and_respects_the_charge_limit():
     stopping pays (LIMITS T5 k: 0.5-1.7 %). The plan ends charge-sustaining and never charges above the 1C
     limit."""
     p = P.default()
-    load = hover_turns_load(600, seed=9)
+    rng = np.random.default_rng(9)
+    load = np.clip(1480.0 + rng.normal(0.0, 100.0, 600), 300.0, 2400.0)          # cruise (CAM §3.2)
     lp = o.optimal_dispatch_lp(load, 1.0, p, SOC0)
     r = o.optimal_dispatch_dp_onoff(load, 1.0, p, SOC0, soc_grid_n=1201, n_controls=41)
     assert r.soc[-1] >= SOC0 - 1e-9
