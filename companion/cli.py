@@ -133,6 +133,7 @@ def evaluate_cmd(args) -> int:
     tmp_dir = None
     if not args.no_plots:
         tmp_dir = pathlib.Path(tempfile.mkdtemp(prefix=f".{plots_dir.name}.", dir=out.parent))
+        res.shareable(tmp_dir)
         groups: dict = {}
         for r in rows:
             groups.setdefault((r["mission"], r["seed"]), []).append(r)

@@ -240,6 +240,13 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
     rows = []
     corr = {k: opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, params, lam, lam_surplus)
             for k, f in flights.items()}
+    if "optimal-engine-off" in corr and "optimal" in corr and corr["optimal"] < corr["optimal-engine-off"]:
+        # never stopping is one of the on/off plans: the on/off bound is the better of the two clairvoyant flights
+        # (the DP plans on the plant's map on a grid, the LP on PWL lines: either may come out ahead by ~0.1 %)
+        flights["optimal-engine-off"] = flights["optimal"]
+        corr["optimal-engine-off"] = corr["optimal"]
+        executions["optimal-engine-off"] = "engine-on " + executions.get("optimal", "")
+    executions.setdefault("optimal-engine-off", "dp")
     rho = params.fuel.density_kg_l
     tank_kg = params.fuel.tank_l * rho
     for name in policies:

@@ -16,7 +16,7 @@ import numpy as np
 
 from companion.evaluate import ROW_FIELDS
 
-__all__ = ["write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
+__all__ = ["shareable", "write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
            "lateral_energy_table", "fuel_per_km_markdown"]
 
 
@@ -26,9 +26,19 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def shareable(path) -> None:
+    """Give a temporary file or folder the mode the user's umask gives new ones (mkstemp/mkdtemp make them
+    private), before it is renamed into place."""
+    umask = os.umask(0)
+    os.umask(umask)
+    base = 0o777 if os.path.isdir(path) else 0o666
+    os.chmod(path, base & ~umask)
+
+
 def write_text(path, text: str) -> None:
     path = pathlib.Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    shareable(tmp)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
@@ -177,6 +187,7 @@ def plot_group(rows: list[dict], path) -> None:
     fig.tight_layout()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
     os.close(fd)
+    shareable(tmp)
     try:
         fig.savefig(tmp, dpi=90)
         os.replace(tmp, path)

@@ -140,6 +140,9 @@ def _identify(args) -> int:
         raise LogError(args.dataset, e.problem) from None
     result["dataset_source_sha256"] = meta.get("source_sha256")
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=out_dir)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)          # mkstemp makes it private; params.json is the user's file
     with os.fdopen(fd, "w") as f:
         json.dump(result, f, indent=2, default=float)
     os.replace(tmp, args.out)

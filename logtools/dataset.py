@@ -228,6 +228,9 @@ def write_parquet(frame: pd.DataFrame, meta: dict, out_path: str) -> None:
         raise LogError(out_path, "output folder does not exist")
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=out_dir)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)          # mkstemp makes it private; the dataset is the user's file
     try:
         pq.write_table(table, tmp, compression="zstd")
         os.replace(tmp, out_path)

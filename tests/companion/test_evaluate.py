@@ -219,3 +219,16 @@ def test_cli_bad_model_json_exit_2(tmp_path):
     bad.write_text("{not json")
     r = run_cli("evaluate", "--missions", "M1", "--model", str(bad), "-o", str(out))
     assert r.returncode == 2 and "not JSON" in r.stderr
+
+
+def test_outputs_get_the_users_umask_not_private_modes(tmp_path):
+    """mkstemp/mkdtemp make private files; what evaluate writes is renamed into place with the umask's mode."""
+    import os
+    from companion import results as res
+    out = tmp_path / "t.md"
+    old = os.umask(0o022)
+    try:
+        res.write_text(out, "x\n")
+    finally:
+        os.umask(old)
+    assert (out.stat().st_mode & 0o777) == 0o644
