@@ -1,12 +1,16 @@
 """``sitl`` command line: ``sitl run`` serves the simulated hybrid multirotor over MAVLink.
 
     sitl run [--mission M1..M5] [--out udp:HOST:PORT ...] [--lockstep | --speed N|max] [--duration S]
-             [--log OUT.bin] [--seed N] [--params FILE] [--rate HZ] [--auto]
+             [--log OUT.bin] [--seed N] [--params FILE] [--rate HZ] [--auto] [--signing-key FILE]
 
 ``--rate`` is the control rate (one lockstep period is ``1/rate`` s, default 10 Hz). ``--auto`` arms the vehicle and
 flies the mission in AUTO from the start (no companion needed). ``--params`` takes an ArduPilot-style parameter file
 (``.parm``/``.param``: ``NAME VALUE`` or ``NAME,VALUE`` lines, ``#`` comments) for the vehicle's own parameters, or a
 ``.toml`` plant parameter file (:func:`sitl.model.params.load_params`); it may be given more than once.
+``--signing-key`` turns on MAVLink 2 signing as ArduPilot does with a key set: FILE holds the 32-byte secret key,
+either as exactly 32 raw bytes or as 64 hex digits (surrounding whitespace/newline allowed); an all-zero key is
+refused (ArduPilot takes it as "no signing"). The vehicle then signs everything it sends and drops, counting them,
+incoming packets that are unsigned or wrongly signed (RADIO_STATUS excepted, see :mod:`sitl.mavlink_vehicle`).
 Exit codes as DESIGN.md: 0 done, 2 bad usage (one line on stderr), 3 lockstep companion lost (10 s of silence
 after it started the clock), 1 a bug.
 """
@@ -60,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle parameters (.parm) or plant parameters (.toml, sitl.model.params); repeatable")
     r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
     r.add_argument("--auto", action="store_true", help="arm and fly the mission in AUTO at start")
+    r.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: 32 raw bytes or 64 hex digits; sign all output, drop unsigned input")
     r.add_argument("--wall-timeout", type=float, help=argparse.SUPPRESS)
     r.add_argument("--plant", default="sitl.plant:Plant", help=argparse.SUPPRESS)  # MODULE:CLASS, for tests
     return p
@@ -97,7 +103,7 @@ def _load_plant_class(spec: str):
 
 
 def run(args) -> int:
-    from sitl.mavlink_vehicle import Clock, MavlinkVehicle, parse_out
+    from sitl.mavlink_vehicle import Clock, MavlinkVehicle, load_signing_key, parse_out
     from sitl.vehicle import PARAMS, Vehicle, mission_items_from_waypoints
 
     if not (args.rate > 0 and math.isfinite(args.rate)) or args.rate > 400:
@@ -109,6 +115,12 @@ def run(args) -> int:
         outs = [parse_out(o) for o in outs]
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    signing_key = None
+    if args.signing_key is not None:
+        try:
+            signing_key = load_signing_key(args.signing_key)
+        except ValueError as exc:
+            raise UsageError(f"--signing-key {exc}") from None
     vparams, plant_params = {}, None
     for path in args.params:
         if path.endswith((".parm", ".param", ".params")):
@@ -157,7 +169,7 @@ def run(args) -> int:
         vehicle.arm(True)
         vehicle.set_mode("AUTO")
     clock = Clock(speed=None if args.lockstep else args.speed, lockstep=args.lockstep)
-    endpoint = MavlinkVehicle(vehicle, outs, clock)
+    endpoint = MavlinkVehicle(vehicle, outs, clock, signing_key=signing_key)
     ok = False
     try:
         endpoint.run(duration_s=duration, wall_timeout_s=args.wall_timeout)

@@ -22,10 +22,23 @@ Hostile input never raises out of the endpoint: undecodable bytes (bad CRC, unkn
 ``counters['bad_data']``; messages for another system are ignored (``counters['other_system']``); unknown commands get
 COMMAND_ACK UNSUPPORTED, invalid arguments DENIED, refusals in the current state FAILED; non-finite or absurd
 setpoints are dropped and counted; battery setpoints beyond HYB_BATT_PMAX are clamped.
+
+Signing (MAVLink 2, as ArduPilot with a key set): given a 32-byte ``signing_key`` the vehicle signs everything it
+sends (link id 0, timestamp in 10 µs units since 2015-01-01, kept at least at wall-clock time and never behind the
+newest timestamp accepted) and drops every incoming packet that is not validly signed with that key, except
+RADIO_STATUS, which ArduPilot also takes unsigned (from radios that cannot sign). The dropped ones are counted:
+``counters['unsigned']`` (no signature, MAVLink 1 included), ``counters['bad_signature']`` (wrong key or mangled) and
+``counters['bad_timestamp']`` (a correct signature whose timestamp is not newer than the last one accepted from that
+(link id, system, component) stream, i.e. a replay, or a new stream more than 60 s behind the vehicle's clock). As in
+ArduPilot's C library (and unlike pymavlink's own check) the signature is checked before the timestamp, so a
+packet with a wrong signature cannot move a stream's timestamp forward and lock out the real sender.
+SETUP_SIGNING is not acted on (the key comes only from the command line or the constructor).
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
 import os
 import select
@@ -87,6 +100,14 @@ MASK_POS, MASK_VEL, MASK_ACC, MASK_FORCE, MASK_YAW, MASK_YAW_RATE = 0x7, 0x38, 0
 MAX_ABS_POS_M, MAX_ABS_VEL_M_S, MAX_ABS_ACC_M_S2 = 1.0e5, 100.0, 50.0
 
 INT16_MAX, UINT16_MAX = 32767, 65535
+
+# MAVLink 2 signing
+SIGNING_KEY_LEN = 32
+SIGNING_EPOCH_UNIX_S = 1420070400          # 2015-01-01T00:00:00Z; signing timestamps count 10 us from here
+MSG_ID_RADIO_STATUS = 109
+UNSIGNED_ACCEPTED_IDS = frozenset({MSG_ID_RADIO_STATUS})   # ArduPilot's GCS_MAVLINK::accept_unsigned_callback
+MAX_SIGNING_STREAMS = 16                   # MAVLINK_MAX_SIGNING_STREAMS in the C library
+NEW_STREAM_MAX_LAG = 6000 * 1000           # a new stream may be at most 60 s (in 10 us) behind our timestamp
 MAX_MISSION_ITEMS = 700
 
 
@@ -136,6 +157,77 @@ def parse_out(spec: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def check_signing_key(key) -> bytes:
+    """``key`` as the 32 bytes of a MAVLink 2 secret key; ValueError if it is not 32 bytes or is all zero."""
+    if not isinstance(key, (bytes, bytearray, memoryview)):
+        raise ValueError(f"signing key must be bytes, got {type(key).__name__}")
+    key = bytes(key)
+    if len(key) != SIGNING_KEY_LEN:
+        raise ValueError(f"signing key must be {SIGNING_KEY_LEN} bytes, got {len(key)}")
+    if not any(key):
+        raise ValueError("signing key is all zero (ArduPilot takes that as signing disabled)")
+    return key
+
+
+def load_signing_key(path) -> bytes:
+    """Read a secret key file: exactly 32 raw bytes, or 64 hex digits (either case; surrounding whitespace and
+    newlines allowed, nothing else). ValueError with a one-line message naming the file otherwise."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(4097)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if len(data) == SIGNING_KEY_LEN:
+        key = data
+    else:
+        text = data.strip()
+        if len(text) != 2 * SIGNING_KEY_LEN or not all(c in b"0123456789abcdefABCDEF" for c in text):
+            raise ValueError(f"{path}: expected {SIGNING_KEY_LEN} raw bytes or {2 * SIGNING_KEY_LEN} hex digits, "
+                             f"got {len(data) if len(data) <= 4096 else 'more than 4096'} bytes"
+                             + ("" if len(text) != 2 * SIGNING_KEY_LEN else " with non-hex characters"))
+        key = bytes.fromhex(text.decode("ascii"))
+    try:
+        return check_signing_key(key)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def signing_timestamp_now() -> int:
+    """Wall-clock time as a MAVLink signing timestamp (10 us units since 2015-01-01)."""
+    return int(max(time.time() - SIGNING_EPOCH_UNIX_S, 0.0) * 100_000)
+
+
+def _signature_matches(key: bytes, msgbuf) -> bool:
+    """Whether the 6-byte signature at the end of the signed MAVLink 2 frame ``msgbuf`` is right for ``key``."""
+    h = hashlib.sha256()
+    h.update(key)
+    h.update(msgbuf[:-6])
+    return hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:]))
+
+
+def _check_signature(mav, msgbuf, src_system: int, src_component: int) -> bool:
+    """Replacement for ``MAVLink.check_signature`` in the C library's order: signature first, then timestamp.
+
+    pymavlink's own check records a stream's timestamp before comparing the signature, so one forged packet with a
+    far-future timestamp would make every later genuine packet of that stream look like a replay.
+    """
+    sig = mav.signing
+    if not _signature_matches(sig.secret_key, msgbuf):
+        return False
+    link_id = msgbuf[-13]
+    stamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+    key = (link_id, src_system, src_component)
+    last = sig.stream_timestamps.get(key)
+    if last is None:
+        if stamp + NEW_STREAM_MAX_LAG < sig.timestamp or len(sig.stream_timestamps) >= MAX_SIGNING_STREAMS:
+            return False
+    elif stamp <= last:
+        return False
+    sig.stream_timestamps[key] = stamp
+    sig.timestamp = max(sig.timestamp, stamp)
+    return True
+
+
 @dataclass
 class Clock:
     """How simulated time relates to wall time: ``speed`` × real time, ``None`` = as fast as possible, or lockstep."""
@@ -170,13 +262,17 @@ class MavlinkVehicle:
     clock : :class:`Clock`; default real time.
     home : (lat deg, lon deg, alt m MSL) of the local origin; ArduPilot SITL's CMAC by default.
     sysid, compid : the vehicle's MAVLink ids.
+    signing_key : 32-byte MAVLink 2 secret key (see :func:`load_signing_key`); None (default) = no signing.
 
     Nothing is opened until :meth:`open` (or :meth:`run`).
     """
 
     def __init__(self, vehicle: Vehicle, outs, clock: Clock | None = None,
-                 home=(HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M), sysid: int = 1, compid: int = 1):
+                 home=(HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M), sysid: int = 1, compid: int = 1,
+                 signing_key: bytes | None = None):
         self.vehicle = vehicle
+        self.signing_key = None if signing_key is None else check_signing_key(signing_key)
+        self.signing = None   # the MAVLinkSigning state shared by the encoder and every link's parser, once open
         self.clock = clock or Clock()
         self.home = tuple(home)
         self.sysid, self.compid = int(sysid), int(compid)
@@ -207,12 +303,25 @@ class MavlinkVehicle:
         self.mod = dialects.load()
         self._enc = self.mod.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         self._enc.robust_parsing = True
+        if self.signing_key is not None:
+            # One signing state for sending and for every link's parser, as ArduPilot keeps one timestamp and one
+            # table of streams: what we send is never timestamped behind what we have accepted.
+            sig = self._enc.signing
+            sig.secret_key = self.signing_key
+            sig.link_id = 0
+            sig.timestamp = signing_timestamp_now()
+            sig.sign_outgoing = True
+            sig.allow_unsigned_callback = lambda _mav, msg_id: msg_id in UNSIGNED_ACCEPTED_IDS
+            self.signing = sig
         if self.clock.lockstep:
             for name in LOCKSTEP_EVERY_PERIOD:
                 self.intervals_s[name] = min(self.intervals_s[name], self.vehicle.period_s)
         for host, port in self._outs:
             mav = self.mod.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
             mav.robust_parsing = True
+            if self.signing is not None:
+                mav.signing = self.signing
+                mav.check_signature = (lambda m: lambda buf, ss, sc: _check_signature(m, buf, ss, sc))(mav)
             link = _Link(host, port, mav)
             fam = socket.AF_INET6 if ":" in host else socket.AF_INET
             s = socket.socket(fam, socket.SOCK_DGRAM)
@@ -490,6 +599,8 @@ class MavlinkVehicle:
             link.mav.buf_index = 0
             return
         for msg in msgs:
+            if self.signing is not None and not self._signed_ok(msg):
+                continue
             self.received += 1
             self._last_rx_wall = time.monotonic()
             try:
@@ -497,6 +608,37 @@ class MavlinkVehicle:
             except Exception as exc:  # noqa: BLE001 - hostile content must never take the vehicle down
                 self.count("handler_error")
                 self.vehicle.say(f"MAVLink: error handling {msg.get_type()}: {exc}"[:50], 4)
+
+    def _signed_ok(self, msg) -> bool:
+        """With a key: False (and counted) for what the parser refused on signing grounds or let through unchecked."""
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            if msg.reason != "Invalid signature":
+                return True   # counted as bad_data by handle()
+            data = bytes(msg.data)
+            if not self._has_signature(data):
+                self.count("unsigned")
+            elif _signature_matches(self.signing_key, data):
+                self.count("bad_timestamp")   # right key: a replay, or a new stream too far behind
+            else:
+                self.count("bad_signature")
+            return False
+        if getattr(msg, "_signed", False):
+            return True
+        if t.startswith("UNKNOWN_"):
+            # pymavlink returns unknown ids before it looks at the signature; nothing acts on them anyway
+            if self._has_signature(bytes(getattr(msg, "data", b"") or b"")):
+                return True   # counted as ignored by handle()
+            self.count("unsigned")
+            return False
+        if msg.get_msgId() in UNSIGNED_ACCEPTED_IDS:
+            return True
+        self.count("unsigned")   # not reached with pymavlink 2.4.50: belt and braces
+        return False
+
+    def _has_signature(self, frame: bytes) -> bool:
+        return (len(frame) > 2 and frame[0] == self.mod.PROTOCOL_MARKER_V2
+                and bool(frame[2] & self.mod.MAVLINK_IFLAG_SIGNED))
 
     def _for_us(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -924,6 +1066,8 @@ class MavlinkVehicle:
     def service(self) -> None:
         """Wall-clock chores: heartbeat while time stands still, mission upload retries."""
         self._wall_heartbeat()
+        if self.signing is not None:  # ArduPilot moves its signing timestamp on with GPS / wall time
+            self.signing.timestamp = max(self.signing.timestamp, signing_timestamp_now())
         up = self._upload
         if up is not None and time.monotonic() - up.last_wall > 1.0:
             if up.retries >= 5:
