@@ -275,6 +275,20 @@ def _group_job(args):
     return evaluate_group(*args)
 
 
+def _die_with_parent(parent_pid: int | None = None) -> None:
+    """Worker initialiser: on Linux, ask the kernel to end this worker when the parent dies (a killed
+    ``companion evaluate`` must not leave its pool flying missions)."""
+    try:
+        import ctypes
+        import signal
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)                                           # the parent died before the signal was armed
+
+
 def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float = 0.8, workers: int | None = None,
              traces: bool = False, progress=None, design_params: HybridParams | None = None) -> list[dict]:
     """Every (mission, seed) group, in parallel processes (``workers`` default: the CPU count)."""
@@ -288,11 +302,19 @@ def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float =
                 progress(j[0], j[1])
         return rows
     import multiprocessing as mp
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent,
+                             initargs=(os.getpid(),))
+    try:
         for j, out in zip(jobs, ex.map(_group_job, jobs)):
             rows += out
             if progress:
                 progress(j[0], j[1])
+    except BaseException:
+        for proc in list(getattr(ex, "_processes", {}).values()):     # interrupted: stop the workers now
+            proc.terminate()
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown()
     return rows
 
 

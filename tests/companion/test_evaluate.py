@@ -232,3 +232,31 @@ def test_outputs_get_the_users_umask_not_private_modes(tmp_path):
     finally:
         os.umask(old)
     assert (out.stat().st_mode & 0o777) == 0o644
+
+
+def test_killed_evaluate_leaves_no_workers_behind(tmp_path):
+    """SIGTERM to `companion evaluate` (2 worker processes): its workers end with it, within 10 s."""
+    import signal
+    import time
+    import psutil
+    out = tmp_path / "r.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "evaluate", "--missions", "M3", "--seeds", "2",
+                             "--workers", "2", "-q", "-o", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        parent = psutil.Process(proc.pid)
+        deadline = time.monotonic() + 60.0
+        kids = []
+        while time.monotonic() < deadline and len(kids) < 2:
+            kids = [k for k in parent.children(recursive=True) if "spawn_main" in " ".join(k.cmdline())]
+            time.sleep(0.2)
+        assert len(kids) >= 2, "the pool never started"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+        gone, alive = psutil.wait_procs(kids, timeout=10)
+        assert not alive, f"workers left running: {[k.pid for k in alive]}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not out.exists()
