@@ -17,7 +17,7 @@ Policies (CONTROL_AND_MODEL §4, §5.3-5.5, §6; LIMITS "Policies"):
                    ``P_sup = clip(P_L − P_g,ref)`` with ``P_g,ref = LPF_τ(P_L) + k_soc (SOC_ref − SOC)``.
 ``ecms``           E1/E2, minimise ``H = F(P_L − η P_b) + s · P_b,chem`` over a grid of setpoints; ``s`` constant (s0)
                    or adaptive ``s = s0 (1 + k_p e + k_i ∫e dt)``, ``e = SOC_ref − SOC``; the generator power
-                   moves at most 300 W/s (a penalty outside the ramp window).
+                   moves at most 300 W/s on a variable-speed genset (a penalty outside the ramp window).
 ``mpc``            P1, the charge-sustaining LP of :mod:`companion.optimal` on a receding horizon over the mission-plan
                    forecast (1-s steps near, coarse steps far); its co-state drives the ECMS move.
 ``engine-off``     E3+, a mission-end window sized from the forecast and the charge acceptance: pre-charge for it,
@@ -145,9 +145,10 @@ class Ecms(DispatchPolicy):
     """ECMS over a 41-point setpoint grid; ``adaptive`` adds the PI correction of the equivalence factor."""
 
     def __init__(self, adaptive: bool = True, kp: float = 10.0, ki: float = 0.02, soc_ref: float | None = None,
-                 n_grid: int = 41, ramp_w_s: float | None = 300.0):
+                 n_grid: int = 41, ramp_w_s: float | None | str = "auto"):
         self.adaptive, self.kp, self.ki = adaptive, kp, ki
-        self.ramp_w_s = ramp_w_s
+        self.ramp_setting = ramp_w_s
+        self.ramp_w_s = None if ramp_w_s == "auto" else ramp_w_s
         self.soc_ref = soc_ref
         self.n_grid = n_grid
         self.name = "ecms" if adaptive else "ecms-const"
@@ -166,6 +167,11 @@ class Ecms(DispatchPolicy):
         self._q_j = bp.capacity_ah * 3600.0
         self._r0 = bp.r0_ohm
         self.pg_prev = None
+        if self.ramp_setting == "auto":
+            # a governed variable-speed engine must change its speed to change its power (slew-limited): 300 W/s
+            # (LIMITS "Policies"); a fixed-speed one answers in the throttle lag, and a ramp only makes the battery
+            # cycle gusts through the converter (measured on M2: +0.25 % fuel, SOC not sustained)
+            self.ramp_w_s = 300.0 if params.engine.speed_mode == "variable" else None
 
     def equivalence(self, obs) -> float:
         if not self.adaptive:

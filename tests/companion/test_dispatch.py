@@ -83,11 +83,15 @@ def test_adaptive_ecms_charges_when_low_and_discharges_when_high():
 
 
 def test_ecms_respects_the_generator_ramp():
-    """300 W/s at 0.1 s: the generator power (load − bus battery power) moves ≤ 30 W per period when the load
+    """Variable speed, 300 W/s at 0.1 s: the generator power (load − bus battery power) moves ≤ 30 W per period when the load
     steps by 1 kW; the battery takes the step."""
-    p = P.default()
+    p = P.variable_speed()                 # "auto" ramps a governed variable-speed genset only
     pol = dp.Ecms(adaptive=True)
     pol.reset(p, 0.8, forecast(), 1.0, 600.0)
+    assert pol.ramp_w_s == 300.0
+    fixed = dp.Ecms(adaptive=True)
+    fixed.reset(P.default(), 0.8, forecast(), 1.0, 600.0)
+    assert fixed.ramp_w_s is None
     eta = p.bus.converter_eff
     pg = []
     for k in range(20):
