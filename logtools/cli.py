@@ -47,6 +47,8 @@ def _parser() -> argparse.ArgumentParser:
     inf = sub.add_parser("info", help="what a log holds")
     inf.add_argument("log", metavar="LOG")
     inf.add_argument("--json", action="store_true", help="machine-readable output")
+    from logtools.view import add_view_parser
+    add_view_parser(sub)
     return p
 
 
@@ -202,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
             return _identify(args)
         if args.command == "report":
             return _report(args)
+        if args.command == "view":
+            from logtools.view import view_cmd
+            return view_cmd(args)
     except LogError as e:
         sys.stderr.write(f"logtools: {e.line()}\n")
         return 2
