@@ -48,6 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-plots", action="store_true", help="skip the plots")
     e.add_argument("-q", "--quiet", action="store_true")
     e.add_argument("-o", "--output", required=True, help="results CSV path")
+    from companion.run_cli import add_run_parser
+    add_run_parser(sub)
     return p
 
 
@@ -159,7 +161,10 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         if args.command == "evaluate":
             return evaluate_cmd(args)
-        raise UsageError("expected a subcommand: evaluate")
+        if args.command == "run":
+            from companion.run_cli import run_cmd
+            return run_cmd(args)
+        raise UsageError("expected a subcommand: evaluate or run")
     except UsageError as exc:
         sys.stderr.write(f"companion: {exc}\n")
         return 2

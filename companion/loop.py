@@ -1,0 +1,545 @@
+"""The companion's control loop over MAVLink: telemetry → Observation → dispatch policy → setpoints, every period.
+
+It mirrors :func:`companion.evaluate.fly` so that a flight over the link and the in-process benchmark are the same
+experiment: the mission reference :func:`sitl.model.missions.reference` (time since the flight started), yaw facing
+the reference velocity, the mission-plan load forecast (:func:`companion.evaluate.forecast_load`) and the end-energy
+prices of the charge-sustaining optimum on it (:func:`companion.optimal.end_energy_prices`) for the corrected fuel,
+and the policy reset once with the measured initial SOC.
+
+Lateral law
+    ``baseline`` (every dispatch policy): a position + velocity target from the reference each period, so the
+    vehicle's own cascade (``sitl.autopilot.Autopilot.position_control``, the harness's baseline) tracks it; its
+    speed limit is set to the harness's ``1.2 × max leg speed + 1`` through WPNAV_SPEED once at the start.
+    ``lqr-blind`` / ``lqr-aware`` (battery passive): an acceleration target, north/east from
+    :mod:`companion.lateral`, down from the companion's own copy of the baseline cascade (the vertical axis stays
+    with the baseline, as in the harness). Differences to the harness: the vehicle jerk-limits the whole acceleration
+    target, and the wind the aware law sees is the vehicle's WIND message (zero when it sends none).
+
+Clocking
+    *Lockstep* (``lockstep=True``): each period the battery setpoint, then the SET_POSITION_TARGET_LOCAL_NED that
+    advances the vehicle exactly one period, then a wait for that period's LOCAL_POSITION_NED (and ATTITUDE,
+    BATTERY_STATUS, GENERATOR_STATUS, EFI_STATUS, requested every period). The SOC is coulomb-counted from
+    GENERATOR_STATUS ``battery_current`` (the plant's mean over the period, float), which is exact up to float32.
+    *Real time*: a fixed-rate loop on ``time.monotonic()``; telemetry is requested at twice the control rate; the
+    wake-up lateness is the jitter, a period whose work ends after the next deadline an overrun (missed deadlines are
+    skipped, not caught up). The policy runs on a worker thread: a result not ready within half a period leaves the
+    last good setpoint in force (counted in ``plan_late``). The SOC comes from BATTERY_STATUS ``current_consumed``
+    (1 mAh steps), which survives lost packets.
+
+Failsafes (exit code 3): no new LOCAL_POSITION_NED for ``stale_periods`` periods (lockstep: ``lockstep_wait_s`` of
+wall time after a tick), no HEARTBEAT for ``heartbeat_timeout_s``, or a non-finite setpoint. Then commanding stops,
+the battery goes back to the passive bus, LOITER is requested once (not waited for), and the loop returns at once
+with the summary of what was flown. The mission's end (``duration_s`` of reference time flown) is exit code 0.
+
+Powertrain commands: the battery setpoint (HYBRID_BATTERY_SETPOINT, NaN = passive) every period; the policy's
+engine command only when it changes (MAV_CMD_LOWEHEISER_SET_STATE); the payload release (MAV_CMD_DO_GRIPPER) once
+at the harness's release time. The initial SOC is the pack's BATTERY_STATUS ``battery_remaining`` (1 % steps).
+
+Summary (``FlightResult.summary``): fuel_used_l (EFI_STATUS, from the mission start), fuel_used_corrected_l
+(:func:`companion.optimal.corrected_fuel_kg` at the prices above), soc_start/soc_end (the estimate), tracking_rms_m
+(position after each period against the reference the setpoint was made for, as the harness scores it),
+violations_s (the harness's flags that telemetry can see: thrust saturation it cannot), loop_overruns,
+control_period_s, latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms (lockstep:
+tick sent → its LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), speed_x_real_time (reference seconds flown per
+wall second of the loop, set-up excluded), policy, mission, link_counters (stale/duplicate packets dropped, ...).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import dispatch as dp
+from companion.link import Link, NonFiniteSetpoint, SetpointLimits
+
+__all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "EXIT_DONE", "EXIT_FAILSAFE", "known_policies"]
+
+EXIT_DONE, EXIT_FAILSAFE = 0, 3
+LATERAL_LAWS = ("lqr-blind", "lqr-aware")
+PLAN_DT_S = 1.0
+#: what a lockstep period must deliver besides LOCAL_POSITION_NED (BATTERY_STATUS0 = the flight battery)
+PERIOD_MESSAGES = ("ATTITUDE", "BATTERY_STATUS0", "GENERATOR_STATUS", "EFI_STATUS")
+STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS")
+#: streams the loop does not use, stopped to save both ends the encoding and decoding
+UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POSITION")
+#: (mission, seed, params, soc0) -> (forecast W per s, deficit price, surplus price): a --compare flight reuses it
+_PLANS: dict = {}
+
+
+def known_policies() -> tuple[str, ...]:
+    return tuple(dp.DISPATCH_POLICIES) + LATERAL_LAWS
+
+
+@dataclass
+class RunConfig:
+    """One flight. ``params`` are the plant parameters the policy and the limits are built on (HybridParams)."""
+
+    policy: str
+    params: object
+    mission: str = "M1"
+    seed: int = 0
+    rate_hz: float = 10.0
+    lockstep: bool = False
+    takeoff: bool = False
+    duration_s: float | None = None      # reference time to fly; default the mission's duration
+    stale_periods: int = 3
+    heartbeat_timeout_s: float = 2.0
+    lockstep_wait_s: float = 1.0         # wall time a lockstep tick may take before the link counts as lost
+    connect_timeout_s: float = 30.0
+    label: str | None = None             # the run's name for the dashboard and the summary (default: the policy)
+
+
+@dataclass
+class FlightResult:
+    exit_code: int
+    summary: dict
+    reason: str = ""
+
+
+@dataclass
+class _State:
+    """A PlantState-like view of the telemetry for the lateral laws and the companion's own cascade."""
+
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    yaw_rad: float
+    mass_kg: float
+    wind_ned_m_s: np.ndarray
+    on_ground: bool
+    time_s: float = 0.0
+
+
+@dataclass
+class _Stats:
+    err2: float = 0.0
+    n_err: int = 0
+    latencies_ms: list = field(default_factory=list)
+    rtts_ms: list = field(default_factory=list)
+    jitter_ms: list = field(default_factory=list)
+    overruns: int = 0
+    plan_late: int = 0
+    steps: int = 0
+    viol: dict = field(default_factory=lambda: dict(undervoltage_s=0.0, gen_overcurrent_s=0.0,
+                                                     charge_overcurrent_s=0.0, discharge_overcurrent_s=0.0,
+                                                     soc_low_s=0.0, violations_s=0.0))
+    batt_sent_w: list = field(default_factory=list)
+
+
+def _yaw_for(vel_ref, yaw_prev: float) -> float:
+    if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
+        return math.atan2(vel_ref[1], vel_ref[0])
+    return yaw_prev
+
+
+def _pct(values, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else math.nan
+
+
+class _Flight:
+    def __init__(self, link: Link, cfg: RunConfig, dashboard=None):
+        from sitl.model import missions as ms
+        self.ms = ms
+        self.link, self.cfg, self.dash = link, cfg, dashboard
+        self.params = cfg.params
+        self.mission = ms.get_mission(cfg.mission, cfg.seed)
+        self.duration = float(self.mission.duration_s if cfg.duration_s is None else cfg.duration_s)
+        self.period = 1.0 / cfg.rate_hz
+        self.n_steps = int(round(self.duration / self.period))
+        self.speed_limit = 1.2 * max(w.speed_m_s for w in self.mission.waypoints) + 1.0
+        self.label = cfg.label or cfg.policy
+        self.stats = _Stats()
+        self.reason = ""
+        self.soc = math.nan
+        self.soc_start = self.soc_initial = math.nan
+        self.fuel0 = math.nan
+        self.consumed0 = math.nan
+        self.t0 = 0.0                  # vehicle time of reference time 0
+        self.t_offset = 0.0            # reference time at the start (after a --takeoff)
+        self.released = False
+        self.engine_sent = ("run", None)
+        self.yaw = 0.0
+        self.wall0 = time.monotonic()
+        self.last_t = 0.0
+        self.setup_s = 0.0
+
+    # -------------------------------------------------------------------------------------------------- setup
+    def setup(self) -> None:
+        link, cfg = self.link, self.cfg
+        if not link.wait_heartbeat(cfg.connect_timeout_s):
+            raise _Failsafe(f"no heartbeat from the vehicle on {link.connect} within {cfg.connect_timeout_s:g} s")
+        rate = cfg.rate_hz if cfg.lockstep else 2.0 * cfg.rate_hz
+        rates = {n: rate for n in STREAMS}
+        if cfg.lockstep:
+            rates.update({n: 0.0 for n in UNUSED_STREAMS})     # less to encode and decode every period
+        else:
+            # 4 Hz: on a lossy link a couple of lost 1-Hz heartbeats must not look like a dead vehicle
+            rates["HEARTBEAT"] = 4.0
+        link.request_message_intervals(rates)
+        if cfg.lockstep:
+            for name in STREAMS:      # a snapshot now: in lockstep nothing is due until the clock moves
+                link.request_message(name)
+        if not link.wait_for(lambda: all(k in link.tel.last_seen for k in ("LOCAL_POSITION_NED", "BATTERY_STATUS0",
+                                                                            "GENERATOR_STATUS", "EFI_STATUS")), 5.0):
+            raise _Failsafe("the vehicle sent no LOCAL_POSITION_NED/BATTERY_STATUS/GENERATOR_STATUS/EFI_STATUS")
+        tel = link.tel
+        # the pack's own 1 % SOC once, then coulomb counting from here (see the module docstring)
+        self.soc_initial = self.soc_start = self.soc = tel.batt_remaining
+        self.consumed0 = tel.batt_consumed_ah
+        self._make_policy()           # the forecast flight takes a second or two: before the vehicle is armed
+        # the harness's cascade speed limit, in WPNAV_SPEED's cm/s (clamped to the parameter's range)
+        if not link.set_param("WPNAV_SPEED", float(min(max(round(self.speed_limit * 100.0), 20), 2000))):
+            link.count("param_refused")
+        if not link.set_mode("GUIDED"):
+            raise _Failsafe("the vehicle refused GUIDED")
+        if not link.tel.armed and not link.arm(True):
+            raise _Failsafe("the vehicle refused to arm")
+        if cfg.takeoff:
+            self._takeoff()
+        link.poll(0.0)
+        if not cfg.lockstep:
+            self._soc_realtime()
+        # what the mission itself uses (not the setup's idling or a --takeoff climb)
+        self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
+        self.setup_s = time.monotonic() - self.wall0
+
+    def _takeoff(self) -> None:
+        link, cfg = self.link, self.cfg
+        alt = float(self.mission.altitude_m)
+        if not link.takeoff(alt):
+            raise _Failsafe("the vehicle refused the takeoff")
+        end = time.monotonic() + 120.0
+        while link.tel.pos_ned_m[2] > -(alt - 0.3):
+            if time.monotonic() > end:
+                raise _Failsafe("takeoff did not reach its altitude within 120 s")
+            if cfg.lockstep:
+                t_prev = link.tel.time_boot_s
+                link.send_tick()
+                if not self._await_lockstep(t_prev):
+                    raise _Failsafe("link lost during the takeoff")
+                self._soc_lockstep()
+            else:
+                link.poll(0.05)
+        # start the reference where the climb to the first waypoint ends
+        self.t_offset = float(self.ms._timeline(self.mission.waypoints)[1][0])
+
+    def _make_policy(self) -> None:
+        from companion import evaluate as ev
+        from companion import optimal as opt
+        cfg, p = self.cfg, self.params
+        soc0 = self.soc_start
+        key = (self.mission.name, self.mission.seed, p, round(soc0, 6))
+        plan = _PLANS.get(key)
+        if plan is None:
+            forecast = ev.forecast_load(self.mission, p, soc0)
+            try:
+                lp = opt.optimal_dispatch_lp(forecast, PLAN_DT_S, p, soc0)
+                try:
+                    lam, lam_s = opt.end_energy_prices(forecast, PLAN_DT_S, p, soc0, base=lp)
+                except ValueError:      # soc0 at a window edge: the dual is all there is (as the harness does)
+                    lam = lam_s = lp.lam if math.isfinite(lp.lam) else opt.default_equivalence(p, soc_ref=soc0)
+            except ValueError:
+                lam = lam_s = opt.default_equivalence(p, soc_ref=soc0)
+            plan = _PLANS[key] = (forecast, lam, lam_s)
+            del_keys = list(_PLANS)[:-4]
+            for k in del_keys:
+                del _PLANS[k]
+        self.forecast, self.lam, self.lam_surplus = plan[0].copy(), plan[1], plan[2]
+        if cfg.policy in LATERAL_LAWS:
+            from companion.lateral import make_lateral_law
+            self.policy = dp.Passive()
+            self.lateral = make_lateral_law(cfg.policy)
+            self.lateral.reset(self.mission, p, self.period)
+            from sitl.autopilot import Autopilot
+            self.vertical = Autopilot()
+        else:
+            self.policy = dp.make_policy(cfg.policy)
+            self.lateral = None
+        self.policy.reset(p, soc0, self.forecast, PLAN_DT_S, self.duration)
+        self.release_t = self.ms.payload_release_time_s(self.mission)
+        if self.dash is not None:
+            ts = np.arange(0.0, self.duration + 1e-9, 1.0)
+            self.dash.log_reference(np.array([self.ms.reference(self.mission, t)[0] for t in ts]))
+
+    # -------------------------------------------------------------------------------------------- per period
+    def _mass_kg(self) -> float:
+        p = self.params
+        fuel_kg = max(p.fuel.tank_l - self.link.tel.fuel_used_l, 0.0) * p.fuel.density_kg_l
+        payload = 0.0 if self.released else p.airframe.payload_kg
+        return p.airframe.dry_mass_kg + payload + fuel_kg
+
+    def _observation(self, t: float) -> dp.Observation:
+        tel, p = self.link.tel, self.params
+        fuel_kg = max(p.fuel.tank_l - tel.fuel_used_l, 0.0) * p.fuel.density_kg_l
+        return dp.Observation(t, self.period, tel.load_power_w, tel.gen_power_w, tel.batt_power_w, self.soc,
+                              tel.batt_voltage_v, tel.bus_voltage_v, tel.engine_rpm, tel.engine_on, fuel_kg,
+                              self._mass_kg())
+
+    def _on_ground(self) -> bool:
+        tel = self.link.tel
+        return bool(tel.pos_ned_m[2] > -0.05 and float(np.linalg.norm(tel.vel_ned_m_s)) < 0.1)
+
+    def _lateral_target(self, t: float, pos_ref, vel_ref):
+        """Send this period's lateral setpoint (the lockstep tick); returns what was sent."""
+        link = self.link
+        self.yaw = _yaw_for(vel_ref, self.yaw)
+        if self.lateral is None or self._on_ground():
+            return link.send_position_target(pos_ref, vel_ref, None, self.yaw)
+        tel = link.tel
+        st = _State(tel.pos_ned_m, tel.vel_ned_m_s, tel.yaw_rad, self._mass_kg(), tel.wind_ned_m_s, False, t)
+        acc = self.vertical.position_control(st, pos_ref, vel_ff_m_s=vel_ref, dt_s=self.period,
+                                             speed_xy_m_s=self.speed_limit)
+        acc[:2] = self.lateral.accel_xy(st, t)
+        return None, None, link.send_accel_target(acc, self.yaw)
+
+    def _powertrain(self, engine, rpm, setpoint) -> float:
+        link = self.link
+        if (engine, rpm) != self.engine_sent and not (
+                engine == self.engine_sent[0] and rpm is not None and self.engine_sent[1] is not None
+                and abs(rpm - self.engine_sent[1]) < 0.5):
+            link.send_engine(engine, rpm)
+            self.engine_sent = (engine, rpm)
+        sent = link.send_battery_setpoint(setpoint, self.soc)
+        return sent
+
+    def _account(self, t_ref: float, pos_ref, sent_batt: float, latency_ms: float) -> None:
+        """Score the period that ended (tracking error against the reference the setpoint was made for,
+        violations) and feed the dashboard."""
+        tel, p, s = self.link.tel, self.params, self.stats
+        e = tel.pos_ned_m - pos_ref
+        s.err2 += float(e @ e)
+        s.n_err += 1
+        bp, gp = p.battery, p.generator
+        on_ground = self._on_ground()
+        gen_a = tel.gen_power_w / tel.bus_voltage_v if tel.bus_voltage_v > 1.0 else 0.0
+        flags = (tel.bus_voltage_v < bp.undervoltage_cell_v * bp.n_series and not on_ground,
+                 gen_a > gp.max_current_a + 0.5,
+                 tel.batt_current_a < -bp.max_charge_a * 1.01,
+                 tel.batt_current_a > bp.max_discharge_a * 1.01,
+                 self.soc < bp.soc_min)
+        for name, bad in zip(("undervoltage_s", "gen_overcurrent_s", "charge_overcurrent_s",
+                              "discharge_overcurrent_s", "soc_low_s"), flags):
+            if bad:
+                s.viol[name] += self.period
+        if any(flags):
+            s.viol["violations_s"] += self.period
+        if self.dash is not None:
+            sample = dict(pos_n_m=tel.pos_ned_m[0], pos_e_m=tel.pos_ned_m[1], pos_d_m=tel.pos_ned_m[2],
+                          ref_n_m=pos_ref[0], ref_e_m=pos_ref[1], ref_d_m=pos_ref[2],
+                          vn_m_s=tel.vel_ned_m_s[0], ve_m_s=tel.vel_ned_m_s[1], vd_m_s=tel.vel_ned_m_s[2],
+                          gen_power_w=tel.gen_power_w, batt_power_w=tel.batt_power_w,
+                          load_power_w=tel.load_power_w, bus_voltage_v=tel.bus_voltage_v, soc=self.soc,
+                          fuel_l=p.fuel.tank_l - tel.fuel_used_l, engine_rpm=tel.engine_rpm,
+                          batt_setpoint_w=sent_batt, loop_latency_ms=latency_ms)
+            self.dash.log_step(float(t_ref), {k: float(v) for k, v in sample.items()}, self.label)
+
+    def _check_link(self, now: float) -> None:
+        tel, cfg = self.link.tel, self.cfg
+        if tel.age_s("HEARTBEAT", now) > cfg.heartbeat_timeout_s:
+            raise _Failsafe(f"no HEARTBEAT for {cfg.heartbeat_timeout_s:g} s")
+        if not cfg.lockstep and tel.age_s("LOCAL_POSITION_NED", now) > cfg.stale_periods * self.period:
+            raise _Failsafe(f"LOCAL_POSITION_NED stale for {cfg.stale_periods} periods")
+
+    # --------------------------------------------------------------------------------------------- lockstep
+    def _await_lockstep(self, t_prev: float) -> bool:
+        """After a tick: wait for the new period's LOCAL_POSITION_NED and the rest of its burst; False = lost."""
+        link, tel = self.link, self.link.tel
+        c0 = {n: tel.counts.get(n, 0) for n in PERIOD_MESSAGES}
+        start = time.monotonic()
+        deadline = start + self.cfg.lockstep_wait_s
+        lpn_at = None
+        while True:
+            now = time.monotonic()
+            if tel.time_boot_s > t_prev + 1e-6:
+                if lpn_at is None:
+                    lpn_at = now
+                    self.stats.rtts_ms.append(1e3 * (now - start))
+                if all(tel.counts.get(n, 0) > c0[n] for n in PERIOD_MESSAGES):
+                    return True
+                if now - lpn_at > 0.05:          # a part of the burst is missing: go on with what came
+                    link.count("incomplete_period")
+                    return True
+            elif now > deadline:
+                return False
+            link.poll(0.005 if lpn_at is not None else min(0.02, max(deadline - now, 0.0)))
+
+    def _soc_lockstep(self) -> None:
+        bp = self.params.battery
+        self.soc -= self.link.tel.batt_current_a * self.period / (3600.0 * bp.capacity_ah)
+
+    def _soc_realtime(self) -> None:
+        tel, bp = self.link.tel, self.params.battery
+        if math.isfinite(tel.batt_consumed_ah) and math.isfinite(self.consumed0):
+            self.soc = self.soc_initial - (tel.batt_consumed_ah - self.consumed0) / bp.capacity_ah
+
+    def _release(self, t: float) -> None:
+        if self.release_t is not None and not self.released and t >= self.release_t:
+            self.link.release_payload()
+            self.released = True
+
+    def run_lockstep(self) -> None:
+        link, s = self.link, self.stats
+        for k in range(self.n_steps):
+            t_ref = self.t_offset + k * self.period
+            t_prev = link.tel.time_boot_s
+            w0 = time.perf_counter()
+            pos_ref, vel_ref = self.ms.reference(self.mission, t_ref)
+            obs = self._observation(t_ref)
+            engine, rpm = self.policy.engine_command(obs)
+            setpoint = self.policy.dispatch(obs)
+            self._release(t_ref)
+            sent_batt = self._powertrain(engine, rpm, setpoint)
+            self._lateral_target(t_ref, pos_ref, vel_ref)     # the tick
+            latency_ms = 1e3 * (time.perf_counter() - w0)
+            s.latencies_ms.append(latency_ms)
+            s.batt_sent_w.append(sent_batt)
+            if not self._await_lockstep(t_prev):
+                raise _Failsafe(f"no LOCAL_POSITION_NED within {self.cfg.lockstep_wait_s:g} s of a lockstep tick")
+            self._check_link(time.monotonic())
+            self._soc_lockstep()
+            s.steps += 1
+            self.last_t = t_ref + self.period
+            self._account(t_ref, pos_ref, sent_batt, latency_ms)
+
+    # -------------------------------------------------------------------------------------------- real time
+    def run_realtime(self) -> None:
+        link, s, period = self.link, self.stats, self.period
+        pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+        fut = None
+        good = (("run", None), None)        # last good (engine command, battery setpoint)
+        t_next = time.monotonic()
+        t_end_ref = self.t_offset + self.duration
+        try:
+            while True:
+                t_next += period
+                while True:
+                    left = t_next - time.monotonic()
+                    if left <= 0:
+                        break
+                    link.poll(min(left, 0.02))
+                wake = time.monotonic()
+                s.jitter_ms.append(1e3 * (wake - t_next))
+                link.poll(0.0)
+                self._check_link(wake)
+                self._soc_realtime()
+                t_ref = self.t_offset + (link.tel.time_boot_s - self.t0)
+                if t_ref >= t_end_ref - 1e-9:
+                    self.last_t = t_ref
+                    return
+                pos_ref, vel_ref = self.ms.reference(self.mission, t_ref)
+                obs = self._observation(t_ref)
+                if fut is not None and fut.done():
+                    good = fut.result()
+                    fut = None
+                if fut is None:
+                    fut = pool.submit(self._policy_step, obs)
+                    try:
+                        good = fut.result(timeout=0.5 * period)
+                        fut = None
+                    except concurrent.futures.TimeoutError:
+                        s.plan_late += 1
+                else:
+                    s.plan_late += 1
+                (engine, rpm), setpoint = good
+                self._release(t_ref)
+                sent_batt = self._powertrain(engine, rpm, setpoint)
+                self._lateral_target(t_ref, pos_ref, vel_ref)
+                done = time.monotonic()
+                latency_ms = 1e3 * (done - wake)
+                s.latencies_ms.append(latency_ms)
+                s.batt_sent_w.append(sent_batt)
+                s.steps += 1
+                self.last_t = t_ref
+                self._account(t_ref, pos_ref, sent_batt, latency_ms)
+                if time.monotonic() > t_next + period:
+                    s.overruns += 1
+                    t_next = time.monotonic()       # skip what was missed; no burst to catch up
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def _policy_step(self, obs):
+        return self.policy.engine_command(obs), self.policy.dispatch(obs)
+
+    # ------------------------------------------------------------------------------------------------ ending
+    def failsafe(self) -> None:
+        """Stop commanding; the battery back to passive; LOITER requested once (not waited for)."""
+        link = self.link
+        if link.conn is None or link.vehicle_addr is None:
+            return
+        try:
+            link.send_battery_setpoint(None)
+            link.command_nowait(176, (1, 5))          # MAV_CMD_DO_SET_MODE, LOITER
+        except OSError:
+            pass
+
+    def summary(self, exit_code: int) -> dict:
+        s, tel, p = self.stats, self.link.tel, self.params
+        rho = p.fuel.density_kg_l
+        fuel_l = tel.fuel_used_l - self.fuel0 if math.isfinite(self.fuel0) else math.nan
+        corrected = math.nan
+        if math.isfinite(fuel_l) and math.isfinite(self.soc) and math.isfinite(self.soc_start) and \
+                hasattr(self, "lam"):
+            from companion import optimal as opt
+            corrected = opt.corrected_fuel_kg(fuel_l * rho, self.soc_start, self.soc, p, self.lam,
+                                              self.lam_surplus) / rho
+        wall = time.monotonic() - self.wall0
+        flown = self.last_t - self.t_offset
+        loop_wall = max(wall - self.setup_s, 1e-9)
+        out = dict(policy=self.cfg.policy, mission=self.mission.name, seed=self.cfg.seed, run=self.label,
+                   exit_code=exit_code, reason=self.reason, lockstep=self.cfg.lockstep,
+                   duration_s=self.duration, flown_s=flown, steps=s.steps,
+                   fuel_used_l=fuel_l, fuel_used_corrected_l=corrected,
+                   soc_start=self.soc_start, soc_end=self.soc, soc_reported_end=tel.batt_remaining,
+                   tracking_rms_m=math.sqrt(s.err2 / s.n_err) if s.n_err else math.nan,
+                   violations_s=s.viol["violations_s"], violations=dict(s.viol),
+                   loop_overruns=s.overruns, plan_late=s.plan_late, control_period_s=self.period,
+                   latency_p50_ms=_pct(s.latencies_ms, 50), latency_p99_ms=_pct(s.latencies_ms, 99),
+                   rtt_p50_ms=_pct(s.rtts_ms, 50), rtt_p99_ms=_pct(s.rtts_ms, 99),
+                   jitter_p50_ms=_pct(s.jitter_ms, 50), jitter_p99_ms=_pct(s.jitter_ms, 99),
+                   wall_s=wall, setup_s=self.setup_s, loop_wall_s=loop_wall,
+                   speed_x_real_time=flown / loop_wall if flown > 0 else 0.0,
+                   **{"lambda": getattr(self, "lam", math.nan)}, lambda_surplus=getattr(self, "lam_surplus", math.nan),
+                   setpoints_sent=self.link.sent_setpoints, battery_setpoints_sent=self.link.sent_battery,
+                   link_counters=dict(self.link.counters))
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+
+class _Failsafe(Exception):
+    pass
+
+
+def fly_link(link: Link, cfg: RunConfig, dashboard=None, on_start=None) -> FlightResult:
+    """Fly ``cfg`` over an opened :class:`~companion.link.Link`; returns the exit code and the summary.
+
+    The link's :class:`~companion.link.SetpointLimits` are replaced by the vehicle's (plant tilt, the mission's
+    speed limit, the battery window of ``cfg.params``). Exit code 0 when the reference time has been flown, 3 on a
+    failsafe (``FlightResult.reason`` says which). KeyboardInterrupt is a failsafe too. ``on_start()`` is called
+    once the vehicle is armed in GUIDED and the first setpoint is about to go.
+    """
+    f = _Flight(link, cfg, dashboard)
+    link.limits = SetpointLimits.for_vehicle(cfg.params, f.speed_limit)
+    code = EXIT_DONE
+    try:
+        f.setup()
+        if on_start is not None:
+            on_start()
+        if cfg.lockstep:
+            f.run_lockstep()
+        else:
+            f.run_realtime()
+        f.reason = "mission complete"
+    except _Failsafe as exc:
+        code, f.reason = EXIT_FAILSAFE, str(exc)
+    except NonFiniteSetpoint as exc:
+        code, f.reason = EXIT_FAILSAFE, f"non-finite setpoint ({exc})"
+    except KeyboardInterrupt:
+        code, f.reason = EXIT_FAILSAFE, "interrupted"
+    except BaseException:
+        f.failsafe()               # a bug: leave the vehicle holding on the passive bus, then let it surface
+        raise
+    if code != EXIT_DONE:
+        f.failsafe()
+    return FlightResult(code, f.summary(code), f.reason)

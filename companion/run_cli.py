@@ -1,0 +1,219 @@
+"""``companion run``: fly a dispatch policy (or a lateral law) over MAVLink against a vehicle.
+
+    companion run --connect udpin:HOST:PORT --policy NAME [--params PRESET|FILE.toml] [--mission M1..M5] [--seed N]
+                  [--rate HZ] [--lockstep] [--takeoff] [--duration S] [--summary F.json] [--signing-key FILE]
+                  [--compare passive] [--rerun-save F.rrd | --rerun-connect URL | --rerun-spawn]
+
+The vehicle is ``sitl run --out udp:HOST:PORT`` (or a real one) with the same mission, seed, rate and clocking
+(``--lockstep`` on both sides). ``--compare passive`` flies a second flight with the passive policy after the first:
+it waits (``--connect-timeout``, default 60 s) for a *new* vehicle process on the same port, which the caller starts
+once the first one has ended (a simulated vehicle cannot be reset over MAVLink); the summary then has the second
+flight under ``"compare"`` and the corrected-fuel saving under ``"saving_vs_passive_pct"``.
+
+The summary JSON (``--summary``, also printed on stdout) is written on exit 0 and on exit 3 (what was flown until the
+failsafe). Exit codes as DESIGN.md: 0 done, 2 bad input (one line on stderr, nothing written), 3 link lost or
+failsafe, 1 a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import sys
+
+__all__ = ["add_run_parser", "run_cmd", "RunUsageError"]
+
+
+class RunUsageError(Exception):
+    """Bad input for ``companion run``: the message is the one line printed."""
+
+
+def add_run_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``run`` subcommand to an ``argparse`` subparsers object; returns its parser."""
+    r = subparsers.add_parser("run", help="fly a policy over MAVLink against a (simulated) vehicle")
+    r.add_argument("--connect", required=True, metavar="udpin:HOST:PORT", help="where the vehicle sends to")
+    r.add_argument("--policy", required=True, help="dispatch policy or lateral law (passive, decentralized, ...)")
+    r.add_argument("--params", default="default", help="plant parameters: a preset name or a .toml file")
+    r.add_argument("--mission", default="M1", help="mission M1..M5 (default M1)")
+    r.add_argument("--seed", type=int, default=0, help="mission seed, as given to sitl run (default 0)")
+    r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
+    r.add_argument("--lockstep", action="store_true", help="the vehicle is in lockstep: each setpoint is a tick")
+    r.add_argument("--takeoff", action="store_true",
+                   help="GUIDED takeoff to the mission altitude first (default: the reference flies the climb)")
+    r.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="reference seconds to fly (default: the mission's duration)")
+    r.add_argument("--summary", default=None, metavar="F.json", help="write the summary here")
+    r.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex)")
+    r.add_argument("--compare", default=None, choices=["passive"],
+                   help="then fly the passive policy on a new vehicle process (see the module help)")
+    r.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
+                   help="wait this long for the vehicle's heartbeat (default 60 s)")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--rerun-save", default=None, metavar="F.rrd", help="record the dashboard to a file")
+    g.add_argument("--rerun-connect", default=None, metavar="URL", help="stream the dashboard to a viewer")
+    g.add_argument("--rerun-spawn", action="store_true", help="spawn a viewer and stream to it")
+    r.set_defaults(func=run_cmd)
+    return r
+
+
+def _load_params(spec: str):
+    from sitl.model import params as P
+    if spec in P.PRESETS:
+        return P.PRESETS[spec]()
+    path = pathlib.Path(spec)
+    if not path.exists():
+        raise RunUsageError(f"--params {spec}: neither a preset ({', '.join(P.PRESETS)}) nor an existing file")
+    try:
+        return P.load_params(path)
+    except (ValueError, TypeError, OSError) as exc:
+        raise RunUsageError(f"--params {spec}: {exc}") from None
+
+
+def _validate(args):
+    from companion.link import load_signing_key, parse_connect
+    from companion.loop import known_policies
+    try:
+        parse_connect(args.connect)
+    except ValueError as exc:
+        raise RunUsageError(str(exc)) from None
+    if args.policy not in known_policies():
+        raise RunUsageError(f"--policy: unknown '{args.policy}' (known: {', '.join(known_policies())})")
+    if not (math.isfinite(args.rate) and 0 < args.rate <= 400):
+        raise RunUsageError(f"--rate must be in (0, 400] Hz, got {args.rate}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise RunUsageError(f"--duration must be > 0 s, got {args.duration}")
+    if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
+        raise RunUsageError(f"--connect-timeout must be > 0 s, got {args.connect_timeout}")
+    from sitl.model.missions import get_mission
+    try:
+        get_mission(args.mission, args.seed)
+    except ValueError as exc:
+        raise RunUsageError(f"--mission: {exc}") from None
+    params = _load_params(args.params)
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = load_signing_key(args.signing_key)
+        except ValueError as exc:
+            raise RunUsageError(f"--signing-key: {exc}") from None
+    if args.summary is not None:
+        folder = pathlib.Path(args.summary).resolve().parent
+        if not folder.is_dir():
+            raise RunUsageError(f"--summary {args.summary}: no folder {folder}")
+    return params, key
+
+
+def _dashboard(args):
+    if args.rerun_save:
+        mode, target = "save", args.rerun_save
+    elif args.rerun_connect:
+        mode, target = "connect", args.rerun_connect
+    elif args.rerun_spawn:
+        mode, target = "spawn", None
+    else:
+        return None
+    try:
+        from companion.dashboard import Dashboard
+    except ImportError as exc:
+        raise RunUsageError(f"--rerun-*: the dashboard is not available ({exc})") from None
+    try:
+        return Dashboard(mode, target, compare=bool(args.compare))
+    except (ValueError, OSError, ImportError) as exc:      # DashboardError is a ValueError
+        raise RunUsageError(f"--rerun-*: {exc}") from None
+
+
+def _write_summary(path: str | None, summary: dict) -> None:
+    text = json.dumps(summary, indent=2, sort_keys=True, allow_nan=False)
+    sys.stdout.write(text + "\n")
+    sys.stdout.flush()
+    if path:
+        tmp = f"{path}.tmp{os.getpid()}"
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+        os.replace(tmp, path)
+
+
+def run_cmd(args) -> int:
+    """``companion run`` (args from :func:`add_run_parser`); returns the exit code. Bad input raises nothing: it
+    prints one line and returns 2."""
+    try:
+        params, key = _validate(args)
+        dash = _dashboard(args)
+    except RunUsageError as exc:
+        sys.stderr.write(f"companion run: {exc}\n")
+        return 2
+    from companion.link import Link
+    from companion.loop import EXIT_DONE, RunConfig, fly_link
+
+    def cfg(policy: str, label: str | None = None) -> RunConfig:
+        return RunConfig(policy=policy, params=params, mission=args.mission, seed=args.seed, rate_hz=args.rate,
+                         lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
+                         connect_timeout_s=args.connect_timeout, label=label)
+
+    link = Link(args.connect, signing_key=key)
+    try:
+        try:
+            link.open()
+        except OSError as exc:
+            sys.stderr.write(f"companion run: cannot open {args.connect}: {exc.strerror or exc}\n")
+            return 2
+
+        def started(policy):
+            def say():
+                sys.stderr.write(f"companion run: flying {policy} on {args.mission}\n")
+                sys.stderr.flush()
+            return say
+
+        # dashboard run names: the flight "policy", the --compare flight "baseline" (overlaid in every panel)
+        res = fly_link(link, cfg(args.policy, label="policy"), dash, on_start=started(args.policy))
+        summary = res.summary
+        code = res.exit_code
+        if code == EXIT_DONE and args.compare:
+            link.forget_vehicle()
+            sys.stderr.write(f"companion run: {args.policy} done; waiting for a new vehicle for --compare "
+                             f"{args.compare}\n")
+            cmp = fly_link(link, cfg(args.compare, label="baseline"), dash, on_start=started(args.compare))
+            summary = dict(summary, compare=cmp.summary)
+            a, b = summary.get("fuel_used_corrected_l"), cmp.summary.get("fuel_used_corrected_l")
+            summary["saving_vs_passive_pct"] = 100.0 * (b - a) / b if a is not None and b else None
+            code = cmp.exit_code
+            res = cmp
+        if code != EXIT_DONE:
+            sys.stderr.write(f"companion run: failsafe: {res.reason}\n")
+        _write_summary(args.summary, summary)
+        return code
+    finally:
+        link.close()
+        if dash is not None:
+            try:
+                dash.close()
+            except Exception as exc:  # noqa: BLE001 - a viewer gone away must not turn a flight into a crash
+                sys.stderr.write(f"companion run: dashboard close failed: {exc}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m companion.run_cli ...``) until ``companion/cli.py`` wires ``run`` in."""
+
+    class _P(argparse.ArgumentParser):
+        def error(self, message):
+            raise RunUsageError(message)
+
+    p = _P(prog="companion")
+    sub = p.add_subparsers(dest="command")
+    add_run_parser(sub)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] != ["run"]:
+        argv = ["run"] + argv
+    try:
+        args = p.parse_args(argv)
+    except RunUsageError as exc:
+        sys.stderr.write(f"companion run: {exc}\n")
+        return 2
+    return run_cmd(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,539 @@
+"""``companion run`` against ``sitl run`` over real UDP on 127.0.0.1: two processes, the real MAVLink path.
+
+(a) the whole M1 in lockstep, passive and decentralized (flown concurrently, one vehicle each); (b) their corrected-
+fuel ratio against the in-process harness :func:`companion.evaluate.evaluate_group` on the same mission; (c) the
+vehicle killed mid-flight: exit 3 within 5 s, no traceback, the summary written; (d) a lossy relay (20 % loss,
+duplicates, reordering) in real time: no crash, every setpoint the companion sent within the vehicle's limits.
+Plus the quick ones: bad input (exit 2, one line), the setpoint limits and NaN refusal, signing.
+
+Every subprocess has a wall-clock bound (``--wall-timeout`` on the vehicle, ``timeout=`` on every wait) and is
+killed by its pid at teardown. Measured numbers are printed (``pytest -s``) and kept in ``MEASURED``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from companion.link import Link, NonFiniteSetpoint, SetpointLimits, load_signing_key  # noqa: E402
+from tests.integration.relay import LossyRelay  # noqa: E402
+from tests.logpaths import REPO  # noqa: E402
+
+PY = sys.executable
+MEASURED: dict = {}
+
+
+def free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Proc:
+    """A subprocess with its stderr collected by a thread (so a full pipe never blocks it)."""
+
+    def __init__(self, args, name: str):
+        self.name = name
+        self.p = subprocess.Popen([PY, *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True, env=dict(os.environ))
+        self.err_lines: list[str] = []
+        self.out = ""
+        self._t_err = threading.Thread(target=self._read_err, daemon=True)
+        self._t_out = threading.Thread(target=self._read_out, daemon=True)
+        self._t_err.start()
+        self._t_out.start()
+
+    def _read_err(self):
+        for line in self.p.stderr:
+            self.err_lines.append(line)
+
+    def _read_out(self):
+        self.out = self.p.stdout.read()
+
+    @property
+    def stderr(self) -> str:
+        return "".join(self.err_lines)
+
+    def wait(self, timeout: float) -> int:
+        rc = self.p.wait(timeout=timeout)
+        self._t_err.join(5)
+        self._t_out.join(5)
+        return rc
+
+    def wait_line(self, text: str, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if any(text in ln for ln in self.err_lines):
+                return True
+            if self.p.poll() is not None:
+                return any(text in ln for ln in self.err_lines)
+            time.sleep(0.02)
+        return False
+
+    def kill(self):
+        if self.p.poll() is None:
+            os.kill(self.p.pid, signal.SIGKILL)
+            self.p.wait(5)
+
+
+@pytest.fixture
+def procs():
+    started: list[Proc] = []
+    yield started
+    for pr in started:
+        pr.kill()
+
+
+def vehicle(port: int, duration: float, *extra, wall_timeout: float = 80.0) -> list[str]:
+    return ["-m", "sitl.cli", "run", "--mission", "M1", "--out", f"udp:127.0.0.1:{port}", "--duration",
+            str(duration), "--wall-timeout", str(wall_timeout), *extra]
+
+
+def companion(port: int, policy: str, duration: float, summary, *extra) -> list[str]:
+    return ["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--policy", policy, "--mission",
+            "M1", "--duration", str(duration), "--summary", str(summary), "--connect-timeout", "20", *extra]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def dialect_generated():
+    """Generate the dialect once, before several processes race to do it."""
+    from sitl import dialects
+    dialects.load()
+
+
+# ------------------------------------------------------------------------------------- (a), (b): the whole M1
+@pytest.fixture(scope="module")
+def m1_flights(tmp_path_factory):
+    out = tmp_path_factory.mktemp("m1")
+    duration = 600.0            # M1's own duration: the whole mission
+    runs = {}
+    started = []
+    try:
+        for policy in ("passive", "decentralized"):
+            port = free_port()
+            v = Proc(vehicle(port, duration, "--lockstep", wall_timeout=150), f"vehicle-{policy}")
+            c = Proc(companion(port, policy, duration, out / f"{policy}.json", "--lockstep"), policy)
+            started += [v, c]
+            runs[policy] = (v, c)
+        res = {}
+        for policy, (v, c) in runs.items():
+            rc_c = c.wait(timeout=150)
+            rc_v = v.wait(timeout=30)
+            summary = json.loads((out / f"{policy}.json").read_text()) if (out / f"{policy}.json").exists() else None
+            res[policy] = dict(rc=rc_c, vehicle_rc=rc_v, summary=summary, stderr=c.stderr, vehicle_stderr=v.stderr)
+        return res
+    finally:
+        for pr in started:
+            pr.kill()
+
+
+@pytest.fixture(scope="module")
+def m1_inprocess():
+    from companion import evaluate as ev
+    from sitl.model.params import default
+    rows = ev.evaluate_group("M1", 0, ("passive", "decentralized"), default())
+    return {r["policy"]: r for r in rows}
+
+
+def test_m1_lockstep_end_to_end(m1_flights, m1_inprocess):
+    for policy, r in m1_flights.items():
+        assert r["rc"] == 0, f"{policy}: companion exit {r['rc']}: {r['stderr'][-2000:]}"
+        assert r["vehicle_rc"] == 0, f"{policy}: vehicle exit {r['vehicle_rc']}: {r['vehicle_stderr'][-2000:]}"
+        assert "Traceback" not in r["stderr"] + r["vehicle_stderr"]
+        s = r["summary"]
+        assert s["exit_code"] == 0 and s["steps"] == 6000 and s["flown_s"] == pytest.approx(600.0)
+        assert s["loop_overruns"] == 0
+        assert s["link_counters"].get("incomplete_period", 0) == 0
+        ref = m1_inprocess[policy]
+        # the vehicle's own cascade tracks the reference exactly as the harness's baseline does (same plant, same
+        # law): the harness's baseline RMS on M1 is 3.9 m, so the MAVLink flight is held to that, not to 2 m
+        assert s["tracking_rms_m"] == pytest.approx(ref["tracking_rms_m"], abs=0.01)
+        assert s["fuel_used_l"] == pytest.approx(ref["fuel_used_l"], rel=1e-4)
+        assert s["soc_end"] == pytest.approx(ref["soc_end"], abs=1e-5)
+        assert s["violations_s"] == pytest.approx(ref["violations_s"] - ref["thrust_saturated_s"], abs=0.5)
+        MEASURED[f"m1_{policy}"] = {k: s[k] for k in ("tracking_rms_m", "speed_x_real_time", "loop_wall_s",
+                                                       "wall_s", "latency_p50_ms", "latency_p99_ms", "rtt_p50_ms",
+                                                       "rtt_p99_ms", "loop_overruns", "fuel_used_corrected_l")}
+        # the speed is measured with both flights (4 processes) sharing the machine; alone each runs faster
+        assert s["speed_x_real_time"] >= 20.0, f"{policy}: only {s['speed_x_real_time']:.1f}x real time"
+    print("\nM1 over MAVLink:", json.dumps(MEASURED, indent=1))
+
+
+def test_m1_corrected_fuel_ratio_matches_inprocess(m1_flights, m1_inprocess):
+    sp, sd = (m1_flights[p]["summary"] for p in ("passive", "decentralized"))
+    assert sp is not None and sd is not None
+    link_ratio = sd["fuel_used_corrected_l"] / sp["fuel_used_corrected_l"]
+    ev_ratio = m1_inprocess["decentralized"]["fuel_used_corrected_l"] / m1_inprocess["passive"][
+        "fuel_used_corrected_l"]
+    MEASURED["ratio"] = dict(link=link_ratio, inprocess=ev_ratio, rel_diff=link_ratio / ev_ratio - 1.0)
+    print("\ncorrected-fuel ratio decentralized/passive:", MEASURED["ratio"])
+    assert link_ratio == pytest.approx(ev_ratio, rel=3e-3)
+    # the same end-energy price as the harness (the mission-plan forecast is its clairvoyant load on calm M1)
+    assert sp["lambda"] == pytest.approx(m1_inprocess["passive"]["lambda"], rel=1e-3)
+
+
+# ------------------------------------------------------------------------------------------ (c) vehicle killed
+def test_vehicle_killed_mid_flight_exits_3(tmp_path, procs):
+    port = free_port()
+    summary = tmp_path / "killed.json"
+    v = Proc(vehicle(port, 600.0, "--lockstep", wall_timeout=60), "vehicle")
+    procs.append(v)
+    c = Proc(companion(port, "decentralized", 600.0, summary, "--lockstep"), "companion")
+    procs.append(c)
+    assert c.wait_line("flying decentralized", timeout=40), c.stderr
+    time.sleep(1.0)
+    assert c.p.poll() is None, "the companion ended before the vehicle was killed"
+    os.kill(v.p.pid, signal.SIGKILL)
+    t_kill = time.monotonic()
+    rc = c.wait(timeout=15)
+    elapsed = time.monotonic() - t_kill
+    MEASURED["kill_to_exit_s"] = elapsed
+    print(f"\nvehicle killed: companion exit {rc} after {elapsed:.2f} s")
+    assert rc == 3, c.stderr
+    assert elapsed < 5.0
+    assert "Traceback" not in c.stderr
+    assert [ln for ln in c.err_lines if "failsafe" in ln], c.stderr
+    s = json.loads(summary.read_text())
+    assert s["exit_code"] == 3 and s["steps"] > 0 and "LOCAL_POSITION_NED" in s["reason"]
+    assert s["fuel_used_l"] > 0
+
+
+# ----------------------------------------------------------------------------------- (d) lossy link, real time
+class _SetpointRecorder:
+    """Decodes what the companion sends (before the relay's loss) with the vehicle's dialect."""
+
+    def __init__(self):
+        from sitl import dialects
+        self.mod = dialects.load()
+        self.mav = self.mod.MAVLink(None)
+        self.mav.robust_parsing = True
+        self.targets: list = []
+        self.battery: list[float] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, direction: str, data: bytes) -> None:
+        if direction != "up":
+            return
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = self.mod.HEADER_LEN_V1 + 2
+        for m in self.mav.parse_buffer(data) or []:
+            t = m.get_type()
+            with self.lock:
+                if t == "SET_POSITION_TARGET_LOCAL_NED":
+                    self.targets.append(m)
+                elif t == "HYBRID_BATTERY_SETPOINT":
+                    self.battery.append(m.power_w)
+
+
+def test_lossy_relay_realtime(tmp_path, procs):
+    from companion.dispatch import soc_limits_w
+    from sitl.model import missions as ms
+    from sitl.model.params import default
+    cport = free_port()
+    rec = _SetpointRecorder()
+    summary = tmp_path / "lossy.json"
+    with LossyRelay(cport, drop=0.2, duplicate=0.05, reorder=0.1, max_delay_s=0.03, seed=7, inspect=rec,
+                    wall_timeout_s=60) as relay:
+        c = Proc(companion(cport, "decentralized", 10.0, summary), "companion")
+        procs.append(c)
+        # the vehicle at 20 Hz: its telemetry at the companion's requested 2x the 10 Hz control rate
+        v = Proc(vehicle(relay.port, 40.0, "--speed", "1", "--rate", "20", wall_timeout=45), "vehicle")
+        procs.append(v)
+        rc = c.wait(timeout=45)
+        v.kill()
+    counts = dict(relay.counts)
+    print(f"\nlossy relay {counts}; companion exit {rc}")
+    assert "Traceback" not in c.stderr
+    assert rc == 0, c.stderr
+    assert counts["dropped"] > 50 and counts["duplicated"] > 5 and counts["delayed"] > 10
+    s = json.loads(summary.read_text())
+    MEASURED["lossy"] = {k: s[k] for k in ("steps", "loop_overruns", "plan_late", "jitter_p99_ms", "latency_p99_ms",
+                                            "tracking_rms_m", "link_counters")}
+    print("lossy-link run:", MEASURED["lossy"])
+    assert s["steps"] >= 80
+    params = default()
+    mission = ms.get_mission("M1", 0)
+    lim = SetpointLimits.for_vehicle(params, 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0)
+    assert len(rec.targets) >= 80
+    for m in rec.targets:
+        mask = m.type_mask
+        pos = None if mask & 0x7 else (m.x, m.y, m.z)
+        vel = None if mask & 0x38 else (m.vx, m.vy, m.vz)
+        acc = None if mask & 0x1C0 else (m.afx, m.afy, m.afz)
+        vals = [x for g in (pos, vel, acc) if g is not None for x in g] + ([m.yaw] if not mask & 0x400 else [])
+        assert all(math.isfinite(x) for x in vals)
+        assert lim.check_position_target(pos, vel, acc), (pos, vel, acc)
+    socs = np.linspace(params.battery.soc_min, params.battery.soc_max, 61)
+    worst_chg = max(soc_limits_w(x, params)[0] for x in socs)
+    worst_dis = max(soc_limits_w(x, params)[1] for x in socs)
+    assert len(rec.battery) >= 80
+    for p in rec.battery:
+        assert math.isnan(p) or -worst_chg - 1e-3 <= p <= worst_dis + 1e-3
+
+
+# ------------------------------------------------------------------------------------------------ quick ones
+@pytest.mark.parametrize("argv, says", [
+    (["--connect", "udpin:127.0.0.1:14550", "--policy", "nonsense"], "unknown 'nonsense'"),
+    (["--connect", "tcp:127.0.0.1", "--policy", "passive"], "bad --connect"),
+    (["--connect", "udpin:127.0.0.1:99999", "--policy", "passive"], "bad --connect"),
+    (["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--signing-key", "/nonexistent/key"],
+     "--signing-key"),
+    (["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--mission", "M9"], "--mission"),
+    (["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--params", "nope"], "--params nope"),
+])
+def test_bad_input_exits_2_one_line(argv, says, capsys, tmp_path):
+    from companion.run_cli import main
+    summary = tmp_path / "s.json"
+    assert main(argv + ["--summary", str(summary)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and says in err and "Traceback" not in err
+    assert not summary.exists()
+
+
+def test_signing_key_file_formats(tmp_path):
+    raw = bytes(range(1, 33))
+    (tmp_path / "raw").write_bytes(raw)
+    (tmp_path / "hex").write_text(raw.hex().upper() + "\n")
+    (tmp_path / "short").write_bytes(b"abc")
+    (tmp_path / "zero").write_bytes(bytes(32))
+    assert load_signing_key(tmp_path / "raw") == raw
+    assert load_signing_key(tmp_path / "hex") == raw
+    for bad in ("short", "zero", "missing"):
+        with pytest.raises(ValueError):
+            load_signing_key(tmp_path / bad)
+
+
+def _sender(port: int, key: bytes | None):
+    from pymavlink import mavutil
+
+    from sitl import dialects
+    mod = dialects.load()
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    conn.mav = mod.MAVLink(conn, srcSystem=1, srcComponent=1)
+    if key is not None:
+        conn.setup_signing(key, sign_outgoing=True)
+    return conn, mod
+
+
+def test_signed_link_drops_unsigned_and_wrong_key_and_signs_its_own():
+    key = bytes(range(1, 33))
+    port = free_port()
+    link = Link(f"udpin:127.0.0.1:{port}", signing_key=key).open()
+    try:
+        for sender_key in (None, bytes(range(2, 34))):
+            conn, mod = _sender(port, sender_key)
+            conn.mav.heartbeat_send(mod.MAV_TYPE_HEXAROTOR, mod.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 3)
+            time.sleep(0.05)
+            link.poll(0.2)
+            assert "HEARTBEAT" not in link.tel.last_seen
+            conn.close()
+        assert link.counters.get("bad_data", 0) >= 2
+        conn, mod = _sender(port, key)
+        conn.mav.heartbeat_send(mod.MAV_TYPE_HEXAROTOR, mod.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 3)
+        assert link.wait_heartbeat(2.0)
+        link.send_battery_setpoint(None)
+        got = None
+        end = time.monotonic() + 2.0
+        while got is None and time.monotonic() < end:
+            got = conn.recv_match(type="HYBRID_BATTERY_SETPOINT", blocking=True, timeout=0.2)
+        assert got is not None and got.get_signed() and math.isnan(got.power_w)
+        conn.close()
+    finally:
+        link.close()
+
+
+def test_setpoints_are_clamped_and_nan_is_never_sent():
+    from sitl.model.params import default
+    params = default()
+    port = free_port()
+    link = Link(f"udpin:127.0.0.1:{port}", limits=SetpointLimits.for_vehicle(params, 13.0)).open()
+    try:
+        lim = link.limits
+        pos, vel, acc = lim.clamp_position((9e3, 0, -500)), lim.clamp_velocity((30, 40, -9)), \
+            lim.clamp_accel((50, 0, 20))
+        assert math.hypot(*pos[:2]) == pytest.approx(lim.fence_radius_m) and pos[2] == -lim.fence_alt_m
+        assert math.hypot(*vel[:2]) == pytest.approx(13.0) and vel[2] == -lim.speed_up_m_s
+        assert acc[0] == pytest.approx(9.80665 * math.tan(params.airframe.max_tilt_rad)) and acc[2] == 5.0
+        lo, hi = lim.battery_window_w(0.5)
+        assert lim.clamp_battery_w(1e6, 0.5) == hi and lim.clamp_battery_w(-1e6, 0.5) == lo and lo < 0 < hi
+        # at the top of the SOC window the pack takes no charge
+        assert lim.clamp_battery_w(-500.0, params.battery.soc_max) == pytest.approx(0.0, abs=1e-6)
+        link.vehicle_addr = ("127.0.0.1", 9)      # a sink, so sending works without a vehicle
+        link.conn.clients = {link.vehicle_addr}
+        n = link.sent_setpoints, link.sent_battery
+        for bad in (lambda: link.send_position_target((0, math.nan, -1)),
+                    lambda: link.send_position_target((0, 0, -1), (1, 0, math.inf)),
+                    lambda: link.send_accel_target((0, 0, math.nan)),
+                    lambda: link.send_battery_setpoint(math.nan, 0.5),
+                    lambda: link.send_battery_setpoint(math.inf, 0.5)):
+            with pytest.raises(NonFiniteSetpoint):
+                bad()
+        assert (link.sent_setpoints, link.sent_battery) == n
+    finally:
+        link.close()
+
+
+# ------------------------------------------------------------------------- --compare and the dashboard hook
+SAMPLE_KEYS = {"pos_n_m", "pos_e_m", "pos_d_m", "ref_n_m", "ref_e_m", "ref_d_m", "vn_m_s", "ve_m_s", "vd_m_s",
+               "gen_power_w", "batt_power_w", "load_power_w", "bus_voltage_v", "soc", "fuel_l", "engine_rpm",
+               "batt_setpoint_w", "loop_latency_ms"}
+
+
+class _FakeDashboard:
+    made: list = []
+
+    def __init__(self, mode, target=None, **kw):
+        self.mode, self.target, self.kw = mode, target, kw
+        self.reference = None
+        self.steps: list = []
+        self.closed = 0
+        _FakeDashboard.made.append(self)
+
+    def log_reference(self, points_ned):
+        self.reference = np.asarray(points_ned)
+
+    def log_step(self, t_s, sample, run):
+        self.steps.append((t_s, dict(sample), run))
+
+    def close(self):
+        self.closed += 1
+
+
+def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys):
+    """Two lockstep vehicles on the same port from the start: the first flight locks onto one (and ignores the
+    other's packets), ``--compare passive`` then flies the other; the dashboard sees both runs."""
+    import companion.dashboard
+    from companion.run_cli import main
+    monkeypatch.setattr(companion.dashboard, "Dashboard", _FakeDashboard)
+    _FakeDashboard.made = []
+    port = free_port()
+    for k in range(2):
+        procs.append(Proc(vehicle(port, 5.0, "--lockstep", wall_timeout=40), f"vehicle{k}"))
+    summary = tmp_path / "cmp.json"
+    rc = main(["--connect", f"udpin:127.0.0.1:{port}", "--policy", "decentralized", "--lockstep", "--duration", "5",
+               "--summary", str(summary), "--compare", "passive", "--rerun-save", str(tmp_path / "x.rrd"),
+               "--connect-timeout", "20"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    s = json.loads(summary.read_text())
+    assert s["policy"] == "decentralized" and s["steps"] == 50
+    assert s["compare"]["policy"] == "passive" and s["compare"]["steps"] == 50 and s["compare"]["exit_code"] == 0
+    assert s["saving_vs_passive_pct"] == pytest.approx(
+        100 * (s["compare"]["fuel_used_corrected_l"] - s["fuel_used_corrected_l"]) / s["compare"][
+            "fuel_used_corrected_l"])
+    assert s["link_counters"].get("other_sender", 0) > 0       # the second vehicle's packets, ignored
+    for pr in procs:
+        assert pr.wait(timeout=20) == 0, pr.stderr
+    (d,) = _FakeDashboard.made
+    assert d.mode == "save" and d.kw.get("compare") is True and d.closed == 1
+    assert d.reference.ndim == 2 and d.reference.shape[1] == 3
+    assert {run for _, _, run in d.steps} == {"policy", "baseline"}
+    assert len(d.steps) == 100
+    for t, sample, _ in d.steps:
+        assert set(sample) == SAMPLE_KEYS and all(isinstance(v, float) for v in sample.values())
+
+
+class _NanAfter(object):
+    """A dispatch policy that goes NaN after 2 s (a numerical bug)."""
+
+    name = "nan-after-2s"
+    active = True
+
+    def reset(self, *a, **k):
+        pass
+
+    def engine_command(self, obs):
+        return "run", None
+
+    def dispatch(self, obs):
+        return math.nan if obs.t_s >= 2.0 else 100.0
+
+
+def test_nan_setpoint_is_a_failsafe_and_never_sent(procs, monkeypatch):
+    from companion import dispatch as dp
+    from companion.loop import RunConfig, fly_link
+    from sitl.model.params import default
+    monkeypatch.setitem(dp.DISPATCH_POLICIES, "nan-after-2s", _NanAfter)
+    port = free_port()
+    procs.append(Proc(vehicle(port, 30.0, "--lockstep", wall_timeout=30), "vehicle"))
+    sent: list[float] = []
+    link = Link(f"udpin:127.0.0.1:{port}").open()
+    real = link.send_battery_setpoint
+
+    def spy(power_w, soc=None):
+        v = real(power_w, soc)
+        sent.append(v)
+        return v
+
+    link.send_battery_setpoint = spy
+    try:
+        res = fly_link(link, RunConfig("nan-after-2s", default(), lockstep=True, duration_s=30.0,
+                                       connect_timeout_s=20.0))
+    finally:
+        link.close()
+    assert res.exit_code == 3 and "non-finite" in res.reason
+    assert res.summary["steps"] == 20                     # 2 s at 10 Hz flown, the NaN step not
+    # every setpoint sent was finite and inside the window; the last one is the failsafe's passive (NaN on the wire)
+    assert all(math.isfinite(v) and v == pytest.approx(100.0) for v in sent[:-1]) and math.isnan(sent[-1])
+
+
+def test_signed_flight_end_to_end_and_wrong_key_refused(tmp_path, procs):
+    """``sitl run --signing-key K``: a companion with K flies; one with another key never sees a heartbeat (its
+    packets are all dropped as badly signed) and exits 3."""
+    good, bad = tmp_path / "good.key", tmp_path / "bad.key"
+    good.write_bytes(bytes(range(1, 33)))
+    bad.write_text(bytes(range(2, 34)).hex())
+    runs = {}
+    for name, key in (("good", good), ("bad", bad)):
+        port = free_port()
+        procs.append(Proc(vehicle(port, 5.0, "--lockstep", "--signing-key", str(good), wall_timeout=30), name))
+        c = Proc(companion(port, "decentralized", 5.0, tmp_path / f"{name}.json", "--lockstep", "--signing-key",
+                           str(key)) + ["--connect-timeout", "5"], name)
+        procs.append(c)
+        runs[name] = c
+    assert runs["good"].wait(timeout=40) == 0, runs["good"].stderr
+    assert runs["bad"].wait(timeout=40) == 3, runs["bad"].stderr
+    s_good = json.loads((tmp_path / "good.json").read_text())
+    s_bad = json.loads((tmp_path / "bad.json").read_text())
+    assert s_good["steps"] == 50 and s_good["link_counters"].get("bad_data", 0) == 0
+    assert s_bad["steps"] == 0 and s_bad["link_counters"].get("bad_data", 0) > 0 and "heartbeat" in s_bad["reason"]
+    assert "Traceback" not in runs["good"].stderr + runs["bad"].stderr
+
+
+def test_lqr_aware_over_mavlink_tracks_like_the_harness(tmp_path, procs):
+    """The acceleration-setpoint path: ``lqr-aware`` (battery passive) on the first 60 s of M1, against the harness
+    flying the same law in-process. The vehicle jerk-limits acceleration targets and the law sees no wind on calm
+    M1, so the two agree closely but not to float precision."""
+    from companion import evaluate as ev
+    from companion import dispatch as dp
+    from companion.lateral import make_lateral_law
+    from sitl.model import missions as ms
+    from sitl.model.params import default
+    port = free_port()
+    summary = tmp_path / "lqr.json"
+    procs.append(Proc(vehicle(port, 60.0, "--lockstep", wall_timeout=60), "vehicle"))
+    c = Proc(companion(port, "lqr-aware", 60.0, summary, "--lockstep"), "lqr-aware")
+    procs.append(c)
+    f = ev.fly(ms.get_mission("M1", 0), default(), dp.Passive(), 0.8, None, lateral=make_lateral_law("lqr-aware"),
+               duration_s=60.0)
+    assert c.wait(timeout=60) == 0, c.stderr
+    s = json.loads(summary.read_text())
+    MEASURED["lqr_aware_60s"] = dict(link_rms=s["tracking_rms_m"], inprocess_rms=f.tracking_rms_m)
+    assert s["tracking_rms_m"] < 2.0
+    assert s["tracking_rms_m"] == pytest.approx(f.tracking_rms_m, abs=0.05)
+    assert s["fuel_used_l"] == pytest.approx(f.fuel_used_kg / default().fuel.density_kg_l, rel=5e-3)
