@@ -269,6 +269,13 @@ class CompositeLqrLateral:
         self._k = int(round(self.horizon_s / self.dt_s)) if self.aware else 0
         self._cache = {}
         self._ref_cache = {}
+        # the reference on the control grid over the mission plus one horizon, for the preview
+        n_grid = int(math.ceil((mission.duration_s + self.horizon_s) / self.dt_s)) + 2 if self._k > 0 else 0
+        self._grid_p = np.empty((n_grid, 2))
+        self._grid_v = np.empty((n_grid, 2))
+        for i in range(n_grid):
+            p, v = reference(mission, i * self.dt_s)
+            self._grid_p[i], self._grid_v[i] = p[:2], v[:2]
         self.design = None
         self.last_feedforward_n = np.zeros(2)
 
@@ -334,12 +341,28 @@ class CompositeLqrLateral:
     def _preview_force(self, t_s, p_r0, v_r0, w_now, f_ff, yaw, axes, a) -> np.ndarray:
         k, dt = self._k, self.dt_s
         sref = np.empty((k + 1, 2, 2))                                   # (step, axis, [p, v])
-        sref[0, :, 0], sref[0, :, 1] = p_r0, v_r0
-        for i in range(1, k + 1):
-            p, v = self._reference(t_s + i * dt)
-            sref[i, :, 0], sref[i, :, 1] = p, v
+        i0 = t_s / dt
+        j0 = int(round(i0))
+        if abs(i0 - j0) < 1e-6 and j0 + k < self._grid_p.shape[0]:   # on the control grid: slice the table
+            sref[:, :, 0] = self._grid_p[j0:j0 + k + 1]
+            sref[:, :, 1] = self._grid_v[j0:j0 + k + 1]
+        else:
+            sref[0, :, 0], sref[0, :, 1] = p_r0, v_r0
+            for i in range(1, k + 1):
+                p, v = self._reference(t_s + i * dt)
+                sref[i, :, 0], sref[i, :, 1] = p, v
         winds = self._wind_forecast(w_now, k)
-        drag = np.array([_drag_ned(sref[i, :, 1] - winds[i], yaw, a)[0] for i in range(k)])   # (k, axis)
+        # drag along the horizon (forces only: plain floats, this runs k times per control period)
+        c, s = math.cos(yaw), math.sin(yaw)
+        args_x = (a.drag_b_x_n_s_m, a.drag_cda_x_m2, a.air_density_kg_m3, a.drag_blend_lo_m_s, a.drag_blend_hi_m_s)
+        args_y = (a.drag_b_y_n_s_m, a.drag_cda_y_m2, a.air_density_kg_m3, a.drag_blend_lo_m_s, a.drag_blend_hi_m_s)
+        van = (sref[:k, 0, 1] - winds[:, 0]).tolist()
+        vae = (sref[:k, 1, 1] - winds[:, 1]).tolist()
+        drag = np.empty((k, 2))
+        for i in range(k):
+            vf, vr = c * van[i] + s * vae[i], -s * van[i] + c * vae[i]
+            df, dr = drag_axis_n(vf, *args_x), drag_axis_n(vr, *args_y)
+            drag[i, 0], drag[i, 1] = c * df - s * dr, s * df + c * dr
         ff = np.zeros(2)
         for j in range(2):
             d = axes[j]
