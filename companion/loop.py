@@ -91,6 +91,8 @@ class RunConfig:
     lockstep_wait_s: float = 1.0         # wall time a lockstep tick may take before the link counts as lost
     connect_timeout_s: float = 30.0
     label: str | None = None             # the run's name for the dashboard and the summary (default: the policy)
+    lateral: str | None = None           # "lqr-blind" / "lqr-aware": the lateral law beside a dispatch policy;
+    #                                      None: the vehicle's own position controller tracks the reference
 
 
 @dataclass
@@ -248,16 +250,18 @@ class _Flight:
             for k in del_keys:
                 del _PLANS[k]
         self.forecast, self.lam, self.lam_surplus = plan[0].copy(), plan[1], plan[2]
-        if cfg.policy in LATERAL_LAWS:
+        law = cfg.policy if cfg.policy in LATERAL_LAWS else cfg.lateral
+        if law is not None:
+            if law not in LATERAL_LAWS:
+                raise ValueError(f"unknown lateral law {law!r} (known: {', '.join(LATERAL_LAWS)})")
             from companion.lateral import make_lateral_law
-            self.policy = dp.Passive()
-            self.lateral = make_lateral_law(cfg.policy)
-            self.lateral.reset(self.mission, p, self.period)
             from sitl.autopilot import Autopilot
+            self.lateral = make_lateral_law(law)
+            self.lateral.reset(self.mission, p, self.period)
             self.vertical = Autopilot()
         else:
-            self.policy = dp.make_policy(cfg.policy)
             self.lateral = None
+        self.policy = dp.Passive() if cfg.policy in LATERAL_LAWS else dp.make_policy(cfg.policy)
         self.policy.reset(p, soc0, self.forecast, PLAN_DT_S, self.duration)
         self.release_t = self.ms.payload_release_time_s(self.mission)
         if self.dash is not None:
@@ -488,7 +492,9 @@ class _Flight:
         wall = time.monotonic() - self.wall0
         flown = self.last_t - self.t_offset
         loop_wall = max(wall - self.setup_s, 1e-9)
-        out = dict(policy=self.cfg.policy, mission=self.mission.name, seed=self.cfg.seed, run=self.label,
+        out = dict(policy=self.cfg.policy, lateral=self.cfg.lateral or (self.cfg.policy if self.cfg.policy in
+                                                                          LATERAL_LAWS else "vehicle"),
+                   mission=self.mission.name, seed=self.cfg.seed, run=self.label,
                    exit_code=exit_code, reason=self.reason, lockstep=self.cfg.lockstep,
                    duration_s=self.duration, flown_s=flown, steps=s.steps,
                    fuel_used_l=fuel_l, fuel_used_corrected_l=corrected,

@@ -36,6 +36,9 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     r = subparsers.add_parser("run", help="fly a policy over MAVLink against a (simulated) vehicle")
     r.add_argument("--connect", required=True, metavar="udpin:HOST:PORT", help="where the vehicle sends to")
     r.add_argument("--policy", required=True, help="dispatch policy or lateral law (passive, decentralized, ...)")
+    r.add_argument("--lateral", default="lqr-aware", choices=["lqr-aware", "lqr-blind", "vehicle"],
+                   help="lateral law: the composite LQR with preview (default), blind, or the vehicle's own position "
+                        "controller tracking the reference")
     r.add_argument("--params", default="default", help="plant parameters: a preset name or a .toml file")
     r.add_argument("--mission", default="M1", help="mission M1..M5 (default M1)")
     r.add_argument("--seed", type=int, default=0, help="mission seed, as given to sitl run (default 0)")
@@ -149,7 +152,8 @@ def run_cmd(args) -> int:
     from companion.loop import EXIT_DONE, RunConfig, fly_link
 
     def cfg(policy: str, label: str | None = None) -> RunConfig:
-        return RunConfig(policy=policy, params=params, mission=args.mission, seed=args.seed, rate_hz=args.rate,
+        return RunConfig(policy=policy, lateral=None if args.lateral == "vehicle" else args.lateral,
+                         params=params, mission=args.mission, seed=args.seed, rate_hz=args.rate,
                          lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
                          connect_timeout_s=args.connect_timeout, label=label)
 

@@ -143,10 +143,28 @@ def m1_flights(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def m1_inprocess():
+    """The same flights in process (companion.evaluate.fly with the same lateral law, lqr-aware, and dispatch
+    policy), corrected with the end-energy prices of the mission-plan forecast, as the companion computes them."""
+    from companion import dispatch as dp
     from companion import evaluate as ev
+    from companion import optimal as opt
+    from companion.lateral import make_lateral_law
+    from sitl.model.missions import get_mission
     from sitl.model.params import default
-    rows = ev.evaluate_group("M1", 0, ("passive", "decentralized"), default())
-    return {r["policy"]: r for r in rows}
+    p, m = default(), get_mission("M1", 0)
+    fc = ev.forecast_load(m, p)
+    lp = opt.optimal_dispatch_lp(fc, 1.0, p, 0.8)
+    lam, lam_s = opt.end_energy_prices(fc, 1.0, p, 0.8, base=lp)
+    rho = p.fuel.density_kg_l
+    out = {}
+    for policy in ("passive", "decentralized"):
+        f = ev.fly(m, p, dp.make_policy(policy), 0.8, fc, lateral=make_lateral_law("lqr-aware"))
+        corr = opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, p, lam, lam_s)
+        out[policy] = dict(tracking_rms_m=f.tracking_rms_m, fuel_used_l=f.fuel_used_kg / rho, soc_end=f.soc_end,
+                           violations_s=f.violations["violations_s"],
+                           thrust_saturated_s=f.violations["thrust_saturated_s"],
+                           fuel_used_corrected_l=corr / rho, **{"lambda": lam})
+    return out
 
 
 def test_m1_lockstep_end_to_end(m1_flights, m1_inprocess):
@@ -159,12 +177,14 @@ def test_m1_lockstep_end_to_end(m1_flights, m1_inprocess):
         assert s["loop_overruns"] == 0
         assert s["link_counters"].get("incomplete_period", 0) == 0
         ref = m1_inprocess[policy]
-        # the vehicle's own cascade tracks the reference exactly as the harness's baseline does (same plant, same
-        # law): the harness's baseline RMS on M1 is 3.9 m, so the MAVLink flight is held to that, not to 2 m
-        assert s["tracking_rms_m"] == pytest.approx(ref["tracking_rms_m"], abs=0.01)
-        assert s["fuel_used_l"] == pytest.approx(ref["fuel_used_l"], rel=1e-4)
-        assert s["soc_end"] == pytest.approx(ref["soc_end"], abs=1e-5)
-        assert s["violations_s"] == pytest.approx(ref["violations_s"] - ref["thrust_saturated_s"], abs=0.5)
+        # the composite LQR with preview (companion run's default lateral law) over MAVLink: under 2 m, and as in
+        # process up to the vehicle's acceleration smoothing of the setpoint (a few cm; 0.1 % fuel, 1e-3 SOC)
+        assert s["lateral"] == "lqr-aware"
+        assert s["tracking_rms_m"] < 2.0
+        assert s["tracking_rms_m"] == pytest.approx(ref["tracking_rms_m"], abs=0.1)
+        assert s["fuel_used_l"] == pytest.approx(ref["fuel_used_l"], rel=1e-3)
+        assert s["soc_end"] == pytest.approx(ref["soc_end"], abs=1e-3)
+        assert s["violations_s"] == pytest.approx(ref["violations_s"] - ref["thrust_saturated_s"], abs=2.0)
         MEASURED[f"m1_{policy}"] = {k: s[k] for k in ("tracking_rms_m", "speed_x_real_time", "loop_wall_s",
                                                        "wall_s", "latency_p50_ms", "latency_p99_ms", "rtt_p50_ms",
                                                        "rtt_p99_ms", "loop_overruns", "fuel_used_corrected_l")}
