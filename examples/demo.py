@@ -1,12 +1,12 @@
-"""The main job on the embedded default: ``make demo``.
+"""The main job on the embedded default: ``make demo``, the closed loop.
 
-What exists so far, end to end (issue 6 turns this into the closed-loop demo with the companion):
-
-1. ``sitl run --mission M1 --auto --speed max --log``: the simulated hybrid hexacopter flies the thesis-like
-   10-minute mission with its built-in ArduCopter-like autopilot and writes an ArduCopter 4.6-format DataFlash log;
-2. ``logtools ingest``: that log to the canonical dataset (Parquet);
-3. ``logtools identify``: the corrected flight-and-fuel model from it, with uncertainty and the time-scale check;
-4. the same for a real public ArduCopter log shipped with the repository, to show ingest on real data.
+1. two simulated vehicles (``sitl run --mission M1 --lockstep``), each writing an ArduCopter 4.6-format DataFlash log;
+2. ``companion run --policy decentralized --compare passive --lockstep``: the companion flies M1 over MAVLink on the
+   first (composite LQR with preview laterally, the decentralized dispatch on the battery), then the passive
+   baseline on the second, and records the Rerun dashboard (``m1.rrd``; the viewer opens when a display is present);
+3. ``logtools ingest`` + ``logtools identify`` of the decentralized flight's log: the corrected flight-and-fuel model;
+4. the fuel table (raw and SOC-corrected fuel, end SOC, tracking, loop timing) and a real public ArduCopter log
+   ingested, to show ingest on real data.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import socket
 import subprocess
 import sys
 
@@ -30,17 +31,64 @@ def _tool(name: str) -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", f"{name}.cli"]
 
 
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def fly_closed_loop(out: pathlib.Path, mission: str = "M1", policy: str = "decentralized") -> dict:
+    """Two lockstep vehicles on one port, the companion flying ``policy`` then ``passive``; returns its summary."""
+    port = _free_udp_port()
+    logs = {name: out / f"{mission.lower()}_{name}.bin" for name in (policy, "passive")}
+
+    def vehicle(name):
+        return subprocess.Popen(_tool("sitl") + ["run", "--mission", mission, "--lockstep", "--out",
+                                                 f"udp:127.0.0.1:{port}", "--log", str(logs[name]),
+                                                 "--wall-timeout", "300"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    summary = out / "summary.json"
+    rrd = out / f"{mission.lower()}.rrd"
+    dash = ["--rerun-spawn"] if _has_display() else ["--rerun-save", str(rrd)]
+    started = [vehicle(policy)]
+    comp = subprocess.Popen(_tool("companion") + ["run", "--connect", f"udpin:127.0.0.1:{port}", "--policy", policy,
+                                                  "--compare", "passive", "--lockstep", "--mission", mission,
+                                                  "--summary", str(summary), *dash],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        started[0].wait(timeout=300)            # the first flight is over: the baseline's vehicle comes up
+        started.append(vehicle("passive"))
+        _, err = comp.communicate(timeout=300)
+    finally:
+        for v in (*started, comp):
+            if v.poll() is None:
+                v.kill()
+                v.wait()
+    if comp.returncode != 0:
+        raise RuntimeError(f"companion run exited {comp.returncode}: {(err or '').strip()[-500:]}")
+    s = json.loads(summary.read_text())
+    s["logs"] = {k: str(v) for k, v in logs.items()}
+    s["rrd"] = str(rrd) if rrd.exists() else None
+    return s
+
+
 def run(out_dir: str | os.PathLike = REPO / "out" / "demo", mission: str = "M1") -> dict:
-    """Fly, log, ingest and identify; returns a summary dict."""
+    """Fly the closed loop, ingest and identify the flight's log; returns a summary dict."""
     from logtools.dataset import read_parquet
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log = out / f"{mission.lower()}.bin"
+    flight = fly_closed_loop(out, mission)
+    log = pathlib.Path(flight["logs"]["decentralized"])
     ds = out / f"{mission.lower()}.parquet"
     params = out / f"{mission.lower()}_params.json"
-    subprocess.run(_tool("sitl") + ["run", "--mission", mission, "--auto", "--speed", "max", "--log", str(log)],
-                   check=True, capture_output=True, text=True, timeout=600)
     subprocess.run(_tool("logtools") + ["ingest", str(log), "-o", str(ds), "--mass-kg", str(MASS_KG), "-q"],
                    check=True, capture_output=True, text=True, timeout=600)
     subprocess.run(_tool("logtools") + ["identify", str(ds), "-o", str(params)], check=True, capture_output=True,
@@ -55,6 +103,7 @@ def run(out_dir: str | os.PathLike = REPO / "out" / "demo", mission: str = "M1")
     real_df, real_meta = read_parquet(str(real))
     used = df["fuel_used_l"].dropna().to_numpy()
     return {
+        "flight": flight,
         "log": str(log), "dataset": str(ds), "params": str(params), "rows": len(df),
         "duration_s": float(t[-1] - t[0]), "distance_m": float(np.nansum(speed[:-1] * np.diff(t))),
         "fuel_used_l": float(used[-1]) if used.size else float("nan"),
@@ -70,7 +119,24 @@ def run(out_dir: str | os.PathLike = REPO / "out" / "demo", mission: str = "M1")
 
 def main() -> int:
     s = run()
-    print(f"sitl M1 flown and logged: {s['log']}")
+    f = s["flight"]
+    rows = [("decentralized", f), ("passive", f.get("compare") or {})]
+    print(f"M1 flown over MAVLink (lockstep), lateral law {f.get('lateral')}: companion + sitl")
+    print(f"  {'policy':<14} {'fuel l':>8} {'corrected l':>12} {'SOC end':>8} {'track RMS m':>12} "
+          f"{'violations s':>13} {'x real time':>12} {'overruns':>9}")
+    for name, r in rows:
+        if not r:
+            continue
+        print(f"  {name:<14} {r['fuel_used_l']:8.4f} {r['fuel_used_corrected_l']:12.4f} {r['soc_end']:8.3f} "
+              f"{r['tracking_rms_m']:12.2f} {r['violations_s']:13.1f} {r.get('speed_x_real_time', float('nan')):12.0f} "
+              f"{r['loop_overruns']:9d}")
+    if "saving_vs_passive_pct" in f:
+        print(f"  decentralized vs passive, corrected fuel: {f['saving_vs_passive_pct']:+.2f} % "
+              f"(a passive battery is often within 0.2 % of the optimum: see the README's tables)")
+    print(f"  loop latency p50 {f['latency_p50_ms']:.2f} ms, p99 {f['latency_p99_ms']:.2f} ms")
+    if f.get("rrd"):
+        print(f"dashboard recording: {f['rrd']}  (open it with: rerun {f['rrd']})")
+    print(f"flight log: {s['log']}")
     print(f"  {s['duration_s']:.0f} s, {s['distance_m']:.0f} m, fuel used {s['fuel_used_l']:.3f} l, "
           f"SOC {s['soc_start']:.2f} -> {s['soc_end']:.2f}, mean generator power {s['mean_gen_power_w']:.0f} W")
     print(f"ingested: {s['dataset']} ({s['rows']} rows at 10 Hz)")
