@@ -38,7 +38,7 @@ from sitl.model import powertrain as pt
 from sitl.model.params import HybridParams, RPM_TO_RAD_S
 
 __all__ = ["Observation", "DispatchPolicy", "Passive", "GenOnly", "Distributed", "Decentralized", "Ecms", "Mpc",
-           "EngineOff", "Planned", "PlannedCostate", "PlannedOnOff", "make_policy", "POLICY_NAMES", "DISPATCH_POLICIES",
+           "EngineOff", "EngineOffPlanner", "Planned", "PlannedCostate", "PlannedOnOff", "make_policy", "POLICY_NAMES", "DISPATCH_POLICIES",
            "governor_rpm_for", "soc_limits_w"]
 
 
@@ -576,6 +576,89 @@ class EngineOff(Ecms):
         return super().dispatch(obs)
 
 
+class EngineOffPlanner(DispatchPolicy):
+    """Online engine-off by planning: the engine on/off DP of :func:`companion.optimal.optimal_dispatch_dp_onoff`
+    solved on the *mission-plan forecast* (no knowledge of the real gusts) from the measured SOC, re-planned every
+    ``replan_s`` over the rest of the mission, and followed as a generator-power / engine-state plan with SOC
+    tracking (as :class:`Planned`). Stops are planned against the charge acceptance, the pack's discharge and
+    undervoltage limits and the restart cost; a load the pack cannot carry restarts the engine (burst rating)."""
+
+    name = "engine-off"
+
+    def __init__(self, replan_s: float = 300.0, soc_grid_n: int = 1201, n_controls: int = 41,
+                 k_soc_w: float = 20000.0):
+        self.replan_s, self.soc_grid_n, self.n_controls, self.k_soc_w = replan_s, soc_grid_n, n_controls, k_soc_w
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        if forecast_w is None:
+            raise ValueError("engine-off: needs the mission-plan load forecast")
+        self.plan = None
+        self.plan_t0 = 0.0
+        self.next_plan = 0.0
+        self.engine_running = True
+        self.over_s = 0.0
+        self.solves = 0
+
+    def _replan(self, obs) -> None:
+        f = self.forecast_w
+        dt = self.forecast_dt_s
+        k0 = int(obs.t_s / dt)
+        end = f.size if self.duration_s is None else min(f.size, int(math.ceil(self.duration_s / dt)))
+        rest = f[k0:end]
+        if rest.size < 2:
+            return
+        bp = self.params.battery
+        soc = min(max(obs.soc, bp.soc_min + 1e-3), bp.soc_max - 1e-3)
+        cap = self.params.generator.rated_power_w + self.bat.pd_max_bus_w - 1.0
+        try:
+            r = opt.optimal_dispatch_dp_onoff(np.clip(rest, 0.0, cap), dt, self.params, soc,
+                                              soc_end_min=min(max(self.soc0, bp.soc_min), bp.soc_max),
+                                              soc_grid_n=self.soc_grid_n, n_controls=self.n_controls,
+                                              engine_on0=self.engine_running)
+        except ValueError:
+            return
+        self.solves += 1
+        self.plan, self.plan_t0 = r, k0 * dt
+
+    def _k(self, t_s: float) -> int:
+        return int(min(max((t_s - self.plan_t0) / self.forecast_dt_s, 0), self.plan.engine_on.size - 1))
+
+    def engine_command(self, obs):
+        if obs.t_s >= self.next_plan - 1e-9:
+            self._replan(obs)
+            self.next_plan = obs.t_s + self.replan_s
+        if self.plan is None:
+            self.engine_running = True
+            return "run", None
+        want_on = bool(self.plan.engine_on[self._k(obs.t_s)])
+        bp = self.params.battery
+        _, dis_max = soc_limits_w(obs.soc, self.params)
+        thr = 0.9 * dis_max * self.params.bus.converter_eff
+        self.over_s = self.over_s + obs.dt_s if obs.load_w > thr else 0.0
+        burst_w = 0.9 * bp.burst_discharge_c * bp.capacity_ah * obs.batt_voltage_v * self.params.bus.converter_eff
+        if not want_on and (self.over_s > 2.0 or obs.load_w > burst_w or obs.soc <= bp.soc_min + 0.02):
+            want_on = True
+            self.next_plan = obs.t_s                   # the plan broke: re-plan from here next period
+        self.engine_running = want_on
+        return ("run" if want_on else "stop"), None
+
+    def dispatch(self, obs):
+        eta = self.params.bus.converter_eff
+        if not self.engine_running:
+            return obs.load_w / eta + 500.0
+        if self.plan is None:
+            return 0.0
+        k = self._k(obs.t_s)
+        x = (obs.t_s - self.plan_t0) / self.forecast_dt_s
+        w = min(max(x - k, 0.0), 1.0)
+        soc_want = self.plan.soc[k] + w * (self.plan.soc[k + 1] - self.plan.soc[k])
+        pg = float(self.plan.generator_power_w[k]) if self.plan.engine_on[k] else 0.0
+        bus = obs.load_w - pg + self.k_soc_w * (obs.soc - soc_want)
+        chg_max, dis_max = soc_limits_w(obs.soc, self.params)
+        return float(min(max(bus / eta if bus >= 0.0 else bus * eta, -chg_max), dis_max))
+
+
 # ------------------------------------------------------------------------------------------------- registry
 DISPATCH_POLICIES: dict[str, Callable[[], DispatchPolicy]] = {
     "passive": Passive,
@@ -585,7 +668,8 @@ DISPATCH_POLICIES: dict[str, Callable[[], DispatchPolicy]] = {
     "ecms": lambda: Ecms(adaptive=True),
     "ecms-const": lambda: Ecms(adaptive=False),
     "mpc": Mpc,
-    "engine-off": EngineOff,
+    "engine-off": EngineOffPlanner,
+    "engine-off-rule": EngineOff,
 }
 
 #: Every policy name ``companion evaluate`` knows (the lateral laws and the clairvoyant bounds included).
