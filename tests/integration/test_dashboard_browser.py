@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from logtools.dashboard import _COLORS, _TRAJ_COLORS
-from tests.companion.test_dashboard import write_flight_rrd
+from tests.logtools.test_dashboard import write_flight_rrd
 
 pytestmark = pytest.mark.slow
 
