@@ -6,7 +6,8 @@ import importlib
 import sys
 
 BENCHES = ["bench.bench_ingest", "bench.bench_tlog", "bench.bench_memory", "bench.bench_dataflash_writer",
-           "bench.bench_sitl", "bench.bench_identify", "bench.bench_dispatch"]
+           "bench.bench_sitl", "bench.bench_identify", "bench.bench_dispatch",
+           "bench.bench_companion_loop"]
 
 
 def main() -> int:

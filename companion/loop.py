@@ -26,6 +26,20 @@ Clocking
     last good setpoint in force (counted in ``plan_late``). The SOC comes from BATTERY_STATUS ``current_consumed``
     (1 mAh steps), which survives lost packets.
 
+State estimate
+    Each period, once the period's telemetry is in and before the policy and the lateral law run, the online EKF
+    :class:`companion.estimator.OnlineEstimator` (the identification EKF of :mod:`logtools.ekf` in filtering form,
+    on the corrected model :mod:`sitl.model.hybrid`) takes the new LOCAL_POSITION_NED (north/east position and
+    velocity), the horizontal force from ATTITUDE and the mass (down acceleration from the change of ``vz``), the
+    battery power and the EFI fuel used; it steps on the vehicle's clock (no new LOCAL_POSITION_NED: no step).
+    The lateral law (``lqr-*``) gets the filtered north/east velocity with the raw position
+    (``RunConfig.lateral_state`` ``"filtered-velocity"``, the default): measured in process on 300 s of M1 with
+    lqr-aware, that tracks as well as the raw telemetry (0.8855 m against 0.8860 m clean; 0.884 against 0.887 m
+    with 0.5 m / 0.1 m/s of white noise), while the filtered position made it worse (0.887 clean, 0.892 noisy: its
+    lag is not white, the telemetry's float32 error is nil). ``"filtered"`` (position too) and ``"raw"`` are there to
+    compare. The vertical axis, the vehicle's own cascade (``--lateral vehicle``) and the tracking score stay on the
+    raw telemetry (the truth the vehicle reports).
+
 Failsafes (exit code 3): no new LOCAL_POSITION_NED for ``stale_periods`` periods (lockstep: ``lockstep_wait_s`` of
 wall time after a tick), no HEARTBEAT for ``heartbeat_timeout_s``, or a non-finite setpoint. Then commanding stops,
 the battery goes back to the passive bus, LOITER is requested once (not waited for), and the loop returns at once
@@ -41,7 +55,9 @@ Summary (``FlightResult.summary``): fuel_used_l (EFI_STATUS, from the mission st
 violations_s (the harness's flags that telemetry can see: thrust saturation it cannot), loop_overruns,
 control_period_s, latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms (lockstep:
 tick sent → its LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), speed_x_real_time (reference seconds flown per
-wall second of the loop, set-up excluded), policy, mission, link_counters (stale/duplicate packets dropped, ...).
+wall second of the loop, set-up excluded), policy, mission, link_counters (stale/duplicate packets dropped, ...),
+estimator_outliers (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step
+time), estimator (its other counters) and lateral_state.
 """
 
 from __future__ import annotations
@@ -60,6 +76,7 @@ __all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "EXIT_DONE",
 
 EXIT_DONE, EXIT_FAILSAFE = 0, 3
 LATERAL_LAWS = ("lqr-blind", "lqr-aware")
+LATERAL_STATES = ("filtered-velocity", "filtered", "raw")
 PLAN_DT_S = 1.0
 #: what a lockstep period must deliver besides LOCAL_POSITION_NED (BATTERY_STATUS0 = the flight battery)
 PERIOD_MESSAGES = ("ATTITUDE", "BATTERY_STATUS0", "GENERATOR_STATUS", "EFI_STATUS")
@@ -93,6 +110,8 @@ class RunConfig:
     label: str | None = None             # the run's name for the dashboard and the summary (default: the policy)
     lateral: str | None = None           # "lqr-blind" / "lqr-aware": the lateral law beside a dispatch policy;
     #                                      None: the vehicle's own position controller tracks the reference
+    lateral_state: str = "filtered-velocity"   # what the lqr-* law sees: the estimator's velocity + raw position,
+    #                                            "filtered" (both from the estimator) or "raw" telemetry
 
 
 @dataclass
@@ -167,6 +186,13 @@ class _Flight:
         self.wall0 = time.monotonic()
         self.last_t = 0.0
         self.setup_s = 0.0
+        if cfg.lateral_state not in LATERAL_STATES:
+            raise ValueError(f"lateral_state must be one of {LATERAL_STATES}, got {cfg.lateral_state!r}")
+        from companion.estimator import OnlineEstimator
+        self.est = OnlineEstimator(self.params, self.period, wind_ned_m_s=self.mission.wind.mean_ned_m_s[:2])
+        self.estimate = None           # the last companion.estimator.Estimate
+        self._est_t = math.nan         # vehicle time of the last LOCAL_POSITION_NED the estimator took
+        self._est_vd = math.nan
 
     # -------------------------------------------------------------------------------------------------- setup
     def setup(self) -> None:
@@ -282,6 +308,36 @@ class _Flight:
                               tel.batt_voltage_v, tel.bus_voltage_v, tel.engine_rpm, tel.engine_on, fuel_kg,
                               self._mass_kg())
 
+    def _estimate_step(self) -> None:
+        """Feed the estimator this period's telemetry (once per new LOCAL_POSITION_NED)."""
+        tel, p = self.link.tel, self.params
+        t = tel.time_boot_s
+        if not math.isfinite(t) or (math.isfinite(self._est_t) and t <= self._est_t):
+            return
+        dt = t - self._est_t if math.isfinite(self._est_t) else self.period
+        vd = float(tel.vel_ned_m_s[2])
+        a_d = (vd - self._est_vd) / dt if math.isfinite(self._est_vd) and math.isfinite(vd) else 0.0
+        self._est_t, self._est_vd = t, vd
+        from companion.estimator import force_from_attitude
+        force = force_from_attitude(self._mass_kg(), tel.roll_rad, tel.pitch_rad, tel.yaw_rad,
+                                    a_d if math.isfinite(a_d) else 0.0)
+        fuel_kg = (p.fuel.tank_l - tel.fuel_used_l) * p.fuel.density_kg_l if math.isfinite(tel.fuel_used_l) \
+            else None
+        self.estimate = self.est.step(tel.pos_ned_m[:2], tel.vel_ned_m_s[:2], force, tel.batt_power_w, fuel_kg,
+                                      dt_s=dt)
+
+    def _lateral_view(self, st: "_State") -> "_State":
+        """What the lateral law sees (``RunConfig.lateral_state``): the filtered north/east velocity, and position
+        with "filtered"; the down axis raw."""
+        e, mode = self.estimate, self.cfg.lateral_state
+        if mode == "raw" or e is None or not np.all(np.isfinite(e.x[:4])):
+            return st
+        pos, vel = st.pos_ned_m.copy(), st.vel_ned_m_s.copy()
+        vel[:2] = e.x[2:4]
+        if mode == "filtered":
+            pos[:2] = e.x[0:2]
+        return _State(pos, vel, st.yaw_rad, st.mass_kg, st.wind_ned_m_s, st.on_ground, st.time_s)
+
     def _on_ground(self) -> bool:
         tel = self.link.tel
         return bool(tel.pos_ned_m[2] > -0.05 and float(np.linalg.norm(tel.vel_ned_m_s)) < 0.1)
@@ -296,7 +352,7 @@ class _Flight:
         st = _State(tel.pos_ned_m, tel.vel_ned_m_s, tel.yaw_rad, self._mass_kg(), tel.wind_ned_m_s, False, t)
         acc = self.vertical.position_control(st, pos_ref, vel_ff_m_s=vel_ref, dt_s=self.period,
                                              speed_xy_m_s=self.speed_limit)
-        acc[:2] = self.lateral.accel_xy(st, t)
+        acc[:2] = self.lateral.accel_xy(self._lateral_view(st), t)
         return None, None, link.send_accel_target(acc, self.yaw)
 
     def _powertrain(self, engine, rpm, setpoint) -> float:
@@ -383,6 +439,7 @@ class _Flight:
         if self.release_t is not None and not self.released and t >= self.release_t:
             self.link.release_payload()
             self.released = True
+            self.est.set_dry_mass(self.est.model.dry_mass_kg - self.params.airframe.payload_kg)
 
     def run_lockstep(self) -> None:
         link, s = self.link, self.stats
@@ -390,6 +447,7 @@ class _Flight:
             t_ref = self.t_offset + k * self.period
             t_prev = link.tel.time_boot_s
             w0 = time.perf_counter()
+            self._estimate_step()
             pos_ref, vel_ref = self.ms.reference(self.mission, t_ref)
             obs = self._observation(t_ref)
             engine, rpm = self.policy.engine_command(obs)
@@ -433,6 +491,7 @@ class _Flight:
                 if t_ref >= t_end_ref - 1e-9:
                     self.last_t = t_ref
                     return
+                self._estimate_step()
                 pos_ref, vel_ref = self.ms.reference(self.mission, t_ref)
                 obs = self._observation(t_ref)
                 if fut is not None and fut.done():
@@ -508,6 +567,11 @@ class _Flight:
                    wall_s=wall, setup_s=self.setup_s, loop_wall_s=loop_wall,
                    speed_x_real_time=flown / loop_wall if flown > 0 else 0.0,
                    **{"lambda": getattr(self, "lam", math.nan)}, lambda_surplus=getattr(self, "lam_surplus", math.nan),
+                   estimator_outliers=self.est.outliers,
+                   estimator_step_ms_p99=self.est.step_ms_percentile(99.0), lateral_state=self.cfg.lateral_state,
+                   estimator=dict(steps=self.est.steps, missing=self.est.missing,
+                                  predict_only=self.est.predict_only, gate_resets=self.est.gate_resets,
+                                  bad_inputs=self.est.bad_inputs, outliers_by_group=dict(self.est.outliers_by_group)),
                    setpoints_sent=self.link.sent_setpoints, battery_setpoints_sent=self.link.sent_battery,
                    link_counters=dict(self.link.counters))
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}

@@ -23,6 +23,16 @@ class EkfResult:
     theta_before: dict  # {sample index: filtered parameter vector of the first pass at that sample}
 
 
+def heun_predict(f, jac, s, u0, u1, p, dt):
+    """One Heun (2nd-order) step of ``ṡ = f(s, u, p)`` over ``dt`` with the input at both ends, and the state part of
+    its transition minus the identity, ``dt·A + dt²·A²/2`` (A at the mean input): the prediction of both the batch
+    EKF/RTS here and the online filter (companion.estimator). Returns ``(s_pred, F − I)``."""
+    k1 = f(s, u0, p)
+    k2 = f(s + dt * k1, u1, p)
+    a, _ = jac(s, 0.5 * (u0 + u1), p)
+    return s + 0.5 * dt * (k1 + k2), dt * a + 0.5 * dt * dt * (a @ a)
+
+
 def ekf_rts(meas, u, dt, f, jac, params_of, theta0, prior_var, r_var, q, n_states, keep_at=(), param_jac=None,
             passes: int = 2) -> EkfResult:
     """Run the filter and smoother.
@@ -78,14 +88,12 @@ def ekf_rts(meas, u, dt, f, jac, params_of, theta0, prior_var, r_var, q, n_state
             th = x[ns:]
             p = params_of(th)
             s = x[:ns]
-            k1 = f(s, u[k - 1], p)
-            k2 = f(s + dt * k1, u[k], p)
+            s_pred, d_f = heun_predict(f, jac, s, u[k - 1], u[k], p, dt)
             um = 0.5 * (u[k - 1] + u[k])
-            a, _ = jac(s, um, p)
             F = np.eye(nz)
-            F[:ns, :ns] += dt * a + 0.5 * dt * dt * (a @ a)
+            F[:ns, :ns] += d_f
             F[:ns, ns:] = dt * dfdtheta(s, um, th, p)
-            x_pred = np.concatenate([s + 0.5 * dt * (k1 + k2), th])
+            x_pred = np.concatenate([s_pred, th])
             P_pred = F @ P @ F.T + Q
             x, P = kf_update(x_pred, P_pred, meas[k], R, H)  # filterpy's update, Joseph form
             xs[k], ps[k], xp[k], pp[k], fs[k] = x, P, x_pred, P_pred, F
