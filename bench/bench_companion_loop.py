@@ -72,7 +72,8 @@ def run_case(rate_hz: float, duration_s: float, rerun: bool, folder: Path) -> di
         v = s.get(key)
         return None if v is None else v / period_ms
 
-    return dict(case=tag, rate_hz=rate_hz, rerun=rerun, rc=rc, steps=s["steps"], period_ms=period_ms,
+    return dict(case=tag, rate_hz=rate_hz, rerun=rerun, rc=rc, reason=s.get("reason", ""), steps=s["steps"],
+                period_ms=period_ms,
                 loop_overruns=s["loop_overruns"], overrun_frac=s["loop_overruns"] / max(s["steps"], 1),
                 plan_late=s["plan_late"],
                 latency_p50_ms=s["latency_p50_ms"], latency_p99_ms=s["latency_p99_ms"],
@@ -99,7 +100,8 @@ def table(rows: list[dict]) -> str:
                      f"{_f(r['latency_p99_ms'], '.2f'):>11}{_f(r['jitter_p50_ms'], '.2f'):>11}"
                      f"{_f(r['jitter_p99_ms'], '.2f'):>11}{_f(r['latency_p99_of_period'], '.3f'):>8}"
                      f"{_f(r['jitter_p99_of_period'], '.3f'):>8}{_f(r['estimator_step_ms_p99'], '.3f'):>11}"
-                     f"{_f(r['estimator_outliers'], 'd'):>5}")
+                     f"{_f(r['estimator_outliers'], 'd'):>5}"
+                     + ("" if r["rc"] == 0 else f"  exit {r['rc']}: {r.get('reason', '')}"))
     return "\n".join(lines)
 
 
