@@ -28,7 +28,7 @@ Policies (CONTROL_AND_MODEL §4, §5.3-5.5, §6; LIMITS "Policies"):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
