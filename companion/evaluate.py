@@ -265,6 +265,11 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
                    lambda_surplus=lam_surplus,
                    wall_ms_per_step=1e3 * f.wall_s_per_step, execution=executions.get(name, ""),
                    **f.violations)
+        bad = [k for k in ("fuel_used_l", "soc_end", "fuel_used_corrected_l", "tracking_rms_m")
+               if not math.isfinite(row[k])]
+        if bad:                                   # never a silent NaN table
+            raise EvaluationError(f"{mission.name} seed {seed} {name}: {', '.join(bad)} not finite (the plant or "
+                                  f"the policy diverged)")
         if traces:
             row["_trace"] = f.trace
         rows.append(row)
