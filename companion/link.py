@@ -15,6 +15,17 @@ sender's address is kept so replies go to the vehicle the link locked on (the fi
 never to whoever else writes to the port. Stale or duplicated LOCAL_POSITION_NED / ATTITUDE (a lossy or reordering
 link) are dropped by their ``time_boot_ms``.
 
+Mission protocol: :meth:`Link.download_mission` (MISSION_REQUEST_LIST → MISSION_COUNT → MISSION_REQUEST_INT per
+item → MISSION_ITEM_INT, each request retried, MISSION_ACK at the end) and :meth:`Link.upload_mission` (the other
+direction) carry :class:`MissionWireItem` (the wire's integer scalings undone: degrees for the global frames, metres
+for the local ones). HOME_POSITION is kept in :attr:`Link.home` (lat deg, lon deg, alt m MSL).
+
+A vehicle restart is noticed, never followed: LOCAL_POSITION_NED / ATTITUDE whose ``time_boot_ms`` goes back by
+more than :attr:`Link.restart_backstep_s`, or a HEARTBEAT with another system id from the vehicle's address, sets
+:attr:`Link.restart_reason` (the control loop takes it as a lost link); a HEARTBEAT of the target system from a new
+address while the locked vehicle is silent is only recorded (``counters['new_vehicle']``, :attr:`Link.new_vehicle`),
+since the heartbeat and stale-position rules already stop the loop.
+
 Signing (optional): :meth:`Link.open` with a 32-byte key signs everything sent and drops every packet that is not
 validly signed with that key (``allow_unsigned_callback`` refuses all), counting them in ``counters['bad_data']``.
 
@@ -33,7 +44,7 @@ import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")   # GENERATOR_STATUS (id 373) exists only in MAVLink 2
 
-__all__ = ["Link", "Telemetry", "SetpointLimits", "NonFiniteSetpoint", "LinkError", "parse_connect",
+__all__ = ["Link", "Telemetry", "SetpointLimits", "NonFiniteSetpoint", "LinkError", "MissionWireItem", "parse_connect",
            "load_signing_key", "COPTER_MODES", "SOURCE_SYSTEM", "SOURCE_COMPONENT"]
 
 SOURCE_SYSTEM = 255
@@ -60,6 +71,14 @@ MASK_POS_VEL_ACC_YAW = _IGN_YAW_RATE                      # 0x800
 MASK_ACC_YAW = _IGN_POS | _IGN_VEL | _IGN_YAW_RATE        # 0x83F
 MASK_TICK = _IGN_POS | _IGN_VEL | _IGN_ACC | _IGN_YAW | _IGN_YAW_RATE  # 0xDFF: a pure lockstep clock tick
 UINT16_MAX = 65535
+# mission protocol
+MAV_MISSION_ACCEPTED = 0
+MAV_MISSION_TYPE_MISSION = 0
+FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 0, 3, 5, 6
+FRAME_LOCAL_OFFSET_NED = 7
+GLOBAL_FRAMES = (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT,
+                 10, 11)                                    # + GLOBAL_TERRAIN_ALT(_INT)
+LOCAL_FRAMES = (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED)
 GRAVITY_M_S2 = 9.80665
 SIGNING_KEY_LEN = 32
 
@@ -188,6 +207,42 @@ class SetpointLimits:
         return bool(ok)
 
 
+@dataclass(frozen=True)
+class MissionWireItem:
+    """One mission item as MISSION_ITEM_INT carries it, with the integer scalings undone: ``x``/``y`` are latitude /
+    longitude in degrees in the global frames, north / east in metres in the local ones; ``z`` as on the wire
+    (altitude m, relative or MSL by the frame; down m in MAV_FRAME_LOCAL_NED)."""
+
+    seq: int
+    frame: int
+    command: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    current: int = 0
+    autocontinue: int = 1
+
+    @classmethod
+    def from_msg(cls, msg) -> "MissionWireItem":
+        """From a MISSION_ITEM_INT (x, y scaled integers) or a MISSION_ITEM (floats)."""
+        x, y = float(msg.x), float(msg.y)
+        if msg.get_type() == "MISSION_ITEM_INT":
+            scale = 1e-4 if msg.frame in LOCAL_FRAMES else 1e-7
+            x, y = x * scale, y * scale
+        return cls(int(msg.seq), int(msg.frame), int(msg.command), float(msg.param1), float(msg.param2),
+                   float(msg.param3), float(msg.param4), x, y, float(msg.z), int(msg.current),
+                   int(msg.autocontinue))
+
+    def wire_xy(self) -> tuple[int, int]:
+        scale = 1e4 if self.frame in LOCAL_FRAMES else 1e7
+        return (int(min(max(round(self.x * scale), -2 ** 31), 2 ** 31 - 1)),
+                int(min(max(round(self.y * scale), -2 ** 31), 2 ** 31 - 1)))
+
+
 def _finite(*arrays) -> bool:
     for a in arrays:
         if a is not None and not np.all(np.isfinite(np.asarray(a, float))):
@@ -286,6 +341,18 @@ class Link:
         self.on_message = None           # optional callable(msg) after each message is taken
         self.command_timeout_s = 0.5     # per attempt: a lost command or ack costs this much
         self.command_retries = 5
+        self.home: tuple[float, float, float] | None = None    # HOME_POSITION: lat deg, lon deg, alt m MSL
+        self._mission_count: int | None = None
+        self._mission_count_at = -math.inf
+        self._mission_items: dict[int, MissionWireItem] = {}
+        self._mission_acks: list[tuple[int, float]] = []       # (MAV_MISSION_RESULT, wall time)
+        self._mission_requests: list[tuple[int, float]] = []   # (seq, wall time) the vehicle asked for (upload)
+        #: set when the vehicle this link locked on restarted (see the module docstring); the loop fails safe
+        self.restart_reason: str | None = None
+        self.restart_backstep_s = 1.0
+        self.new_vehicle: tuple | None = None                  # (address, wall time) of a new vehicle process
+        self.replaced_after_s = 0.5      # the locked vehicle silent this long: a new address is looked at
+        self._last_rx = -math.inf        # wall time of the last datagram from the locked vehicle
 
     # ----------------------------------------------------------------------------------------------- lifecycle
     def open(self) -> "Link":
@@ -332,6 +399,10 @@ class Link:
         self.vehicle_addr = None
         self.tel = Telemetry()
         self.acks.clear()
+        self.home = None
+        self.restart_reason = None
+        self.new_vehicle = None
+        self._last_rx = -math.inf
         if self.conn is not None and self.kind == "udpin":
             self.conn.clients = set()
             self.conn.clients_last_alive = {}
@@ -359,17 +430,14 @@ class Link:
     def _datagram(self, data: bytes, addr) -> int:
         if (self.vehicle_addr is not None and addr != self.vehicle_addr) or addr in self.excluded_addrs:
             self.count("other_sender")
+            if self.vehicle_addr is not None and addr not in self.excluded_addrs and \
+                    time.monotonic() - self._last_rx > self.replaced_after_s:
+                self._look_at_new_sender(data, addr)
             return 0
-        mav = self.mav
-        # a datagram carries whole frames: whatever a bad header left waiting is junk
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = self.mod.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
-        try:
-            msgs = mav.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - a parser raising on garbage must not stop the loop
-            self.count("bad_data")
+        if self.vehicle_addr is not None:
+            self._last_rx = time.monotonic()
+        msgs = self._parse(data)
+        if msgs is None:
             return 0
         k = 0
         for msg in msgs:
@@ -378,17 +446,50 @@ class Link:
                 continue
             if msg.get_srcSystem() != self.target_system:
                 self.count("other_system")
+                if self.vehicle_addr is not None and msg.get_type() == "HEARTBEAT" and \
+                        msg.get_srcComponent() == self.target_component and self.restart_reason is None:
+                    self.restart_reason = (f"the vehicle's address {addr[0]}:{addr[1]} now sends as system "
+                                           f"{msg.get_srcSystem()}, not {self.target_system}")
                 continue
             if self.vehicle_addr is None:
                 if msg.get_type() != "HEARTBEAT" or msg.get_srcComponent() != self.target_component:
                     continue
                 self.vehicle_addr = addr
+                self._last_rx = time.monotonic()
                 if self.kind == "udpin":
                     self.conn.clients = {addr}
                     self.conn.clients_last_alive = {addr: time.time()}
             self._take(msg)
             k += 1
         return k
+
+    def _look_at_new_sender(self, data: bytes, addr) -> None:
+        """The locked vehicle has gone quiet and someone else sends: record a heartbeat of the target system."""
+        if self.new_vehicle is not None and self.new_vehicle[0] == addr:
+            return
+        for msg in self._parse(data) or []:
+            if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == self.target_system and \
+                    msg.get_srcComponent() == self.target_component:
+                self.new_vehicle = (addr, time.monotonic())
+                self.count("new_vehicle")
+                return
+
+    def _parse(self, data: bytes):
+        mav = self.mav
+        # a datagram carries whole frames: whatever a bad header left waiting is junk
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = self.mod.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+        try:
+            return mav.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - a parser raising on garbage must not stop the loop
+            self.count("bad_data")
+            return None
+
+    def _went_back(self, what: str, ts: float, last: float) -> None:
+        if last - ts > self.restart_backstep_s and self.restart_reason is None:
+            self.restart_reason = f"{what} time_boot_ms went back from {last:.1f} s to {ts:.1f} s (a reboot)"
 
     def _take(self, msg) -> None:
         t = msg.get_type()
@@ -403,6 +504,7 @@ class Link:
             ts = msg.time_boot_ms * 1e-3
             if math.isfinite(tel.time_boot_s) and ts <= tel.time_boot_s:
                 self.count("stale_position" if ts < tel.time_boot_s else "duplicate_position")
+                self._went_back("LOCAL_POSITION_NED", ts, tel.time_boot_s)
                 return
             tel.time_boot_s = ts
             tel.pos_ned_m = np.array([msg.x, msg.y, msg.z], float)
@@ -411,6 +513,7 @@ class Link:
             ts = msg.time_boot_ms * 1e-3
             if math.isfinite(tel.attitude_time_s) and ts <= tel.attitude_time_s:
                 self.count("stale_attitude")
+                self._went_back("ATTITUDE", ts, tel.attitude_time_s)
                 return
             tel.attitude_time_s = ts
             tel.roll_rad, tel.pitch_rad, tel.yaw_rad = float(msg.roll), float(msg.pitch), float(msg.yaw)
@@ -443,6 +546,24 @@ class Link:
             tel.wind_ned_m_s = np.array([-msg.speed * math.cos(d), -msg.speed * math.sin(d), -msg.speed_z])
         elif t == "COMMAND_ACK":
             self.acks[int(msg.command)] = (int(msg.result), now)
+        elif t in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK", "MISSION_REQUEST_INT",
+                   "MISSION_REQUEST"):
+            if msg.target_system not in (0, self.source_system) or \
+                    getattr(msg, "mission_type", 0) != MAV_MISSION_TYPE_MISSION:
+                self.count("mission_not_for_us")
+                return
+            if t == "MISSION_COUNT":
+                self._mission_count, self._mission_count_at = int(msg.count), now
+            elif t == "MISSION_ACK":
+                self._mission_acks.append((int(msg.type), now))
+                del self._mission_acks[:-20]
+            elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+                self._mission_requests.append((int(msg.seq), now))
+                del self._mission_requests[:-20]
+            else:
+                self._mission_items[int(msg.seq)] = MissionWireItem.from_msg(msg)
+        elif t == "HOME_POSITION":
+            self.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
         elif t == "PARAM_VALUE":
             name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else msg.param_id
             self.params[name.split("\x00", 1)[0]] = float(msg.param_value)
@@ -473,6 +594,96 @@ class Link:
             if left <= 0:
                 return False
             self.poll(min(0.05, left))
+
+    # ------------------------------------------------------------------------------------------ mission protocol
+    def download_mission(self, timeout_s: float | None = None, retries: int | None = None) -> list[MissionWireItem]:
+        """The vehicle's mission (MISSION_REQUEST_LIST → MISSION_COUNT → MISSION_REQUEST_INT / MISSION_ITEM_INT per
+        item → MISSION_ACK), each request resent up to ``retries`` times after ``timeout_s`` (defaults: the command
+        ones). ``[]`` when the vehicle has none (seq 0, home, counts as an item). LinkError if the vehicle stops
+        answering or refuses (its MISSION_ACK error)."""
+        timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
+        retries = self.command_retries if retries is None else retries
+        ts, tc = self.target_system, self.target_component
+        self._mission_items.clear()
+        acks0 = len(self._mission_acks)
+
+        def refused():
+            for code, _ in self._mission_acks[acks0:]:
+                if code != MAV_MISSION_ACCEPTED:
+                    return code
+            return None
+
+        count = None
+        for _ in range(retries + 1):
+            sent = time.monotonic()
+            self.mav.mission_request_list_send(ts, tc, MAV_MISSION_TYPE_MISSION)
+            if self.wait_for(lambda: self._mission_count_at >= sent or refused() is not None, timeout_s):
+                if refused() is not None:
+                    raise LinkError(f"the vehicle refused the mission download (MAV_MISSION_RESULT {refused()})")
+                count = self._mission_count
+                break
+        if count is None:
+            raise LinkError(f"no MISSION_COUNT from the vehicle within {retries + 1} requests")
+        if count == 0:
+            self.mav.mission_ack_send(ts, tc, MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_MISSION)
+            return []
+        items = []
+        for seq in range(count):
+            for _ in range(retries + 1):
+                self.mav.mission_request_int_send(ts, tc, seq, MAV_MISSION_TYPE_MISSION)
+                if self.wait_for(lambda: seq in self._mission_items or refused() is not None, timeout_s):
+                    break
+            code = refused()
+            if code is not None:
+                raise LinkError(f"the vehicle refused mission item {seq} (MAV_MISSION_RESULT {code})")
+            if seq not in self._mission_items:
+                raise LinkError(f"no MISSION_ITEM_INT {seq} of {count} from the vehicle within {retries + 1} "
+                                f"requests")
+            items.append(self._mission_items[seq])
+        self.mav.mission_ack_send(ts, tc, MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_MISSION)
+        self.count("mission_downloads")
+        return items
+
+    def upload_mission(self, items, timeout_s: float | None = None, retries: int | None = None) -> None:
+        """Send ``items`` (:class:`MissionWireItem`, seq 0 = home) with the mission protocol: MISSION_COUNT, then
+        MISSION_ITEM_INT for each MISSION_REQUEST(_INT) until the vehicle's MISSION_ACK. LinkError if it refuses
+        or stops asking (MISSION_COUNT resent ``retries`` times while nothing is asked)."""
+        timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
+        retries = self.command_retries if retries is None else retries
+        items = list(items)
+        ts, tc = self.target_system, self.target_component
+        self._mission_requests.clear()
+        acks0 = len(self._mission_acks)
+        misses = 0
+        served = 0
+        self.mav.mission_count_send(ts, tc, len(items), MAV_MISSION_TYPE_MISSION)
+        while True:
+            got = self.wait_for(lambda: bool(self._mission_requests) or len(self._mission_acks) > acks0, timeout_s)
+            if len(self._mission_acks) > acks0:
+                code = self._mission_acks[acks0][0]
+                if code != MAV_MISSION_ACCEPTED:
+                    raise LinkError(f"the vehicle refused the mission (MAV_MISSION_RESULT {code})")
+                if served < len(items) and items:
+                    raise LinkError(f"the vehicle ended the upload after {served} of {len(items)} items")
+                return
+            if not got:
+                misses += 1
+                if misses > retries:
+                    raise LinkError("the vehicle stopped asking for mission items")
+                if served == 0:
+                    self.mav.mission_count_send(ts, tc, len(items), MAV_MISSION_TYPE_MISSION)
+                continue
+            misses = 0
+            while self._mission_requests:
+                seq, _ = self._mission_requests.pop(0)
+                if not 0 <= seq < len(items):
+                    continue
+                it = items[seq]
+                x, y = it.wire_xy()
+                self.mav.mission_item_int_send(ts, tc, seq, it.frame, it.command, it.current, it.autocontinue,
+                                               it.param1, it.param2, it.param3, it.param4, x, y, it.z,
+                                               MAV_MISSION_TYPE_MISSION)
+                served = max(served, seq + 1)
 
     # -------------------------------------------------------------------------------------------------- sending
     def command(self, cmd: int, params=(), timeout_s: float | None = None, retries: int | None = None) -> int | None:

@@ -40,10 +40,29 @@ State estimate
     compare. The vertical axis, the vehicle's own cascade (``--lateral vehicle``) and the tracking score stay on the
     raw telemetry (the truth the vehicle reports).
 
+Mission from the vehicle (``RunConfig.mission = "vehicle"``): before anything else the loop waits for the heartbeat,
+asks for HOME_POSITION and downloads the vehicle's mission (:meth:`companion.link.Link.download_mission`), and
+:func:`mission_from_items` turns it into the :class:`sitl.model.missions.Mission` the reference is built from: NED
+about home (the global frames through :func:`sitl.mavlink_vehicle.global_to_ned` about HOME_POSITION, else item 0,
+else the simulator's home; MAV_FRAME_LOCAL_NED as is), a NAV_TAKEOFF a climb at
+:data:`sitl.model.missions.CLIMB_SPEED_M_S` over home (merged with a first waypoint at the same place), leg speeds
+from DO_CHANGE_SPEED (param2), holds from NAV_WAYPOINT / NAV_LOITER_TIME param1, a DO_GRIPPER release between the two
+halves of a hold the payload drop, the altitude from the takeoff, calm wind, duration the path time + 10 s (rounded
+up, as :mod:`sitl.model.missions`). LAND / RTL / LOITER_UNLIM end the tracked path. A vehicle without a mission (or
+with one the reference cannot express) raises :class:`MissionError` (``companion run``: exit 2); a download the
+vehicle does not answer is a failsafe (exit 3, a short summary).
+
+Identified design model (``RunConfig.design_params``): the lateral laws are designed on it (their ``reset``), while
+the limits, the dispatch policy, the estimator and the accounting stay on ``RunConfig.params``; the summary's
+``lateral_design_model`` says which ("identified" / "plant", None without a lateral law).
+
 Failsafes (exit code 3): no new LOCAL_POSITION_NED for ``stale_periods`` periods (lockstep: ``lockstep_wait_s`` of
-wall time after a tick), no HEARTBEAT for ``heartbeat_timeout_s``, or a non-finite setpoint. Then commanding stops,
-the battery goes back to the passive bus, LOITER is requested once (not waited for), and the loop returns at once
-with the summary of what was flown. The mission's end (``duration_s`` of reference time flown) is exit code 0.
+wall time after a tick), no HEARTBEAT for ``heartbeat_timeout_s``, a vehicle restart (``Link.restart_reason``: its
+boot time went back, or its address now speaks as another system; the reason then says so, as it does when a new
+vehicle process was seen on the port before the heartbeat or stale rule fired), or a non-finite setpoint. Then
+commanding stops, the battery goes back to the passive bus, LOITER is requested once (not waited for), and the loop
+returns at once with the summary of what was flown. The mission's end (``duration_s`` of reference time flown) is
+exit code 0.
 
 Powertrain commands: the battery setpoint (HYBRID_BATTERY_SETPOINT, NaN = passive) every period; the policy's
 engine command only when it changes (MAV_CMD_LOWEHEISER_SET_STATE); the payload release (MAV_CMD_DO_GRIPPER) once
@@ -63,6 +82,7 @@ time), estimator (its other counters) and lateral_state.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -70,9 +90,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion import dispatch as dp
-from companion.link import Link, NonFiniteSetpoint, SetpointLimits
+from companion.link import Link, LinkError, MissionWireItem, NonFiniteSetpoint, SetpointLimits
 
-__all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "EXIT_DONE", "EXIT_FAILSAFE", "known_policies"]
+__all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "EXIT_DONE", "EXIT_FAILSAFE", "known_policies",
+           "MissionError", "mission_from_items", "mission_wire_items", "fetch_vehicle_mission", "VEHICLE_MISSION"]
 
 EXIT_DONE, EXIT_FAILSAFE = 0, 3
 LATERAL_LAWS = ("lqr-blind", "lqr-aware")
@@ -87,17 +108,176 @@ UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POS
 _PLANS: dict = {}
 
 
+VEHICLE_MISSION = "vehicle"          # RunConfig.mission / --mission: download it from the vehicle
+# MAV_CMD numbers the mission conversion knows
+_NAV_WAYPOINT, _NAV_LOITER_UNLIM, _NAV_LOITER_TIME, _NAV_RTL, _NAV_LAND, _NAV_TAKEOFF = 16, 17, 19, 20, 21, 22
+_DO_CHANGE_SPEED, _DO_GRIPPER = 178, 211
+_FRAME_GLOBAL_MSL = (0, 5)
+_FRAME_GLOBAL_REL = (3, 6, 10, 11)   # relative altitude (terrain altitude taken as relative: flat ground)
+_FRAME_LOCAL_NED = 1
+_FRAME_MISSION = 2
+_SAME_M = 0.01
+
+
 def known_policies() -> tuple[str, ...]:
     return tuple(dp.DISPATCH_POLICIES) + LATERAL_LAWS
 
 
+class MissionError(ValueError):
+    """The vehicle's mission cannot be flown (none, or items the reference cannot express); the message says why."""
+
+
+def mission_from_items(items, home=None, name: str = VEHICLE_MISSION, seed: int = 0,
+                       default_speed_m_s: float = 10.0, payload_kg: float = 0.0):
+    """A :class:`sitl.model.missions.Mission` from downloaded :class:`~companion.link.MissionWireItem` (seq 0 =
+    home; see the module docstring for the rules). ``home`` (lat deg, lon deg, alt m MSL) for the global frames;
+    None: item 0 if it carries a position, else the simulator's home. ``default_speed_m_s`` until the first
+    DO_CHANGE_SPEED (ArduCopter: WPNAV_SPEED). MissionError if nothing can be flown."""
+    from sitl.flightlog import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG
+    from sitl.mavlink_vehicle import global_to_ned
+    from sitl.model import missions as ms
+    from sitl.model.params import WindParams
+    items = sorted(items, key=lambda it: it.seq)
+    if len(items) < 2:
+        raise MissionError("the vehicle has no mission (nothing after the home item)")
+    if home is None:
+        h = items[0]
+        if h.frame in _FRAME_GLOBAL_MSL + _FRAME_GLOBAL_REL and (h.x != 0.0 or h.y != 0.0) and \
+                all(math.isfinite(v) for v in (h.x, h.y, h.z)):
+            home = (h.x, h.y, h.z if h.frame in _FRAME_GLOBAL_MSL else HOME_ALT_M)
+        else:
+            home = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)
+
+    def position(it):
+        """(north, east, down); north/east None for "here" (no position on a global item)."""
+        if not all(math.isfinite(v) for v in (it.x, it.y, it.z)):
+            raise MissionError(f"mission item {it.seq}: non-finite position")
+        if it.frame == _FRAME_LOCAL_NED:
+            return it.x, it.y, it.z
+        if it.frame in _FRAME_GLOBAL_MSL + _FRAME_GLOBAL_REL:
+            n = e = None
+            if it.x != 0.0 or it.y != 0.0:
+                n, e = global_to_ned(it.x, it.y, home)
+            d = -(it.z - home[2]) if it.frame in _FRAME_GLOBAL_MSL else -it.z
+            return n, e, d
+        raise MissionError(f"mission item {it.seq}: frame {it.frame} is not supported (global or local NED only)")
+
+    speed = float(default_speed_m_s)
+    wps: list = []
+    takeoff_idx = None         # index of a takeoff climb waypoint a first waypoint at the same place replaces
+    drop_after = None          # waypoint index a DO_GRIPPER release followed
+    payload_drop = None
+    altitude = None
+    here = np.zeros(3)
+    for it in items[1:]:
+        cmd = it.command
+        if cmd == _DO_CHANGE_SPEED:
+            if math.isfinite(it.param2) and it.param2 > 0:
+                speed = float(it.param2)
+            continue
+        if cmd == _DO_GRIPPER:
+            if it.param2 == 0 and wps:            # param2 0: release
+                drop_after = len(wps) - 1
+            continue
+        if cmd in (_NAV_LAND, _NAV_RTL, _NAV_LOITER_UNLIM):
+            break                                 # the tracked path ends here (the reference holds)
+        if cmd not in (_NAV_WAYPOINT, _NAV_LOITER_TIME, _NAV_TAKEOFF):
+            continue                              # other DO items: nothing the reference tracks
+        n, e, d = position(it)
+        if cmd == _NAV_TAKEOFF:
+            d = -abs(it.z) if it.frame != _FRAME_LOCAL_NED else d
+            altitude = -d if altitude is None else altitude
+            wps.append(ms.Waypoint(float(here[0]), float(here[1]), float(d), ms.CLIMB_SPEED_M_S, 0.0))
+            takeoff_idx = len(wps) - 1
+            here = np.array([here[0], here[1], d])
+            continue
+        if n is None:
+            n, e = float(here[0]), float(here[1])
+        hold = float(it.param1) if math.isfinite(it.param1) and it.param1 > 0 else 0.0
+        q = np.array([n, e, d], float)
+        if drop_after is not None and drop_after == len(wps) - 1 and float(np.linalg.norm(q - here)) < _SAME_M:
+            w = wps[-1]                               # the second half of a hold split by the release
+            wps[-1] = dataclasses.replace(w, hold_s=w.hold_s + hold)
+            payload_drop = (len(wps) - 1, float(payload_kg))
+            drop_after = None
+            continue
+        drop_after = None
+        wp = ms.Waypoint(float(n), float(e), float(d), speed, hold)
+        if takeoff_idx is not None and takeoff_idx == len(wps) - 1 and float(np.linalg.norm(q - here)) < _SAME_M:
+            wps[-1] = wp                              # the first waypoint is the takeoff's target: one climb
+        else:
+            wps.append(wp)
+        takeoff_idx = None
+        here = q
+    if not wps:
+        raise MissionError("the vehicle's mission has no waypoint to fly")
+    if altitude is None:
+        altitude = -wps[0].down_m
+    wps = tuple(wps)
+    m = ms.Mission(name, 0.0, wps, float(altitude), WindParams.calm(), payload_drop,
+                   max(w.speed_m_s for w in wps), seed)
+    t_end = ms.path_time_s(m)
+    if not math.isfinite(t_end):
+        raise MissionError("the vehicle's mission has no finite path time")
+    return dataclasses.replace(m, duration_s=float(math.ceil(t_end + 10.0)))
+
+
+def mission_wire_items(mission, home=None) -> list[MissionWireItem]:
+    """The wire items of ``mission`` as a ground station would upload it: seq 0 home (MAV_FRAME_GLOBAL), a
+    NAV_TAKEOFF to the mission altitude, then per waypoint a DO_CHANGE_SPEED where the leg speed changes and a
+    NAV_WAYPOINT (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, hold in param1); the payload drop as a DO_GRIPPER release
+    between the halves of its hold (:func:`sitl.vehicle.mission_items_from_waypoints`). The inverse of
+    :func:`mission_from_items` up to the wire's 1e-7 degree resolution (about 1 cm)."""
+    from sitl.flightlog import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG
+    from sitl.mavlink_vehicle import ned_to_global
+    from sitl.vehicle import mission_items_from_waypoints
+    home = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M) if home is None else tuple(home)
+    out = [MissionWireItem(0, 0, _NAV_WAYPOINT, x=home[0], y=home[1], z=home[2])]
+    speed = None
+    for it in mission_items_from_waypoints(mission.waypoints, mission.altitude_m, mission.payload_drop)[1:]:
+        seq = len(out)
+        if it.command == _NAV_TAKEOFF:
+            out.append(MissionWireItem(seq, 6, _NAV_TAKEOFF, z=-it.down_m))
+        elif it.command == _DO_GRIPPER:
+            out.append(MissionWireItem(seq, _FRAME_MISSION, _DO_GRIPPER, param1=1.0, param2=0.0))
+        elif it.command == _NAV_WAYPOINT:
+            if it.speed_m_s is not None and it.speed_m_s != speed:
+                speed = it.speed_m_s
+                out.append(MissionWireItem(seq, _FRAME_MISSION, _DO_CHANGE_SPEED, param1=1.0, param2=speed,
+                                           param3=-1.0))
+                seq += 1
+            lat, lon, _ = ned_to_global(it.north_m, it.east_m, it.down_m, home)
+            out.append(MissionWireItem(seq, 6, _NAV_WAYPOINT, param1=it.hold_s, x=lat, y=lon, z=-it.down_m))
+    return out
+
+
+def fetch_vehicle_mission(link: Link, cfg: "RunConfig"):
+    """Wait for the vehicle, download its mission and convert it (:func:`mission_from_items`). LinkError when the
+    vehicle does not answer; MissionError when it has nothing to fly."""
+    if not link.wait_heartbeat(cfg.connect_timeout_s):
+        raise LinkError(f"no heartbeat from the vehicle on {link.connect} within {cfg.connect_timeout_s:g} s")
+    if link.home is None:
+        link.request_message("HOME_POSITION")
+        link.wait_for(lambda: link.home is not None, 1.0)
+    items = link.download_mission()
+    if not items:
+        raise MissionError("the vehicle has no mission (MISSION_COUNT 0)")
+    wpnav = link.params.get("WPNAV_SPEED")
+    return mission_from_items(items, link.home, seed=cfg.seed,
+                              default_speed_m_s=wpnav / 100.0 if wpnav and wpnav > 0 else 10.0,
+                              payload_kg=float(cfg.params.airframe.payload_kg))
+
+
 @dataclass
 class RunConfig:
-    """One flight. ``params`` are the plant parameters the policy and the limits are built on (HybridParams)."""
+    """One flight. ``params`` are the plant parameters the policy and the limits are built on (HybridParams).
+    ``mission``: a name M1..M5, a :class:`sitl.model.missions.Mission`, or ``"vehicle"`` (downloaded first).
+    ``design_params``: the parameters the lateral laws are designed on (an identified model), default ``params``;
+    ``design_source`` names where they came from, for the summary."""
 
     policy: str
     params: object
-    mission: str = "M1"
+    mission: object = "M1"
     seed: int = 0
     rate_hz: float = 10.0
     lockstep: bool = False
@@ -112,6 +292,8 @@ class RunConfig:
     #                                      None: the vehicle's own position controller tracks the reference
     lateral_state: str = "filtered-velocity"   # what the lqr-* law sees: the estimator's velocity + raw position,
     #                                            "filtered" (both from the estimator) or "raw" telemetry
+    design_params: object | None = None
+    design_source: str | None = None
 
 
 @dataclass
@@ -166,7 +348,7 @@ class _Flight:
         self.ms = ms
         self.link, self.cfg, self.dash = link, cfg, dashboard
         self.params = cfg.params
-        self.mission = ms.get_mission(cfg.mission, cfg.seed)
+        self.mission = cfg.mission if isinstance(cfg.mission, ms.Mission) else ms.get_mission(cfg.mission, cfg.seed)
         self.duration = float(self.mission.duration_s if cfg.duration_s is None else cfg.duration_s)
         self.period = 1.0 / cfg.rate_hz
         self.n_steps = int(round(self.duration / self.period))
@@ -259,7 +441,8 @@ class _Flight:
         from companion import optimal as opt
         cfg, p = self.cfg, self.params
         soc0 = self.soc_start
-        key = (self.mission.name, self.mission.seed, p, round(soc0, 6))
+        downloaded = self.mission.name == VEHICLE_MISSION
+        key = (self.mission.name, self.mission.seed, self.mission.waypoints if downloaded else None, p, round(soc0, 6))
         plan = _PLANS.get(key)
         if plan is None:
             forecast = ev.forecast_load(self.mission, p, soc0)
@@ -283,7 +466,7 @@ class _Flight:
             from companion.lateral import make_lateral_law
             from sitl.autopilot import Autopilot
             self.lateral = make_lateral_law(law)
-            self.lateral.reset(self.mission, p, self.period)
+            self.lateral.reset(self.mission, p if cfg.design_params is None else cfg.design_params, self.period)
             self.vertical = Autopilot()
         else:
             self.lateral = None
@@ -397,11 +580,20 @@ class _Flight:
             self.dash.log_step(float(t_ref), {k: float(v) for k, v in sample.items()}, self.label)
 
     def _check_link(self, now: float) -> None:
-        tel, cfg = self.link.tel, self.cfg
+        link, cfg = self.link, self.cfg
+        tel = link.tel
+        if link.restart_reason is not None:
+            raise _Failsafe(f"vehicle restarted: {link.restart_reason}")
         if tel.age_s("HEARTBEAT", now) > cfg.heartbeat_timeout_s:
-            raise _Failsafe(f"no HEARTBEAT for {cfg.heartbeat_timeout_s:g} s")
+            raise _Failsafe(f"no HEARTBEAT for {cfg.heartbeat_timeout_s:g} s{self._new_vehicle_note()}")
         if not cfg.lockstep and tel.age_s("LOCAL_POSITION_NED", now) > cfg.stale_periods * self.period:
-            raise _Failsafe(f"LOCAL_POSITION_NED stale for {cfg.stale_periods} periods")
+            raise _Failsafe(f"LOCAL_POSITION_NED stale for {cfg.stale_periods} periods{self._new_vehicle_note()}")
+
+    def _new_vehicle_note(self) -> str:
+        nv = self.link.new_vehicle
+        if nv is None:
+            return ""
+        return f" (a new vehicle process at {nv[0][0]}:{nv[0][1]}: the vehicle restarted?)"
 
     # --------------------------------------------------------------------------------------------- lockstep
     def _await_lockstep(self, t_prev: float) -> bool:
@@ -459,7 +651,10 @@ class _Flight:
             s.latencies_ms.append(latency_ms)
             s.batt_sent_w.append(sent_batt)
             if not self._await_lockstep(t_prev):
-                raise _Failsafe(f"no LOCAL_POSITION_NED within {self.cfg.lockstep_wait_s:g} s of a lockstep tick")
+                if link.restart_reason is not None:
+                    raise _Failsafe(f"vehicle restarted: {link.restart_reason}")
+                raise _Failsafe(f"no LOCAL_POSITION_NED within {self.cfg.lockstep_wait_s:g} s of a lockstep tick"
+                                f"{self._new_vehicle_note()}")
             self._check_link(time.monotonic())
             self._soc_lockstep()
             s.steps += 1
@@ -572,6 +767,12 @@ class _Flight:
                    estimator=dict(steps=self.est.steps, missing=self.est.missing,
                                   predict_only=self.est.predict_only, gate_resets=self.est.gate_resets,
                                   bad_inputs=self.est.bad_inputs, outliers_by_group=dict(self.est.outliers_by_group)),
+                   lateral_design_model=(None if self.lateral is None else
+                                         "identified" if self.cfg.design_params is not None else "plant")
+                   if hasattr(self, "lateral") else None,
+                   lateral_design_source=self.cfg.design_source,
+                   mission_source="vehicle" if self.mission.name == VEHICLE_MISSION else "named",
+                   mission_duration_s=self.mission.duration_s,
                    setpoints_sent=self.link.sent_setpoints, battery_setpoints_sent=self.link.sent_battery,
                    link_counters=dict(self.link.counters))
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
@@ -588,7 +789,20 @@ def fly_link(link: Link, cfg: RunConfig, dashboard=None, on_start=None) -> Fligh
     speed limit, the battery window of ``cfg.params``). Exit code 0 when the reference time has been flown, 3 on a
     failsafe (``FlightResult.reason`` says which). KeyboardInterrupt is a failsafe too. ``on_start()`` is called
     once the vehicle is armed in GUIDED and the first setpoint is about to go.
+
+    ``cfg.mission == "vehicle"``: the mission is downloaded first (:func:`fetch_vehicle_mission`); no answer is exit
+    3 with a short summary, no mission raises :class:`MissionError`.
     """
+    if isinstance(cfg.mission, str) and cfg.mission.lower() == VEHICLE_MISSION:
+        try:
+            mission = fetch_vehicle_mission(link, cfg)
+        except LinkError as exc:
+            reason = f"mission download: {exc}"
+            bare = dict(policy=cfg.policy, mission=VEHICLE_MISSION, mission_source="vehicle",
+                        run=cfg.label or cfg.policy, exit_code=EXIT_FAILSAFE, reason=reason, lockstep=cfg.lockstep,
+                        steps=0, flown_s=0.0, link_counters=dict(link.counters))
+            return FlightResult(EXIT_FAILSAFE, bare, reason)
+        cfg = dataclasses.replace(cfg, mission=mission)
     f = _Flight(link, cfg, dashboard)
     link.limits = SetpointLimits.for_vehicle(cfg.params, f.speed_limit)
     code = EXIT_DONE

@@ -1,6 +1,7 @@
 """``companion run``: fly a dispatch policy (or a lateral law) over MAVLink against a vehicle.
 
-    companion run --connect udpin:HOST:PORT --policy NAME [--params PRESET|FILE.toml] [--mission M1..M5] [--seed N]
+    companion run --connect udpin:HOST:PORT --policy NAME [--params PRESET|FILE.toml] [--params params.json]
+                  [--mission M1..M5|vehicle] [--seed N]
                   [--rate HZ] [--lockstep] [--takeoff] [--duration S] [--summary F.json] [--signing-key FILE]
                   [--compare passive] [--rerun-save F.rrd | --rerun-connect URL | --rerun-spawn]
 
@@ -9,6 +10,17 @@ The vehicle is ``sitl run --out udp:HOST:PORT`` (or a real one) with the same mi
 it waits (``--connect-timeout``, default 60 s) for a *new* vehicle process on the same port, which the caller starts
 once the first one has ended (a simulated vehicle cannot be reset over MAVLink); the summary then has the second
 flight under ``"compare"`` and the corrected-fuel saving under ``"saving_vs_passive_pct"``.
+
+``--mission vehicle`` downloads the vehicle's own mission (MISSION_REQUEST_LIST ... MISSION_ACK) and tracks its
+reference (:func:`companion.loop.mission_from_items`); a vehicle without a mission is exit 2 ("the vehicle has no
+mission"), one that does not answer the download exit 3.
+
+``--params`` may be given twice: the plant (a preset name or a .toml file; default ``default``) and an identified
+model, the ``params.json`` of ``logtools identify --model hybrid`` (recognised by its .json suffix or a leading
+``{``). The lateral laws (lqr-*) are then designed on the identified model (its drag, through
+:func:`companion.evaluate.design_params_from_identified`) while the limits, the dispatch policy and the estimator
+use the plant; the summary's ``lateral_design_model`` is ``"identified"`` (``lateral_design_source`` the file). An
+inconsistent params.json is exit 2 naming the field; one with ``--lateral vehicle`` (no law to design) too.
 
 The summary JSON (``--summary``, also printed on stdout) is written on exit 0 and on exit 3 (what was flown until the
 failsafe). Exit codes as DESIGN.md: 0 done, 2 bad input (one line on stderr, nothing written), 3 link lost or
@@ -39,8 +51,12 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--lateral", default="lqr-aware", choices=["lqr-aware", "lqr-blind", "vehicle"],
                    help="lateral law: the composite LQR with preview (default), blind, or the vehicle's own position "
                         "controller tracking the reference")
-    r.add_argument("--params", default="default", help="plant parameters: a preset name or a .toml file")
-    r.add_argument("--mission", default="M1", help="mission M1..M5 (default M1)")
+    r.add_argument("--params", action="append", default=None, metavar="P",
+                   help="plant parameters (a preset name or a .toml file; default 'default') and/or an identified "
+                        "model (params.json of logtools identify --model hybrid) the lateral laws are designed on; "
+                        "may be given twice")
+    r.add_argument("--mission", default="M1",
+                   help="mission M1..M5 (default M1), or 'vehicle': download the vehicle's mission and fly that")
     r.add_argument("--seed", type=int, default=0, help="mission seed, as given to sitl run (default 0)")
     r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
     r.add_argument("--lockstep", action="store_true", help="the vehicle is in lockstep: each setpoint is a tick")
@@ -75,6 +91,51 @@ def _load_params(spec: str):
         raise RunUsageError(f"--params {spec}: {exc}") from None
 
 
+def _is_identified(spec: str) -> bool:
+    """A params.json (by suffix, or a file whose first non-blank character is '{')."""
+    path = pathlib.Path(spec)
+    if path.suffix.lower() == ".json":
+        return True
+    if not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as f:
+            head = f.read(256).lstrip()
+    except OSError:
+        return False
+    return head[:1] == b"{"
+
+
+def _load_design(spec: str, params):
+    from companion import evaluate as ev
+    try:
+        text = pathlib.Path(spec).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RunUsageError(f"--params {spec}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise RunUsageError(f"--params {spec}: not a JSON text file") from None
+    try:
+        model = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise RunUsageError(f"--params {spec}: not JSON ({exc})") from None
+    try:
+        return ev.design_params_from_identified(model, params, spec)
+    except ev.EvaluationError as exc:
+        raise RunUsageError(f"--params {exc}") from None
+
+
+def _split_params(specs):
+    """``--params`` values → (plant spec, identified-model spec or None)."""
+    plant, ident = [], []
+    for spec in specs or []:
+        (ident if _is_identified(spec) else plant).append(spec)
+    if len(plant) > 1:
+        raise RunUsageError(f"--params: one plant (preset or .toml) only, got {', '.join(plant)}")
+    if len(ident) > 1:
+        raise RunUsageError(f"--params: one identified model (.json) only, got {', '.join(ident)}")
+    return (plant[0] if plant else "default"), (ident[0] if ident else None)
+
+
 def _validate(args):
     from companion.link import load_signing_key, parse_connect
     from companion.loop import known_policies
@@ -90,12 +151,24 @@ def _validate(args):
         raise RunUsageError(f"--duration must be > 0 s, got {args.duration}")
     if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
         raise RunUsageError(f"--connect-timeout must be > 0 s, got {args.connect_timeout}")
+    from companion.loop import VEHICLE_MISSION
     from sitl.model.missions import get_mission
-    try:
-        get_mission(args.mission, args.seed)
-    except ValueError as exc:
-        raise RunUsageError(f"--mission: {exc}") from None
-    params = _load_params(args.params)
+    if args.mission.lower() == VEHICLE_MISSION:
+        args.mission = VEHICLE_MISSION
+    else:
+        try:
+            get_mission(args.mission, args.seed)
+        except ValueError as exc:
+            raise RunUsageError(f"--mission: {exc}") from None
+    plant_spec, ident_spec = _split_params(args.params)
+    params = _load_params(plant_spec)
+    design = None
+    if ident_spec is not None:
+        if args.lateral == "vehicle" and args.policy not in ("lqr-blind", "lqr-aware"):
+            raise RunUsageError(f"--params {ident_spec}: an identified model is for the lqr-* lateral laws, "
+                                f"and --lateral vehicle flies none")
+        design = _load_design(ident_spec, params)
+    args.design_params, args.design_source = design, ident_spec
     key = None
     if args.signing_key is not None:
         try:
@@ -155,7 +228,8 @@ def run_cmd(args) -> int:
         return RunConfig(policy=policy, lateral=None if args.lateral == "vehicle" else args.lateral,
                          params=params, mission=args.mission, seed=args.seed, rate_hz=args.rate,
                          lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
-                         connect_timeout_s=args.connect_timeout, label=label)
+                         connect_timeout_s=args.connect_timeout, label=label,
+                         design_params=args.design_params, design_source=args.design_source)
 
     link = Link(args.connect, signing_key=key)
     try:
@@ -167,19 +241,36 @@ def run_cmd(args) -> int:
 
         def started(policy):
             def say():
-                sys.stderr.write(f"companion run: flying {policy} on {args.mission}\n")
+                design = f"; lateral law designed on {args.design_source}" if args.design_source else ""
+                sys.stderr.write(f"companion run: flying {policy} on {args.mission}{design}\n")
                 sys.stderr.flush()
             return say
 
+        from companion.loop import MissionError
+
+        def fly(policy, label):
+            try:
+                return fly_link(link, cfg(policy, label=label), dash, on_start=started(policy))
+            except MissionError as exc:
+                raise RunUsageError(f"--mission {args.mission}: {exc}") from None
+
         # dashboard run names: the flight "policy", the --compare flight "baseline" (overlaid in every panel)
-        res = fly_link(link, cfg(args.policy, label="policy"), dash, on_start=started(args.policy))
+        try:
+            res = fly(args.policy, "policy")
+        except RunUsageError as exc:
+            sys.stderr.write(f"companion run: {exc}\n")
+            return 2
         summary = res.summary
         code = res.exit_code
         if code == EXIT_DONE and args.compare:
             link.forget_vehicle()
             sys.stderr.write(f"companion run: {args.policy} done; waiting for a new vehicle for --compare "
                              f"{args.compare}\n")
-            cmp = fly_link(link, cfg(args.compare, label="baseline"), dash, on_start=started(args.compare))
+            try:
+                cmp = fly(args.compare, "baseline")
+            except RunUsageError as exc:
+                sys.stderr.write(f"companion run: {exc}\n")
+                return 2
             summary = dict(summary, compare=cmp.summary)
             a, b = summary.get("fuel_used_corrected_l"), cmp.summary.get("fuel_used_corrected_l")
             summary["saving_vs_passive_pct"] = 100.0 * (b - a) / b if a is not None and b else None
