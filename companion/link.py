@@ -103,27 +103,10 @@ def parse_connect(spec: str) -> tuple[str, str, int]:
 
 
 def load_signing_key(path) -> bytes:
-    """A MAVLink 2 secret key file: exactly 32 raw bytes, or 64 hex digits (surrounding whitespace allowed).
-    ValueError with a one-line message otherwise (an all-zero key means "signing off" to ArduPilot: refused)."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read(4097)
-    except OSError as exc:
-        raise ValueError(f"cannot read signing key {path}: {exc.strerror or exc}") from None
-    if len(data) == SIGNING_KEY_LEN:
-        key = data
-    else:
-        text = data.strip()
-        try:
-            key = bytes.fromhex(text.decode("ascii")) if len(text) == 2 * SIGNING_KEY_LEN else b""
-        except (ValueError, UnicodeDecodeError):
-            key = b""
-        if len(key) != SIGNING_KEY_LEN:
-            raise ValueError(f"signing key {path}: expected {SIGNING_KEY_LEN} raw bytes or "
-                             f"{2 * SIGNING_KEY_LEN} hex digits")
-    if not any(key):
-        raise ValueError(f"signing key {path}: all zero")
-    return key
+    """A MAVLink 2 secret key file: 32 raw bytes or 64 hex digits; ValueError with a one-line message naming the file
+    otherwise. The same rules as the vehicle's ``sitl run --signing-key`` (one reader: sitl.mavlink_vehicle)."""
+    from sitl.mavlink_vehicle import load_signing_key as _load
+    return _load(path)
 
 
 @dataclass
