@@ -996,9 +996,47 @@ class MavlinkVehicle:
             n, e = 0.0, 0.0
         return MissionItem(cmd, n, e, d, hold_s=hold)
 
+    def _raw_from_items(self, items) -> list[tuple]:
+        """A preloaded mission (``sitl run --mission``) in the wire form a download returns, as ArduPilot stores
+        it: seq 0 home (global), NAV items in GLOBAL_RELATIVE_ALT_INT about home, a DO_CHANGE_SPEED before each
+        waypoint whose leg speed changes, DO_GRIPPER as a release (the inverse of :meth:`_to_item`)."""
+        raw: list[tuple] = []
+        home_down = float(self.vehicle.ms.home_ned_m[2])
+        lat0, lon0, alt0 = self.home
+        speed = None
+
+        def add(frame, cmd, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0.0, y=0.0, z=0.0):
+            raw.append((len(raw), frame, cmd, 1, float(p1), float(p2), float(p3), float(p4), x, y, float(z)))
+
+        for k, it in enumerate(items):
+            if k == 0:
+                add(FRAME_GLOBAL, it.command, x=lat0, y=lon0, z=alt0)
+                continue
+            if it.command == CMD_DO_GRIPPER:
+                add(FRAME_MISSION, it.command, p1=1.0, p2=it.hold_s)
+                continue
+            if it.command == CMD_DO_CHANGE_SPEED:
+                add(FRAME_MISSION, it.command, p1=1.0, p2=it.speed_m_s or -1.0, p3=-1.0)
+                speed = it.speed_m_s
+                continue
+            if it.command == CMD_NAV_TAKEOFF:
+                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, z=home_down - it.down_m)
+                continue
+            if it.speed_m_s is not None and it.speed_m_s != speed:
+                add(FRAME_MISSION, CMD_DO_CHANGE_SPEED, p1=1.0, p2=it.speed_m_s, p3=-1.0)
+                speed = it.speed_m_s
+            if not it.relative:
+                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, z=home_down - it.down_m)
+                continue
+            lat, lon, _ = ned_to_global(it.north_m, it.east_m, it.down_m, self.home)
+            add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, x=lat, y=lon, z=home_down - it.down_m)
+        return raw
+
     def _on_mission_request_list(self, link, msg) -> None:
         if not self._for_us(msg):
             return
+        if not self._raw_mission and self.vehicle.ms.mission:
+            self._raw_mission = self._raw_from_items(self.vehicle.ms.mission)
         mtype = getattr(msg, "mission_type", 0)
         count = len(self._raw_mission) if mtype == 0 else 0
         self.send(self._enc.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count, mtype), link)

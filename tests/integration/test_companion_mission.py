@@ -1,9 +1,9 @@
 """``companion run`` gaps of the issue, over real UDP on 127.0.0.1: the mission downloaded from the vehicle
 (``--mission vehicle``), an identified ``params.json`` for the lateral laws, and a vehicle restart mid-flight.
 
-Note: ``sitl run --mission M1`` flies its preloaded mission but its mission download serves only what was uploaded
-(MISSION_COUNT 0 otherwise), so the download test first sees the companion refuse (exit 2, "no mission"), then
-uploads M1 with the mission protocol as a ground station would, and downloads it back.
+``sitl run --mission M1`` serves its preloaded mission to a download (as ArduPilot stores it); a vehicle with no
+mission makes the companion refuse (exit 2, "no mission"); the test also uploads M1 with the mission protocol as a
+ground station would, and downloads it back.
 
 Every subprocess has a wall-clock bound and is killed by its pid at teardown.
 """
@@ -74,20 +74,32 @@ def test_mission_from_vehicle_reproduces_m1_and_flies(tmp_path, procs, capsys):
     from companion.loop import mission_from_items, mission_wire_items
     from companion.run_cli import main
     from sitl.model import missions as ms
-    port = free_port()
-    procs.append(Proc(vehicle(port, 60.0, "--lockstep", wall_timeout=60), "vehicle"))
-    # the vehicle as started has nothing to download: refused, exit 2, one line, nothing written
+    # a vehicle with no mission has nothing to download: refused, exit 2, one line, nothing written
+    port0 = free_port()
+    procs.append(Proc(["-m", "sitl.cli", "run", "--out", f"udp:127.0.0.1:{port0}", "--lockstep", "--duration", "60",
+                       "--wall-timeout", "60"], "vehicle-without-mission"))
     s_none = tmp_path / "none.json"
-    rc = main(["--connect", f"udpin:127.0.0.1:{port}", "--policy", "passive", "--mission", "vehicle", "--lockstep",
+    rc = main(["--connect", f"udpin:127.0.0.1:{port0}", "--policy", "passive", "--mission", "vehicle", "--lockstep",
                "--duration", "60", "--summary", str(s_none), "--connect-timeout", "20"])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "no mission" in err and "Traceback" not in err, err
     assert not s_none.exists()
-    # upload M1 (home, NAV_TAKEOFF, DO_CHANGE_SPEED + NAV_WAYPOINT in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT), download it
+    port = free_port()
+    procs.append(Proc(vehicle(port, 60.0, "--lockstep", wall_timeout=60), "vehicle"))
     m1 = ms.get_mission("M1", 0)
     link = Link(f"udpin:127.0.0.1:{port}").open()
     try:
         assert link.wait_heartbeat(10.0)
+        link.request_message("HOME_POSITION")
+        assert link.wait_for(lambda: link.home is not None, 2.0)
+        # the mission `sitl run --mission M1` preloaded, downloaded as a ground station would: the same reference
+        pre = mission_from_items(link.download_mission(), link.home)
+        worst_pre = max(float(np.linalg.norm(ms.reference(pre, t)[0] - ms.reference(m1, t)[0]))
+                        for t in np.arange(0.0, ms.path_time_s(m1) + 5.0, 0.25))
+        assert worst_pre < 0.5, worst_pre
+        assert [w.speed_m_s for w in pre.waypoints] == [w.speed_m_s for w in m1.waypoints]
+        # upload M1 (home, NAV_TAKEOFF, DO_CHANGE_SPEED + NAV_WAYPOINT in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) and
+        # download it back
         sent = mission_wire_items(m1)
         link.upload_mission(sent)
         got = link.download_mission()
