@@ -101,7 +101,7 @@ LATERAL_STATES = ("filtered-velocity", "filtered", "raw")
 PLAN_DT_S = 1.0
 #: what a lockstep period must deliver besides LOCAL_POSITION_NED (BATTERY_STATUS0 = the flight battery)
 PERIOD_MESSAGES = ("ATTITUDE", "BATTERY_STATUS0", "GENERATOR_STATUS", "EFI_STATUS")
-STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS")
+STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS", "WIND")
 #: streams the loop does not use, stopped to save both ends the encoding and decoding
 UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POSITION")
 #: (mission, seed, params, soc0) -> (forecast W per s, deficit price, surplus price): a --compare flight reuses it

@@ -64,7 +64,7 @@ _RESULT = {"accepted": RESULT_ACCEPTED, "denied": RESULT_DENIED, "failed": RESUL
 DEFAULT_INTERVALS_S = {
     "HEARTBEAT": 1.0, "ATTITUDE": 0.1, "SYS_STATUS": 0.2, "LOCAL_POSITION_NED": 0.2, "GLOBAL_POSITION_INT": 0.2,
     "BATTERY_STATUS": 0.2, "GENERATOR_STATUS": 0.2, "EFI_STATUS": 0.2, "GPS_RAW_INT": 1.0,
-    "EXTENDED_SYS_STATE": 1.0, "HOME_POSITION": 1.0, "MISSION_CURRENT": 1.0, "SYSTEM_TIME": 1.0,
+    "EXTENDED_SYS_STATE": 1.0, "HOME_POSITION": 1.0, "MISSION_CURRENT": 1.0, "SYSTEM_TIME": 1.0, "WIND": 0.5,
 }
 LOCKSTEP_EVERY_PERIOD = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS")
 # REQUEST_DATA_STREAM groups (MAV_DATA_STREAM ids) as ArduPilot fills them.
@@ -73,7 +73,7 @@ DATA_STREAMS = {
     2: ("SYS_STATUS", "MISSION_CURRENT", "GPS_RAW_INT", "EXTENDED_SYS_STATE"),
     6: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     10: ("ATTITUDE",),
-    12: ("BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS", "HOME_POSITION", "SYSTEM_TIME"),
+    12: ("BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS", "HOME_POSITION", "SYSTEM_TIME", "WIND"),
 }
 DATA_STREAMS[0] = tuple(sorted({n for g in DATA_STREAMS.values() for n in g}))
 
@@ -455,6 +455,11 @@ class MavlinkVehicle:
             return m.mission_current_encode(min(ms.mission_index, max(n - 1, 0)), max(n - 1, 0), state)
         if name == "SYSTEM_TIME":
             return m.system_time_encode(0, self._time_boot_ms())
+        if name == "WIND":
+            # ArduPilot's WIND: the direction the wind blows FROM (deg), horizontal speed, vertical speed (up +)
+            wn, we, wd = (float(x) for x in s.wind_ned_m_s)
+            frm = math.degrees(math.atan2(-we, -wn)) % 360.0
+            return m.wind_encode(frm, math.hypot(wn, we), -wd)
         if name == "AUTOPILOT_VERSION":
             M = self.mod
             caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT

@@ -25,7 +25,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from sitl import dialects  # noqa: E402
 from sitl.autopilot import Autopilot, GuidedTarget, ModeState, sqrt_controller  # noqa: E402
-from sitl.mavlink_vehicle import Clock, MavlinkVehicle, parse_out  # noqa: E402
+from sitl.mavlink_vehicle import DEFAULT_INTERVALS_S, Clock, MavlinkVehicle, parse_out  # noqa: E402
 from sitl.vehicle import Vehicle, mission_items_from_waypoints  # noqa: E402
 from tests.logpaths import REPO  # noqa: E402
 from tests.sitl import fake_plant  # noqa: E402
@@ -647,3 +647,27 @@ def test_parse_out_and_mission_items():
     assert cmds == [16, 22, 16, 211, 16, 16]
     assert items[2].hold_s == items[4].hold_s == 2.0  # the drop sits in the middle of the hold
     assert math.isclose(items[1].down_m, -10.0)
+
+
+def test_wind_message_reports_the_plant_wind_as_ardupilot_does():
+    """WIND: direction the wind blows FROM (deg), horizontal speed, vertical speed up-positive; the companion turns
+    it back into the NED wind vector (a 6 m/s wind blowing towards the east comes from 270°)."""
+    import math as _m
+
+    from sitl.model.params import WindParams
+    from sitl.plant import Plant as RealPlant
+    plant = RealPlant(wind=WindParams((0.0, 6.0, 0.0), 0.0))
+    v = Vehicle(plant)
+    ep = MavlinkVehicle(v, [("127.0.0.1", free_port())], Clock(speed=None))
+    ep.open()
+    try:
+        for _ in range(3):
+            v.step()
+        m = ep._build("WIND")
+        assert m.direction == pytest.approx(270.0, abs=1e-3) and m.speed == pytest.approx(6.0, abs=1e-4)
+        d = _m.radians(m.direction)
+        back = (-m.speed * _m.cos(d), -m.speed * _m.sin(d), -m.speed_z)
+        assert back == pytest.approx(tuple(plant.state.wind_ned_m_s), abs=1e-4)
+    finally:
+        ep.close()
+    assert "WIND" in DEFAULT_INTERVALS_S
