@@ -323,3 +323,20 @@ def test_link_notices_restarts():
             conn.close()
         link.close()
 
+
+
+# ----------------------------------------------------------------------------------------------- --takeoff
+def test_takeoff_climbs_in_guided_then_flies_the_reference(tmp_path, procs):
+    """`--takeoff`: the vehicle's own GUIDED takeoff to the mission altitude, then the reference from the end of
+    its climb; the mission's flight is scored from there (the climb is setup, not mission)."""
+    port = free_port()
+    procs.append(Proc(vehicle(port, 120.0, "--lockstep", wall_timeout=60), "vehicle"))
+    summary = tmp_path / "takeoff.json"
+    c = Proc(companion(port, "decentralized", 20.0, summary, "--lockstep", "--takeoff"), "companion")
+    procs.append(c)
+    assert c.wait(timeout=90) == 0, c.stderr
+    assert "Traceback" not in c.stderr
+    s = json.loads(summary.read_text())
+    # the reference starts at the end of M1's climb (10 m at 1.5 m/s: 6.7 s), so 20 s of it is about 200 periods
+    assert 190 <= s["steps"] <= 210, s["steps"]
+    assert s["exit_code"] == 0 and s["tracking_rms_m"] < 2.0
