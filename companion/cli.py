@@ -79,9 +79,10 @@ def _names(text: str, known, what: str) -> list[str]:
 def evaluate_cmd(args) -> int:
     from companion import evaluate as ev
     from companion import results as res
-    from companion.dispatch import POLICY_NAMES
+    from companion.dispatch import EXTRA_POLICY_NAMES, POLICY_NAMES
     missions = _names(args.missions.upper(), ("M1", "M2", "M3", "M4", "M5"), "missions")
-    policies = _names(args.policies, POLICY_NAMES, "policies") if args.policies else list(POLICY_NAMES)
+    known = POLICY_NAMES + EXTRA_POLICY_NAMES
+    policies = _names(args.policies, known, "policies") if args.policies else list(POLICY_NAMES)
     # the generator-only flight is the clairvoyant load profile and the savings' reference: always flown
     if args.seeds < 1:
         raise UsageError(f"--seeds must be ≥ 1, got {args.seeds}")

@@ -38,7 +38,8 @@ from sitl.model import powertrain as pt
 from sitl.model.params import HybridParams, RPM_TO_RAD_S
 
 __all__ = ["Observation", "DispatchPolicy", "Passive", "GenOnly", "Distributed", "Decentralized", "Ecms", "Mpc",
-           "EngineOff", "EngineOffPlanner", "Planned", "PlannedCostate", "PlannedOnOff", "make_policy", "POLICY_NAMES", "DISPATCH_POLICIES",
+           "EngineOff", "EngineOffPlanner", "Planned", "PlannedCostate", "PlannedOnOff", "make_policy", "POLICY_NAMES",
+           "EXTRA_POLICY_NAMES", "DISPATCH_POLICIES",
            "governor_rpm_for", "soc_limits_w"]
 
 
@@ -675,6 +676,10 @@ DISPATCH_POLICIES: dict[str, Callable[[], DispatchPolicy]] = {
 #: Every policy name ``companion evaluate`` knows (the lateral laws and the clairvoyant bounds included).
 POLICY_NAMES = ("passive", "gen-only", "lqr-blind", "lqr-aware", "distributed", "decentralized", "ecms",
                 "ecms-const", "mpc", "engine-off", "optimal", "optimal-engine-off")
+
+
+#: Policies ``companion evaluate --policies`` also accepts but does not fly by default.
+EXTRA_POLICY_NAMES = ("engine-off-rule",)
 
 
 def make_policy(name: str) -> DispatchPolicy:

@@ -39,7 +39,7 @@ __all__ = ["Flight", "fly", "evaluate_group", "evaluate", "ROW_FIELDS", "check_f
 CONTROL_DT_S = 0.1
 PLAN_DT_S = 1.0
 LATERAL_LAWS = ("lqr-blind", "lqr-aware")
-ENGINE_OFF_CLASS = ("engine-off", "optimal-engine-off")
+ENGINE_OFF_CLASS = ("engine-off", "engine-off-rule", "optimal-engine-off")
 
 ROW_FIELDS = ("mission", "seed", "policy", "fuel_used_l", "fuel_left_pct", "soc_start", "soc_end",
               "fuel_used_corrected_l", "gap_to_optimal_pct", "saving_vs_passive_pct", "saving_vs_gen_only_pct",
