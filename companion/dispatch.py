@@ -40,7 +40,7 @@ from sitl.model.params import HybridParams, RPM_TO_RAD_S
 __all__ = ["Observation", "DispatchPolicy", "Passive", "GenOnly", "Distributed", "Decentralized", "Ecms", "Mpc",
            "EngineOff", "EngineOffPlanner", "Planned", "PlannedCostate", "PlannedOnOff", "make_policy", "POLICY_NAMES",
            "EXTRA_POLICY_NAMES", "DISPATCH_POLICIES",
-           "governor_rpm_for", "soc_limits_w"]
+           "governor_rpm_for", "soc_limits_w", "soc_on_plan"]
 
 
 @dataclass(frozen=True)
@@ -84,12 +84,37 @@ class DispatchPolicy:
         return "run", None
 
     # helpers -----------------------------------------------------------------------------------------------
+    def forecast_rest(self, t_s: float) -> tuple[np.ndarray, int]:
+        """The forecast from the step holding ``t_s`` to the mission's end, and that step's index."""
+        f, dt = self.forecast_w, self.forecast_dt_s
+        k0 = int(t_s / dt)
+        end = f.size if self.duration_s is None else min(f.size, int(math.ceil(self.duration_s / dt)))
+        return f[k0:end], k0
+
+    def pack_overloaded(self, obs) -> bool:
+        """With the engine stopped, can the pack no longer carry the load? Beyond 0.9 of its continuous rating for
+        2 s, or beyond 0.9 of its burst rating (burst_discharge_c, CAM §3.4) at once: a gust is ridden through."""
+        bp = self.params.battery
+        _, dis_max = soc_limits_w(obs.soc, self.params)
+        eta = self.params.bus.converter_eff
+        self.over_s = self.over_s + obs.dt_s if obs.load_w > 0.9 * dis_max * eta else 0.0
+        burst_w = 0.9 * bp.burst_discharge_c * bp.capacity_ah * obs.batt_voltage_v * eta
+        return self.over_s > 2.0 or obs.load_w > burst_w
+
     def forecast_at(self, t_s: float) -> float:
         f = self.forecast_w
         if f is None or f.size == 0:
             return float("nan")
         k = int(min(max(t_s / self.forecast_dt_s, 0), f.size - 1))
         return float(f[k])
+
+
+def soc_on_plan(soc_plan: np.ndarray, t_s: float, dt_s: float, t0_s: float = 0.0) -> float:
+    """A plan's SOC (given at step boundaries) at ``t_s``, linear inside the step."""
+    x = (t_s - t0_s) / dt_s
+    k = int(min(max(math.floor(x), 0), soc_plan.size - 2))
+    w = min(max(x - k, 0.0), 1.0)
+    return float(soc_plan[k] + w * (soc_plan[k + 1] - soc_plan[k]))
 
 
 def soc_limits_w(soc: float, params: HybridParams) -> tuple[float, float]:
@@ -306,9 +331,7 @@ class Planned(DispatchPolicy):
         return int(min(max(t_s / self.plan_dt_s, 0), self.plan_gen.size - 1))
 
     def dispatch(self, obs):
-        k = self._k(obs.t_s)
-        frac = min(max(obs.t_s / self.plan_dt_s - k, 0.0), 1.0)
-        soc_want = self.soc_plan[k] + frac * (self.soc_plan[k + 1] - self.soc_plan[k])
+        soc_want = soc_on_plan(self.soc_plan, obs.t_s, self.plan_dt_s)
         # the plan's step means, interpolated between step centres: the engine sees no step at each boundary
         n = self.plan_gen.size
         x = obs.t_s / self.plan_dt_s - 0.5
@@ -336,10 +359,8 @@ class PlannedCostate(Ecms):
         self.plan_dt_s = float(plan_dt_s)
 
     def equivalence(self, obs) -> float:
-        x = obs.t_s / self.plan_dt_s
-        k = int(min(max(math.floor(x), 0), self.costate.size - 1))
-        w = min(max(x - k, 0.0), 1.0)
-        soc_want = self.soc_plan[k] + w * (self.soc_plan[k + 1] - self.soc_plan[k])
+        k = int(min(max(math.floor(obs.t_s / self.plan_dt_s), 0), self.costate.size - 1))
+        soc_want = soc_on_plan(self.soc_plan, obs.t_s, self.plan_dt_s)
         return float(self.costate[k]) * (1.0 + self.kp * (soc_want - obs.soc))
 
 
@@ -389,11 +410,8 @@ class Mpc(Ecms):
         self.solves = 0
 
     def _solve(self, obs):
-        f = self.forecast_w
         dtf = self.forecast_dt_s
-        k0 = int(obs.t_s / dtf)
-        end = f.size if self.duration_s is None else min(f.size, int(math.ceil(self.duration_s / dtf)))
-        rest = f[k0:end]
+        rest, _ = self.forecast_rest(obs.t_s)
         if rest.size < 2:
             return None
         err = obs.load_w - rest[0]
@@ -526,14 +544,8 @@ class EngineOff(Ecms):
         self.since_switch += obs.dt_s
         k = int(min(max(obs.t_s / self.forecast_dt_s, 0), self.rest_j.size - 1))
         rest = self.rest_j[k]
-        chg_max, dis_max = soc_limits_w(obs.soc, self.params)
-        thr = 0.9 * dis_max * self.params.bus.converter_eff
         bp = self.params.battery
-        # the pack may exceed its continuous rating briefly (burst_discharge_c for 10 s, CAM §3.4): a gust is
-        # ridden through, a sustained excess (2 s) or one beyond the burst rating restarts the engine
-        self.over_s = self.over_s + obs.dt_s if obs.load_w > thr else 0.0
-        burst_w = 0.9 * bp.burst_discharge_c * bp.capacity_ah * obs.batt_voltage_v * self.params.bus.converter_eff
-        too_much = self.over_s > 2.0 or obs.load_w > burst_w
+        too_much = self.pack_overloaded(obs)
         if self.engine_running:
             if self.since_switch >= self.min_on_s and not too_much:
                 if (obs.t_s >= self.window_start_s - 1e-9 and self._usable_j(obs.soc, self.land_soc)
@@ -602,11 +614,8 @@ class EngineOffPlanner(DispatchPolicy):
         self.solves = 0
 
     def _replan(self, obs) -> None:
-        f = self.forecast_w
         dt = self.forecast_dt_s
-        k0 = int(obs.t_s / dt)
-        end = f.size if self.duration_s is None else min(f.size, int(math.ceil(self.duration_s / dt)))
-        rest = f[k0:end]
+        rest, k0 = self.forecast_rest(obs.t_s)
         if rest.size < 2:
             return
         bp = self.params.battery
@@ -633,12 +642,8 @@ class EngineOffPlanner(DispatchPolicy):
             self.engine_running = True
             return "run", None
         want_on = bool(self.plan.engine_on[self._k(obs.t_s)])
-        bp = self.params.battery
-        _, dis_max = soc_limits_w(obs.soc, self.params)
-        thr = 0.9 * dis_max * self.params.bus.converter_eff
-        self.over_s = self.over_s + obs.dt_s if obs.load_w > thr else 0.0
-        burst_w = 0.9 * bp.burst_discharge_c * bp.capacity_ah * obs.batt_voltage_v * self.params.bus.converter_eff
-        if not want_on and (self.over_s > 2.0 or obs.load_w > burst_w or obs.soc <= bp.soc_min + 0.02):
+        overloaded = self.pack_overloaded(obs)
+        if not want_on and (overloaded or obs.soc <= self.params.battery.soc_min + 0.02):
             want_on = True
             self.next_plan = obs.t_s                   # the plan broke: re-plan from here next period
         self.engine_running = want_on
@@ -651,9 +656,7 @@ class EngineOffPlanner(DispatchPolicy):
         if self.plan is None:
             return 0.0
         k = self._k(obs.t_s)
-        x = (obs.t_s - self.plan_t0) / self.forecast_dt_s
-        w = min(max(x - k, 0.0), 1.0)
-        soc_want = self.plan.soc[k] + w * (self.plan.soc[k + 1] - self.plan.soc[k])
+        soc_want = soc_on_plan(self.plan.soc, obs.t_s, self.forecast_dt_s, self.plan_t0)
         pg = float(self.plan.generator_power_w[k]) if self.plan.engine_on[k] else 0.0
         bus = obs.load_w - pg + self.k_soc_w * (obs.soc - soc_want)
         chg_max, dis_max = soc_limits_w(obs.soc, self.params)

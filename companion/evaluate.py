@@ -86,10 +86,16 @@ def check_feasible(params: HybridParams, mission: ms.Mission) -> None:
         raise EvaluationError(f"battery SOC window [{params.battery.soc_min}, {params.battery.soc_max}] is empty")
 
 
-def _yaw_for(vel_ref, yaw_prev):
+def yaw_for(vel_ref, yaw_prev: float) -> float:
+    """The flight's yaw: facing the reference velocity when it moves faster than 1 m/s, else held."""
     if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
         return math.atan2(vel_ref[1], vel_ref[0])
     return yaw_prev
+
+
+def reference_speed_limit_m_s(mission: ms.Mission) -> float:
+    """The horizontal speed the tracking cascade may use: the legs' fastest speed plus room to make up lag."""
+    return 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0
 
 
 def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, soc0: float = 0.8,
@@ -105,8 +111,7 @@ def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, so
     policy.reset(params, soc0, forecast_w, PLAN_DT_S, duration)
     if lateral is not None:
         lateral.reset(mission, params if design_params is None else design_params, CONTROL_DT_S)
-    # the reference flies the legs at their speeds; the cascade may go a little faster to make up lag
-    speed_limit = 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0
+    speed_limit = reference_speed_limit_m_s(mission)
     release_t = ms.payload_release_time_s(mission)
     released = False
     bp, gp, ap_p = params.battery, params.generator, params.airframe
@@ -132,7 +137,7 @@ def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, so
         acc = ap.position_control(state, pos_ref, vel_ff_m_s=vel_ref, dt_s=CONTROL_DT_S, speed_xy_m_s=speed_limit)
         if lateral is not None and not state.on_ground:
             acc[:2] = lateral.accel_xy(state, t)
-        yaw = _yaw_for(vel_ref, yaw)
+        yaw = yaw_for(vel_ref, yaw)
         obs = dp.Observation(t, CONTROL_DT_S, state.load_power_w, state.gen_power_w, state.batt_power_w, state.soc,
                              state.batt_voltage_v, state.bus_voltage_v, state.engine_rpm, state.engine_on,
                              plant.fuel_kg, state.mass_kg)

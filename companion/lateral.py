@@ -69,6 +69,7 @@ import scipy.optimize
 from companion.design import (CompositeDesign, composite_lqr, composite_lqr_discrete, epsilon_from_drag,
                               sampled_lqr_weights, zoh)
 from companion.preview import PreviewGain, preview_gain
+from logtools.files import shareable
 from sitl.autopilot import AutopilotParams
 from sitl.model.airframe import drag_axis_derivative, drag_axis_n
 from sitl.model.constants import GRAVITY_M_S2
@@ -483,6 +484,7 @@ def plot_fuel_per_km(rows: list[dict], path) -> None:
     suffix = os.path.splitext(path)[1] or ".png"
     fd, tmp = tempfile.mkstemp(prefix=".fuel_per_km-", suffix=suffix, dir=directory)
     os.close(fd)
+    shareable(tmp)
     try:
         fig.savefig(tmp, format=suffix.lstrip(".") or "png")
         os.replace(tmp, path)

@@ -90,6 +90,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion import dispatch as dp
+from companion.evaluate import reference_speed_limit_m_s, yaw_for
 from companion.link import Link, LinkError, MissionWireItem, NonFiniteSetpoint, SetpointLimits
 
 __all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "EXIT_DONE", "EXIT_FAILSAFE", "known_policies",
@@ -332,12 +333,6 @@ class _Stats:
     batt_sent_w: list = field(default_factory=list)
 
 
-def _yaw_for(vel_ref, yaw_prev: float) -> float:
-    if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
-        return math.atan2(vel_ref[1], vel_ref[0])
-    return yaw_prev
-
-
 def _pct(values, q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else math.nan
 
@@ -352,7 +347,7 @@ class _Flight:
         self.duration = float(self.mission.duration_s if cfg.duration_s is None else cfg.duration_s)
         self.period = 1.0 / cfg.rate_hz
         self.n_steps = int(round(self.duration / self.period))
-        self.speed_limit = 1.2 * max(w.speed_m_s for w in self.mission.waypoints) + 1.0
+        self.speed_limit = reference_speed_limit_m_s(self.mission)
         self.label = cfg.label or cfg.policy
         self.stats = _Stats()
         self.reason = ""
@@ -528,7 +523,7 @@ class _Flight:
     def _lateral_target(self, t: float, pos_ref, vel_ref):
         """Send this period's lateral setpoint (the lockstep tick); returns what was sent."""
         link = self.link
-        self.yaw = _yaw_for(vel_ref, self.yaw)
+        self.yaw = yaw_for(vel_ref, self.yaw)
         if self.lateral is None or self._on_ground():
             return link.send_position_target(pos_ref, vel_ref, None, self.yaw)
         tel = link.tel

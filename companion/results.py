@@ -15,6 +15,7 @@ from collections import defaultdict
 import numpy as np
 
 from companion.evaluate import ROW_FIELDS
+from logtools.files import shareable
 
 __all__ = ["shareable", "write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
            "lateral_energy_table", "fuel_per_km_markdown"]
@@ -24,15 +25,6 @@ def _fmt(v) -> str:
     if isinstance(v, float):
         return "nan" if not math.isfinite(v) else f"{v:.6g}"
     return str(v)
-
-
-def shareable(path) -> None:
-    """Give a temporary file or folder the mode the user's umask gives new ones (mkstemp/mkdtemp make them
-    private), before it is renamed into place."""
-    umask = os.umask(0)
-    os.umask(umask)
-    base = 0o777 if os.path.isdir(path) else 0o666
-    os.chmod(path, base & ~umask)
 
 
 def write_text(path, text: str) -> None:

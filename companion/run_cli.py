@@ -79,15 +79,10 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _load_params(spec: str):
-    from sitl.model import params as P
-    if spec in P.PRESETS:
-        return P.PRESETS[spec]()
-    path = pathlib.Path(spec)
-    if not path.exists():
-        raise RunUsageError(f"--params {spec}: neither a preset ({', '.join(P.PRESETS)}) nor an existing file")
+    from sitl.model.params import params_from_spec
     try:
-        return P.load_params(path)
-    except (ValueError, TypeError, OSError) as exc:
+        return params_from_spec(spec)
+    except ValueError as exc:
         raise RunUsageError(f"--params {spec}: {exc}") from None
 
 

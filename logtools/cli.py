@@ -13,6 +13,7 @@ import os
 import sys
 
 from logtools.errors import LogError
+from logtools.files import shareable
 
 
 class _Parser(argparse.ArgumentParser):
@@ -142,9 +143,7 @@ def _identify(args) -> int:
         raise LogError(args.dataset, e.problem) from None
     result["dataset_source_sha256"] = meta.get("source_sha256")
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=out_dir)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)          # mkstemp makes it private; params.json is the user's file
+    shareable(tmp)
     with os.fdopen(fd, "w") as f:
         json.dump(result, f, indent=2, default=float)
     os.replace(tmp, args.out)

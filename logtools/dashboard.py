@@ -47,6 +47,7 @@ import time
 
 import numpy as np
 
+from logtools.files import shareable
 from sitl.model.state import PLANT
 
 TIMELINE = "flight_time"
@@ -383,11 +384,9 @@ class Dashboard:
         self.rec.flush()
         self.rec.disconnect()  # drops the file sink: the footer is written and the file closed
         if self._tmp is not None:
+            shareable(self._tmp)
             os.replace(self._tmp, self.path)
             self._tmp = None
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(self.path, 0o666 & ~umask)  # mkstemp made it 0600
 
     def __enter__(self) -> Dashboard:
         return self

@@ -17,6 +17,7 @@ import pandas as pd
 
 from logtools.channels import Extraction, Series, wrap_pi
 from logtools.errors import LogError
+from logtools.files import shareable
 
 #: Canonical columns, in order, with the unit each is in (DESIGN.md, "Canonical dataset").
 COLUMNS: dict[str, str] = {
@@ -228,9 +229,7 @@ def write_parquet(frame: pd.DataFrame, meta: dict, out_path: str) -> None:
         raise LogError(out_path, "output folder does not exist")
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=out_dir)
     os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)          # mkstemp makes it private; the dataset is the user's file
+    shareable(tmp)
     try:
         pq.write_table(table, tmp, compression="zstd")
         os.replace(tmp, out_path)

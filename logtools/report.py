@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 from logtools.errors import LogError
+from logtools.files import shareable
 
 __all__ = ["render_report", "Progress"]
 
@@ -607,9 +608,7 @@ def render_report(dataset_path, params_path=None, out_dir=None, progress=True) -
     bar = Progress(steps, label="report", enabled=progress)
     tmp = tempfile.mkdtemp(prefix=".tmp-report-", dir=parent)
     # mkdtemp makes the folder private (0700); a report is meant to be shared like any file the user writes.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)
+    shareable(tmp)
     try:
         have = {}
         bar.step("trajectory")

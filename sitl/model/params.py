@@ -278,6 +278,20 @@ def load_params(source: str | pathlib.Path | dict[str, Any]) -> HybridParams:
     return replace(base, **changes)
 
 
+def params_from_spec(spec: str) -> HybridParams:
+    """Plant parameters from a command-line value: a preset name (:data:`PRESETS`) or a TOML file
+    (:func:`load_params`). ValueError with the problem otherwise."""
+    if spec in PRESETS:
+        return PRESETS[spec]()
+    path = pathlib.Path(spec)
+    if not path.exists():
+        raise ValueError(f"neither a preset ({', '.join(PRESETS)}) nor an existing file")
+    try:
+        return load_params(path)
+    except (TypeError, OSError) as exc:
+        raise ValueError(str(exc)) from None
+
+
 def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -316,4 +330,4 @@ def replace_in(params: HybridParams, **changes: Any) -> HybridParams:
 
 __all__ = ["AirframeParams", "EngineParams", "GeneratorParams", "BatteryParams", "BusParams", "FuelParams",
            "WindParams", "HybridParams", "ThesisParams", "THESIS_TABLE_6_1", "default", "large_battery",
-           "affine_map", "variable_speed", "load_params", "dump_params", "replace_in"]
+           "affine_map", "variable_speed", "load_params", "params_from_spec", "dump_params", "replace_in"]

@@ -22,10 +22,10 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from companion.link import Link, MissionWireItem, SetpointLimits  # noqa: E402
+from companion.link import Link, MissionWireItem  # noqa: E402
 from tests.integration.relay import LossyRelay  # noqa: E402
-from tests.integration.test_companion_run import (Proc, _SetpointRecorder, companion, free_port,  # noqa: E402
-                                                  vehicle)
+from tests.integration.test_companion_run import (Proc, _SetpointRecorder, check_setpoints,  # noqa: E402
+                                                  companion, free_port, m1_limits, vehicle)
 
 
 @pytest.fixture
@@ -40,33 +40,6 @@ def procs():
 def dialect_generated():
     from sitl import dialects
     dialects.load()
-
-
-def _m1_limits():
-    from sitl.model import missions as ms
-    from sitl.model.params import default
-    m = ms.get_mission("M1", 0)
-    return SetpointLimits.for_vehicle(default(), 1.2 * max(w.speed_m_s for w in m.waypoints) + 1.0)
-
-
-def _check_targets(rec, lim):
-    from companion.dispatch import soc_limits_w
-    from sitl.model.params import default
-    assert rec.targets
-    for m in rec.targets:
-        mask = m.type_mask
-        pos = None if mask & 0x7 else (m.x, m.y, m.z)
-        vel = None if mask & 0x38 else (m.vx, m.vy, m.vz)
-        acc = None if mask & 0x1C0 else (m.afx, m.afy, m.afz)
-        vals = [x for g in (pos, vel, acc) if g is not None for x in g] + ([m.yaw] if not mask & 0x400 else [])
-        assert all(math.isfinite(x) for x in vals)
-        assert lim.check_position_target(pos, vel, acc), (pos, vel, acc)
-    p = default()
-    socs = np.linspace(p.battery.soc_min, p.battery.soc_max, 61)
-    worst_chg = max(soc_limits_w(x, p)[0] for x in socs)
-    worst_dis = max(soc_limits_w(x, p)[1] for x in socs)
-    for w in rec.battery:
-        assert math.isnan(w) or -worst_chg - 1e-3 <= w <= worst_dis + 1e-3
 
 
 # ------------------------------------------------------------------------------------ 1. --mission vehicle
@@ -228,7 +201,7 @@ def test_vehicle_restart_realtime_fails_safe_without_a_wild_setpoint(tmp_path, p
     assert [ln for ln in c.err_lines if "failsafe" in ln], c.stderr
     s = json.loads(summary.read_text())
     assert s["exit_code"] == 3 and s["steps"] > 0
-    _check_targets(rec, _m1_limits())
+    check_setpoints(rec, m1_limits())
 
 
 def test_vehicle_restart_detected_by_boot_time(tmp_path, procs):
@@ -265,7 +238,7 @@ def test_vehicle_restart_detected_by_boot_time(tmp_path, procs):
     print(f"\nrestart by boot time: exit {res.exit_code} after {elapsed:.2f} s: {res.reason}")
     assert res.exit_code == 3 and "vehicle restarted" in res.reason and "went back" in res.reason, res.reason
     assert res.summary["exit_code"] == 3 and res.summary["steps"] > 0
-    _check_targets(rec, _m1_limits())
+    check_setpoints(rec, m1_limits())
 
 
 def test_link_notices_restarts():

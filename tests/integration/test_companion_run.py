@@ -16,7 +16,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,7 +26,11 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from companion.dispatch import soc_limits_w  # noqa: E402
+from companion.evaluate import reference_speed_limit_m_s  # noqa: E402
 from companion.link import Link, NonFiniteSetpoint, SetpointLimits, load_signing_key  # noqa: E402
+from sitl.model import missions as ms  # noqa: E402
+from sitl.model.params import default  # noqa: E402
 from tests.integration.relay import LossyRelay  # noqa: E402
 from tests.logpaths import REPO  # noqa: E402
 
@@ -35,12 +38,7 @@ PY = sys.executable
 MEASURED: dict = {}
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from tests.net import free_port  # noqa: E402  (re-exported for the other test modules)
 
 
 class Proc:
@@ -261,9 +259,6 @@ class _SetpointRecorder:
 
 
 def test_lossy_relay_realtime(tmp_path, procs):
-    from companion.dispatch import soc_limits_w
-    from sitl.model import missions as ms
-    from sitl.model.params import default
     cport = free_port()
     rec = _SetpointRecorder()
     summary = tmp_path / "lossy.json"
@@ -286,10 +281,20 @@ def test_lossy_relay_realtime(tmp_path, procs):
                                             "tracking_rms_m", "link_counters")}
     print("lossy-link run:", MEASURED["lossy"])
     assert s["steps"] >= 80
-    params = default()
+    assert len(rec.targets) >= 80 and len(rec.battery) >= 80
+    check_setpoints(rec, m1_limits())
+
+
+def m1_limits() -> SetpointLimits:
+    """The companion's clamps for M1 on the default plant."""
     mission = ms.get_mission("M1", 0)
-    lim = SetpointLimits.for_vehicle(params, 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0)
-    assert len(rec.targets) >= 80
+    return SetpointLimits.for_vehicle(default(), reference_speed_limit_m_s(mission))
+
+
+def check_setpoints(rec: "_SetpointRecorder", lim: SetpointLimits) -> None:
+    """Every decoded position target finite and inside ``lim``; every battery setpoint NaN (passive) or inside the
+    widest charge/discharge window the pack has at any SOC."""
+    assert rec.targets
     for m in rec.targets:
         mask = m.type_mask
         pos = None if mask & 0x7 else (m.x, m.y, m.z)
@@ -298,10 +303,10 @@ def test_lossy_relay_realtime(tmp_path, procs):
         vals = [x for g in (pos, vel, acc) if g is not None for x in g] + ([m.yaw] if not mask & 0x400 else [])
         assert all(math.isfinite(x) for x in vals)
         assert lim.check_position_target(pos, vel, acc), (pos, vel, acc)
+    params = default()
     socs = np.linspace(params.battery.soc_min, params.battery.soc_max, 61)
     worst_chg = max(soc_limits_w(x, params)[0] for x in socs)
     worst_dis = max(soc_limits_w(x, params)[1] for x in socs)
-    assert len(rec.battery) >= 80
     for p in rec.battery:
         assert math.isnan(p) or -worst_chg - 1e-3 <= p <= worst_dis + 1e-3
 

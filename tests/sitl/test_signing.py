@@ -37,12 +37,7 @@ MODE_GUIDED = 4
 NO_ACK_WAIT_S = 1.0
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from tests.net import free_port  # noqa: E402
 
 
 def signature_ok(frame: bytes, key: bytes) -> bool:

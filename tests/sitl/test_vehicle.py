@@ -10,7 +10,6 @@ import asyncio
 import json
 import math
 import os
-import socket
 import struct
 import subprocess
 import sys
@@ -42,12 +41,7 @@ except Exception:  # noqa: BLE001
 GCS = (255, 190)
 
 
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from tests.net import free_port  # noqa: E402
 
 
 class Sim:
