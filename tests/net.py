@@ -12,3 +12,24 @@ def free_port() -> int:
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+def wait_for_senders(port: int, count: int, timeout_s: float = 20.0) -> set:
+    """Hold ``port`` until datagrams from ``count`` distinct senders have arrived (or ``timeout_s`` passes), then
+    release it. Lets a test start its listener only once every sender it expects is already transmitting."""
+    import time
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    s.settimeout(0.2)
+    seen: set = set()
+    deadline = time.monotonic() + timeout_s
+    try:
+        while len(seen) < count and time.monotonic() < deadline:
+            try:
+                _, addr = s.recvfrom(4096)
+            except socket.timeout:
+                continue
+            seen.add(addr)
+    finally:
+        s.close()
+    return seen

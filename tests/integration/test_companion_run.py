@@ -38,7 +38,7 @@ PY = sys.executable
 MEASURED: dict = {}
 
 
-from tests.net import free_port  # noqa: E402  (re-exported for the other test modules)
+from tests.net import free_port, wait_for_senders  # noqa: E402  (free_port re-exported for the other test modules)
 
 
 class Proc:
@@ -449,6 +449,9 @@ def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys
     port = free_port()
     for k in range(2):
         procs.append(Proc(vehicle(port, 5.0, "--lockstep", wall_timeout=40), f"vehicle{k}"))
+    # both must be transmitting before the companion binds, or the first 5-s flight can end before the second
+    # vehicle's interpreter has started (seen on a loaded CI machine)
+    assert len(wait_for_senders(port, 2, timeout_s=20.0)) == 2, [pr.stderr for pr in procs]
     summary = tmp_path / "cmp.json"
     rc = main(["--connect", f"udpin:127.0.0.1:{port}", "--policy", "decentralized", "--lockstep", "--duration", "5",
                "--summary", str(summary), "--compare", "passive", "--rerun-save", str(tmp_path / "x.rrd"),
