@@ -1,7 +1,7 @@
 """``companion`` command line.
 
     companion evaluate [--missions M1,M2,...] [--policies P1,P2,...] [--seeds N] [--params PRESET|FILE.toml]
-                       [--model params.json] [--soc0 S] [--workers N] [--thesis] [--no-plots] [-q] -o results.csv
+                       [--model params.json] [--soc0 S] [--workers N | --scheduler ADDR] [--thesis] [--no-plots] [-q] -o results.csv
 
 ``evaluate`` flies every (mission, seed, policy) on the in-process plant (:mod:`companion.evaluate`) and writes the
 CSV, a markdown table beside it (``results.md``) and one plot per (mission, seed) in ``results_plots/``. ``--thesis``
@@ -18,6 +18,8 @@ import pathlib
 import shutil
 import sys
 import tempfile
+
+from logtools.errors import LogError
 
 
 class UsageError(Exception):
@@ -43,7 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="params.json from `logtools identify --model hybrid`: the lateral laws are designed on it "
                         "(the plant stays --params)")
     e.add_argument("--soc0", type=float, default=0.8, help="initial SOC for every policy (default 0.8)")
-    e.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
+    g = e.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None,
+                   help="local Dask cluster of N processes (default: CPU count; 1 runs in this process)")
+    g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on an existing Dask cluster")
     e.add_argument("--thesis", action="store_true", help="add the thesis-reproduction table")
     e.add_argument("--no-plots", action="store_true", help="skip the plots")
     e.add_argument("-q", "--quiet", action="store_true")
@@ -116,7 +121,8 @@ def evaluate_cmd(args) -> int:
 
     try:
         rows = ev.evaluate(missions, policies, args.seeds, params, args.soc0, args.workers,
-                           traces=not args.no_plots, progress=progress, design_params=design)
+                           traces=not args.no_plots, progress=progress, design_params=design,
+                           scheduler=args.scheduler)
     except ev.EvaluationError as exc:
         raise UsageError(f"--params {args.params}: {exc}") from None
     md = res.markdown_table(rows, f"companion evaluate, params {args.params}, SOC0 {args.soc0}, "
@@ -163,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError("expected a subcommand: evaluate or run")
     except UsageError as exc:
         sys.stderr.write(f"companion: {exc}\n")
+        return 2
+    except LogError as exc:                     # e.g. --scheduler unreachable
+        sys.stderr.write(f"companion: {exc.line()}\n")
         return 2
 
 

@@ -21,7 +21,6 @@ import dataclasses
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -281,51 +280,39 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
     return rows
 
 
-def _group_job(args):
-    return evaluate_group(*args)
-
-
-def _die_with_parent(parent_pid: int | None = None) -> None:
-    """Worker initialiser: on Linux, ask the kernel to end this worker when the parent dies (a killed
-    ``companion evaluate`` must not leave its pool flying missions)."""
-    try:
-        import ctypes
-        import signal
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if parent_pid is not None and os.getppid() != parent_pid:
-        os._exit(1)                                           # the parent died before the signal was armed
-
-
 def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float = 0.8, workers: int | None = None,
-             traces: bool = False, progress=None, design_params: HybridParams | None = None) -> list[dict]:
-    """Every (mission, seed) group, in parallel processes (``workers`` default: the CPU count)."""
-    jobs = [(m, s, tuple(policies), params, soc0, traces, design_params) for m in missions for s in range(seeds)]
-    workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
-    rows: list[dict] = []
-    if workers == 1:
-        for j in jobs:
-            rows += _group_job(j)
-            if progress:
-                progress(j[0], j[1])
-        return rows
-    import multiprocessing as mp
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent,
-                             initargs=(os.getpid(),))
-    try:
-        for j, out in zip(jobs, ex.map(_group_job, jobs)):
-            rows += out
-            if progress:
-                progress(j[0], j[1])
-    except BaseException:
-        for proc in list(getattr(ex, "_processes", {}).values()):     # interrupted: stop the workers now
-            proc.terminate()
-        ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    ex.shutdown()
-    return rows
+             traces: bool = False, progress=None, design_params: HybridParams | None = None,
+             scheduler: str | None = None) -> list[dict]:
+    """Every (mission, seed) group: in this process with ``workers=1``, else one Dask job per group on a local
+    cluster of ``workers`` processes (default: the CPU count) or on the cluster at ``scheduler``
+    (:class:`logtools.cluster.Cluster`). Rows come back in (mission, seed) order whatever the order groups finish in.
+    A group that fails twice raises (a result table with a hole would not compare policies fairly)."""
+    from logtools.cluster import Cluster, JobFailure
+
+    jobs = [(f"{m}-seed{s}", (m, s, tuple(policies), params, soc0, traces, design_params))
+            for m in missions for s in range(seeds)]
+    if scheduler is None:
+        workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
+        if workers == 1:
+            rows: list[dict] = []
+            for _, j in jobs:
+                rows += evaluate_group(*j)
+                if progress:
+                    progress(j[0], j[1])
+            return rows
+    results: dict[str, list[dict]] = {}
+    args_of = dict(jobs)
+
+    def done(key, out) -> None:
+        if isinstance(out, JobFailure):
+            raise EvaluationError(f"evaluate group {key} failed twice: {out.error}")
+        results[key] = out
+        if progress:
+            progress(args_of[key][0], args_of[key][1])
+
+    with Cluster(workers=workers, scheduler=scheduler) as cluster:
+        cluster.map(evaluate_group, jobs, done)
+    return [row for key, _ in jobs for row in results[key]]
 
 
 def thesis_markdown(params: HybridParams, rows: list[dict], mission_name: str = "M1",

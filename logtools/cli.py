@@ -13,7 +13,6 @@ import os
 import sys
 
 from logtools.errors import LogError
-from logtools.files import shareable
 
 
 class _Parser(argparse.ArgumentParser):
@@ -32,14 +31,19 @@ def _parser() -> argparse.ArgumentParser:
     ing.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="grid rate (default 10 Hz)")
     ing.add_argument("--mass-kg", type=float, default=None,
                      help="vehicle mass, to reconstruct the force inputs fx_n/fy_n from attitude")
-    ing.add_argument("-q", "--quiet", action="store_true", help="no summary on stdout")
+    ing.add_argument("-q", "--quiet", action="store_true", help="no summary on stdout, no progress on stderr")
+    _cluster_options(ing)
     idf = sub.add_parser("identify", help="identify the flight-and-fuel model from a dataset (work in progress)")
-    idf.add_argument("dataset", metavar="DATASET.parquet")
-    idf.add_argument("-o", "--out", required=True, metavar="params.json")
+    idf.add_argument("dataset", nargs="+", metavar="DATASET_OR_DIR",
+                     help="a dataset (.parquet), several, or folders of them (e.g. an ingest OUTDIR)")
+    idf.add_argument("-o", "--out", required=True, metavar="params.json|OUTDIR",
+                     help="params.json for one dataset; a folder (one .json each + identify.parquet) for several")
     idf.add_argument("--model", choices=["thesis", "hybrid"], default="hybrid")
     idf.add_argument("--dry-mass-kg", type=float, default=None,
                      help="hybrid model: the vehicle's mass without fuel, when the forces come from attitude")
     idf.add_argument("--segment", default=None, metavar="T0:T1", help="use only this time span (s since boot)")
+    idf.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr (several datasets)")
+    _cluster_options(idf)
     rep = sub.add_parser("report", help="PNG figures and report.html for a dataset (and its identified model)")
     rep.add_argument("dataset", metavar="DATASET.parquet")
     rep.add_argument("params", nargs="?", default=None, metavar="params.json")
@@ -51,6 +55,24 @@ def _parser() -> argparse.ArgumentParser:
     from logtools.view import add_view_parser
     add_view_parser(sub)
     return p
+
+
+def _cluster_options(p) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="several inputs: run on a local Dask cluster of N processes (127.0.0.1, no dashboard)")
+    g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="several inputs: run on an existing Dask cluster")
+
+
+def _many(inputs: list[str], out: str) -> bool:
+    return len(inputs) > 1 or any(os.path.isdir(p) for p in inputs) or os.path.isdir(out) or out.endswith(os.sep)
+
+
+def _fleet_summary(kind: str, counts: dict, table: str) -> str:
+    n = counts["ok"] + counts["error"] + counts["failed"]
+    return (f"{n} {kind}: {counts['ok']} ok ({counts['reused']} kept from an earlier run), {counts['error']} bad "
+            f"input, {counts['failed']} failed; {counts['wall_s']:.1f} s; table {table}")
 
 
 def _summary(path: str, out: str, meta: dict, frame_rows: int) -> str:
@@ -66,21 +88,6 @@ def _summary(path: str, out: str, meta: dict, frame_rows: int) -> str:
     return "\n".join(lines)
 
 
-LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
-
-
-def _expand(paths: list[str]) -> list[str]:
-    """Logs named on the command line; a folder stands for the logs below it (by suffix, sorted)."""
-    out = []
-    for p in paths:
-        if os.path.isdir(p):
-            for root, _, files in sorted(os.walk(p)):
-                out.extend(os.path.join(root, f) for f in sorted(files) if f.lower().endswith(LOG_SUFFIXES))
-        else:
-            out.append(p)
-    return out
-
-
 def _ingest(args) -> int:
     from logtools.pipeline import ingest_with_metadata
     from logtools.dataset import write_parquet
@@ -89,39 +96,27 @@ def _ingest(args) -> int:
         raise LogError(None, f"--rate must be a positive number of Hz, got {args.rate}")
     if args.mass_kg is not None and not (args.mass_kg > 0 and math.isfinite(args.mass_kg)):
         raise LogError(None, f"--mass-kg must be a positive mass, got {args.mass_kg}")
-    logs = _expand(args.logs)
-    if not logs:
-        raise LogError(args.logs[0], "no .bin, .tlog or .ulg files in this folder")
-    many = len(logs) > 1 or any(os.path.isdir(p) for p in args.logs) or os.path.isdir(args.out) \
-        or args.out.endswith(os.sep)
-    if many:
-        os.makedirs(args.out, exist_ok=True)
-    elif not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
-        raise LogError(args.out, "output folder does not exist")  # before any work, so it is the only line
-    failed = 0
-    for path in logs:
-        out = os.path.join(args.out, os.path.splitext(os.path.basename(path))[0] + ".parquet") if many else args.out
-        try:
-            frame, meta = ingest_with_metadata(path, args.rate, args.mass_kg)
-            for w in meta["warnings"]:
-                sys.stderr.write(f"logtools: {path}: warning: {w}\n")
-            write_parquet(frame, meta, out)
-        except LogError as e:
-            if not many:
-                raise
-            failed += 1
-            sys.stderr.write(f"logtools: {e.line()}\n")
-            continue
+    if _many(args.logs, args.out):
+        from logtools.fleet import FLEET_TABLE, ingest_fleet
+
+        rows, counts = ingest_fleet(args.logs, args.out, args.rate, args.mass_kg, workers=args.workers,
+                                    scheduler=args.scheduler, quiet=args.quiet)
         if not args.quiet:
-            print(_summary(path, out, meta, len(frame)))
-    return 2 if failed else 0
+            print(_fleet_summary("logs", counts, os.path.join(args.out, FLEET_TABLE)))
+        return 2 if counts["error"] or counts["failed"] else 0
+    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+        raise LogError(args.out, "output folder does not exist")  # before any work, so it is the only line
+    frame, meta = ingest_with_metadata(args.logs[0], args.rate, args.mass_kg)
+    for w in meta["warnings"]:
+        sys.stderr.write(f"logtools: {args.logs[0]}: warning: {w}\n")
+    write_parquet(frame, meta, args.out)
+    if not args.quiet:
+        print(_summary(args.logs[0], args.out, meta, len(frame)))
+    return 0
 
 
 def _identify(args) -> int:
-    import tempfile
-
-    from logtools.dataset import read_parquet
-    from logtools.identify import identify
+    from logtools.fleet import IDENTIFY_TABLE, identify_fleet, identify_one, write_json
 
     segment = None
     if args.segment:
@@ -130,23 +125,16 @@ def _identify(args) -> int:
         except ValueError:
             raise LogError(None, f"--segment must be T0:T1 in seconds, got {args.segment!r}") from None
         segment = (a, b)
+    if _many(args.dataset, args.out):
+        rows, counts = identify_fleet(args.dataset, args.out, args.model, args.dry_mass_kg, segment,
+                                      workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
+        print(_fleet_summary("datasets", counts, os.path.join(args.out, IDENTIFY_TABLE)))
+        return 2 if counts["error"] or counts["failed"] else 0
     out_dir = os.path.dirname(os.path.abspath(args.out))
     if not os.path.isdir(out_dir):
         raise LogError(args.out, "output folder does not exist")
-    df, meta = read_parquet(args.dataset)
-    mass = meta.get("mass_kg") if any("thrust from attitude" in str(v) for v in meta.get("sources", {}).values()) \
-        else None
-    try:
-        kw = {"dry_mass_kg": args.dry_mass_kg} if args.model == "hybrid" and args.dry_mass_kg else {}
-        result = identify(df, model=args.model, segment=segment, mass_known_kg=mass, **kw)
-    except LogError as e:
-        raise LogError(args.dataset, e.problem) from None
-    result["dataset_source_sha256"] = meta.get("source_sha256")
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=out_dir)
-    shareable(tmp)
-    with os.fdopen(fd, "w") as f:
-        json.dump(result, f, indent=2, default=float)
-    os.replace(tmp, args.out)
+    result = identify_one(args.dataset[0], args.model, args.dry_mass_kg, segment)
+    write_json(result, args.out)
     for k, v in result["params"].items():
         if v.get("value") is None:
             print(f"  {k:<8} not identifiable (fixed to {v.get('fixed_to')} {v.get('unit', '')})")

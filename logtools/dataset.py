@@ -17,7 +17,7 @@ import pandas as pd
 
 from logtools.channels import Extraction, Series, wrap_pi
 from logtools.errors import LogError
-from logtools.files import shareable
+from logtools.files import shareable, temp_prefix
 
 #: Canonical columns, in order, with the unit each is in (DESIGN.md, "Canonical dataset").
 COLUMNS: dict[str, str] = {
@@ -227,7 +227,7 @@ def write_parquet(frame: pd.DataFrame, meta: dict, out_path: str) -> None:
     out_dir = os.path.dirname(os.path.abspath(out_path)) or "."
     if not os.path.isdir(out_dir):
         raise LogError(out_path, "output folder does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=out_dir)
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".parquet", dir=out_dir)
     os.close(fd)
     shareable(tmp)
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import socket
 
 
 def shareable(path) -> None:
@@ -11,3 +12,39 @@ def shareable(path) -> None:
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(path, (0o777 if os.path.isdir(path) else 0o666) & ~umask)
+
+
+def remove_stale_temporaries(out_dir: str) -> list[str]:
+    """Temporary outputs (``.tmp-HOST-PID-*``) left under ``out_dir`` by processes of this host that have ended."""
+    removed = []
+    for root, _, files in os.walk(out_dir):
+        for f in files:
+            if not f.startswith(".tmp-"):
+                continue
+            parts = f.split("-")
+            if len(parts) < 4 or parts[1] != _host() or not parts[2].isdigit():
+                continue
+            pid = int(parts[2])
+            try:
+                os.kill(pid, 0)
+                continue                    # still running
+            except ProcessLookupError:
+                pass
+            except PermissionError:
+                continue
+            p = os.path.join(root, f)
+            try:
+                os.unlink(p)
+                removed.append(p)
+            except OSError:
+                pass
+    return removed
+
+
+def temp_prefix() -> str:
+    """Prefix of every temporary output: host and pid, so a later run can tell an abandoned one from a live one."""
+    return f".tmp-{_host()}-{os.getpid()}-"
+
+
+def _host() -> str:
+    return socket.gethostname().replace("-", "_")

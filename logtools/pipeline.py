@@ -43,16 +43,17 @@ def extract(path: str | os.PathLike) -> channels.Extraction:
         raise LogError(path, f"corrupt ULog ({type(e).__name__}: {str(e)[:80]})") from None
 
 
-def ingest_with_metadata(path: str | os.PathLike, rate_hz: float = 10.0,
-                         mass_kg: float | None = None) -> tuple[pd.DataFrame, dict]:
-    """The canonical dataset of one log and the metadata that goes with it."""
+def ingest_with_metadata(path: str | os.PathLike, rate_hz: float = 10.0, mass_kg: float | None = None,
+                         source_sha256: str | None = None) -> tuple[pd.DataFrame, dict]:
+    """The canonical dataset of one log and the metadata that goes with it (``source_sha256``: the file's digest,
+    when the caller has it already)."""
     path = os.fspath(path)
     ex = extract(path)
     try:
         frame, meta = build_frame(ex, rate_hz, mass_kg)
     except LogError as e:
         raise LogError(path, e.problem) from None
-    meta.update({"source_file": os.path.basename(path), "source_sha256": sha256_file(path),
+    meta.update({"source_file": os.path.basename(path), "source_sha256": source_sha256 or sha256_file(path),
                  "source_size_bytes": os.path.getsize(path), "tool": "hybrid-uav logtools", "tool_version": TOOL_VERSION,
                  "mass_kg": mass_kg})
     frame.attrs["hybrid_uav"] = meta

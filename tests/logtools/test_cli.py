@@ -83,7 +83,7 @@ def test_several_logs_into_a_folder_keep_going_past_a_bad_one(tmp_path, capsys):
     code = main(["ingest", str(small_log("spark404_log.bin")), str(bad), str(small_log("pyulog_sample_px4_events.ulg")),
                  "-o", str(out), "-q"])
     assert code == 2
-    assert sorted(os.listdir(out)) == ["pyulog_sample_px4_events.parquet", "spark404_log.parquet"]
+    assert sorted(os.listdir(out)) == ["fleet.parquet", "pyulog_sample_px4_events.parquet", "spark404_log.parquet"]
     err = capsys.readouterr().err
     assert f"{bad}:" in err
 
@@ -132,4 +132,6 @@ def test_a_folder_stands_for_its_logs(tmp_path):
     (src / "notes.txt").write_text("not a log")
     out = tmp_path / "out"
     assert main(["ingest", str(tmp_path / "logs"), "-o", str(out), "-q"]) == 0
-    assert sorted(os.listdir(out)) == ["a.parquet", "b.parquet"]
+    # the folder tree is mirrored (two vehicles' 00000001.BIN must not collide), plus the fleet table
+    assert sorted(os.listdir(out)) == ["day1", "fleet.parquet"]
+    assert sorted(os.listdir(out / "day1")) == ["a.parquet", "b.parquet"]

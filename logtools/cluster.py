@@ -1,0 +1,244 @@
+"""Running many independent jobs on Dask: a local cluster of processes, or an existing scheduler.
+
+One machine is the default (``--workers N``: a ``distributed.LocalCluster`` of N single-threaded worker processes,
+bound to 127.0.0.1, no dashboard); ``--scheduler tcp://HOST:PORT`` hands the same jobs to a cluster someone else runs
+(``dask scheduler`` + ``dask worker``, or dask's Kubernetes / HPC deployers). Nothing here schedules: Dask does.
+
+What this module adds on top of ``client.submit``:
+
+- a bounded window of jobs in flight (one per worker thread), so 100 000 jobs never sit in the scheduler at once and
+  the client holds only the small result of each finished job;
+- one retry per job, for an exception raised by the job or a worker that died under it (``KilledWorker``); the second
+  failure is reported, the other jobs go on. On the local cluster a worker runs one job at a time and the scheduler
+  holds no second one (see :data:`WINDOW_PER_THREAD`; ``allowed-failures`` 0), so a worker that dies takes only the job that
+  killed it. An external scheduler keeps its own settings (its default retries a killed job three times first);
+- local workers end with this process, even when it is killed (``PR_SET_PDEATHSIG``).
+
+Jobs must be plain functions importable on the workers (module-level in an installed package), and return a small
+picklable result; bad input is the job's business (it returns an error row), not an exception.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+from distributed import WorkerPlugin
+
+from logtools.errors import LogError
+
+#: Jobs in flight per worker thread. One: the scheduler then hands each idle worker exactly one job, so a worker
+#: that dies takes only the job it was running (independent jobs are not "root-ish", so the scheduler does not queue
+#: them itself: it would place a second one on a busy worker). The cost is one round trip per job (~ms).
+WINDOW_PER_THREAD = 1
+
+#: Seconds to wait for an external scheduler and its first worker.
+CONNECT_TIMEOUT_S = 20.0
+
+
+@dataclass
+class JobFailure:
+    """A job that failed twice (or whose worker died twice): what is reported in place of its result."""
+    key: str
+    error: str
+    attempts: int
+
+
+@dataclass
+class RunStats:
+    done: int = 0
+    failed: int = 0
+    retried: int = 0
+    wall_s: float = 0.0
+    workers: int = 0
+    failures: list = field(default_factory=list)
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel ends this worker when the process that started it dies."""
+    try:
+        import ctypes
+        import signal
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+class _DieWithParent(WorkerPlugin):
+    """Worker plugin for the local cluster's workers (see :func:`_die_with_parent`); the client's pid is checked once
+    armed, in case it died before."""
+
+    name = "hybrid-uav-die-with-parent"
+
+    def __init__(self, parent_pid: int):
+        self.parent_pid = parent_pid
+
+    def setup(self, worker):
+        _die_with_parent()
+        if os.getppid() != self.parent_pid:
+            os._exit(1)
+
+    def teardown(self, worker):
+        pass
+
+
+class Cluster:
+    """``with Cluster(workers=2) as c: c.map(fn, items)``; or ``Cluster(scheduler="tcp://127.0.0.1:8786")``.
+
+    Parameters
+    ----------
+    workers : local worker processes (default: the CPU count); ignored with ``scheduler``.
+    scheduler : address of an existing Dask scheduler.
+    """
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None):
+        if workers is not None and workers < 1:
+            raise LogError(None, f"--workers must be at least 1, got {workers}")
+        self.workers = workers or os.cpu_count() or 1
+        self.scheduler = scheduler
+        self.client = None
+        self._cluster = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> "Cluster":
+        import logging
+
+        import dask
+        import distributed
+
+        for name in ("distributed", "distributed.scheduler", "distributed.worker", "distributed.nanny",
+                     "distributed.core", "distributed.comm"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+        if self.scheduler:
+            try:
+                self.client = distributed.Client(self.scheduler, timeout=CONNECT_TIMEOUT_S)
+                self.client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as e:
+                self.close()
+                raise LogError(None, f"--scheduler {self.scheduler}: cannot reach it or it has no workers "
+                                     f"({type(e).__name__}: {str(e)[:80]})") from None
+            return self
+        with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                              "distributed.admin.system-monitor.gil.enabled": False}):
+            self._cluster = distributed.LocalCluster(
+                n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=None, silence_logs=logging.CRITICAL)
+            self.client = distributed.Client(self._cluster)
+            self.client.register_plugin(_DieWithParent(os.getpid()))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for obj in (self.client, self._cluster):
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception:       # closing after an interrupt: the processes go with us anyway
+                    pass
+        self.client = self._cluster = None
+
+    # ------------------------------------------------------------------ running
+    def map(self, fn: Callable, items: Iterable[tuple[str, tuple]], on_result: Callable[[str, Any], None],
+            retries: int = 1) -> RunStats:
+        """Run ``fn(*args)`` for every ``(key, args)`` of ``items``; ``on_result(key, result)`` in the client as each
+        finishes (in completion order), ``on_result(key, JobFailure)`` for a job that failed ``retries + 1`` times.
+
+        Keys must be unique; they name the job in Dask and in the failure report.
+        """
+        from distributed import as_completed
+
+        t0 = time.perf_counter()
+        stats = RunStats(workers=len(self.client.nthreads()))
+        pending = iter(items)
+        args_of: dict[str, tuple] = {}
+        attempts: dict[str, int] = {}
+        ac = as_completed()
+
+        def submit(key: str, args: tuple) -> None:
+            n = attempts.get(key, 0) + 1
+            attempts[key] = n
+            args_of[key] = args
+            ac.add(self.client.submit(fn, *args, key=f"{key}#{n}", pure=False, retries=0))
+
+        def top_up() -> None:
+            # the window follows the workers alive now: while a dead one restarts, the others are not doubled up
+            window = max(1, WINDOW_PER_THREAD * sum(self.client.nthreads().values()))
+            while ac.count() < window:
+                try:
+                    key, args = next(pending)
+                except StopIteration:
+                    return
+                if key in attempts:
+                    raise ValueError(f"duplicate job key {key!r}")
+                submit(key, args)
+
+        top_up()
+        while not ac.is_empty():
+            fut = next(ac)
+            key = fut.key.rsplit("#", 1)[0]
+            if fut.status == "finished":
+                result = fut.result()
+                stats.done += 1
+                args_of.pop(key, None)
+                on_result(key, result)
+            else:
+                try:
+                    exc = fut.exception()
+                except Exception as e:          # the future itself could not be read back
+                    exc = e
+                if attempts[key] <= retries:
+                    stats.retried += 1
+                    submit(key, args_of[key])
+                else:
+                    stats.failed += 1
+                    args_of.pop(key, None)
+                    failure = JobFailure(key, _describe(exc), attempts[key])
+                    stats.failures.append(failure)
+                    on_result(key, failure)
+            fut.release()
+            top_up()
+        stats.wall_s = time.perf_counter() - t0
+        return stats
+
+
+def _describe(exc: BaseException | None) -> str:
+    if exc is None:
+        return "unknown failure"
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return "its worker process died while running it (twice)"
+    return f"{name}: {str(exc).splitlines()[0][:160] if str(exc) else ''}".rstrip(": ")
+
+
+class Progress:
+    """A tqdm bar on a terminal; otherwise one plain line per finished job (``every`` lines at most per second)."""
+
+    def __init__(self, total: int, label: str, stream=None, enabled: bool = True):
+        import sys
+        self.stream = stream or sys.stderr
+        self.total, self.label, self.enabled = total, label, enabled
+        self.n = 0
+        self.bar = None
+        if enabled and hasattr(self.stream, "isatty") and self.stream.isatty():
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, desc=label, file=self.stream, unit="job", dynamic_ncols=True)
+
+    def step(self, key: str, status: str) -> None:
+        self.n += 1
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{os.path.basename(key)} {status}", refresh=False)
+            self.bar.update(1)
+        else:
+            self.stream.write(f"{self.label}: [{self.n}/{self.total}] {key} {status}\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

@@ -1,0 +1,504 @@
+"""Folders of logs: ingest and identify one job per file, on one machine or a Dask cluster, resumable, with a fleet
+table.
+
+``logtools ingest DIR... -o OUTDIR`` writes one canonical Parquet per log (the folder tree mirrored under OUTDIR) and
+``OUTDIR/fleet.parquet``: one row per log (:data:`FLEET_COLUMNS`), sorted by file, whatever the order the jobs finished
+in. ``logtools identify DIR... -o OUTDIR`` writes one params JSON per dataset and ``OUTDIR/identify.parquet``.
+
+Resumable and idempotent: every output carries the sha256 of its source, the tool's version and build (a digest of
+the logtools sources) and the options it was made with; a re-run hashes the source and keeps an output whose record
+matches (its fleet row is stored in it, so nothing is re-read but the Parquet footer). Outputs are written under a
+temporary name and renamed, so a killed run leaves no half-written output; its temporary files are removed by the next
+run (only those of processes that no longer exist on this host).
+
+A job never raises for bad input: it returns a row with ``status`` "error" and the reason. An exception that is not
+bad input (a reader bug) or a worker that died is retried once (:mod:`logtools.cluster`), then reported as "failed".
+
+Memory: each job holds one log; the client holds one small row per log (about 1 kB: 100 MB at 100 000 logs) and
+writes the table in row groups.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import math
+import os
+import sys
+import tempfile
+from typing import Callable
+
+import numpy as np
+
+from logtools.errors import LogError
+from logtools.files import remove_stale_temporaries, shareable, temp_prefix
+
+LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
+FLEET_TABLE = "fleet.parquet"
+IDENTIFY_TABLE = "identify.parquet"
+
+#: fleet.parquet, in order: (name, pyarrow type name, meaning)
+FLEET_COLUMNS = (
+    ("file", "string", "the log, relative to the folder given (or as given)"),
+    ("output", "string", "its canonical dataset, relative to OUTDIR (null when it failed)"),
+    ("status", "string", "ok | error (bad input: reason in error) | failed (crashed twice: reason in error)"),
+    ("error", "string", "why it has no output"),
+    ("sha256", "string", "of the source file"),
+    ("size_bytes", "int64", "source file size"),
+    ("format", "string", "dataflash | tlog | ulog"),
+    ("vendor", "string", ""), ("vehicle", "string", ""), ("firmware", "string", ""),
+    ("start_s", "float64", "first grid time, s since boot"),
+    ("duration_s", "float64", "grid span, s"),
+    ("rows", "int64", "grid rows"),
+    ("distance_m", "float64", "horizontal path length of the EKF position on the grid"),
+    ("fuel_used_l", "float64", "fuel used over the log (fuel_used_l counter, else the fall of fuel_l)"),
+    ("batt_energy_out_wh", "float64", "energy out of the pack (battery power > 0)"),
+    ("batt_energy_in_wh", "float64", "energy into the pack (battery power < 0)"),
+    ("gen_energy_wh", "float64", "electrical energy from the generator"),
+    ("load_power_mean_w", "float64", ""), ("load_power_peak_w", "float64", ""),
+    ("channels", "list<string>", "canonical columns with at least one sample"),
+    ("warnings", "list<string>", "what ingest warned about (missing channels, reboots, unit overrides)"),
+    ("rate_hz", "float64", "grid rate"),
+    ("tool_version", "string", ""),
+)
+
+
+# --------------------------------------------------------------------------------------------- the tool's identity
+_BUILD: str | None = None
+
+
+def tool_build() -> str:
+    """A digest of the logtools sources: outputs made by other code are not reused, whatever the version says."""
+    global _BUILD
+    if _BUILD is None:
+        root = os.path.dirname(os.path.abspath(__file__))
+        h = hashlib.sha256()
+        for p in sorted(glob.glob(os.path.join(root, "**", "*.py"), recursive=True)):
+            h.update(os.path.relpath(p, root).encode())
+            with open(p, "rb") as f:
+                h.update(f.read())
+        _BUILD = h.hexdigest()[:16]
+    return _BUILD
+
+
+# --------------------------------------------------------------------------------------------------- the inputs
+def discover(paths: list[str], suffixes=LOG_SUFFIXES, exclude=()) -> list[tuple[str, str, str]]:
+    """``(label, path, name)`` per input file. A folder stands for the files below it (by suffix, sorted; hidden
+    files skipped), labelled and named by their path relative to it, so its tree is mirrored in the output; a file
+    is labelled as given and named by its file name."""
+    out = []
+    for p in paths:
+        if os.path.isdir(p):
+            for root, dirs, files in os.walk(p):
+                dirs.sort()
+                dirs[:] = [d for d in dirs if not d.startswith(".")]
+                for f in sorted(files):
+                    if f.lower().endswith(suffixes) and not f.startswith(".") and f not in exclude:
+                        full = os.path.join(root, f)
+                        rel = os.path.relpath(full, p)
+                        out.append((rel, full, rel))
+        else:
+            out.append((p, p, os.path.basename(p)))
+    return out
+
+
+def output_names(inputs: list[tuple[str, str, str]], suffix: str) -> dict[str, str]:
+    """Output path (relative to OUTDIR) per input label: its name with the suffix replaced by ``suffix``; where two
+    inputs would give the same output (``a.bin`` and ``a.tlog``), both keep their own suffix (``a.bin.parquet``).
+    LogError when two inputs still collide (the same file name given twice from different folders)."""
+    stems: dict[str, list[tuple[str, str]]] = {}
+    for label, _, name in inputs:
+        stems.setdefault(os.path.splitext(name)[0], []).append((label, name))
+    names: dict[str, str] = {}
+    for stem, members in stems.items():
+        for label, name in members:
+            names[label] = (stem if len(members) == 1 else name) + suffix
+    seen: dict[str, str] = {}
+    for label, name in names.items():
+        if name in seen:
+            raise LogError(label, f"would be written to the same {name} as {seen[name]}; rename one of them")
+        seen[name] = label
+    if len(names) != len(inputs):
+        dup = sorted({lab for lab, _, _ in inputs if [x for x, _, _ in inputs].count(lab) > 1})
+        raise LogError(dup[0], "given twice")
+    return names
+
+
+# --------------------------------------------------------------------------------------------- one log (worker side)
+def _finite(a: np.ndarray) -> np.ndarray:
+    return a[np.isfinite(a)]
+
+
+def fleet_row_of(frame, meta: dict) -> dict:
+    """The per-log figures of fleet.parquet from a canonical dataset and its metadata."""
+    from logtools.dataset import DATA_COLUMNS
+
+    t = frame["time_s"].to_numpy(np.float64)
+    dt = 1.0 / float(meta["rate_hz"])
+    col = {c: frame[c].to_numpy(np.float64) for c in DATA_COLUMNS}
+
+    def energy_wh(p: np.ndarray, sign: float) -> float:
+        v = _finite(p)
+        return float(np.sum(np.clip(sign * v, 0.0, None)) * dt / 3600.0) if v.size else math.nan
+
+    x, y = col["x_m"], col["y_m"]
+    ok = np.isfinite(x) & np.isfinite(y)
+    step_ok = ok[1:] & ok[:-1]
+    distance = float(np.sum(np.hypot(np.diff(x), np.diff(y))[step_ok])) if ok.any() else math.nan
+    used = _finite(col["fuel_used_l"])
+    left = _finite(col["fuel_l"])
+    fuel = float(used[-1] - used[0]) if used.size else (float(left[0] - left[-1]) if left.size else math.nan)
+    load = _finite(col["load_power_w"])
+    gen = _finite(col["gen_power_w"])
+    return {
+        "format": meta.get("format"), "vendor": meta.get("vendor"), "vehicle": meta.get("vehicle"),
+        "firmware": meta.get("firmware"),
+        "start_s": float(t[0]) if t.size else math.nan,
+        "duration_s": float(t[-1] - t[0]) if t.size else 0.0,
+        "rows": int(t.size),
+        "distance_m": distance, "fuel_used_l": fuel,
+        "batt_energy_out_wh": energy_wh(col["batt_power_w"], 1.0),
+        "batt_energy_in_wh": energy_wh(col["batt_power_w"], -1.0),
+        "gen_energy_wh": float(np.sum(gen) * dt / 3600.0) if gen.size else math.nan,
+        "load_power_mean_w": float(np.mean(load)) if load.size else math.nan,
+        "load_power_peak_w": float(np.max(load)) if load.size else math.nan,
+        "channels": [c for c in DATA_COLUMNS if np.isfinite(col[c]).any()],
+        "warnings": [str(w) for w in meta.get("warnings", [])],
+    }
+
+
+def _empty_row(label: str) -> dict:
+    row = {name: None for name, _, _ in FLEET_COLUMNS}
+    row.update(file=label, channels=[], warnings=[], tool_version=None)
+    return row
+
+
+def _stored_meta(path: str) -> dict | None:
+    """The hybrid-uav metadata in a Parquet footer, or None when the file is missing or not ours."""
+    import pyarrow.parquet as pq
+
+    from logtools.dataset import METADATA_KEY
+    try:
+        md = pq.read_schema(path).metadata or {}
+        return json.loads(md[METADATA_KEY]) if METADATA_KEY in md else None
+    except (OSError, ValueError, KeyError):
+        return None
+    except Exception:               # pyarrow's own errors for a damaged footer
+        return None
+
+
+def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: float,
+               mass_kg: float | None) -> dict:
+    """Ingest one log to ``out_path`` (unless an output for the same source, tool and options is there) and return
+    its fleet row, with ``reused`` True when the existing output was kept. Bad input gives an "error" row."""
+    from logtools.dataset import sha256_file, write_parquet
+    from logtools.pipeline import TOOL_VERSION, ingest_with_metadata
+
+    row = _empty_row(label)
+    row.update(tool_version=TOOL_VERSION, rate_hz=float(rate_hz))
+    try:
+        row["size_bytes"] = os.path.getsize(path)
+        sha = sha256_file(path)
+    except OSError as e:
+        row.update(status="error", error=e.strerror or str(e))
+        return {**row, "reused": False}
+    row["sha256"] = sha
+    stored = _stored_meta(out_path) if os.path.exists(out_path) else None
+    if stored and stored.get("source_sha256") == sha and stored.get("tool_version") == TOOL_VERSION \
+            and stored.get("tool_build") == tool_build() and stored.get("rate_hz") == float(rate_hz) \
+            and stored.get("mass_kg") == mass_kg and isinstance(stored.get("fleet"), dict):
+        row.update(stored["fleet"], status="ok", error=None, output=output_rel)
+        return {**row, "reused": True}
+    try:
+        frame, meta = ingest_with_metadata(path, rate_hz, mass_kg, source_sha256=sha)
+        figures = fleet_row_of(frame, meta)
+        meta["tool_build"] = tool_build()
+        meta["fleet"] = figures
+        os.makedirs(os.path.dirname(out_path) or ".", exist_ok=True)
+        write_parquet(frame, meta, out_path)
+    except LogError as e:
+        row.update(status="error", error=e.problem)
+        return {**row, "reused": False}
+    row.update(figures, status="ok", error=None, output=output_rel)
+    return {**row, "reused": False}
+
+
+# ------------------------------------------------------------------------------------------------ running the jobs
+def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, workers: int | None,
+             scheduler: str | None):
+    """``fn(*args)`` per job: in this process when neither ``workers`` nor ``scheduler`` is given, else on Dask
+    (:class:`logtools.cluster.Cluster`). In this process a job that raises is retried once too."""
+    from logtools.cluster import Cluster, JobFailure, RunStats, _describe
+
+    if workers is None and scheduler is None:
+        stats = RunStats(workers=1)
+        for key, args in jobs:
+            for attempt in (1, 2):
+                try:
+                    result = fn(*args)
+                except (KeyboardInterrupt, SystemExit):
+                    raise
+                except Exception as e:       # a bug in a reader: once more, then reported, and the rest goes on
+                    if attempt == 1:
+                        stats.retried += 1
+                        continue
+                    stats.failed += 1
+                    result = JobFailure(key, _describe(e), attempt)
+                    stats.failures.append(result)
+                else:
+                    stats.done += 1
+                on_result(key, result)
+                break
+        return stats
+    with Cluster(workers=workers, scheduler=scheduler) as cluster:
+        return cluster.map(fn, jobs, on_result)
+
+
+def write_table(rows: list[dict], columns, path: str, row_group: int = 10_000) -> None:
+    """Rows (dicts) as Parquet with the given ``(name, type)`` columns, sorted by ``file``, atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    types = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "bool": pa.bool_(),
+             "list<string>": pa.list_(pa.string())}
+    schema = pa.schema([(name, types[typ]) for name, typ, *_ in columns])
+    rows = sorted(rows, key=lambda r: r["file"])
+    out_dir = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".parquet", dir=out_dir)
+    os.close(fd)
+    shareable(tmp)
+    try:
+        with pq.ParquetWriter(tmp, schema, compression="zstd") as w:
+            for i in range(0, max(len(rows), 1), row_group):
+                chunk = rows[i:i + row_group]
+                arrays = [pa.array([_cell(r.get(name), typ) for r in chunk], type=schema.field(name).type)
+                          for name, typ, *_ in columns]
+                w.write_table(pa.Table.from_arrays(arrays, schema=schema))
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _cell(v, typ):
+    if v is None:
+        return None
+    if typ == "float64":
+        v = float(v)
+        return None if math.isnan(v) else v          # null: not in this log
+    if typ == "int64":
+        return int(v)
+    return v
+
+
+def _progress(total: int, label: str, quiet: bool):
+    from logtools.cluster import Progress
+    return Progress(total, label, enabled=not quiet)
+
+
+def _check_workers(workers, scheduler):
+    if workers is not None and scheduler is not None:
+        raise LogError(None, "give --workers or --scheduler, not both")
+    if workers is not None and workers < 1:
+        raise LogError(None, f"--workers must be at least 1, got {workers}")
+
+
+# ------------------------------------------------------------------------------------------------------- ingest
+def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg: float | None = None,
+                 workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
+                 stderr=None) -> tuple[list[dict], dict]:
+    """Ingest every log under ``paths`` into ``out_dir`` and write ``out_dir/fleet.parquet``.
+
+    Returns the fleet rows (sorted by file) and a summary ``{"ok", "reused", "error", "failed", "wall_s",
+    "stats"}``. Each bad log is named on ``stderr`` with its reason as it is found.
+    """
+    import time
+
+    stderr = stderr or sys.stderr
+    _check_workers(workers, scheduler)
+    inputs = discover(paths)
+    if not inputs:
+        raise LogError(paths[0], "no .bin, .tlog or .ulg files in this folder")
+    names = output_names(inputs, ".parquet")
+    os.makedirs(out_dir, exist_ok=True)
+    remove_stale_temporaries(out_dir)
+    jobs = [(lab, (path, lab, os.path.join(out_dir, names[lab]), names[lab], float(rate_hz), mass_kg))
+            for lab, path, _ in inputs]
+    rows: list[dict] = []
+    counts = {"ok": 0, "reused": 0, "error": 0, "failed": 0}
+    bar = _progress(len(jobs), "logtools ingest", quiet)
+    path_of = {lab: path for lab, path, _ in inputs}
+
+    def done(key: str, result) -> None:
+        from logtools.cluster import JobFailure
+        if isinstance(result, JobFailure):
+            row = _empty_row(key)
+            row.update(status="failed", error=result.error)
+        else:
+            row = dict(result)
+            if row.pop("reused", False):
+                counts["reused"] += 1
+        counts[row["status"]] += 1
+        if row["status"] != "ok":
+            stderr.write(f"logtools: {path_of[key]}: {row['error']}\n")
+        rows.append(row)
+        bar.step(key, row["status"])
+
+    t0 = time.perf_counter()
+    try:
+        stats = run_jobs(ingest_job, jobs, done, workers, scheduler)
+    finally:
+        bar.close()
+    write_table(rows, FLEET_COLUMNS, os.path.join(out_dir, FLEET_TABLE))
+    counts["wall_s"] = time.perf_counter() - t0
+    counts["stats"] = stats
+    return sorted(rows, key=lambda r: r["file"]), counts
+
+
+# ----------------------------------------------------------------------------------------------------- identify
+IDENTIFY_BASE_COLUMNS = (
+    ("file", "string"), ("output", "string"), ("status", "string"), ("error", "string"),
+    ("dataset_sha256", "string"), ("source_sha256", "string"), ("model", "string"), ("samples", "int64"),
+    ("segment_start_s", "float64"), ("segment_end_s", "float64"), ("tool_version", "string"),
+)
+
+
+def _identify_options(model: str, dry_mass_kg, segment) -> dict:
+    return {"model": model, "dry_mass_kg": dry_mass_kg, "segment": list(segment) if segment else None}
+
+
+def identify_one(dataset_path: str, model: str = "hybrid", dry_mass_kg: float | None = None, segment=None) -> dict:
+    """``logtools identify`` on one dataset: the params.json content (LogError naming the dataset on bad input)."""
+    from logtools.dataset import read_parquet
+    from logtools.identify import identify
+
+    df, meta = read_parquet(dataset_path)
+    mass = meta.get("mass_kg") if any("thrust from attitude" in str(v) for v in meta.get("sources", {}).values()) \
+        else None
+    try:
+        kw = {"dry_mass_kg": dry_mass_kg} if model == "hybrid" and dry_mass_kg else {}
+        result = identify(df, model=model, segment=segment, mass_known_kg=mass, **kw)
+    except LogError as e:
+        raise LogError(dataset_path, e.problem) from None
+    result["dataset_source_sha256"] = meta.get("source_sha256")
+    return result
+
+
+def write_json(obj, path: str) -> None:
+    """JSON, atomically (temporary name, then rename), with the user's file mode."""
+    out_dir = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".json", dir=out_dir)
+    shareable(tmp)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2, default=float)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, model: str,
+                 dry_mass_kg: float | None, segment) -> dict:
+    """Identify one dataset into ``out_path`` unless a result for the same dataset file, tool and options is there;
+    returns its identify.parquet row (``params`` as ``{name: (value, std)}``)."""
+    from logtools.dataset import sha256_file
+    from logtools.pipeline import TOOL_VERSION
+
+    opts = _identify_options(model, dry_mass_kg, segment)
+    row = {"file": label, "output": None, "status": None, "error": None, "tool_version": TOOL_VERSION,
+           "model": model, "params": {}}
+    try:
+        file_sha = sha256_file(dataset_path)
+    except OSError as e:
+        row.update(status="error", error=e.strerror or str(e))
+        return {**row, "reused": False}
+    reused = False
+    result = None
+    if os.path.exists(out_path):
+        try:
+            with open(out_path) as f:
+                old = json.load(f)
+            run = old.get("fleet_run", {})
+            if run.get("dataset_file_sha256") == file_sha and run.get("tool_version") == TOOL_VERSION \
+                    and run.get("tool_build") == tool_build() and run.get("options") == opts:
+                result, reused = old, True
+        except (OSError, ValueError):
+            pass
+    if result is None:
+        try:
+            result = identify_one(dataset_path, model, dry_mass_kg, segment)
+        except LogError as e:
+            row.update(status="error", error=e.problem)
+            return {**row, "reused": False}
+        result["fleet_run"] = {"dataset_file_sha256": file_sha, "tool_version": TOOL_VERSION,
+                               "tool_build": tool_build(), "options": opts}
+        os.makedirs(os.path.dirname(out_path) or ".", exist_ok=True)
+        write_json(result, out_path)
+    seg = result.get("segment_s") or [None, None]
+    row.update(status="ok", output=output_rel, dataset_sha256=result.get("dataset_sha256"),
+               source_sha256=result.get("dataset_source_sha256"), samples=result.get("samples"),
+               segment_start_s=seg[0], segment_end_s=seg[1],
+               params={k: (v.get("value"), v.get("std")) for k, v in result.get("params", {}).items()})
+    return {**row, "reused": reused}
+
+
+def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_mass_kg: float | None = None,
+                   segment=None, workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
+                   stderr=None) -> tuple[list[dict], dict]:
+    """Identify every dataset under ``paths`` (``*.parquet``, the fleet tables excepted) into ``out_dir`` (one
+    ``.json`` each) and write ``out_dir/identify.parquet`` (one row per dataset: the parameters and their std)."""
+    import time
+
+    stderr = stderr or sys.stderr
+    _check_workers(workers, scheduler)
+    inputs = discover(paths, suffixes=(".parquet",), exclude=(FLEET_TABLE, IDENTIFY_TABLE))
+    if not inputs:
+        raise LogError(paths[0], "no .parquet datasets in this folder")
+    names = output_names(inputs, ".json")
+    os.makedirs(out_dir, exist_ok=True)
+    remove_stale_temporaries(out_dir)
+    seg = tuple(segment) if segment else None
+    jobs = [(lab, (path, lab, os.path.join(out_dir, names[lab]), names[lab], model, dry_mass_kg, seg))
+            for lab, path, _ in inputs]
+    rows: list[dict] = []
+    counts = {"ok": 0, "reused": 0, "error": 0, "failed": 0}
+    bar = _progress(len(jobs), "logtools identify", quiet)
+    path_of = {lab: path for lab, path, _ in inputs}
+
+    def done(key, result) -> None:
+        from logtools.cluster import JobFailure
+        if isinstance(result, JobFailure):
+            row = {"file": key, "status": "failed", "error": result.error, "params": {}}
+        else:
+            row = dict(result)
+            if row.pop("reused", False):
+                counts["reused"] += 1
+        counts[row["status"]] += 1
+        if row["status"] != "ok":
+            stderr.write(f"logtools: {path_of[key]}: {row['error']}\n")
+        rows.append(row)
+        bar.step(key, row["status"])
+
+    t0 = time.perf_counter()
+    try:
+        stats = run_jobs(identify_job, jobs, done, workers, scheduler)
+    finally:
+        bar.close()
+    param_names = sorted({k for r in rows for k in r.get("params", {})})
+    columns = list(IDENTIFY_BASE_COLUMNS)
+    for k in param_names:
+        columns += [(k, "float64"), (f"{k}_std", "float64")]
+    flat = []
+    for r in rows:
+        f = {k: v for k, v in r.items() if k != "params"}
+        for k, (val, std) in r.get("params", {}).items():
+            f[k], f[f"{k}_std"] = val, std
+        flat.append(f)
+    write_table(flat, columns, os.path.join(out_dir, IDENTIFY_TABLE))
+    counts["wall_s"] = time.perf_counter() - t0
+    counts["stats"] = stats
+    return sorted(flat, key=lambda r: r["file"]), counts
