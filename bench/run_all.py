@@ -7,7 +7,7 @@ import sys
 
 BENCHES = ["bench.bench_ingest", "bench.bench_tlog", "bench.bench_memory", "bench.bench_dataflash_writer",
            "bench.bench_sitl", "bench.bench_identify", "bench.bench_dispatch",
-           "bench.bench_companion_loop"]
+           "bench.bench_companion_loop", "bench.bench_fleet"]
 
 
 def main() -> int:

@@ -125,7 +125,9 @@ class Cluster:
                               "distributed.admin.system-monitor.gil.enabled": False}):
             self._cluster = distributed.LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, silence_logs=logging.CRITICAL)
+                dashboard_address=None, silence_logs=logging.CRITICAL,
+                # the scheduler's HTTP server (health, metrics) otherwise takes 8787 whenever it is free
+                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
             self.client = distributed.Client(self._cluster)
             self.client.register_plugin(_DieWithParent(os.getpid()))
         return self

@@ -53,6 +53,7 @@ FLEET_COLUMNS = (
     ("rows", "int64", "grid rows"),
     ("distance_m", "float64", "horizontal path length of the EKF position on the grid"),
     ("fuel_used_l", "float64", "fuel used over the log (fuel_used_l counter, else the fall of fuel_l)"),
+    ("fuel_used_tank_frac", "float64", "fuel used as a fraction of the tank (the fall of fuel_frac)"),
     ("batt_energy_out_wh", "float64", "energy out of the pack (battery power > 0)"),
     ("batt_energy_in_wh", "float64", "energy into the pack (battery power < 0)"),
     ("gen_energy_wh", "float64", "electrical energy from the generator"),
@@ -149,6 +150,7 @@ def fleet_row_of(frame, meta: dict) -> dict:
     used = _finite(col["fuel_used_l"])
     left = _finite(col["fuel_l"])
     fuel = float(used[-1] - used[0]) if used.size else (float(left[0] - left[-1]) if left.size else math.nan)
+    frac = _finite(col["fuel_frac"])
     load = _finite(col["load_power_w"])
     gen = _finite(col["gen_power_w"])
     return {
@@ -158,6 +160,7 @@ def fleet_row_of(frame, meta: dict) -> dict:
         "duration_s": float(t[-1] - t[0]) if t.size else 0.0,
         "rows": int(t.size),
         "distance_m": distance, "fuel_used_l": fuel,
+        "fuel_used_tank_frac": float(frac[0] - frac[-1]) if frac.size else math.nan,
         "batt_energy_out_wh": energy_wh(col["batt_power_w"], 1.0),
         "batt_energy_in_wh": energy_wh(col["batt_power_w"], -1.0),
         "gen_energy_wh": float(np.sum(gen) * dt / 3600.0) if gen.size else math.nan,
