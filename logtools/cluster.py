@@ -35,7 +35,7 @@ from logtools.errors import LogError
 WINDOW_PER_THREAD = 1
 
 #: Seconds to wait for an external scheduler and its first worker.
-CONNECT_TIMEOUT_S = 20.0
+CONNECT_TIMEOUT_S = 10.0
 
 
 @dataclass

@@ -17,3 +17,39 @@ for var in ("MPLCONFIGDIR", "XDG_CONFIG_HOME", "XDG_CACHE_HOME", "XDG_DATA_HOME"
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 from tests.logpaths import tmp_out  # noqa: E402,F401  (fixture)
+
+
+@pytest.fixture(scope="session")
+def external_cluster():
+    """A ``dask scheduler`` and a ``dask worker`` (2 processes, 1 thread each) on 127.0.0.1, started as separate
+    processes the way an operator runs them, ended by their pids; yields the scheduler's address."""
+    import signal
+    import subprocess
+    import sys
+
+    from tests.logpaths import REPO
+    from tests.net import free_port
+
+    port = free_port()
+    env = dict(os.environ)
+    py = sys.executable
+    sched = subprocess.Popen([py, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port),
+                              "--no-dashboard"], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    worker = subprocess.Popen([py, "-m", "distributed.cli.dask_worker", f"tcp://127.0.0.1:{port}", "--nworkers", "2",
+                               "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard", "--death-timeout", "30"],
+                              cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        import distributed
+        with distributed.Client(f"tcp://127.0.0.1:{port}", timeout=30) as c:
+            c.wait_for_workers(2, timeout=30)
+        yield f"tcp://127.0.0.1:{port}"
+    finally:
+        for p in (worker, sched):
+            p.send_signal(signal.SIGINT)
+        for p in (worker, sched):
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)

@@ -116,6 +116,20 @@ def test_generator_below_hover_is_refused_naming_the_constraint():
         ev.evaluate_group("M1", 0, ("gen-only",), weak)
 
 
+def test_the_same_rows_in_process_and_on_an_external_dask_cluster(external_cluster):
+    """Two (mission, seed) groups on a ``dask scheduler`` + ``dask worker`` started by the test: every figure equals
+    the in-process run's exactly (only the measured wall time per step differs)."""
+    p = P.default()
+    local = ev.evaluate(["M1"], ("passive", "ecms"), 2, p, workers=1)
+    remote = ev.evaluate(["M1"], ("passive", "ecms"), 2, p, scheduler=external_cluster)
+    assert [(r["mission"], r["seed"], r["policy"]) for r in remote] == [(r["mission"], r["seed"], r["policy"])
+                                                                       for r in local]
+    for a, b in zip(local, remote):
+        a, b = dict(a), dict(b)
+        a.pop("wall_ms_per_step"), b.pop("wall_ms_per_step")
+        assert a == b
+
+
 # ------------------------------------------------------------------------------------------------------- CLI
 def run_cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True,

@@ -26,7 +26,6 @@ from logtools import fleet
 from logtools.cli import main
 from tests.logpaths import REPO, small_log
 from tests.logtools.hybrid_logs import write_richenpower
-from tests.net import free_port
 
 PY = sys.executable
 GOOD = ("spark404_log.bin", "uavlogviewer_vtol.tlog", "pyulog_sample_px4_events.ulg", "amc_backend_log_80k.bin")
@@ -111,32 +110,6 @@ def test_a_folder_becomes_datasets_and_a_fleet_table(logs, tmp_path, capsys):
     assert any("fx_n/fy_n" in w for w in h["warnings"])
     # a log without a generator has no generator figures (null, not zero)
     assert rows["vehicle_a/00000001.BIN"]["gen_energy_wh"] is None
-
-
-@pytest.fixture(scope="module")
-def external_cluster():
-    """A ``dask scheduler`` and a ``dask worker`` (2 processes, 1 thread each) on 127.0.0.1, ended by pid."""
-    port = free_port()
-    dask = [PY, "-m", "distributed.cli.dask_scheduler"]
-    sched = subprocess.Popen(dask + ["--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], cwd=REPO,
-                             env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    worker = subprocess.Popen([PY, "-m", "distributed.cli.dask_worker", f"tcp://127.0.0.1:{port}", "--nworkers", "2",
-                               "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard", "--death-timeout", "30"],
-                              cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        import distributed
-        with distributed.Client(f"tcp://127.0.0.1:{port}", timeout=30) as c:
-            c.wait_for_workers(2, timeout=30)
-        yield f"tcp://127.0.0.1:{port}"
-    finally:
-        for p in (worker, sched):
-            p.send_signal(signal.SIGINT)
-        for p in (worker, sched):
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=5)
 
 
 def test_same_bytes_in_process_on_1_and_2_workers_and_an_external_cluster(logs, tmp_path, external_cluster):
@@ -308,6 +281,17 @@ def test_bad_options_and_empty_folders(tmp_path, capsys):
     assert _outputs(tmp_path / "o3") == ["fleet.parquet", "x.bin.parquet", "x.tlog.parquet"]
 
 
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
+    from tests.net import free_port
+    port = free_port()                               # nothing listens there
+    code = main(["ingest", str(small_log(GOOD[0])), str(small_log(GOOD[1])), "-o", str(tmp_path / "o"),
+                 "--scheduler", f"tcp://127.0.0.1:{port}"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"logtools: --scheduler tcp://127.0.0.1:{port}: cannot reach it"), err
+    assert not (tmp_path / "o" / "fleet.parquet").exists()
+
+
 def test_progress_plain_lines_off_a_terminal_and_a_bar_on_one():
     import io
 
@@ -330,3 +314,49 @@ def test_progress_plain_lines_off_a_terminal_and_a_bar_on_one():
     p.step("b.bin", "ok")
     p.close()
     assert "\r" in t.getvalue() and "2/2" in t.getvalue() and "[1/2]" not in t.getvalue()
+
+
+# ------------------------------------------------------------------------------------------------ identify a fleet
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    """Three simulated hybrid datasets (sitl.model.hybrid, seeded noise; 5 min each), one dataset without the fuel
+    and force channels (a PX4 log's), and a file that is not Parquet at all."""
+    from logtools.dataset import write_parquet
+    from tests.logtools.simdata_hybrid import hybrid_dataset, param_sets
+
+    root = tmp_path_factory.mktemp("datasets")
+    (root / "vehicle_a").mkdir()
+    p = param_sets()["plant"]
+    for k, where in enumerate(("vehicle_a/f1", "vehicle_a/f2", "f3")):
+        write_parquet(hybrid_dataset(p, seed=10 + k, duration_s=300.0), {"source_sha256": f"sim{k}"},
+                      str(root / f"{where}.parquet"))
+    assert main(["ingest", str(small_log(GOOD[2])), "-o", str(root / "px4.parquet"), "-q"]) == 0
+    (root / "broken.parquet").write_bytes(b"PAR1 but no more")
+    return root
+
+
+def test_identify_a_folder_same_bytes_in_process_and_on_2_workers_and_resumable(datasets, tmp_path, capsys):
+    runs = {"inproc": [], "w2": ["--workers", "2"]}
+    for name, opts in runs.items():
+        assert main(["identify", str(datasets), "-o", str(tmp_path / name), "-q", *opts]) == 2, name
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(("px4.parquet: " in e) or ("broken.parquet: " in e) for e in err), err
+    ref = _outputs(tmp_path / "inproc")
+    assert ref == ["f3.json", "identify.parquet", "vehicle_a/f1.json", "vehicle_a/f2.json"]
+    for f in ref:
+        assert filecmp.cmp(tmp_path / "inproc" / f, tmp_path / "w2" / f, shallow=False), f
+    rows = {r["file"]: r for r in _table(tmp_path / "w2" / fleet.IDENTIFY_TABLE)}
+    assert rows["px4.parquet"]["status"] == "error" and "lacks the columns" in rows["px4.parquet"]["error"]
+    assert rows["broken.parquet"]["status"] == "error" and "not a Parquet dataset" in rows["broken.parquet"]["error"]
+    for f in ("f3.parquet", "vehicle_a/f1.parquet", "vehicle_a/f2.parquet"):
+        r = rows[f]
+        js = json.loads((tmp_path / "w2" / r["output"]).read_text())
+        assert r["status"] == "ok" and r["model"] == "hybrid" and r["samples"] == js["samples"]
+        for k, v in js["params"].items():           # the table holds each parameter and its std
+            assert r[k] == v["value"] and r[f"{k}_std"] == v["std"]
+        assert r["b_x"] > 0 and r["gamma"] > 0
+    # a re-run keeps every result (the dataset files, tool and options are unchanged)
+    mt = {f: os.stat(tmp_path / "w2" / f).st_mtime_ns for f in ref if f.endswith(".json")}
+    assert main(["identify", str(datasets), "-o", str(tmp_path / "w2"), "-q", "--workers", "2"]) == 2
+    assert "3 ok (3 kept from an earlier run)" in capsys.readouterr().out
+    assert {f: os.stat(tmp_path / "w2" / f).st_mtime_ns for f in mt} == mt
