@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import argparse
 import filecmp
+import glob
+import hashlib
+import json
 import os
 import shutil
 import tempfile
@@ -87,6 +90,35 @@ def outputs_of(out_dir: str) -> list[str]:
     return sorted(rel)
 
 
+def sources_digest() -> str:
+    """A digest of the logtools sources, read now: an output made by other code carries another ``tool_build``."""
+    import logtools
+
+    root = os.path.dirname(os.path.abspath(logtools.__file__))
+    h = hashlib.sha256()
+    for p in sorted(glob.glob(os.path.join(root, "**", "*.py"), recursive=True)):
+        h.update(os.path.relpath(p, root).encode())
+        with open(p, "rb") as f:
+            h.update(f.read())
+    return h.hexdigest()[:16]
+
+
+def _why_differ(a: str, b: str) -> str:
+    """Which metadata keys and data columns differ between two canonical datasets."""
+    import pyarrow.parquet as pq
+
+    from logtools.dataset import METADATA_KEY
+
+    ta, tb = pq.read_table(a), pq.read_table(b)
+    ma = json.loads((ta.schema.metadata or {}).get(METADATA_KEY, b"{}"))
+    mb = json.loads((tb.schema.metadata or {}).get(METADATA_KEY, b"{}"))
+    keys = sorted(k for k in set(ma) | set(mb) if ma.get(k) != mb.get(k))
+    if ta.column_names != tb.column_names:
+        return f"metadata {keys}, columns {ta.column_names} vs {tb.column_names}"
+    cols = [c for c in ta.column_names if not ta[c].equals(tb[c])]
+    return f"metadata keys {keys or 'none'}, data columns {cols or 'none'}"
+
+
 def compare_outputs(a: str, b: str) -> tuple[int, list[str]]:
     """(files compared, problems) between two OUTDIRs: same set of .parquet files, each byte-identical."""
     fa, fb = outputs_of(a), outputs_of(b)
@@ -94,8 +126,10 @@ def compare_outputs(a: str, b: str) -> tuple[int, list[str]]:
     if fa != fb:
         problems.append(f"different file sets: {sorted(set(fa) ^ set(fb))}")
     for rel in sorted(set(fa) & set(fb)):
-        if not filecmp.cmp(os.path.join(a, rel), os.path.join(b, rel), shallow=False):
-            problems.append(f"{rel} differs")
+        pa_, pb_ = os.path.join(a, rel), os.path.join(b, rel)
+        if not filecmp.cmp(pa_, pb_, shallow=False):
+            why = "" if os.path.basename(rel) == "fleet.parquet" else f" ({_why_differ(pa_, pb_)})"
+            problems.append(f"{rel} differs{why}")
     return len(set(fa) & set(fb)), problems
 
 
@@ -120,6 +154,7 @@ def main(argv=None) -> int:
               f"in vehicle_a/ and vehicle_b/: {mb:.1f} MB, {flight_h:g} h of flight (written in {t_build:.1f} s); "
               f"{os.cpu_count()} cores, best of {repeat}", flush=True)
 
+        digest0 = sources_digest()
         # anchor, then ours; the in-process run last, for information
         w1 = best_fresh(folder, work, "w1", 1, repeat)
         w2 = best_fresh(folder, work, "w2", 2, repeat)
@@ -156,6 +191,9 @@ def main(argv=None) -> int:
               f"{w1[0] - inproc[0]:+.2f} s)")
 
         n, problems = compare_outputs(w1[3], w2[3])
+        if sources_digest() != digest0:
+            print("WARNING: the logtools sources changed during this run (outputs made by other code carry another "
+                  "tool_build, and are not reused): figures and the comparison below are not meaningful; run again")
         if problems:
             code = 1
             print(f"outputs workers=1 vs workers=2: NOT identical ({len(problems)} problems of {n} files)")

@@ -1,11 +1,15 @@
 """``companion`` command line.
 
-    companion evaluate [--missions M1,M2,...] [--policies P1,P2,...] [--seeds N] [--params PRESET|FILE.toml]
-                       [--model params.json] [--soc0 S] [--workers N | --scheduler ADDR] [--thesis] [--no-plots] [-q] -o results.csv
+    companion evaluate [--missions M1,M2,...] [--policies P1,P2,...] [--seeds N] [--params SET[,SET...]]
+                       [--model params.json] [--soc0 S] [--workers N | --scheduler ADDR] [--thesis] [--no-plots]
+                       [--no-cache] [-q] -o results.csv
 
 ``evaluate`` flies every (mission, seed, policy) on the in-process plant (:mod:`companion.evaluate`) and writes the
 CSV, a markdown table beside it (``results.md``) and one plot per (mission, seed) in ``results_plots/``. ``--thesis``
-adds the thesis-reproduction table (:mod:`companion.thesis_repro`) to the markdown and prints it.
+adds the thesis-reproduction table (:mod:`companion.thesis_repro`) to the markdown and prints it. Several parameter
+sets (presets or TOML files) make a sweep: a ``params`` column first in the CSV, one set of tables per set, plots in
+``results_plots/SET/``. Groups run on Dask (``--workers`` / ``--scheduler``); each finished group is kept in
+``.results.csv.groups/`` beside the CSV, so a killed run resumes and a repeated one is immediate.
 Exit codes as DESIGN.md: 0 done, 2 bad input (one line on stderr, no output file), 1 a bug.
 """
 
@@ -40,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seeds", type=int, default=1, help="wind seeds per mission, 0..N-1 (default 1)")
     e.add_argument("--params", default="default",
                    help="plant parameters: a preset name (default, large_battery, affine_map, variable_speed) or a "
-                        ".toml file")
+                        ".toml file; several, comma-separated, sweep them (a params column in the CSV)")
     e.add_argument("--model", default=None,
                    help="params.json from `logtools identify --model hybrid`: the lateral laws are designed on it "
                         "(the plant stays --params)")
@@ -51,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on an existing Dask cluster")
     e.add_argument("--thesis", action="store_true", help="add the thesis-reproduction table")
     e.add_argument("--no-plots", action="store_true", help="skip the plots")
+    e.add_argument("--no-cache", action="store_true",
+                   help="fly every group again (default: reuse the groups a previous run with the same inputs and "
+                        "code finished, kept beside the CSV in .NAME.groups/)")
     e.add_argument("-q", "--quiet", action="store_true")
     e.add_argument("-o", "--output", required=True, help="results CSV path")
     from companion.run_cli import add_run_parser
@@ -88,11 +95,13 @@ def evaluate_cmd(args) -> int:
         raise UsageError(f"--seeds must be ≥ 1, got {args.seeds}")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be ≥ 1, got {args.workers}")
-    params = _load_params(args.params)
-    bp = params.battery
-    if not (math.isfinite(args.soc0) and bp.soc_min <= args.soc0 <= bp.soc_max):
-        raise UsageError(f"--soc0 {args.soc0} outside the battery's SOC window [{bp.soc_min}, {bp.soc_max}]")
-    design = None
+    specs = [t.strip() for t in args.params.split(",") if t.strip()]
+    if not specs:
+        raise UsageError("--params: empty list")
+    if len(set(specs)) != len(specs):
+        raise UsageError(f"--params: a set is named twice in {args.params}")
+    sweep = len(specs) > 1
+    model = None
     if args.model:
         import json
         try:
@@ -101,52 +110,63 @@ def evaluate_cmd(args) -> int:
             raise UsageError(f"--model {args.model}: {exc.strerror}") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise UsageError(f"--model {args.model}: not JSON ({exc})") from None
-        try:
-            design = ev.design_params_from_identified(model, params, args.model)
-        except ev.EvaluationError as exc:
-            raise UsageError(str(exc)) from None
+    sets = []
+    for spec in specs:                          # every set checked before anything flies
+        params = _load_params(spec)
+        bp = params.battery
+        if not (math.isfinite(args.soc0) and bp.soc_min <= args.soc0 <= bp.soc_max):
+            raise UsageError(f"--soc0 {args.soc0} outside the battery's SOC window [{bp.soc_min}, {bp.soc_max}]"
+                             + (f" of --params {spec}" if sweep else ""))
+        design = None
+        if model is not None:
+            try:
+                design = ev.design_params_from_identified(model, params, args.model)
+            except ev.EvaluationError as exc:
+                raise UsageError(str(exc)) from None
+        for m in missions:
+            from sitl.model.missions import get_mission
+            try:
+                ev.check_feasible(params, get_mission(m, 0))
+            except ev.EvaluationError as exc:
+                raise UsageError(f"--params {spec}: {exc}") from None
+        sets.append((spec, params, design))
     out = pathlib.Path(args.output)
     if not out.parent.exists():
         raise UsageError(f"-o {out}: directory {out.parent} does not exist")
-    for m in missions:                          # infeasible limits fail before anything flies
-        from sitl.model.missions import get_mission
-        try:
-            ev.check_feasible(params, get_mission(m, 0))
-        except ev.EvaluationError as exc:
-            raise UsageError(f"--params {args.params}: {exc}") from None
+    cache = None if args.no_cache else str(out.parent / f".{out.name}.groups")
 
-    def progress(m, s):
+    def progress(m, s, kept=False):
         if not args.quiet:
-            sys.stderr.write(f"companion evaluate: {m} seed {s} done\n")
+            sys.stderr.write(f"companion evaluate: {m} seed {s} {'kept from an earlier run' if kept else 'done'}\n")
 
     try:
-        rows = ev.evaluate(missions, policies, args.seeds, params, args.soc0, args.workers,
-                           traces=not args.no_plots, progress=progress, design_params=design,
-                           scheduler=args.scheduler)
+        rows = ev.evaluate_sets(sets, missions, policies, args.seeds, args.soc0, args.workers,
+                                traces=not args.no_plots, progress=progress, scheduler=args.scheduler,
+                                cache_dir=cache)
     except ev.EvaluationError as exc:
         raise UsageError(f"--params {args.params}: {exc}") from None
-    md = res.markdown_table(rows, f"companion evaluate, params {args.params}, SOC0 {args.soc0}, "
-                                  f"{args.seeds} seed(s)")
-    lat = res.lateral_energy_table(rows)
-    if lat:
-        md += "\n**Lateral energy: the lateral law alone (battery passive, same path and arrival times)**\n\n" + lat
-    md += "\n**Fuel per km versus cruise speed (the airframe)**\n\n" + res.fuel_per_km_markdown(params)
-    if args.thesis:
-        md += "\n" + ev.thesis_markdown(params, rows, "M1" if "M1" in missions else missions[0])
+    md = ""
+    for spec, params, _ in sets:
+        rs = [r for r in rows if r["params"] == spec]
+        md += ("\n" if md else "") + _markdown(args, missions, spec, params, rs)
     plots_dir = out.with_name(out.stem + "_plots")
     tmp_dir = None
     if not args.no_plots:
         tmp_dir = pathlib.Path(tempfile.mkdtemp(prefix=f".{plots_dir.name}.", dir=out.parent))
         res.shareable(tmp_dir)
-        groups: dict = {}
-        for r in rows:
-            groups.setdefault((r["mission"], r["seed"]), []).append(r)
-        for (m, s), rs in groups.items():
-            res.plot_group(rs, tmp_dir / f"{m}_seed{s}.png")
         from companion import lateral
-        lateral.plot_fuel_per_km(lateral.fuel_per_km_table(params, [float(v) for v in range(0, 21)]),
-                                 tmp_dir / "fuel_per_km.png")
-    res.write_csv(out, rows)
+        for spec, params, _ in sets:
+            where = tmp_dir / _safe(spec) if sweep else tmp_dir
+            where.mkdir(exist_ok=True)
+            groups: dict = {}
+            for r in rows:
+                if r["params"] == spec:
+                    groups.setdefault((r["mission"], r["seed"]), []).append(r)
+            for (m, s), rs in groups.items():
+                res.plot_group(rs, where / f"{m}_seed{s}.png")
+            lateral.plot_fuel_per_km(lateral.fuel_per_km_table(params, [float(v) for v in range(0, 21)]),
+                                     where / "fuel_per_km.png")
+    res.write_csv(out, rows, with_params=sweep)
     res.write_text(out.with_suffix(".md"), md)
     if tmp_dir is not None:
         if plots_dir.exists():
@@ -155,6 +175,25 @@ def evaluate_cmd(args) -> int:
     if not args.quiet:
         sys.stdout.write(md)
     return 0
+
+
+def _safe(spec: str) -> str:
+    """A parameter set's name as a folder name (a TOML path becomes its file stem)."""
+    name = pathlib.Path(spec).stem if spec.endswith(".toml") else spec
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def _markdown(args, missions, spec, params, rows) -> str:
+    from companion import evaluate as ev
+    from companion import results as res
+    md = res.markdown_table(rows, f"companion evaluate, params {spec}, SOC0 {args.soc0}, {args.seeds} seed(s)")
+    lat = res.lateral_energy_table(rows)
+    if lat:
+        md += "\n**Lateral energy: the lateral law alone (battery passive, same path and arrival times)**\n\n" + lat
+    md += "\n**Fuel per km versus cruise speed (the airframe)**\n\n" + res.fuel_per_km_markdown(params)
+    if args.thesis:
+        md += "\n" + ev.thesis_markdown(params, rows, "M1" if "M1" in missions else missions[0])
+    return md
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,7 +8,7 @@ empties the pack pays for it; the gap to the clairvoyant optimum of the same mis
 One *group* is a (mission, seed): it flies the mission-plan forecast once (the mean wind only, no turbulence, the
 generator following the load: what a planner can know), the generator-only flight on the real wind (its 1-s load is
 the clairvoyant profile the optimum plans on: dispatch does not change the load except through the fuel mass), then
-each policy. Groups run in parallel processes. Nothing here talks to a network.
+each policy. Groups run in parallel (Dask, :mod:`logtools.cluster`). Nothing here talks to a network but Dask's own.
 
 The flight: the baseline lateral law is ``sitl.autopilot.Autopilot.position_control`` on the time-parameterised mission
 reference with its velocity as feed-forward (same path, same arrival times for every policy); yaw faces the
@@ -33,7 +33,7 @@ from sitl.model.params import HybridParams, WindParams
 from sitl.model.rotor import hover_electrical_power_w
 from sitl.plant import Command, Plant
 
-__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "ROW_FIELDS", "check_feasible", "EvaluationError"]
+__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "evaluate_sets", "ROW_FIELDS", "check_feasible", "EvaluationError"]
 
 CONTROL_DT_S = 0.1
 PLAN_DT_S = 1.0
@@ -282,37 +282,110 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
 
 def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float = 0.8, workers: int | None = None,
              traces: bool = False, progress=None, design_params: HybridParams | None = None,
-             scheduler: str | None = None) -> list[dict]:
-    """Every (mission, seed) group: in this process with ``workers=1``, else one Dask job per group on a local
-    cluster of ``workers`` processes (default: the CPU count) or on the cluster at ``scheduler``
-    (:class:`logtools.cluster.Cluster`). Rows come back in (mission, seed) order whatever the order groups finish in.
-    A group that fails twice raises (a result table with a hole would not compare policies fairly)."""
+             scheduler: str | None = None, cache_dir: str | None = None) -> list[dict]:
+    """Every (mission, seed) group of one parameter set (:func:`evaluate_sets` with one set; rows without a
+    ``params`` key)."""
+    rows = evaluate_sets([(None, params, design_params)], missions, policies, seeds, soc0, workers, traces,
+                         progress, scheduler, cache_dir)
+    for r in rows:
+        r.pop("params", None)
+    return rows
+
+
+def code_digest() -> str:
+    """The sources every figure depends on (companion, sitl, logtools): a cached group made by other code is not
+    reused."""
+    from logtools.fleet import tool_build
+    return tool_build("companion", "sitl", "logtools")
+
+
+def group_key(mission: str, seed: int, policies, params: HybridParams, soc0: float, traces: bool,
+              design_params: HybridParams | None) -> str:
+    """What a group's rows are a function of, as a digest (dataclass reprs hold every field)."""
+    import hashlib
+    text = repr((mission, seed, tuple(policies), params, float(soc0), bool(traces), design_params, code_digest()))
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def evaluate_sets(sets, missions, policies, seeds: int, soc0: float = 0.8, workers: int | None = None,
+                  traces: bool = False, progress=None, scheduler: str | None = None,
+                  cache_dir: str | None = None) -> list[dict]:
+    """Every (parameter set, mission, seed) group; ``sets`` is a list of ``(name, params, design_params)``.
+
+    Groups run in this process with ``workers=1`` (and one set, one group per worker otherwise), else as one Dask job
+    each on a local cluster of ``workers`` processes (default: the CPU count) or on the cluster at ``scheduler``
+    (:class:`logtools.cluster.Cluster`). Rows come back in (set, mission, seed) order, each with key ``params`` = the
+    set's name, whatever order the groups finish in. With ``cache_dir`` each finished group is kept there (pickled
+    rows, written atomically) under :func:`group_key`, and a later call reuses it: a killed sweep resumes where it
+    stopped. A group that fails twice raises (a table with a hole would not compare policies fairly).
+    ``progress(mission, seed, kept)`` is called as each group is done."""
+    import pickle
+
     from logtools.cluster import Cluster, JobFailure
 
-    jobs = [(f"{m}-seed{s}", (m, s, tuple(policies), params, soc0, traces, design_params))
-            for m in missions for s in range(seeds)]
-    if scheduler is None:
-        workers = max(1, min(len(jobs), workers or os.cpu_count() or 1))
-        if workers == 1:
-            rows: list[dict] = []
-            for _, j in jobs:
-                rows += evaluate_group(*j)
-                if progress:
-                    progress(j[0], j[1])
-            return rows
+    jobs, names = [], {}
+    for name, params, design in sets:
+        for m in missions:
+            for s in range(seeds):
+                args = (m, s, tuple(policies), params, soc0, traces, design)
+                key = f"{name or 'params'}-{m}-seed{s}"
+                jobs.append((key, args))
+                names[key] = name
     results: dict[str, list[dict]] = {}
+    cached: dict[str, str] = {}
+    if cache_dir:
+        os.makedirs(cache_dir, exist_ok=True)
+        for key, args in jobs:
+            path = os.path.join(cache_dir, group_key(*args) + ".pkl")
+            cached[key] = path
+            try:
+                with open(path, "rb") as f:
+                    results[key] = pickle.load(f)
+            except (OSError, EOFError, pickle.UnpicklingError):
+                continue
+            if progress:
+                progress(args[0], args[1], True)
+    todo = [(k, a) for k, a in jobs if k not in results]
     args_of = dict(jobs)
 
     def done(key, out) -> None:
         if isinstance(out, JobFailure):
             raise EvaluationError(f"evaluate group {key} failed twice: {out.error}")
         results[key] = out
+        if key in cached:
+            _write_pickle(out, cached[key])
         if progress:
-            progress(args_of[key][0], args_of[key][1])
+            progress(args_of[key][0], args_of[key][1], False)
 
-    with Cluster(workers=workers, scheduler=scheduler) as cluster:
-        cluster.map(evaluate_group, jobs, done)
-    return [row for key, _ in jobs for row in results[key]]
+    if todo:
+        n_workers = max(1, min(len(todo), workers or os.cpu_count() or 1))
+        if scheduler is None and n_workers == 1:
+            for key, a in todo:
+                done(key, evaluate_group(*a))
+        else:
+            with Cluster(workers=None if scheduler else n_workers, scheduler=scheduler) as cluster:
+                cluster.map(evaluate_group, todo, done)
+    rows = []
+    for key, _ in jobs:
+        for r in results[key]:
+            rows.append({**r, "params": names[key]})
+    return rows
+
+
+def _write_pickle(obj, path: str) -> None:
+    import pickle
+    import tempfile
+
+    from logtools.files import temp_prefix
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".pkl", dir=os.path.dirname(path))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def thesis_markdown(params: HybridParams, rows: list[dict], mission_name: str = "M1",

@@ -40,14 +40,16 @@ def write_text(path, text: str) -> None:
         raise
 
 
-def write_csv(path, rows: list[dict]) -> None:
-    """One row per (mission, seed, policy), columns :data:`companion.evaluate.ROW_FIELDS`."""
+def write_csv(path, rows: list[dict], with_params: bool = False) -> None:
+    """One row per (mission, seed, policy), columns :data:`companion.evaluate.ROW_FIELDS` (after a ``params`` column,
+    the parameter set's name, for a sweep)."""
     import io
+    fields = (("params",) if with_params else ()) + tuple(ROW_FIELDS)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(ROW_FIELDS)
+    w.writerow(fields)
     for r in rows:
-        w.writerow([_fmt(r.get(k, float("nan"))) for k in ROW_FIELDS])
+        w.writerow([r.get("params", "") if k == "params" else _fmt(r.get(k, float("nan"))) for k in fields])
     write_text(path, buf.getvalue())
 
 
@@ -59,7 +61,7 @@ def read_csv(path) -> list[dict]:
             for k, v in r.items():
                 try:
                     row[k] = int(v) if k in ("seed", "restarts") else (
-                        v if k in ("mission", "policy", "execution") else float(v))
+                        v if k in ("mission", "policy", "execution", "params") else float(v))
                 except ValueError:
                     row[k] = v
             out.append(row)

@@ -66,21 +66,23 @@ FLEET_COLUMNS = (
 
 
 # --------------------------------------------------------------------------------------------- the tool's identity
-_BUILD: str | None = None
+_BUILD: dict[tuple, str] = {}
 
 
-def tool_build() -> str:
-    """A digest of the logtools sources: outputs made by other code are not reused, whatever the version says."""
-    global _BUILD
-    if _BUILD is None:
-        root = os.path.dirname(os.path.abspath(__file__))
+def tool_build(*packages: str) -> str:
+    """A digest of the sources of ``packages`` (default: logtools), so outputs made by other code are not reused,
+    whatever the version says."""
+    packages = packages or ("logtools",)
+    if packages not in _BUILD:
+        repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
         h = hashlib.sha256()
-        for p in sorted(glob.glob(os.path.join(root, "**", "*.py"), recursive=True)):
-            h.update(os.path.relpath(p, root).encode())
-            with open(p, "rb") as f:
-                h.update(f.read())
-        _BUILD = h.hexdigest()[:16]
-    return _BUILD
+        for pkg in packages:
+            for p in sorted(glob.glob(os.path.join(repo, pkg, "**", "*.py"), recursive=True)):
+                h.update(os.path.relpath(p, repo).encode())
+                with open(p, "rb") as f:
+                    h.update(f.read())
+        _BUILD[packages] = h.hexdigest()[:16]
+    return _BUILD[packages]
 
 
 # --------------------------------------------------------------------------------------------------- the inputs

@@ -127,7 +127,9 @@ def test_the_same_rows_in_process_and_on_an_external_dask_cluster(external_clust
     for a, b in zip(local, remote):
         a, b = dict(a), dict(b)
         a.pop("wall_ms_per_step"), b.pop("wall_ms_per_step")
-        assert a == b
+        assert a.keys() == b.keys()
+        for k in a:                                   # exactly equal (NaN where there is nothing to compare)
+            assert a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])), k
 
 
 # ------------------------------------------------------------------------------------------------------- CLI
@@ -147,7 +149,39 @@ def test_cli_writes_csv_markdown_and_plots(tmp_path):
     md = out.with_suffix(".md").read_text()
     assert "| M4 | optimal | 1 |" in md
     assert (tmp_path / "results_plots" / "M4_seed0.png").stat().st_size > 10_000
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    # no temporaries left; the finished group is kept beside the CSV, and a repeated run reuses it
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == [".results.csv.groups"]
+    assert [p.suffix for p in (tmp_path / ".results.csv.groups").iterdir()] == [".pkl"]
+    first = out.read_bytes()
+    r = run_cli("evaluate", "--missions", "M4", "--policies", "passive,gen-only,ecms,optimal", "--seeds", "1",
+                "--workers", "1", "-o", str(out))
+    assert r.returncode == 0 and "M4 seed 0 kept from an earlier run" in r.stderr, r.stderr
+    assert out.read_bytes() == first                  # the same rows, wall time included: nothing flew again
+    # other inputs are another group: --soc0 flies again
+    r = run_cli("evaluate", "--missions", "M4", "--policies", "passive", "--seeds", "1", "--soc0", "0.7",
+                "--workers", "1", "--no-plots", "-o", str(tmp_path / "b.csv"))
+    assert r.returncode == 0 and "M4 seed 0 done" in r.stderr, r.stderr
+
+
+def test_cli_sweeps_parameter_sets(tmp_path):
+    """Two parameter sets in one run: a params column first, each set's rows scored against its own optimum, one
+    table per set."""
+    out = tmp_path / "sweep.csv"
+    r = run_cli("evaluate", "--missions", "M1", "--policies", "passive,ecms,optimal", "--seeds", "1", "--params",
+                "default,large_battery", "--workers", "2", "-q", "--no-plots", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0]) == ["params", *ev.ROW_FIELDS]
+    assert [(x["params"], x["policy"]) for x in rows] == [
+        (p, q) for p in ("default", "large_battery") for q in ("passive", "ecms", "optimal")]
+    by = {(x["params"], x["policy"]): x for x in rows}
+    for p in ("default", "large_battery"):
+        assert float(by[(p, "optimal")]["gap_to_optimal_pct"]) == 0.0
+    # the larger pack changes the plant: the two sets' optima differ
+    assert by[("default", "optimal")]["fuel_used_corrected_l"] != by[("large_battery", "optimal")][
+        "fuel_used_corrected_l"]
+    md = out.with_suffix(".md").read_text()
+    assert "params default," in md and "params large_battery," in md
 
 
 @pytest.mark.parametrize("args, message", [
