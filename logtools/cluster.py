@@ -122,6 +122,9 @@ class Cluster:
                                      f"({type(e).__name__}: {str(e)[:80]})") from None
             return self
         with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                              # the nanny's default (65536) makes glibc hand memory back after every free: 18x the
+                              # page faults and +0.2-0.5 s per 2-h log (bench_fleet); None leaves the user's own
+                              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
                               "distributed.admin.system-monitor.gil.enabled": False}):
             self._cluster = distributed.LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",

@@ -194,9 +194,10 @@ def _stored_meta(path: str) -> dict | None:
 
 
 def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: float,
-               mass_kg: float | None) -> dict:
+               mass_kg: float | None, reuse_only: bool = False) -> dict | None:
     """Ingest one log to ``out_path`` (unless an output for the same source, tool and options is there) and return
-    its fleet row, with ``reused`` True when the existing output was kept. Bad input gives an "error" row."""
+    its fleet row, with ``reused`` True when the existing output was kept. Bad input gives an "error" row.
+    ``reuse_only``: return the kept output's row, or None when there is work to do."""
     from logtools.dataset import sha256_file, write_parquet
     from logtools.pipeline import TOOL_VERSION, ingest_with_metadata
 
@@ -206,6 +207,8 @@ def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: f
         row["size_bytes"] = os.path.getsize(path)
         sha = sha256_file(path)
     except OSError as e:
+        if reuse_only:
+            return None
         row.update(status="error", error=e.strerror or str(e))
         return {**row, "reused": False}
     row["sha256"] = sha
@@ -215,6 +218,8 @@ def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: f
             and stored.get("mass_kg") == mass_kg and isinstance(stored.get("fleet"), dict):
         row.update(stored["fleet"], status="ok", error=None, output=output_rel)
         return {**row, "reused": True}
+    if reuse_only:
+        return None
     try:
         frame, meta = ingest_with_metadata(path, rate_hz, mass_kg, source_sha256=sha)
         figures = fleet_row_of(frame, meta)
@@ -230,11 +235,31 @@ def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: f
 
 
 # ------------------------------------------------------------------------------------------------ running the jobs
+def kept_outputs(fn: Callable, jobs: list[tuple[str, tuple]], threads: int | None = None):
+    """The client's own pass over the jobs whose output exists: ``fn(*args, reuse_only=True)`` in threads (hashing
+    releases the GIL), so a re-run of a finished folder starts no cluster at all. Returns ``(kept, todo)``:
+    ``[(key, row)]`` for outputs that stand, and the jobs left to run."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    candidates = [(k, a) for k, a in jobs if os.path.exists(a[2])]
+    if not candidates:
+        return [], list(jobs)
+    with ThreadPoolExecutor(max_workers=threads or min(8, os.cpu_count() or 1)) as ex:
+        rows = list(ex.map(lambda job: fn(*job[1], reuse_only=True), candidates))
+    kept = {k: r for (k, _), r in zip(candidates, rows) if r is not None}
+    return list(kept.items()), [(k, a) for k, a in jobs if k not in kept]
+
+
 def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, workers: int | None,
              scheduler: str | None):
     """``fn(*args)`` per job: in this process when neither ``workers`` nor ``scheduler`` is given, else on Dask
-    (:class:`logtools.cluster.Cluster`). In this process a job that raises is retried once too."""
+    (:class:`logtools.cluster.Cluster`). In this process a job that raises is retried once too. Outputs that stand
+    are found first (:func:`kept_outputs`); no cluster is started when nothing is left to do."""
     from logtools.cluster import Cluster, JobFailure, RunStats, _describe
+
+    kept, jobs = kept_outputs(fn, jobs)
+    for key, row in kept:
+        on_result(key, row)
 
     if workers is None and scheduler is None:
         stats = RunStats(workers=1)
@@ -255,9 +280,14 @@ def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, w
                     stats.done += 1
                 on_result(key, result)
                 break
+        stats.done += len(kept)
         return stats
+    if not jobs:
+        return RunStats(done=len(kept))
     with Cluster(workers=workers, scheduler=scheduler) as cluster:
-        return cluster.map(fn, jobs, on_result)
+        stats = cluster.map(fn, jobs, on_result)
+    stats.done += len(kept)
+    return stats
 
 
 def write_table(rows: list[dict], columns, path: str, row_group: int = 10_000) -> None:
@@ -407,9 +437,10 @@ def write_json(obj, path: str) -> None:
 
 
 def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, model: str,
-                 dry_mass_kg: float | None, segment) -> dict:
+                 dry_mass_kg: float | None, segment, reuse_only: bool = False) -> dict | None:
     """Identify one dataset into ``out_path`` unless a result for the same dataset file, tool and options is there;
-    returns its identify.parquet row (``params`` as ``{name: (value, std)}``)."""
+    returns its identify.parquet row (``params`` as ``{name: (value, std)}``). ``reuse_only``: the kept result's
+    row, or None when there is work to do."""
     from logtools.dataset import sha256_file
     from logtools.pipeline import TOOL_VERSION
 
@@ -419,6 +450,8 @@ def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, 
     try:
         file_sha = sha256_file(dataset_path)
     except OSError as e:
+        if reuse_only:
+            return None
         row.update(status="error", error=e.strerror or str(e))
         return {**row, "reused": False}
     reused = False
@@ -433,6 +466,8 @@ def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, 
                 result, reused = old, True
         except (OSError, ValueError):
             pass
+    if result is None and reuse_only:
+        return None
     if result is None:
         try:
             result = identify_one(dataset_path, model, dry_mass_kg, segment)
