@@ -133,6 +133,27 @@ def compare_outputs(a: str, b: str) -> tuple[int, list[str]]:
     return len(set(fa) & set(fb)), problems
 
 
+def _peak_rss_mb() -> float:
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def worker_memory(folder: str, work: str) -> tuple[list[float], float]:
+    """Peak RSS (MB) of each worker of a 2-worker cluster after ingesting the whole folder, and the largest log's
+    size (MB): one log at a time per worker keeps a worker's peak near one log's own, however many logs there are."""
+    from logtools import fleet
+    from logtools.cluster import Cluster
+
+    inputs = fleet.discover([folder])
+    names = fleet.output_names(inputs, ".parquet")
+    out = os.path.join(work, "mem")
+    jobs = [(lab, (path, lab, os.path.join(out, names[lab]), names[lab], 10.0, None)) for lab, path, _ in inputs]
+    with Cluster(workers=2) as c:
+        c.map(fleet.ingest_job, jobs, lambda k, r: None)
+        peaks = sorted(c.client.run(_peak_rss_mb).values())
+    return peaks, max(os.path.getsize(p) for _, p, _ in inputs) / 1e6
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", type=int, default=12)
@@ -189,6 +210,10 @@ def main(argv=None) -> int:
               f"{'' if pct < 30.0 else '   ABOVE GOAL'}")
         print(f"in-process vs workers=1: {w1[0] / inproc[0]:5.2f}x (Dask cost at one worker: "
               f"{w1[0] - inproc[0]:+.2f} s)")
+
+        peaks, largest = worker_memory(folder, work)
+        print(f"peak RSS per worker after all {args.logs} logs: {', '.join(f'{p:.0f}' for p in peaks)} MB "
+              f"(largest log {largest:.0f} MB: {max(peaks) / largest:.1f}x it; one log per worker at a time)")
 
         n, problems = compare_outputs(w1[3], w2[3])
         if sources_digest() != digest0:
