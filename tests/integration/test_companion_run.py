@@ -565,3 +565,50 @@ def test_lqr_aware_over_mavlink_tracks_like_the_harness(tmp_path, procs):
     assert s["tracking_rms_m"] < 2.0
     assert s["tracking_rms_m"] == pytest.approx(f.tracking_rms_m, abs=0.05)
     assert s["fuel_used_l"] == pytest.approx(f.fuel_used_kg / default().fuel.density_kg_l, rel=5e-3)
+
+
+# ------------------------------------------------------------------------- --rerun-connect to a running Rerun server
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")   # a stream saved by the server: no footer, by design
+def test_rerun_connect_streams_the_flight_to_a_running_rerun_server(tmp_path, procs):
+    """``companion run --rerun-connect`` against a real ``rerun`` gRPC server (headless, bound to 127.0.0.1,
+    analytics off, saving what it receives): the recording read back holds every control period of the flight,
+    the SOC of the last one equal to the summary's end SOC, and the blueprint."""
+    from tests.logtools.test_dashboard import read_rrd, scalars
+
+    rerun_bin = os.path.join(os.path.dirname(PY), "rerun")
+    env = dict(os.environ, RERUN_ANALYTICS="0")          # XDG_* already point at the tests' scratch folder
+    subprocess.run([rerun_bin, "analytics", "disable"], env=env, capture_output=True, timeout=30)
+    rport, got = free_port(), tmp_path / "received.rrd"
+    server = subprocess.Popen([rerun_bin, "--bind", "127.0.0.1", "--port", str(rport), "--save", str(got)], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while True:                                     # the server is up once its port accepts
+            try:
+                import socket
+                socket.create_connection(("127.0.0.1", rport), timeout=0.5).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline and server.poll() is None, "rerun server did not start"
+                time.sleep(0.1)
+        port = free_port()
+        procs.append(Proc(vehicle(port, 5.0, "--lockstep", wall_timeout=40), "vehicle"))
+        summary = tmp_path / "s.json"
+        c = Proc(companion(port, "decentralized", 5.0, summary, "--lockstep", "--rerun-connect",
+                           f"rerun+http://127.0.0.1:{rport}/proxy"), "companion")
+        procs.append(c)
+        assert c.wait(timeout=60) == 0, c.stderr
+        s = json.loads(summary.read_text())
+        time.sleep(1.0)                                 # let the server write what it received
+    finally:
+        server.send_signal(signal.SIGINT)               # its documented stop: the file is flushed and closed
+        try:
+            server.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait(timeout=5)
+    _, bps, chunks, views = read_rrd(got)
+    assert bps and "Position vs reference, NED (m)" in views
+    t, soc = scalars(chunks, "/battery/soc/policy")
+    assert soc.size == s["steps"] == 50
+    assert soc[-1] == pytest.approx(s["soc_end"], abs=1e-6)
