@@ -71,6 +71,7 @@ at the harness's release time. The initial SOC is the pack's BATTERY_STATUS ``ba
 Summary (``FlightResult.summary``): fuel_used_l (EFI_STATUS, from the mission start), fuel_used_corrected_l
 (:func:`companion.optimal.corrected_fuel_kg` at the prices above), soc_start/soc_end (the estimate), tracking_rms_m
 (position after each period against the reference the setpoint was made for, as the harness scores it),
+wind_mean_ne_m_s (the mean of the WIND the vehicle sent, north/east: what the aware law's preview was given),
 violations_s (the harness's flags that telemetry can see: thrust saturation it cannot), loop_overruns,
 control_period_s, latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms (lockstep:
 tick sent → its LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), speed_x_real_time (reference seconds flown per
@@ -321,6 +322,7 @@ class _State:
 class _Stats:
     err2: float = 0.0
     n_err: int = 0
+    wind_sum_ne: np.ndarray = field(default_factory=lambda: np.zeros(2))   # the WIND the aware law was given
     latencies_ms: list = field(default_factory=list)
     rtts_ms: list = field(default_factory=list)
     jitter_ms: list = field(default_factory=list)
@@ -550,6 +552,7 @@ class _Flight:
         e = tel.pos_ned_m - pos_ref
         s.err2 += float(e @ e)
         s.n_err += 1
+        s.wind_sum_ne += tel.wind_ned_m_s[:2]
         bp, gp = p.battery, p.generator
         on_ground = self._on_ground()
         gen_a = tel.gen_power_w / tel.bus_voltage_v if tel.bus_voltage_v > 1.0 else 0.0
@@ -749,6 +752,7 @@ class _Flight:
                    fuel_used_l=fuel_l, fuel_used_corrected_l=corrected,
                    soc_start=self.soc_start, soc_end=self.soc, soc_reported_end=tel.batt_remaining,
                    tracking_rms_m=math.sqrt(s.err2 / s.n_err) if s.n_err else math.nan,
+                   wind_mean_ne_m_s=[float(w) for w in s.wind_sum_ne / s.n_err] if s.n_err else None,
                    violations_s=s.viol["violations_s"], violations=dict(s.viol),
                    loop_overruns=s.overruns, plan_late=s.plan_late, control_period_s=self.period,
                    latency_p50_ms=_pct(s.latencies_ms, 50), latency_p99_ms=_pct(s.latencies_ms, 99),

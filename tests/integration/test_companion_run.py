@@ -567,6 +567,42 @@ def test_lqr_aware_over_mavlink_tracks_like_the_harness(tmp_path, procs):
     assert s["fuel_used_l"] == pytest.approx(f.fuel_used_kg / default().fuel.density_kg_l, rel=5e-3)
 
 
+# ------------------------------------------------------------------------------------- M2: the wind over MAVLink
+def test_m2_wind_over_mavlink_flies_like_the_harness(tmp_path, procs):
+    """The whole M2 (moderate Dryden turbulence on a 6 m/s mean wind, seed 3) in lockstep, decentralized dispatch,
+    lqr-aware: the companion's preview gets the wind from the vehicle's WIND message, the harness from the plant. Fuel
+    within 0.1 %, end SOC within 1e-3, tracking within 0.1 m (the vehicle's acceleration smoothing and the wind
+    reaching the law as the last WIND message, requested at the control rate, are the differences), and the wind the law was given is the mission's (mean over
+    the flight within 20 % and 15 deg of the mean wind: the turbulence does not average out in 600 s)."""
+    from companion import dispatch as dp
+    from companion import evaluate as ev
+    from companion.lateral import make_lateral_law
+    from sitl.model.missions import get_mission
+    from sitl.model.params import default
+    port, summary = free_port(), tmp_path / "m2.json"
+    procs.append(Proc(["-m", "sitl.cli", "run", "--mission", "M2", "--seed", "3", "--out", f"udp:127.0.0.1:{port}",
+                       "--duration", "600", "--wall-timeout", "150", "--lockstep"], "vehicle"))
+    c = Proc(["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--policy", "decentralized",
+              "--mission", "M2", "--seed", "3", "--duration", "600", "--summary", str(summary), "--connect-timeout",
+              "20", "--lockstep"], "companion")
+    procs.append(c)
+    p, m = default(), get_mission("M2", 3)
+    f = ev.fly(m, p, dp.make_policy("decentralized"), 0.8, ev.forecast_load(m, p),
+               lateral=make_lateral_law("lqr-aware"))
+    assert c.wait(timeout=150) == 0, c.stderr
+    s = json.loads(summary.read_text())
+    MEASURED["m2"] = dict(link_rms=s["tracking_rms_m"], inprocess_rms=f.tracking_rms_m, link_fuel=s["fuel_used_l"],
+                          inprocess_fuel=f.fuel_used_kg / p.fuel.density_kg_l, wind=s["wind_mean_ne_m_s"])
+    assert s["steps"] == 6000 and s["loop_overruns"] == 0
+    assert s["fuel_used_l"] == pytest.approx(f.fuel_used_kg / p.fuel.density_kg_l, rel=1e-3)
+    assert s["soc_end"] == pytest.approx(f.soc_end, abs=1e-3)
+    assert s["tracking_rms_m"] == pytest.approx(f.tracking_rms_m, abs=0.1)
+    w, w0 = np.array(s["wind_mean_ne_m_s"]), np.array(m.wind.mean_ned_m_s[:2])
+    assert abs(np.linalg.norm(w) / np.linalg.norm(w0) - 1.0) < 0.2
+    cosang = float(w @ w0 / (np.linalg.norm(w) * np.linalg.norm(w0)))
+    assert math.degrees(math.acos(min(1.0, cosang))) < 15.0
+
+
 # ------------------------------------------------------------------------- --rerun-connect to a running Rerun server
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")   # a stream saved by the server: no footer, by design
 def test_rerun_connect_streams_the_flight_to_a_running_rerun_server(tmp_path, procs):
