@@ -71,7 +71,7 @@ from companion.design import (CompositeDesign, composite_lqr, composite_lqr_disc
 from companion.preview import PreviewGain, preview_gain
 from logtools.files import shareable
 from sitl.autopilot import AutopilotParams
-from sitl.model.airframe import drag_axis_derivative, drag_axis_n
+from sitl.model.airframe import drag_axis_derivative, drag_axis_n, drag_axis_n_array
 from sitl.model.constants import GRAVITY_M_S2
 from sitl.model.hybrid import model_params
 from sitl.model.missions import Mission, reference
@@ -353,17 +353,15 @@ class CompositeLqrLateral:
                 p, v = self._reference(t_s + i * dt)
                 sref[i, :, 0], sref[i, :, 1] = p, v
         winds = self._wind_forecast(w_now, k)
-        # drag along the horizon (forces only: plain floats, this runs k times per control period)
+        # drag along the horizon, the whole horizon at once (k is 690 steps at 50 Hz)
         c, s = math.cos(yaw), math.sin(yaw)
         args_x = (a.drag_b_x_n_s_m, a.drag_cda_x_m2, a.air_density_kg_m3, a.drag_blend_lo_m_s, a.drag_blend_hi_m_s)
         args_y = (a.drag_b_y_n_s_m, a.drag_cda_y_m2, a.air_density_kg_m3, a.drag_blend_lo_m_s, a.drag_blend_hi_m_s)
-        van = (sref[:k, 0, 1] - winds[:, 0]).tolist()
-        vae = (sref[:k, 1, 1] - winds[:, 1]).tolist()
-        drag = np.empty((k, 2))
-        for i in range(k):
-            vf, vr = c * van[i] + s * vae[i], -s * van[i] + c * vae[i]
-            df, dr = drag_axis_n(vf, *args_x), drag_axis_n(vr, *args_y)
-            drag[i, 0], drag[i, 1] = c * df - s * dr, s * df + c * dr
+        van = sref[:k, 0, 1] - winds[:, 0]
+        vae = sref[:k, 1, 1] - winds[:, 1]
+        df = drag_axis_n_array(c * van + s * vae, *args_x)
+        dr = drag_axis_n_array(-s * van + c * vae, *args_y)
+        drag = np.stack([c * df - s * dr, s * df + c * dr], axis=1)
         ff = np.zeros(2)
         for j in range(2):
             d = axes[j]

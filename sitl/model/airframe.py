@@ -79,6 +79,20 @@ def drag_axis_n(v_air_m_s: float, b_lin_n_s_m: float, cda_m2: float, rho_kg_m3: 
     return lin + s * (quad - lin)
 
 
+def drag_axis_n_array(v_air_m_s, b_lin_n_s_m: float, cda_m2: float, rho_kg_m3: float,
+                      v_lo_m_s: float, v_hi_m_s: float):
+    """:func:`drag_axis_n` over an array of air-relative velocities (the same equation, numpy-vectorised for the
+    controllers' preview horizons; a test holds the two equal)."""
+    import numpy as np
+
+    v = np.asarray(v_air_m_s, dtype=float)
+    speed = np.abs(v)
+    u = np.clip((speed - v_lo_m_s) / (v_hi_m_s - v_lo_m_s), 0.0, 1.0)
+    s = u * u * (3.0 - 2.0 * u)
+    lin = b_lin_n_s_m * v
+    return lin + s * (0.5 * rho_kg_m3 * cda_m2 * speed * v - lin)
+
+
 def drag_axis_derivative(v_air_m_s: float, b_lin_n_s_m: float, cda_m2: float, rho_kg_m3: float,
                          v_lo_m_s: float, v_hi_m_s: float) -> float:
     """d(drag_axis_n)/dv, N·s/m (analytic, for the Jacobians)."""

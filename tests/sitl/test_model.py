@@ -57,6 +57,11 @@ def test_drag_blend_continuous_and_derivative():
         h = 1e-6
         fd = (drag_axis_n(v + h, *args) - drag_axis_n(v - h, *args)) / (2 * h)
         assert drag_axis_derivative(v, *args) == pytest.approx(fd, rel=1e-6, abs=1e-8)
+    # the array form is the same equation (the preview horizons use it): equal to rounding on every branch
+    from sitl.model.airframe import drag_axis_n_array
+    v = np.concatenate([np.linspace(-25.0, 25.0, 2001), [0.0, a.drag_blend_lo_m_s, -a.drag_blend_hi_m_s]])
+    np.testing.assert_allclose(drag_axis_n_array(v, *args), [drag_axis_n(x, *args) for x in v], rtol=1e-14,
+                               atol=1e-12)
 
 
 # ------------------------------------------------------------------------------------------------ powertrain
