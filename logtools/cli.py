@@ -42,7 +42,8 @@ def _parser() -> argparse.ArgumentParser:
     idf.add_argument("--dry-mass-kg", type=float, default=None,
                      help="hybrid model: the vehicle's mass without fuel, when the forces come from attitude")
     idf.add_argument("--segment", default=None, metavar="T0:T1", help="use only this time span (s since boot)")
-    idf.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr (several datasets)")
+    idf.add_argument("-q", "--quiet", action="store_true",
+                     help="several datasets: no progress on stderr, no summary on stdout")
     _cluster_options(idf)
     rep = sub.add_parser("report", help="PNG figures and report.html for a dataset (and its identified model)")
     rep.add_argument("dataset", metavar="DATASET.parquet")
@@ -128,7 +129,8 @@ def _identify(args) -> int:
     if _many(args.dataset, args.out):
         rows, counts = identify_fleet(args.dataset, args.out, args.model, args.dry_mass_kg, segment,
                                       workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
-        print(_fleet_summary("datasets", counts, os.path.join(args.out, IDENTIFY_TABLE)))
+        if not args.quiet:
+            print(_fleet_summary("datasets", counts, os.path.join(args.out, IDENTIFY_TABLE)))
         return 2 if counts["error"] or counts["failed"] else 0
     out_dir = os.path.dirname(os.path.abspath(args.out))
     if not os.path.isdir(out_dir):

@@ -357,6 +357,6 @@ def test_identify_a_folder_same_bytes_in_process_and_on_2_workers_and_resumable(
         assert r["b_x"] > 0 and r["gamma"] > 0
     # a re-run keeps every result (the dataset files, tool and options are unchanged)
     mt = {f: os.stat(tmp_path / "w2" / f).st_mtime_ns for f in ref if f.endswith(".json")}
-    assert main(["identify", str(datasets), "-o", str(tmp_path / "w2"), "-q", "--workers", "2"]) == 2
+    assert main(["identify", str(datasets), "-o", str(tmp_path / "w2"), "--workers", "2"]) == 2
     assert "3 ok (3 kept from an earlier run)" in capsys.readouterr().out
     assert {f: os.stat(tmp_path / "w2" / f).st_mtime_ns for f in mt} == mt
