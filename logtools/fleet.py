@@ -340,6 +340,42 @@ def _check_workers(workers, scheduler):
         raise LogError(None, f"--workers must be at least 1, got {workers}")
 
 
+def _run_folder(label: str, fn: Callable, jobs, inputs, failed_row: Callable, workers, scheduler, quiet: bool,
+                stderr) -> tuple[list[dict], dict]:
+    """Run the jobs of a folder (:func:`run_jobs`) with progress; each non-ok row named on ``stderr`` by its real
+    path. Returns the rows (completion order) and the counts ``{"ok", "reused", "error", "failed", "wall_s",
+    "stats"}``."""
+    import time
+
+    from logtools.cluster import JobFailure
+
+    rows: list[dict] = []
+    counts = {"ok": 0, "reused": 0, "error": 0, "failed": 0}
+    bar = _progress(len(jobs), label, quiet)
+    path_of = {lab: path for lab, path, _ in inputs}
+
+    def done(key: str, result) -> None:
+        if isinstance(result, JobFailure):
+            row = failed_row(key, result.error)
+        else:
+            row = dict(result)
+            if row.pop("reused", False):
+                counts["reused"] += 1
+        counts[row["status"]] += 1
+        if row["status"] != "ok":
+            stderr.write(f"logtools: {path_of[key]}: {row['error']}\n")
+        rows.append(row)
+        bar.step(key, row["status"])
+
+    t0 = time.perf_counter()
+    try:
+        counts["stats"] = run_jobs(fn, jobs, done, workers, scheduler)
+    finally:
+        bar.close()
+    counts["wall_s"] = time.perf_counter() - t0
+    return rows, counts
+
+
 # ------------------------------------------------------------------------------------------------------- ingest
 def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg: float | None = None,
                  workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
@@ -361,34 +397,13 @@ def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg:
     remove_stale_temporaries(out_dir)
     jobs = [(lab, (path, lab, os.path.join(out_dir, names[lab]), names[lab], float(rate_hz), mass_kg))
             for lab, path, _ in inputs]
-    rows: list[dict] = []
-    counts = {"ok": 0, "reused": 0, "error": 0, "failed": 0}
-    bar = _progress(len(jobs), "logtools ingest", quiet)
-    path_of = {lab: path for lab, path, _ in inputs}
+    def failed(key, error):
+        row = _empty_row(key)
+        row.update(status="failed", error=error)
+        return row
 
-    def done(key: str, result) -> None:
-        from logtools.cluster import JobFailure
-        if isinstance(result, JobFailure):
-            row = _empty_row(key)
-            row.update(status="failed", error=result.error)
-        else:
-            row = dict(result)
-            if row.pop("reused", False):
-                counts["reused"] += 1
-        counts[row["status"]] += 1
-        if row["status"] != "ok":
-            stderr.write(f"logtools: {path_of[key]}: {row['error']}\n")
-        rows.append(row)
-        bar.step(key, row["status"])
-
-    t0 = time.perf_counter()
-    try:
-        stats = run_jobs(ingest_job, jobs, done, workers, scheduler)
-    finally:
-        bar.close()
+    rows, counts = _run_folder("logtools ingest", ingest_job, jobs, inputs, failed, workers, scheduler, quiet, stderr)
     write_table(rows, FLEET_COLUMNS, os.path.join(out_dir, FLEET_TABLE))
-    counts["wall_s"] = time.perf_counter() - t0
-    counts["stats"] = stats
     return sorted(rows, key=lambda r: r["file"]), counts
 
 
@@ -504,30 +519,9 @@ def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_ma
     seg = tuple(segment) if segment else None
     jobs = [(lab, (path, lab, os.path.join(out_dir, names[lab]), names[lab], model, dry_mass_kg, seg))
             for lab, path, _ in inputs]
-    rows: list[dict] = []
-    counts = {"ok": 0, "reused": 0, "error": 0, "failed": 0}
-    bar = _progress(len(jobs), "logtools identify", quiet)
-    path_of = {lab: path for lab, path, _ in inputs}
-
-    def done(key, result) -> None:
-        from logtools.cluster import JobFailure
-        if isinstance(result, JobFailure):
-            row = {"file": key, "status": "failed", "error": result.error, "params": {}}
-        else:
-            row = dict(result)
-            if row.pop("reused", False):
-                counts["reused"] += 1
-        counts[row["status"]] += 1
-        if row["status"] != "ok":
-            stderr.write(f"logtools: {path_of[key]}: {row['error']}\n")
-        rows.append(row)
-        bar.step(key, row["status"])
-
-    t0 = time.perf_counter()
-    try:
-        stats = run_jobs(identify_job, jobs, done, workers, scheduler)
-    finally:
-        bar.close()
+    rows, counts = _run_folder("logtools identify", identify_job, jobs, inputs,
+                               lambda key, error: {"file": key, "status": "failed", "error": error, "params": {}},
+                               workers, scheduler, quiet, stderr)
     param_names = sorted({k for r in rows for k in r.get("params", {})})
     columns = list(IDENTIFY_BASE_COLUMNS)
     for k in param_names:
@@ -539,6 +533,4 @@ def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_ma
             f[k], f[f"{k}_std"] = val, std
         flat.append(f)
     write_table(flat, columns, os.path.join(out_dir, IDENTIFY_TABLE))
-    counts["wall_s"] = time.perf_counter() - t0
-    counts["stats"] = stats
     return sorted(flat, key=lambda r: r["file"]), counts
