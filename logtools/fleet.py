@@ -385,8 +385,6 @@ def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg:
     Returns the fleet rows (sorted by file) and a summary ``{"ok", "reused", "error", "failed", "wall_s",
     "stats"}``. Each bad log is named on ``stderr`` with its reason as it is found.
     """
-    import time
-
     stderr = stderr or sys.stderr
     _check_workers(workers, scheduler)
     inputs = discover(paths)
@@ -506,8 +504,6 @@ def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_ma
                    stderr=None) -> tuple[list[dict], dict]:
     """Identify every dataset under ``paths`` (``*.parquet``, the fleet tables excepted) into ``out_dir`` (one
     ``.json`` each) and write ``out_dir/identify.parquet`` (one row per dataset: the parameters and their std)."""
-    import time
-
     stderr = stderr or sys.stderr
     _check_workers(workers, scheduler)
     inputs = discover(paths, suffixes=(".parquet",), exclude=(FLEET_TABLE, IDENTIFY_TABLE))
