@@ -440,10 +440,16 @@ class _FakeDashboard:
 
 
 def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys):
-    """Two lockstep vehicles on the same port from the start: the first flight locks onto one (and ignores the
-    other's packets), ``--compare passive`` then flies the other; the dashboard sees both runs."""
+    """Two lockstep vehicles on the same port from the start: the first flight locks onto one, ``--compare passive``
+    then flies the other (each vehicle gets exactly its 50 ticks); the dashboard sees both runs. Other senders on the
+    port are ignored: a camera component of the same system heartbeats every 20 ms throughout (a lockstep vehicle
+    heartbeats only once per wall second while idle, and a 5-s lockstep flight can be over before the idle vehicle's
+    next one, so the second vehicle alone does not show it reliably)."""
+    import socket as _socket
+
     import companion.dashboard
     from companion.run_cli import main
+    from sitl import dialects
     monkeypatch.setattr(companion.dashboard, "Dashboard", _FakeDashboard)
     _FakeDashboard.made = []
     port = free_port()
@@ -452,10 +458,26 @@ def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys
     # both must be transmitting before the companion binds, or the first 5-s flight can end before the second
     # vehicle's interpreter has started (seen on a loaded CI machine)
     assert len(wait_for_senders(port, 2, timeout_s=20.0)) == 2, [pr.stderr for pr in procs]
+    mod = dialects.load()
+    cam = mod.MAVLink(None, srcSystem=1, srcComponent=100)        # MAV_COMP_ID_CAMERA of system 1
+    hb = cam.heartbeat_encode(mod.MAV_TYPE_CAMERA, mod.MAV_AUTOPILOT_INVALID, 0, 0, mod.MAV_STATE_ACTIVE).pack(cam)
+    stop = threading.Event()
+
+    def camera():
+        with _socket.socket(_socket.AF_INET, _socket.SOCK_DGRAM) as sk:
+            while not stop.wait(0.02):
+                sk.sendto(hb, ("127.0.0.1", port))
+
+    th = threading.Thread(target=camera, daemon=True)
+    th.start()
     summary = tmp_path / "cmp.json"
-    rc = main(["--connect", f"udpin:127.0.0.1:{port}", "--policy", "decentralized", "--lockstep", "--duration", "5",
-               "--summary", str(summary), "--compare", "passive", "--rerun-save", str(tmp_path / "x.rrd"),
-               "--connect-timeout", "20"])
+    try:
+        rc = main(["--connect", f"udpin:127.0.0.1:{port}", "--policy", "decentralized", "--lockstep", "--duration",
+                   "5", "--summary", str(summary), "--compare", "passive", "--rerun-save", str(tmp_path / "x.rrd"),
+                   "--connect-timeout", "20"])
+    finally:
+        stop.set()
+        th.join(timeout=5)
     err = capsys.readouterr().err
     assert rc == 0, err
     s = json.loads(summary.read_text())
@@ -464,7 +486,8 @@ def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys
     assert s["saving_vs_passive_pct"] == pytest.approx(
         100 * (s["compare"]["fuel_used_corrected_l"] - s["fuel_used_corrected_l"]) / s["compare"][
             "fuel_used_corrected_l"])
-    assert s["link_counters"].get("other_sender", 0) > 0       # the second vehicle's packets, ignored
+    assert s["link_counters"].get("other_sender", 0) > 0       # the camera's (and any from the other vehicle)
+    assert s["compare"]["link_counters"].get("other_sender", 0) > 0
     for pr in procs:
         assert pr.wait(timeout=20) == 0, pr.stderr
     (d,) = _FakeDashboard.made
