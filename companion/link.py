@@ -58,6 +58,9 @@ CMD_DO_SET_MODE = 176
 CMD_COMPONENT_ARM_DISARM = 400
 CMD_NAV_TAKEOFF = 22
 CMD_SET_MESSAGE_INTERVAL = 511
+#: The battery setpoint's two encodings (see :class:`Link`); the named value is what the ArduPilot script reads.
+BATTERY_TRANSPORTS = ("dialect", "named-value")
+BATTERY_NAMED_VALUE = b"HBS_SETP"
 CMD_REQUEST_MESSAGE = 512
 CMD_DO_GRIPPER = 211
 CMD_DO_ENGINE_CONTROL = 223
@@ -295,11 +298,18 @@ class Link:
     limits : :class:`SetpointLimits` applied to every outgoing setpoint.
     signing_key : 32-byte MAVLink 2 secret key, or None for an unsigned link.
     target_system, target_component : the vehicle's ids.
+    battery_transport : how the battery setpoint travels: "dialect" (HYBRID_BATTERY_SETPOINT) or "named-value"
+        (NAMED_VALUE_FLOAT "HBS_SETP", which stock ArduPilot firmware hands to a Lua script:
+        ``ardupilot/scripts/hybrid_battery_setpoint.lua``).
     """
 
     def __init__(self, connect: str, limits: SetpointLimits | None = None, signing_key: bytes | None = None,
                  target_system: int = 1, target_component: int = 1, source_system: int = SOURCE_SYSTEM,
-                 source_component: int = SOURCE_COMPONENT):
+                 source_component: int = SOURCE_COMPONENT, battery_transport: str = "dialect"):
+        if battery_transport not in BATTERY_TRANSPORTS:
+            raise ValueError(f"battery transport must be one of {', '.join(BATTERY_TRANSPORTS)}, got "
+                             f"{battery_transport!r}")
+        self.battery_transport = battery_transport
         self.kind, self.host, self.port = parse_connect(connect)
         self.connect = connect
         self.limits = limits or SetpointLimits()
@@ -784,7 +794,11 @@ class Link:
             if not math.isfinite(power_w):
                 raise NonFiniteSetpoint(f"battery setpoint {power_w}")
             value = self.limits.clamp_battery_w(float(power_w), self.tel.soc if soc is None else soc)
-        self.mav.hybrid_battery_setpoint_send(self.target_system, self.target_component, value)
+        if self.battery_transport == "dialect":
+            self.mav.hybrid_battery_setpoint_send(self.target_system, self.target_component, value)
+        else:
+            boot_ms = int(max(0.0, self.tel.time_boot_s) * 1e3) & 0xFFFFFFFF
+            self.mav.named_value_float_send(boot_ms, BATTERY_NAMED_VALUE, value)
         self.sent_battery += 1
         self.last_battery_w = None if power_w is None else value
         return value

@@ -66,6 +66,9 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="reference seconds to fly (default: the mission's duration)")
     r.add_argument("--summary", default=None, metavar="F.json", help="write the summary here")
     r.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex)")
+    r.add_argument("--battery-transport", default="dialect", choices=["dialect", "named-value"],
+                   help="battery setpoint as HYBRID_BATTERY_SETPOINT (default) or as NAMED_VALUE_FLOAT HBS_SETP "
+                        "(stock ArduPilot + ardupilot/scripts/hybrid_battery_setpoint.lua)")
     r.add_argument("--compare", default=None, choices=["passive"],
                    help="then fly the passive policy on a new vehicle process (see the module help)")
     r.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
@@ -226,7 +229,7 @@ def run_cmd(args) -> int:
                          connect_timeout_s=args.connect_timeout, label=label,
                          design_params=args.design_params, design_source=args.design_source)
 
-    link = Link(args.connect, signing_key=key)
+    link = Link(args.connect, signing_key=key, battery_transport=args.battery_transport)
     try:
         try:
             link.open()

@@ -860,7 +860,14 @@ class MavlinkVehicle:
     def _on_hybrid_battery_setpoint(self, link, msg) -> None:
         if not self._for_us(msg):
             return
-        p = msg.power_w
+        self._battery_setpoint(msg.power_w)
+
+    def _on_named_value_float(self, link, msg) -> None:
+        # the transport stock ArduPilot firmware can carry (ardupilot/scripts/hybrid_battery_setpoint.lua reads it)
+        if _text(msg.name) == "HBS_SETP":
+            self._battery_setpoint(msg.value)
+
+    def _battery_setpoint(self, p: float) -> None:
         if math.isinf(p):
             self.count("batt_setpoint_clamped")
         self.vehicle.set_battery_setpoint(None if math.isnan(p) else p)

@@ -671,3 +671,27 @@ def test_rerun_connect_streams_the_flight_to_a_running_rerun_server(tmp_path, pr
     t, soc = scalars(chunks, "/battery/soc/policy")
     assert soc.size == s["steps"] == 50
     assert soc[-1] == pytest.approx(s["soc_end"], abs=1e-6)
+
+
+# ------------------------------------------------------------------------- the battery setpoint's second transport
+def test_named_value_battery_transport_flies_the_same_as_the_dialect(tmp_path, procs):
+    """``--battery-transport named-value`` (NAMED_VALUE_FLOAT HBS_SETP, what stock ArduPilot hands to
+    ardupilot/scripts/hybrid_battery_setpoint.lua) against the dialect's HYBRID_BATTERY_SETPOINT: the vehicle obeys
+    both the same way, so 10 s of decentralized dispatch fly to the same fuel and SOC, bit for bit."""
+    out = {}
+    runs = []
+    for transport in ("dialect", "named-value"):
+        port = free_port()
+        procs.append(Proc(vehicle(port, 10.0, "--lockstep", wall_timeout=40), f"vehicle-{transport}"))
+        c = Proc(companion(port, "decentralized", 10.0, tmp_path / f"{transport}.json", "--lockstep",
+                           "--battery-transport", transport), transport)
+        procs.append(c)
+        runs.append((transport, c))
+    for transport, c in runs:
+        assert c.wait(timeout=60) == 0, c.stderr
+        out[transport] = json.loads((tmp_path / f"{transport}.json").read_text())
+    a, b = out["dialect"], out["named-value"]
+    assert a["battery_setpoints_sent"] == b["battery_setpoints_sent"] == 100
+    for k in ("fuel_used_l", "soc_end", "tracking_rms_m", "fuel_used_corrected_l"):
+        assert a[k] == b[k], k
+    assert a["soc_end"] != a["soc_start"]                 # the battery did work: there was something to carry

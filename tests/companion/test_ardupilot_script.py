@@ -1,0 +1,202 @@
+"""``ardupilot/scripts/hybrid_battery_setpoint.lua``, the battery setpoint's receiving end on a real ArduPilot vehicle,
+run in a real Lua 5.4 interpreter (lupa) against the part of ArduPilot's scripting API it uses (param, Parameter,
+mavlink, millis, arming, SRV_Channels, gcs), which is what cannot exist here: the firmware. The frames it receives
+are packed by pymavlink's codec exactly as `companion run` sends them (both transports; MAVLink 2 truncates trailing
+zero bytes, which the NAMED_VALUE_FLOAT's name exercises).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+
+from tests.logpaths import REPO
+
+os.environ.setdefault("MAVLINK20", "1")
+lupa = pytest.importorskip("lupa.lua54", reason="lupa (a Lua 5.4 runtime) is in the test extra: pip install -e .[test]")
+
+SCRIPT = REPO / "ardupilot" / "scripts" / "hybrid_battery_setpoint.lua"
+
+
+class FakeArduPilot:
+    """The scripting API calls the script makes, recorded; ``step(ms)`` runs the scheduler for that long."""
+
+    def __init__(self, sysid: int = 1):
+        self.params = {"SYSID_THISMAV": float(sysid)}
+        self.prefix: dict[int, str] = {}
+        self.rx: list[bytes] = []
+        self.registered: set[int] = set()
+        self.now_ms = 0
+        self.armed = True
+        self.pwm: dict[int, int] = {}
+        self.texts: list[tuple[int, str]] = []
+        self.named: list[tuple[str, float]] = []
+        self.lua = lupa.LuaRuntime(unpack_returned_tuples=True, encoding=None)
+        api = self
+
+        class Param:
+            def add_table(self, key, prefix, n):
+                api.prefix[int(key)] = prefix.decode()
+                return True
+
+            def add_param(self, key, idx, name, default):
+                api.params.setdefault(api.prefix[int(key)] + name.decode(), float(default))
+                return True
+
+        class Mavlink:
+            def init(self, n_ids, depth):
+                return True
+
+            def register_rx_msgid(self, msgid):
+                api.registered.add(int(msgid))
+                return True
+
+            def receive_chan(self):
+                if not api.rx:
+                    return None
+                return api.rx.pop(0), 0, api.now_ms
+
+        class Millis:
+            def __init__(self, v):
+                self.v = v
+
+            def toint(self):
+                return self.v
+
+        class Arming:
+            def is_armed(self):
+                return api.armed
+
+        class Servo:
+            def set_output_pwm(self, fn, pwm):
+                api.pwm[int(fn)] = int(pwm)
+
+        class Gcs:
+            def send_text(self, severity, text):
+                api.texts.append((int(severity), text.decode()))
+
+            def send_named_float(self, name, value):
+                api.named.append((name.decode(), float(value)))
+
+        class ParamHandle:
+            def __init__(self, name):
+                self.name = name.decode()
+
+            def get(self):
+                return api.params[self.name]
+
+        g = self.lua.globals()
+        g.param, g.mavlink, g.arming, g.SRV_Channels, g.gcs = Param(), Mavlink(), Arming(), Servo(), Gcs()
+        g.millis = lambda: Millis(api.now_ms)
+        g.Parameter = ParamHandle
+        self.fn, self.delay = self.lua.execute(SCRIPT.read_bytes())
+
+    def step(self, ms: int) -> None:
+        end = self.now_ms + ms
+        while self.now_ms + self.delay <= end:
+            self.now_ms += self.delay
+            self.fn, self.delay = self.fn()
+        self.now_ms = end
+
+    @property
+    def out(self) -> int:
+        return self.pwm[int(self.params["HBS_SRV_FN"])]
+
+
+@pytest.fixture()
+def mav():
+    from sitl import dialects
+    mod = dialects.load()
+    return mod, mod.MAVLink(None, srcSystem=255, srcComponent=190)
+
+
+def dialect_frame(mav, power_w, target=(1, 1)) -> bytes:
+    mod, m = mav
+    return m.hybrid_battery_setpoint_encode(target[0], target[1], power_w).pack(m)
+
+
+def named_frame(mav, value, name=b"HBS_SETP") -> bytes:
+    mod, m = mav
+    return m.named_value_float_encode(1234, name, value).pack(m)
+
+
+def test_setpoints_map_onto_the_converter_output_and_nan_is_passive(mav):
+    ap = FakeArduPilot()
+    assert ap.registered == {42200, 251}
+    ap.step(40)
+    assert ap.out == 1000                                    # nothing received yet: passive
+    for power_w, pwm in ((500.0, 1600), (-1000.0, 1300), (2000.0, 1900), (9e3, 1900), (-9e3, 1100), (0.0, 1500)):
+        ap.rx.append(dialect_frame(mav, power_w))
+        ap.step(40)
+        assert ap.out == pwm, power_w                        # HBS_PWR_MIN..MAX onto HBS_PWM_MIN..MAX, clamped
+    ap.rx.append(dialect_frame(mav, math.nan))
+    ap.step(40)
+    assert ap.out == 1000                                    # NaN: back to the passive bus
+
+
+def test_the_named_value_transport_stock_firmware_carries(mav):
+    ap = FakeArduPilot()
+    frame = named_frame(mav, -1000.0)
+    assert len(frame) < 12 + 18 + 2 + 1                      # MAVLink 2 truncated the name's trailing zeros
+    ap.rx.append(frame)
+    ap.step(40)
+    assert ap.out == 1300
+    ap.rx.append(named_frame(mav, 700.0, name=b"OTHER"))     # another named value: not a setpoint
+    ap.step(40)
+    assert ap.out == 1300
+    ap.rx.append(named_frame(mav, math.nan))
+    ap.step(40)
+    assert ap.out == 1000
+
+
+def test_setpoints_for_another_vehicle_or_from_another_system_are_ignored(mav):
+    ap = FakeArduPilot(sysid=1)
+    ap.rx.append(dialect_frame(mav, 500.0))
+    ap.step(40)
+    ap.rx.append(dialect_frame(mav, -1500.0, target=(2, 1)))   # addressed to system 2
+    ap.rx.append(dialect_frame(mav, -1500.0, target=(1, 50)))  # to another component of ours
+    ap.step(40)
+    assert ap.out == 1600
+    ap.params["HBS_SRC_SYS"] = 254.0                           # only the companion at system 254 may command
+    ap.rx.append(dialect_frame(mav, -1500.0))                  # ours comes from 255
+    ap.step(40)
+    assert ap.out == 1600
+
+
+def test_silence_disarming_and_disable_make_it_passive(mav):
+    ap = FakeArduPilot()
+    ap.rx.append(dialect_frame(mav, 500.0))
+    ap.step(900)
+    assert ap.out == 1600 and ap.texts == []                   # 900 ms of silence: still inside HBS_TIMEOUT
+    ap.step(200)
+    assert ap.out == 1000                                      # over 1000 ms: the companion is gone
+    assert ap.texts == [(4, "HBS: no battery setpoint, converter passive")]
+    ap.step(2000)
+    assert len(ap.texts) == 1                                  # said once
+    ap.rx.append(dialect_frame(mav, -500.0))
+    ap.step(40)
+    assert ap.out == 1400 and ap.texts[-1] == (6, "HBS: battery setpoints again")
+    ap.armed = False
+    ap.step(40)
+    assert ap.out == 1000                                      # disarmed: never regulate
+    ap.armed = True
+    ap.rx.append(dialect_frame(mav, -500.0))
+    ap.step(40)
+    assert ap.out == 1400
+    ap.params["HBS_ENABLE"] = 0.0
+    ap.step(40)
+    assert ap.out == 1000
+
+
+def test_the_applied_setpoint_is_reported_at_2_hz(mav):
+    ap = FakeArduPilot()
+    for _ in range(20):                                                     # the companion's 10 Hz
+        ap.rx.append(dialect_frame(mav, 250.0))
+        ap.step(100)
+    reports = [v for n, v in ap.named if n == "HBS_W"]
+    assert len(reports) == 4 and reports == pytest.approx([250.0] * 4)      # every 500 ms, as applied
+    ap.rx.append(dialect_frame(mav, math.nan))
+    ap.step(500)
+    assert math.isnan(ap.named[-1][1])                                      # passive: NaN
