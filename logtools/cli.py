@@ -64,6 +64,8 @@ def _cluster_options(p) -> None:
                    help="several inputs: run on a local Dask cluster of N processes (127.0.0.1, no dashboard)")
     g.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="several inputs: run on an existing Dask cluster")
+    p.add_argument("--dask-dashboard", default=None, metavar="HOST:PORT",
+                   help="with --workers: serve the local cluster's Dask dashboard there (needs bokeh)")
 
 
 def _many(inputs: list[str], out: str) -> bool:
@@ -101,7 +103,7 @@ def _ingest(args) -> int:
         from logtools.fleet import FLEET_TABLE, ingest_fleet
 
         rows, counts = ingest_fleet(args.logs, args.out, args.rate, args.mass_kg, workers=args.workers,
-                                    scheduler=args.scheduler, quiet=args.quiet)
+                                    scheduler=args.scheduler, quiet=args.quiet, dashboard=args.dask_dashboard)
         if not args.quiet:
             print(_fleet_summary("logs", counts, os.path.join(args.out, FLEET_TABLE)))
         return 2 if counts["error"] or counts["failed"] else 0
@@ -128,7 +130,8 @@ def _identify(args) -> int:
         segment = (a, b)
     if _many(args.dataset, args.out):
         rows, counts = identify_fleet(args.dataset, args.out, args.model, args.dry_mass_kg, segment,
-                                      workers=args.workers, scheduler=args.scheduler, quiet=args.quiet)
+                                      workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
+                                      dashboard=args.dask_dashboard)
         if not args.quiet:
             print(_fleet_summary("datasets", counts, os.path.join(args.out, IDENTIFY_TABLE)))
         return 2 if counts["error"] or counts["failed"] else 0

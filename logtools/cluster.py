@@ -92,13 +92,16 @@ class Cluster:
     ----------
     workers : local worker processes (default: the CPU count); ignored with ``scheduler``.
     scheduler : address of an existing Dask scheduler.
+    dashboard : ``HOST:PORT`` for the local cluster's Dask dashboard (it needs the ``bokeh`` package; without it the
+        address serves Dask's page saying so); None (default): no dashboard.
     """
 
-    def __init__(self, workers: int | None = None, scheduler: str | None = None):
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, dashboard: str | None = None):
         if workers is not None and workers < 1:
             raise LogError(None, f"--workers must be at least 1, got {workers}")
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler
+        self.dashboard = dashboard          # HOST:PORT of the local cluster's dashboard; None: none
         self.client = None
         self._cluster = None
 
@@ -129,8 +132,9 @@ class Cluster:
             self._cluster = distributed.LocalCluster(
                 n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                 dashboard_address=None, silence_logs=logging.CRITICAL,
-                # the scheduler's HTTP server (health, metrics) otherwise takes 8787 whenever it is free
-                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
+                # without a dashboard, the scheduler's HTTP server (health, metrics) would still take 8787 if free
+                scheduler_kwargs={"dashboard": self.dashboard is not None,
+                                  "dashboard_address": self.dashboard or "127.0.0.1:0"})
             self.client = distributed.Client(self._cluster)
             self.client.register_plugin(_DieWithParent(os.getpid()))
         return self

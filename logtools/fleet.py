@@ -251,7 +251,7 @@ def kept_outputs(fn: Callable, jobs: list[tuple[str, tuple]], threads: int | Non
 
 
 def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, workers: int | None,
-             scheduler: str | None):
+             scheduler: str | None, dashboard: str | None = None):
     """``fn(*args)`` per job: in this process when neither ``workers`` nor ``scheduler`` is given, else on Dask
     (:class:`logtools.cluster.Cluster`). In this process a job that raises is retried once too. Outputs that stand
     are found first (:func:`kept_outputs`); no cluster is started when nothing is left to do."""
@@ -284,7 +284,7 @@ def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, w
         return stats
     if not jobs:
         return RunStats(done=len(kept))
-    with Cluster(workers=workers, scheduler=scheduler) as cluster:
+    with Cluster(workers=workers, scheduler=scheduler, dashboard=dashboard) as cluster:
         stats = cluster.map(fn, jobs, on_result)
     stats.done += len(kept)
     return stats
@@ -341,7 +341,7 @@ def _check_workers(workers, scheduler):
 
 
 def _run_folder(label: str, fn: Callable, jobs, inputs, failed_row: Callable, workers, scheduler, quiet: bool,
-                stderr) -> tuple[list[dict], dict]:
+                stderr, dashboard: str | None = None) -> tuple[list[dict], dict]:
     """Run the jobs of a folder (:func:`run_jobs`) with progress; each non-ok row named on ``stderr`` by its real
     path. Returns the rows (completion order) and the counts ``{"ok", "reused", "error", "failed", "wall_s",
     "stats"}``."""
@@ -369,7 +369,7 @@ def _run_folder(label: str, fn: Callable, jobs, inputs, failed_row: Callable, wo
 
     t0 = time.perf_counter()
     try:
-        counts["stats"] = run_jobs(fn, jobs, done, workers, scheduler)
+        counts["stats"] = run_jobs(fn, jobs, done, workers, scheduler, dashboard)
     finally:
         bar.close()
     counts["wall_s"] = time.perf_counter() - t0
@@ -379,7 +379,7 @@ def _run_folder(label: str, fn: Callable, jobs, inputs, failed_row: Callable, wo
 # ------------------------------------------------------------------------------------------------------- ingest
 def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg: float | None = None,
                  workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
-                 stderr=None) -> tuple[list[dict], dict]:
+                 stderr=None, dashboard: str | None = None) -> tuple[list[dict], dict]:
     """Ingest every log under ``paths`` into ``out_dir`` and write ``out_dir/fleet.parquet``.
 
     Returns the fleet rows (sorted by file) and a summary ``{"ok", "reused", "error", "failed", "wall_s",
@@ -400,7 +400,8 @@ def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg:
         row.update(status="failed", error=error)
         return row
 
-    rows, counts = _run_folder("logtools ingest", ingest_job, jobs, inputs, failed, workers, scheduler, quiet, stderr)
+    rows, counts = _run_folder("logtools ingest", ingest_job, jobs, inputs, failed, workers, scheduler, quiet, stderr,
+                               dashboard)
     write_table(rows, FLEET_COLUMNS, os.path.join(out_dir, FLEET_TABLE))
     return sorted(rows, key=lambda r: r["file"]), counts
 
@@ -501,7 +502,7 @@ def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, 
 
 def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_mass_kg: float | None = None,
                    segment=None, workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
-                   stderr=None) -> tuple[list[dict], dict]:
+                   stderr=None, dashboard: str | None = None) -> tuple[list[dict], dict]:
     """Identify every dataset under ``paths`` (``*.parquet``, the fleet tables excepted) into ``out_dir`` (one
     ``.json`` each) and write ``out_dir/identify.parquet`` (one row per dataset: the parameters and their std)."""
     stderr = stderr or sys.stderr
@@ -517,7 +518,7 @@ def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_ma
             for lab, path, _ in inputs]
     rows, counts = _run_folder("logtools identify", identify_job, jobs, inputs,
                                lambda key, error: {"file": key, "status": "failed", "error": error, "params": {}},
-                               workers, scheduler, quiet, stderr)
+                               workers, scheduler, quiet, stderr, dashboard)
     param_names = sorted({k for r in rows for k in r.get("params", {})})
     columns = list(IDENTIFY_BASE_COLUMNS)
     for k in param_names:

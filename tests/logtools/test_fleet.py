@@ -281,6 +281,35 @@ def test_bad_options_and_empty_folders(tmp_path, capsys):
     assert _outputs(tmp_path / "o3") == ["fleet.parquet", "x.bin.parquet", "x.tlog.parquet"]
 
 
+def test_no_dashboard_unless_asked_and_then_on_127_0_0_1():
+    """``--dask-dashboard HOST:PORT`` serves the local cluster's dashboard there (Dask's own page asks for bokeh when
+    it is not installed, as here); without it nothing listens there."""
+    import socket
+    import urllib.request
+
+    from logtools.cluster import Cluster
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+
+    def answers() -> bool:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=5) as r:
+                return r.status == 200 and r.read() == b"ok"
+        except OSError:
+            return False
+
+    with Cluster(workers=1):
+        assert not answers()
+    with Cluster(workers=1, dashboard=f"127.0.0.1:{port}"):
+        assert answers()
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/status", timeout=5) as r:
+            page = r.read().decode()
+        assert r.status == 200 and ("bokeh" in page or "Dask" in page)
+
+
 def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
     from tests.net import free_port
     port = free_port()                               # nothing listens there
