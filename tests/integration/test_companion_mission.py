@@ -28,14 +28,6 @@ from tests.integration.test_companion_run import (Proc, _SetpointRecorder, check
                                                   companion, free_port, m1_limits, vehicle)
 
 
-@pytest.fixture
-def procs():
-    started: list[Proc] = []
-    yield started
-    for pr in started:
-        pr.kill()
-
-
 @pytest.fixture(scope="module", autouse=True)
 def dialect_generated():
     from sitl import dialects

@@ -88,14 +88,6 @@ class Proc:
             self.p.wait(5)
 
 
-@pytest.fixture
-def procs():
-    started: list[Proc] = []
-    yield started
-    for pr in started:
-        pr.kill()
-
-
 def vehicle(port: int, duration: float, *extra, wall_timeout: float = 80.0) -> list[str]:
     return ["-m", "sitl.cli", "run", "--mission", "M1", "--out", f"udp:127.0.0.1:{port}", "--duration",
             str(duration), "--wall-timeout", str(wall_timeout), *extra]

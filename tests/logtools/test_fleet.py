@@ -31,12 +31,6 @@ PY = sys.executable
 GOOD = ("spark404_log.bin", "uavlogviewer_vtol.tlog", "pyulog_sample_px4_events.ulg", "amc_backend_log_80k.bin")
 
 
-def _env():
-    env = dict(os.environ)
-    env.setdefault("MAVLINK20", "1")
-    return env
-
-
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     """Two vehicles' folders (each with its own 00000001.BIN, as ArduPilot names them), a hybrid log with a known
@@ -169,7 +163,7 @@ def test_a_killed_run_leaves_no_half_written_file_and_no_worker(tmp_path):
     assert main(["ingest", str(src), "-o", str(clean), "-q"]) == 0
     out = tmp_path / "out"
     proc = subprocess.Popen([PY, "-m", "logtools.cli", "ingest", str(src), "-o", str(out), "--workers", "2", "-q"],
-                            cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     children = []
     try:
         deadline = time.monotonic() + 60
