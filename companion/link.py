@@ -346,6 +346,12 @@ class Link:
         self.new_vehicle: tuple | None = None                  # (address, wall time) of a new vehicle process
         self.replaced_after_s = 0.5      # the locked vehicle silent this long: a new address is looked at
         self._last_rx = -math.inf        # wall time of the last datagram from the locked vehicle
+        #: our own deafness (see :meth:`poll`): a stretch longer than this between two reads of the socket, or a
+        #: wait that overslept by more than this, ends at ``heard_from``
+        self.deaf_threshold_s = math.inf
+        self.heard_from = -math.inf      # wall time since which the socket has been read without a deaf stretch
+        self.deaf_max_s = 0.0            # the longest deaf stretch seen
+        self._read_at = -math.inf        # wall time the last poll finished reading
 
     # ----------------------------------------------------------------------------------------------- lifecycle
     def open(self) -> "Link":
@@ -402,12 +408,24 @@ class Link:
 
     # ------------------------------------------------------------------------------------------------ receiving
     def poll(self, timeout_s: float = 0.0) -> int:
-        """Take every datagram waiting (waiting up to ``timeout_s`` for the first); return messages taken."""
+        """Take every datagram waiting (waiting up to ``timeout_s`` for the first); return messages taken.
+
+        It also keeps account of our own deafness: the time between two reads of the socket, and how far a wait
+        overslept its timeout. A stretch longer than ``deaf_threshold_s`` (the loop sets one control period) means
+        this process was not running (a stall of the machine or the scheduler, not the vehicle's doing: the vehicle,
+        on the same machine or not, may not have been able to send either); ``heard_from`` is then moved to the end
+        of it, so that a staleness check can wait until it has listened for a while before blaming the link."""
         sock = self.conn.port
+        t_in = time.monotonic()
         if timeout_s > 0:
             r, _, _ = select.select([sock], [], [], timeout_s)
+            t_up = time.monotonic()
+            self._deafness(t_in, t_up, timeout_s)
             if not r:
+                self._read_at = t_up
                 return 0
+        else:
+            self._deafness(t_in, t_in, 0.0)
         n = 0
         while True:
             try:
@@ -418,7 +436,19 @@ class Link:
                 self.count("recv_error")
                 break
             n += self._datagram(data, addr)
+        self._read_at = time.monotonic()
         return n
+
+    def _deafness(self, t_in: float, t_up: float, slept_s: float) -> None:
+        deaf = max(t_in - self._read_at, (t_up - t_in) - slept_s)
+        if deaf > self.deaf_threshold_s:
+            self.heard_from = t_up
+            self.deaf_max_s = max(self.deaf_max_s, deaf)
+            self.count("deaf")
+
+    def listened_s(self, now: float | None = None) -> float:
+        """Wall time since the last deaf stretch of this process (:meth:`poll`); inf when there was none."""
+        return (time.monotonic() if now is None else now) - self.heard_from
 
     def _datagram(self, data: bytes, addr) -> int:
         if (self.vehicle_addr is not None and addr != self.vehicle_addr) or addr in self.excluded_addrs:

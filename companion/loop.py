@@ -57,7 +57,11 @@ the limits, the dispatch policy, the estimator and the accounting stay on ``RunC
 ``lateral_design_model`` says which ("identified" / "plant", None without a lateral law).
 
 Failsafes (exit code 3): no new LOCAL_POSITION_NED for ``stale_periods`` periods (lockstep: ``lockstep_wait_s`` of
-wall time after a tick), no HEARTBEAT for ``heartbeat_timeout_s``, a vehicle restart (``Link.restart_reason``: its
+wall time after a tick), no HEARTBEAT for ``heartbeat_timeout_s`` (both judged only once this process has listened
+for a whole period since its own last stall: when the machine does not run the companion for longer than a period,
+it may not have run the vehicle either, so the silence is not the link's yet; :meth:`companion.link.Link.poll` keeps
+the account and the summary's ``deaf_count`` / ``deaf_max_ms`` report it; the failsafe comes at most one period
+later than without the rule), a vehicle restart (``Link.restart_reason``: its
 boot time went back, or its address now speaks as another system; the reason then says so, as it does when a new
 vehicle process was seen on the port before the heartbeat or stale rule fired), or a non-finite setpoint. Then
 commanding stops, the battery goes back to the passive bus, LOITER is requested once (not waited for), and the loop
@@ -72,8 +76,9 @@ Summary (``FlightResult.summary``): fuel_used_l (EFI_STATUS, from the mission st
 (:func:`companion.optimal.corrected_fuel_kg` at the prices above), soc_start/soc_end (the estimate), tracking_rms_m
 (position after each period against the reference the setpoint was made for, as the harness scores it),
 wind_mean_ne_m_s (the mean of the WIND the vehicle sent, north/east: what the aware law's preview was given),
-violations_s (the harness's flags that telemetry can see: thrust saturation it cannot), loop_overruns,
-control_period_s, latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms (lockstep:
+violations_s (the harness's flags that telemetry can see: thrust saturation it cannot), loop_overruns (a period
+whose work ended after the next period's deadline) and overruns (the first 100 of them: reference time, the
+monotonic deadline, how late the work ended, how late the loop woke, the work's wall time), control_period_s, latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms (lockstep:
 tick sent → its LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), speed_x_real_time (reference seconds flown per
 wall second of the loop, set-up excluded), policy, mission, link_counters (stale/duplicate packets dropped, ...),
 estimator_outliers (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step
@@ -101,6 +106,7 @@ EXIT_DONE, EXIT_FAILSAFE = 0, 3
 LATERAL_LAWS = ("lqr-blind", "lqr-aware")
 LATERAL_STATES = ("filtered-velocity", "filtered", "raw")
 PLAN_DT_S = 1.0
+OVERRUN_LOG_MAX = 100
 #: what a lockstep period must deliver besides LOCAL_POSITION_NED (BATTERY_STATUS0 = the flight battery)
 PERIOD_MESSAGES = ("ATTITUDE", "BATTERY_STATUS0", "GENERATOR_STATUS", "EFI_STATUS")
 STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS", "WIND")
@@ -327,6 +333,7 @@ class _Stats:
     rtts_ms: list = field(default_factory=list)
     jitter_ms: list = field(default_factory=list)
     overruns: int = 0
+    overrun_log: list = field(default_factory=list)     # the first OVERRUN_LOG_MAX overruns, as the summary says
     plan_late: int = 0
     steps: int = 0
     viol: dict = field(default_factory=lambda: dict(undervoltage_s=0.0, gen_overcurrent_s=0.0,
@@ -582,6 +589,9 @@ class _Flight:
         tel = link.tel
         if link.restart_reason is not None:
             raise _Failsafe(f"vehicle restarted: {link.restart_reason}")
+        # a silence is the link's only once we have listened a period since our own last stall (Link.poll)
+        if link.listened_s(now) < self.period:
+            return
         if tel.age_s("HEARTBEAT", now) > cfg.heartbeat_timeout_s:
             raise _Failsafe(f"no HEARTBEAT for {cfg.heartbeat_timeout_s:g} s{self._new_vehicle_note()}")
         if not cfg.lockstep and tel.age_s("LOCAL_POSITION_NED", now) > cfg.stale_periods * self.period:
@@ -665,6 +675,8 @@ class _Flight:
         pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
         fut = None
         good = (("run", None), None)        # last good (engine command, battery setpoint)
+        link.poll(0.0)
+        link.deaf_threshold_s = period      # a stall of ours longer than a period defers the staleness checks
         t_next = time.monotonic()
         t_end_ref = self.t_offset + self.duration
         try:
@@ -710,9 +722,15 @@ class _Flight:
                 s.steps += 1
                 self.last_t = t_ref
                 self._account(t_ref, pos_ref, sent_batt, latency_ms)
-                if time.monotonic() > t_next + period:
+                end = time.monotonic()
+                if end > t_next + period:
                     s.overruns += 1
-                    t_next = time.monotonic()       # skip what was missed; no burst to catch up
+                    if len(s.overrun_log) < OVERRUN_LOG_MAX:
+                        s.overrun_log.append(dict(t_s=round(t_ref, 4), monotonic_s=round(t_next, 4),
+                                                  late_ms=round(1e3 * (end - t_next - period), 2),
+                                                  wake_late_ms=round(1e3 * (wake - t_next), 2),
+                                                  work_ms=round(1e3 * (end - wake), 2)))
+                    t_next = end                    # skip what was missed; no burst to catch up
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
 
@@ -754,7 +772,9 @@ class _Flight:
                    tracking_rms_m=math.sqrt(s.err2 / s.n_err) if s.n_err else math.nan,
                    wind_mean_ne_m_s=[float(w) for w in s.wind_sum_ne / s.n_err] if s.n_err else None,
                    violations_s=s.viol["violations_s"], violations=dict(s.viol),
-                   loop_overruns=s.overruns, plan_late=s.plan_late, control_period_s=self.period,
+                   loop_overruns=s.overruns, overruns=s.overrun_log, plan_late=s.plan_late,
+                   control_period_s=self.period, deaf_count=self.link.counters.get("deaf", 0),
+                   deaf_max_ms=1e3 * self.link.deaf_max_s,
                    latency_p50_ms=_pct(s.latencies_ms, 50), latency_p99_ms=_pct(s.latencies_ms, 99),
                    rtt_p50_ms=_pct(s.rtts_ms, 50), rtt_p99_ms=_pct(s.rtts_ms, 99),
                    jitter_p50_ms=_pct(s.jitter_ms, 50), jitter_p99_ms=_pct(s.jitter_ms, 99),

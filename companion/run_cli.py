@@ -3,7 +3,7 @@
     companion run --connect udpin:HOST:PORT --policy NAME [--params PRESET|FILE.toml] [--params params.json]
                   [--mission M1..M5|vehicle] [--seed N]
                   [--rate HZ] [--lockstep] [--takeoff] [--duration S] [--summary F.json] [--signing-key FILE]
-                  [--compare passive] [--rerun-save F.rrd | --rerun-connect URL | --rerun-spawn]
+                  [--stale-periods N] [--compare passive] [--rerun-save F.rrd | --rerun-connect URL | --rerun-spawn]
 
 The vehicle is ``sitl run --out udp:HOST:PORT`` (or a real one) with the same mission, seed, rate and clocking
 (``--lockstep`` on both sides). ``--compare passive`` flies a second flight with the passive policy after the first:
@@ -71,6 +71,8 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                         "(stock ArduPilot + ardupilot/scripts/hybrid_battery_setpoint.lua)")
     r.add_argument("--compare", default=None, choices=["passive"],
                    help="then fly the passive policy on a new vehicle process (see the module help)")
+    r.add_argument("--stale-periods", type=int, default=3, metavar="N",
+                   help="fail safe after N control periods without LOCAL_POSITION_NED (real time; default 3)")
     r.add_argument("--connect-timeout", type=float, default=60.0, metavar="S",
                    help="wait this long for the vehicle's heartbeat (default 60 s)")
     g = r.add_mutually_exclusive_group()
@@ -145,6 +147,8 @@ def _validate(args):
         raise RunUsageError(f"--policy: unknown '{args.policy}' (known: {', '.join(known_policies())})")
     if not (math.isfinite(args.rate) and 0 < args.rate <= 400):
         raise RunUsageError(f"--rate must be in (0, 400] Hz, got {args.rate}")
+    if args.stale_periods < 1:
+        raise RunUsageError(f"--stale-periods must be at least 1, got {args.stale_periods}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise RunUsageError(f"--duration must be > 0 s, got {args.duration}")
     if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
@@ -226,7 +230,7 @@ def run_cmd(args) -> int:
         return RunConfig(policy=policy, lateral=None if args.lateral == "vehicle" else args.lateral,
                          params=params, mission=args.mission, seed=args.seed, rate_hz=args.rate,
                          lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
-                         connect_timeout_s=args.connect_timeout, label=label,
+                         connect_timeout_s=args.connect_timeout, stale_periods=args.stale_periods, label=label,
                          design_params=args.design_params, design_source=args.design_source)
 
     link = Link(args.connect, signing_key=key, battery_transport=args.battery_transport)

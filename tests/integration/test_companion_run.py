@@ -222,6 +222,57 @@ def test_vehicle_killed_mid_flight_exits_3(tmp_path, procs):
     assert s["fuel_used_l"] > 0
 
 
+def test_a_stall_of_the_machine_is_not_blamed_on_the_link(tmp_path, procs):
+    """Both processes frozen at once (SIGSTOP), as a paused virtual machine or an overloaded computer freezes them,
+    for 0.6 s: twice the 10 Hz stale rule's 3 periods. (1) The companion resumes first and the vehicle 60 ms later:
+    the silence was not the link's, the flight goes on to the end (exit 0), and the stall is on record: a deaf
+    stretch of at least the freeze, the overrun it caused. (2) The vehicle stays frozen: the failsafe still comes
+    (exit 3, LOCAL_POSITION_NED stale), at most a period after the 3-period rule would have fired had the
+    companion not been frozen too, well within the issue's 5 s."""
+    flights = {}
+    for case in ("vehicle-resumes", "vehicle-stays-frozen"):
+        port = free_port()
+        v = Proc(vehicle(port, 40.0, "--speed", "1", "--rate", "10", wall_timeout=40), f"vehicle-{case}")
+        c = Proc(companion(port, "passive", 6.0, tmp_path / f"{case}.json", "--rate", "10"), case)
+        procs += [v, c]
+        flights[case] = (v, c)
+    for case, (v, c) in flights.items():
+        assert c.wait_line("flying passive", timeout=40), c.stderr
+    time.sleep(1.5)
+    resumed = {}
+    for case, (v, c) in flights.items():
+        assert c.p.poll() is None, c.stderr
+        os.kill(v.p.pid, signal.SIGSTOP)
+        os.kill(c.p.pid, signal.SIGSTOP)
+    time.sleep(0.6)
+    for case, (v, c) in flights.items():
+        os.kill(c.p.pid, signal.SIGCONT)
+        resumed[case] = time.monotonic()
+    time.sleep(0.06)
+    os.kill(flights["vehicle-resumes"][0].p.pid, signal.SIGCONT)
+
+    v, c = flights["vehicle-stays-frozen"]
+    rc = c.wait(timeout=15)
+    after_resume_s = time.monotonic() - resumed["vehicle-stays-frozen"]
+    s = json.loads((tmp_path / "vehicle-stays-frozen.json").read_text())
+    print(f"\nvehicle still frozen: exit {rc} {after_resume_s:.2f} s after the companion resumed "
+          f"(deaf {s['deaf_count']}x, max {s['deaf_max_ms']:.0f} ms)")
+    assert rc == 3 and "LOCAL_POSITION_NED stale" in s["reason"], c.stderr
+    assert after_resume_s < 5.0
+    assert s["deaf_max_ms"] >= 550.0            # the freeze (0.6 s), less the select granularity
+
+    v, c = flights["vehicle-resumes"]
+    rc = c.wait(timeout=30)
+    s = json.loads((tmp_path / "vehicle-resumes.json").read_text())
+    MEASURED["stall"] = {k: s[k] for k in ("deaf_count", "deaf_max_ms", "loop_overruns", "overruns")}
+    print("both frozen, vehicle resumed 60 ms after the companion:", MEASURED["stall"])
+    assert "Traceback" not in c.stderr
+    assert rc == 0, c.stderr
+    assert s["deaf_count"] >= 1 and s["deaf_max_ms"] >= 550.0
+    # the freeze is a missed deadline, counted and described, not hidden
+    assert s["loop_overruns"] >= 1 and max(o["wake_late_ms"] for o in s["overruns"]) >= 450.0
+
+
 # ----------------------------------------------------------------------------------- (d) lossy link, real time
 class _SetpointRecorder:
     """Decodes what the companion sends (before the relay's loss) with the vehicle's dialect."""
