@@ -12,6 +12,7 @@ killed by its pid at teardown. Measured numbers are printed (``pytest -s``) and 
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -230,18 +231,19 @@ def test_a_stall_of_the_machine_is_not_blamed_on_the_link(tmp_path, procs):
     (exit 3, LOCAL_POSITION_NED stale), at most a period after the 3-period rule would have fired had the
     companion not been frozen too, well within the issue's 5 s."""
     flights = {}
-    for case in ("vehicle-resumes", "vehicle-stays-frozen"):
+    # the flight that must end by failsafe is started first and long, the one that must finish second and short
+    for case, duration in (("vehicle-stays-frozen", 30.0), ("vehicle-resumes", 8.0)):
         port = free_port()
         v = Proc(vehicle(port, 40.0, "--speed", "1", "--rate", "10", wall_timeout=40), f"vehicle-{case}")
-        c = Proc(companion(port, "passive", 6.0, tmp_path / f"{case}.json", "--rate", "10"), case)
+        c = Proc(companion(port, "passive", duration, tmp_path / f"{case}.json", "--rate", "10"), case)
         procs += [v, c]
         flights[case] = (v, c)
     for case, (v, c) in flights.items():
         assert c.wait_line("flying passive", timeout=40), c.stderr
-    time.sleep(1.5)
+    time.sleep(1.0)
     resumed = {}
     for case, (v, c) in flights.items():
-        assert c.p.poll() is None, c.stderr
+        assert c.p.poll() is None, f"{case} ended before the freeze: {c.stderr}"
         os.kill(v.p.pid, signal.SIGSTOP)
         os.kill(c.p.pid, signal.SIGSTOP)
     time.sleep(0.6)
@@ -257,9 +259,9 @@ def test_a_stall_of_the_machine_is_not_blamed_on_the_link(tmp_path, procs):
     s = json.loads((tmp_path / "vehicle-stays-frozen.json").read_text())
     print(f"\nvehicle still frozen: exit {rc} {after_resume_s:.2f} s after the companion resumed "
           f"(deaf {s['deaf_count']}x, max {s['deaf_max_ms']:.0f} ms)")
-    assert rc == 3 and "LOCAL_POSITION_NED stale" in s["reason"], c.stderr
+    assert rc == 3 and "LOCAL_POSITION_NED stale" in s["reason"], (s["reason"], c.stderr)
     assert after_resume_s < 5.0
-    assert s["deaf_max_ms"] >= 550.0            # the freeze (0.6 s), less the select granularity
+    assert s["deaf_max_ms"] >= 550.0, s         # the freeze (0.6 s), less the select granularity
 
     v, c = flights["vehicle-resumes"]
     rc = c.wait(timeout=30)
@@ -268,9 +270,10 @@ def test_a_stall_of_the_machine_is_not_blamed_on_the_link(tmp_path, procs):
     print("both frozen, vehicle resumed 60 ms after the companion:", MEASURED["stall"])
     assert "Traceback" not in c.stderr
     assert rc == 0, c.stderr
-    assert s["deaf_count"] >= 1 and s["deaf_max_ms"] >= 550.0
-    # the freeze is a missed deadline, counted and described, not hidden
-    assert s["loop_overruns"] >= 1 and max(o["wake_late_ms"] for o in s["overruns"]) >= 450.0
+    assert s["deaf_count"] >= 1 and s["deaf_max_ms"] >= 550.0, MEASURED["stall"]
+    # the freeze is a missed deadline, counted and described, not hidden: the work ended at least the freeze (0.6 s)
+    # less two periods (one for the deadline, one for where in its sleep the loop was frozen) past the next deadline
+    assert s["loop_overruns"] >= 1 and max(o["late_ms"] for o in s["overruns"]) >= 350.0, MEASURED["stall"]
 
 
 # ----------------------------------------------------------------------------------- (d) lossy link, real time
@@ -584,6 +587,70 @@ def test_nan_setpoint_is_a_failsafe_and_never_sent(procs, monkeypatch):
     assert res.summary["steps"] == 20                     # 2 s at 10 Hz flown, the NaN step not
     # every setpoint sent was finite and inside the window; the last one is the failsafe's passive (NaN on the wire)
     assert all(math.isfinite(v) and v == pytest.approx(100.0) for v in sent[:-1]) and math.isnan(sent[-1])
+
+
+class _SlowPlanner:
+    """A dispatch policy whose every 5th decision takes 2.5 control periods (a re-plan: the wait releases the GIL, as
+    HiGHS does while it solves); decision k is 100 + k W, so what was sent tells which decision it was."""
+
+    name = "slow-planner"
+    active = True
+    SLOW_S = 0.25
+
+    def reset(self, *a, **k):
+        self.calls = 0
+
+    def engine_command(self, obs):
+        return "run", None
+
+    def dispatch(self, obs):
+        self.calls += 1
+        if self.calls % 5 == 0:
+            time.sleep(self.SLOW_S)
+        return 100.0 + self.calls
+
+
+def test_a_plan_that_does_not_fit_the_period_leaves_the_last_good_one_in_force(procs, monkeypatch):
+    """Real time at 10 Hz: the policy runs off the loop thread; a decision not ready within half a period leaves the
+    last good setpoint in force (``plan_late``), and the loop keeps its rate instead of waiting for it."""
+    from companion import dispatch as dp
+    from companion.loop import RunConfig, fly_link
+    from sitl.model.params import default
+    monkeypatch.setitem(dp.DISPATCH_POLICIES, "slow-planner", _SlowPlanner)
+    port = free_port()
+    procs.append(Proc(vehicle(port, 40.0, "--speed", "1", "--rate", "10", wall_timeout=40), "vehicle"))
+    sent: list[float] = []
+    link = Link(f"udpin:127.0.0.1:{port}").open()
+    real = link.send_battery_setpoint
+
+    def spy(power_w, soc=None):
+        v = real(power_w, soc)
+        sent.append(v)
+        return v
+
+    link.send_battery_setpoint = spy
+    duration = 4.0
+    try:
+        res = fly_link(link, RunConfig("slow-planner", default(), duration_s=duration, connect_timeout_s=20.0))
+    finally:
+        link.close()
+    s = res.summary
+    print(f"\nslow planner: {s['steps']} periods, plan_late {s['plan_late']}, overruns {s['loop_overruns']}")
+    assert res.exit_code == 0, res.reason
+    # a loop that waited for each slow decision would lose 2 of every 5 periods (about 24 of 40)
+    assert s["steps"] >= 0.85 * duration * 10
+    assert len(sent) == s["steps"] and all(math.isfinite(v) for v in sent)
+    # every late period re-sent the last good value; nothing else repeats (each decision is a new value)
+    repeats = sum(b == a for a, b in zip(sent, sent[1:]))
+    assert repeats == s["plan_late"]
+    # runs of one value: 1 period, or 1 + the periods a slow decision is late (3: the periods that wake 0, 0.1 and
+    # 0.2 s into its 0.25 s; fewer when a stall of the machine delays a wake-up past its end)
+    runs = [len(list(g)) for _, g in itertools.groupby(sent)]
+    assert all(1 <= n <= 4 for n in runs), runs
+    assert sum(n > 1 for n in runs) >= 4, runs               # 5 slow decisions in 4 s
+    # the late decision itself is never sent: once it is in, the next (fast) one replaces it in the same period
+    assert all(b > a for a, b in zip(sent, sent[1:]) if b != a)
+    assert all(b - a == 1 or b - a == 2 for a, b in zip(sent, sent[1:]) if b != a)
 
 
 def test_signed_flight_end_to_end_and_wrong_key_refused(tmp_path, procs):
