@@ -5,8 +5,10 @@ RNG, in one thread.
 Each datagram is dropped with probability ``drop``; a kept one is held back by a random delay up to ``max_delay_s``
 with probability ``reorder`` (later datagrams overtake it) and sent a second time with probability ``duplicate``.
 ``inspect(direction, data)`` sees every datagram as it arrives, before the impairments (``"up"``: companion →
-vehicle, ``"down"``: vehicle → companion), so a test can check what the companion *sent*. Nothing here decodes
-MAVLink; the relay is bounded by ``stop()`` and by ``wall_timeout_s``.
+vehicle, ``"down"``: vehicle → companion), so a test can check what the companion *sent*. Outages drop everything
+both ways: :meth:`LossyRelay.flap` (``down_s`` at the start of each of ``count`` intervals of ``every_s``, from
+now) and :meth:`LossyRelay.cut` (down for good). Nothing here decodes MAVLink; the relay is bounded by ``stop()``
+and by ``wall_timeout_s``.
 """
 
 from __future__ import annotations
@@ -35,7 +37,9 @@ class LossyRelay:
             s.setblocking(False)
         self.port = self.vehicle_side.getsockname()[1]
         self.vehicle_addr = None
-        self.counts = {k: 0 for k in ("up", "down", "dropped", "duplicated", "delayed", "sent")}
+        self.counts = {k: 0 for k in ("up", "down", "dropped", "duplicated", "delayed", "sent", "outage")}
+        self._flaps: tuple[float, float, float, int] | None = None     # (start, every_s, down_s, count)
+        self._cut_at = float("inf")
         self._queue: list = []
         self._seq = 0
         self._stop = threading.Event()
@@ -60,8 +64,28 @@ class LossyRelay:
     def __exit__(self, *exc):
         self.stop()
 
+    def flap(self, every_s: float, down_s: float, count: int) -> None:
+        """From now: the link down for ``down_s`` at the start of each of ``count`` intervals of ``every_s``."""
+        self._flaps = (time.monotonic(), float(every_s), float(down_s), int(count))
+
+    def cut(self) -> None:
+        """The link down for good, from now."""
+        self._cut_at = time.monotonic()
+
+    def _down(self, now: float) -> bool:
+        if now >= self._cut_at:
+            return True
+        if self._flaps is None:
+            return False
+        t0, every, down, count = self._flaps
+        k, into = divmod(now - t0, every)
+        return 0 <= k < count and into < down
+
     def _schedule(self, sock, data: bytes, addr, now: float) -> None:
         r = self.rng
+        if self._down(now):
+            self.counts["outage"] += 1
+            return
         if r.random() < self.drop:
             self.counts["dropped"] += 1
             return

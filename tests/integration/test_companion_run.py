@@ -3,7 +3,9 @@
 (a) the whole M1 in lockstep, passive and decentralized (flown concurrently, one vehicle each); (b) their corrected-
 fuel ratio against the in-process harness :func:`companion.evaluate.evaluate_group` on the same mission; (c) the
 vehicle killed mid-flight: exit 3 within 5 s, no traceback, the summary written; (d) a lossy relay (20 % loss,
-duplicates, reordering) in real time: no crash, every setpoint the companion sent within the vehicle's limits.
+duplicates, reordering) in real time: no crash, every setpoint the companion sent within the vehicle's limits;
+a flapping link flown through, then a lasting outage failing safe; both processes frozen at once (a stall of the
+machine) not blamed on the link; a decision that does not fit the period leaving the last good one in force.
 Plus the quick ones: bad input (exit 2, one line), the setpoint limits and NaN refusal, signing.
 
 Every subprocess has a wall-clock bound (``--wall-timeout`` on the vehicle, ``timeout=`` on every wait) and is
@@ -328,6 +330,37 @@ def test_lossy_relay_realtime(tmp_path, procs):
     print("lossy-link run:", MEASURED["lossy"])
     assert s["steps"] >= 80
     assert len(rec.targets) >= 80 and len(rec.battery) >= 80
+    check_setpoints(rec, m1_limits())
+
+
+def test_link_flapping_is_flown_through_and_a_lasting_outage_fails_safe(tmp_path, procs):
+    """Real time at 10 Hz through a relay whose link goes down for 0.15 s every second, five times (shorter than the
+    3-period stale rule): flown through, every setpoint within the limits; then the link down for good: exit 3 on
+    the stale rule within the issue's 5 s, no traceback, the summary written."""
+    cport = free_port()
+    rec = _SetpointRecorder()
+    summary = tmp_path / "flapping.json"
+    with LossyRelay(cport, drop=0.0, duplicate=0.0, reorder=0.0, inspect=rec, wall_timeout_s=60) as relay:
+        c = Proc(companion(cport, "decentralized", 30.0, summary), "companion")
+        procs.append(c)
+        v = Proc(vehicle(relay.port, 40.0, "--speed", "1", "--rate", "20", wall_timeout=45), "vehicle")
+        procs.append(v)
+        assert c.wait_line("flying decentralized", timeout=40), c.stderr
+        relay.flap(every_s=1.0, down_s=0.15, count=5)
+        time.sleep(5.5)
+        assert c.p.poll() is None, f"the companion did not fly through the flapping link: {c.stderr}"
+        relay.cut()
+        t_cut = time.monotonic()
+        rc = c.wait(timeout=15)
+        elapsed = time.monotonic() - t_cut
+        counts = dict(relay.counts)
+    s = json.loads(summary.read_text())
+    print(f"\nflapping link {counts}; companion exit {rc} {elapsed:.2f} s after the cut, {s['steps']} periods")
+    assert "Traceback" not in c.stderr
+    assert rc == 3 and "LOCAL_POSITION_NED stale" in s["reason"], (s["reason"], c.stderr)
+    assert elapsed < 5.0
+    assert counts["outage"] > 20                  # five outages of 0.15 s, telemetry at 20 Hz: ~3 datagrams each
+    assert s["steps"] >= 50                       # the 5.5 s of flapping flown at 10 Hz
     check_setpoints(rec, m1_limits())
 
 
