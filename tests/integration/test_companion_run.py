@@ -578,6 +578,20 @@ def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys
         assert set(sample) == SAMPLE_KEYS and all(isinstance(v, float) for v in sample.values())
 
 
+def _record_battery_setpoints(link: Link) -> list[float]:
+    """The list every battery setpoint the link sends is appended to (as sent: clamped, NaN = passive)."""
+    sent: list[float] = []
+    real = link.send_battery_setpoint
+
+    def spy(power_w, soc=None):
+        v = real(power_w, soc)
+        sent.append(v)
+        return v
+
+    link.send_battery_setpoint = spy
+    return sent
+
+
 class _NanAfter(object):
     """A dispatch policy that goes NaN after 2 s (a numerical bug)."""
 
@@ -601,16 +615,8 @@ def test_nan_setpoint_is_a_failsafe_and_never_sent(procs, monkeypatch):
     monkeypatch.setitem(dp.DISPATCH_POLICIES, "nan-after-2s", _NanAfter)
     port = free_port()
     procs.append(Proc(vehicle(port, 30.0, "--lockstep", wall_timeout=30), "vehicle"))
-    sent: list[float] = []
     link = Link(f"udpin:127.0.0.1:{port}").open()
-    real = link.send_battery_setpoint
-
-    def spy(power_w, soc=None):
-        v = real(power_w, soc)
-        sent.append(v)
-        return v
-
-    link.send_battery_setpoint = spy
+    sent = _record_battery_setpoints(link)
     try:
         res = fly_link(link, RunConfig("nan-after-2s", default(), lockstep=True, duration_s=30.0,
                                        connect_timeout_s=20.0))
@@ -652,16 +658,8 @@ def test_a_plan_that_does_not_fit_the_period_leaves_the_last_good_one_in_force(p
     monkeypatch.setitem(dp.DISPATCH_POLICIES, "slow-planner", _SlowPlanner)
     port = free_port()
     procs.append(Proc(vehicle(port, 40.0, "--speed", "1", "--rate", "10", wall_timeout=40), "vehicle"))
-    sent: list[float] = []
     link = Link(f"udpin:127.0.0.1:{port}").open()
-    real = link.send_battery_setpoint
-
-    def spy(power_w, soc=None):
-        v = real(power_w, soc)
-        sent.append(v)
-        return v
-
-    link.send_battery_setpoint = spy
+    sent = _record_battery_setpoints(link)
     duration = 4.0
     try:
         res = fly_link(link, RunConfig("slow-planner", default(), duration_s=duration, connect_timeout_s=20.0))
