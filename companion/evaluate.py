@@ -374,18 +374,10 @@ def evaluate_sets(sets, missions, policies, seeds: int, soc0: float = 0.8, worke
 
 def _write_pickle(obj, path: str) -> None:
     import pickle
-    import tempfile
 
-    from logtools.files import temp_prefix
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".pkl", dir=os.path.dirname(path))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from logtools.files import replacing
+    with replacing(path, ".pkl") as tmp, open(tmp, "wb") as f:
+        pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def thesis_markdown(params: HybridParams, rows: list[dict], mission_name: str = "M1",

@@ -59,7 +59,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -69,7 +68,7 @@ import scipy.optimize
 from companion.design import (CompositeDesign, composite_lqr, composite_lqr_discrete, epsilon_from_drag,
                               sampled_lqr_weights, zoh)
 from companion.preview import PreviewGain, preview_gain
-from logtools.files import shareable
+from logtools.files import replacing
 from sitl.autopilot import AutopilotParams
 from sitl.model.airframe import drag_axis_derivative, drag_axis_n, drag_axis_n_array
 from sitl.model.constants import GRAVITY_M_S2
@@ -478,15 +477,6 @@ def plot_fuel_per_km(rows: list[dict], path) -> None:
     ax2.set_xlabel("airspeed, m/s")
     ax2.grid(True)
     fig.suptitle("Level flight, generator only")
-    directory = os.path.dirname(os.path.abspath(path))
     suffix = os.path.splitext(path)[1] or ".png"
-    fd, tmp = tempfile.mkstemp(prefix=".fuel_per_km-", suffix=suffix, dir=directory)
-    os.close(fd)
-    shareable(tmp)
-    try:
+    with replacing(path, suffix) as tmp:
         fig.savefig(tmp, format=suffix.lstrip(".") or "png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise

@@ -7,15 +7,13 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import pathlib
-import tempfile
 from collections import defaultdict
 
 import numpy as np
 
 from companion.evaluate import ROW_FIELDS
-from logtools.files import shareable
+from logtools.files import replacing, shareable
 
 __all__ = ["shareable", "write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
            "lateral_energy_table", "fuel_per_km_markdown"]
@@ -28,16 +26,8 @@ def _fmt(v) -> str:
 
 
 def write_text(path, text: str) -> None:
-    path = pathlib.Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    shareable(tmp)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+    with replacing(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as fh:
+        fh.write(text)
 
 
 def write_csv(path, rows: list[dict], with_params: bool = False) -> None:
@@ -179,14 +169,8 @@ def plot_group(rows: list[dict], path) -> None:
         axes[0].set_title(f"{rows[0]['mission']} seed {rows[0]['seed']}")
     axes[0].legend(fontsize=7, ncol=4)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    shareable(tmp)
     try:
-        fig.savefig(tmp, dpi=90)
-        os.replace(tmp, path)
-    except BaseException:
-        pathlib.Path(tmp).unlink(missing_ok=True)
-        raise
+        with replacing(path, ".png") as tmp:
+            fig.savefig(tmp, dpi=90)
     finally:
         plt.close(fig)

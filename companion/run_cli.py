@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import pathlib
 import sys
 
@@ -208,10 +207,9 @@ def _write_summary(path: str | None, summary: dict) -> None:
     sys.stdout.write(text + "\n")
     sys.stdout.flush()
     if path:
-        tmp = f"{path}.tmp{os.getpid()}"
-        with open(tmp, "w", encoding="utf-8") as f:
+        from logtools.files import replacing
+        with replacing(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as f:
             f.write(text + "\n")
-        os.replace(tmp, path)
 
 
 def run_cmd(args) -> int:

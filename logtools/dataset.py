@@ -10,14 +10,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 
 import numpy as np
 import pandas as pd
 
 from logtools.channels import Extraction, Series, wrap_pi
 from logtools.errors import LogError
-from logtools.files import shareable, temp_prefix
+from logtools.files import replacing
 
 #: Canonical columns, in order, with the unit each is in (DESIGN.md, "Canonical dataset").
 COLUMNS: dict[str, str] = {
@@ -227,16 +226,8 @@ def write_parquet(frame: pd.DataFrame, meta: dict, out_path: str) -> None:
     out_dir = os.path.dirname(os.path.abspath(out_path)) or "."
     if not os.path.isdir(out_dir):
         raise LogError(out_path, "output folder does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".parquet", dir=out_dir)
-    os.close(fd)
-    shareable(tmp)
-    try:
+    with replacing(out_path, ".parquet") as tmp:
         pq.write_table(table, tmp, compression="zstd")
-        os.replace(tmp, out_path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_parquet(path: str) -> tuple[pd.DataFrame, dict]:

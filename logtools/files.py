@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+import tempfile
 
 
 def shareable(path) -> None:
@@ -12,6 +14,23 @@ def shareable(path) -> None:
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(path, (0o777 if os.path.isdir(path) else 0o666) & ~umask)
+
+
+@contextlib.contextmanager
+def replacing(path, suffix: str = ""):
+    """``with replacing(out) as tmp: write(tmp)``: a temporary name beside ``path`` (:func:`temp_prefix`, with the
+    user's file mode) to write to, renamed onto ``path`` when the block ends; removed, with ``path`` untouched, when
+    the block raises (or is interrupted)."""
+    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=suffix, dir=os.path.dirname(os.path.abspath(path)))
+    os.close(fd)
+    shareable(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def remove_stale_temporaries(out_dir: str) -> list[str]:

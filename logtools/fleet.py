@@ -26,13 +26,12 @@ import json
 import math
 import os
 import sys
-import tempfile
 from typing import Callable
 
 import numpy as np
 
 from logtools.errors import LogError
-from logtools.files import remove_stale_temporaries, shareable, temp_prefix
+from logtools.files import remove_stale_temporaries, replacing
 
 LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
 FLEET_TABLE = "fleet.parquet"
@@ -299,22 +298,12 @@ def write_table(rows: list[dict], columns, path: str, row_group: int = 10_000) -
              "list<string>": pa.list_(pa.string())}
     schema = pa.schema([(name, types[typ]) for name, typ, *_ in columns])
     rows = sorted(rows, key=lambda r: r["file"])
-    out_dir = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".parquet", dir=out_dir)
-    os.close(fd)
-    shareable(tmp)
-    try:
-        with pq.ParquetWriter(tmp, schema, compression="zstd") as w:
-            for i in range(0, max(len(rows), 1), row_group):
-                chunk = rows[i:i + row_group]
-                arrays = [pa.array([_cell(r.get(name), typ) for r in chunk], type=schema.field(name).type)
-                          for name, typ, *_ in columns]
-                w.write_table(pa.Table.from_arrays(arrays, schema=schema))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with replacing(path, ".parquet") as tmp, pq.ParquetWriter(tmp, schema, compression="zstd") as w:
+        for i in range(0, max(len(rows), 1), row_group):
+            chunk = rows[i:i + row_group]
+            arrays = [pa.array([_cell(r.get(name), typ) for r in chunk], type=schema.field(name).type)
+                      for name, typ, *_ in columns]
+            w.write_table(pa.Table.from_arrays(arrays, schema=schema))
 
 
 def _cell(v, typ):
@@ -437,17 +426,8 @@ def identify_one(dataset_path: str, model: str = "hybrid", dry_mass_kg: float | 
 
 def write_json(obj, path: str) -> None:
     """JSON, atomically (temporary name, then rename), with the user's file mode."""
-    out_dir = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".json", dir=out_dir)
-    shareable(tmp)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, default=float)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with replacing(path, ".json") as tmp, open(tmp, "w") as f:
+        json.dump(obj, f, indent=2, default=float)
 
 
 def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, model: str,
