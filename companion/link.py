@@ -42,6 +42,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sitl.dialects import BATTERY_SETPOINT_NAME
+
 os.environ.setdefault("MAVLINK20", "1")   # GENERATOR_STATUS (id 373) exists only in MAVLink 2
 
 __all__ = ["Link", "Telemetry", "SetpointLimits", "NonFiniteSetpoint", "LinkError", "MissionWireItem", "parse_connect",
@@ -58,9 +60,9 @@ CMD_DO_SET_MODE = 176
 CMD_COMPONENT_ARM_DISARM = 400
 CMD_NAV_TAKEOFF = 22
 CMD_SET_MESSAGE_INTERVAL = 511
-#: The battery setpoint's two encodings (see :class:`Link`); the named value is what the ArduPilot script reads.
+#: The battery setpoint's two encodings (see :class:`Link`); the named value (sitl.dialects.BATTERY_SETPOINT_NAME)
+#: is what the ArduPilot script reads.
 BATTERY_TRANSPORTS = ("dialect", "named-value")
-BATTERY_NAMED_VALUE = b"HBS_SETP"
 CMD_REQUEST_MESSAGE = 512
 CMD_DO_GRIPPER = 211
 CMD_DO_ENGINE_CONTROL = 223
@@ -828,7 +830,7 @@ class Link:
             self.mav.hybrid_battery_setpoint_send(self.target_system, self.target_component, value)
         else:
             boot_ms = int(max(0.0, self.tel.time_boot_s) * 1e3) & 0xFFFFFFFF
-            self.mav.named_value_float_send(boot_ms, BATTERY_NAMED_VALUE, value)
+            self.mav.named_value_float_send(boot_ms, BATTERY_SETPOINT_NAME.encode(), value)
         self.sent_battery += 1
         self.last_battery_w = None if power_w is None else value
         return value

@@ -65,7 +65,8 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="reference seconds to fly (default: the mission's duration)")
     r.add_argument("--summary", default=None, metavar="F.json", help="write the summary here")
     r.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex)")
-    r.add_argument("--battery-transport", default="dialect", choices=["dialect", "named-value"],
+    from companion.link import BATTERY_TRANSPORTS
+    r.add_argument("--battery-transport", default="dialect", choices=BATTERY_TRANSPORTS,
                    help="battery setpoint as HYBRID_BATTERY_SETPOINT (default) or as NAMED_VALUE_FLOAT HBS_SETP "
                         "(stock ArduPilot + ardupilot/scripts/hybrid_battery_setpoint.lua)")
     r.add_argument("--compare", default=None, choices=["passive"],

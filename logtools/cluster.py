@@ -81,9 +81,6 @@ class _DieWithParent(WorkerPlugin):
         if os.getppid() != self.parent_pid:
             os._exit(1)
 
-    def teardown(self, worker):
-        pass
-
 
 class Cluster:
     """``with Cluster(workers=2) as c: c.map(fn, items)``; or ``Cluster(scheduler="tcp://127.0.0.1:8786")``.

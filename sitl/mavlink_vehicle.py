@@ -864,7 +864,7 @@ class MavlinkVehicle:
 
     def _on_named_value_float(self, link, msg) -> None:
         # the transport stock ArduPilot firmware can carry (ardupilot/scripts/hybrid_battery_setpoint.lua reads it)
-        if _text(msg.name) == "HBS_SETP":
+        if _text(msg.name) == dialects.BATTERY_SETPOINT_NAME:
             self._battery_setpoint(msg.value)
 
     def _battery_setpoint(self, p: float) -> None:

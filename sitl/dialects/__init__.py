@@ -21,6 +21,9 @@ from types import ModuleType
 
 XML_PATH = pathlib.Path(__file__).with_name("hybrid_uav.xml")
 MODULE_NAME = "hybrid_uav"
+#: The battery setpoint as stock ArduPilot firmware can carry it: a NAMED_VALUE_FLOAT of this name (W; NaN =
+#: passive), read by ``ardupilot/scripts/hybrid_battery_setpoint.lua``; HYBRID_BATTERY_SETPOINT needs this dialect.
+BATTERY_SETPOINT_NAME = "HBS_SETP"
 _loaded: ModuleType | None = None
 
 
