@@ -88,7 +88,7 @@ def run_case(rate_hz: float, duration_s: float, rerun: bool, folder: Path) -> di
     env = dict(os.environ, MAVLINK20="1")
     veh = subprocess.Popen([PY, "-m", "sitl.cli", "run", "--mission", "M1", "--out", f"udp:127.0.0.1:{port}",
                             "--duration", str(duration_s + 30.0), "--rate", f"{rate_hz:g}", "--speed", "1",
-                            "--wall-timeout", str(duration_s + 60.0)], cwd=REPO, env=env,
+                            "--wall-timeout", str(duration_s + 60.0), "--armed-guided"], cwd=REPO, env=env,
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     args = [PY, "-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--policy", "decentralized",
             "--mission", "M1", "--duration", str(duration_s), "--rate", f"{rate_hz:g}", "--summary", str(summary),

@@ -372,6 +372,7 @@ class _Flight:
         self.wall0 = time.monotonic()
         self.last_t = 0.0
         self.setup_s = 0.0
+        self.took_over = False         # commanding the vehicle (after --takeoff's GUIDED, or the operator's)
         if cfg.lateral_state not in LATERAL_STATES:
             raise ValueError(f"lateral_state must be one of {LATERAL_STATES}, got {cfg.lateral_state!r}")
         from companion.estimator import OnlineEstimator
@@ -407,12 +408,19 @@ class _Flight:
         # the harness's cascade speed limit, in WPNAV_SPEED's cm/s (clamped to the parameter's range)
         if not link.set_param("WPNAV_SPEED", float(min(max(round(self.speed_limit * 100.0), 20), 2000))):
             link.count("param_refused")
-        if not link.set_mode("GUIDED"):
-            raise _Failsafe("the vehicle refused GUIDED")
-        if not link.tel.armed and not link.arm(True):
-            raise _Failsafe("the vehicle refused to arm")
-        if cfg.takeoff:
+        if cfg.takeoff:               # asked to: GUIDED, arm, and the vehicle's own takeoff
+            self.took_over = True
+            if not link.set_mode("GUIDED"):
+                raise _Failsafe("the vehicle refused GUIDED")
+            if not link.tel.armed and not link.arm(True):
+                raise _Failsafe("the vehicle refused to arm")
             self._takeoff()
+        elif not link.wait_for(lambda: link.tel.armed and link.tel.mode == "GUIDED", cfg.connect_timeout_s):
+            # not asked to: the operator arms and selects GUIDED; the companion never does it on its own
+            raise _Failsafe(f"the vehicle was not armed in GUIDED within {cfg.connect_timeout_s:g} s (mode "
+                            f"{link.tel.mode or '?'}, {'armed' if link.tel.armed else 'disarmed'}): the operator "
+                            f"arms it and selects GUIDED, or --takeoff has the companion do both and take off")
+        self.took_over = True
         link.poll(0.0)
         if not cfg.lockstep:
             self._soc_realtime()
@@ -741,8 +749,8 @@ class _Flight:
     def failsafe(self) -> None:
         """Stop commanding; the battery back to passive; LOITER requested once (not waited for)."""
         link = self.link
-        if link.conn is None or link.vehicle_addr is None:
-            return
+        if link.conn is None or link.vehicle_addr is None or not self.took_over:
+            return                    # a vehicle never taken over is left as it is
         try:
             link.send_battery_setpoint(None)
             link.command_nowait(176, (1, 5))          # MAV_CMD_DO_SET_MODE, LOITER

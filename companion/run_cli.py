@@ -6,7 +6,9 @@
                   [--stale-periods N] [--compare passive] [--rerun-save F.rrd | --rerun-connect URL | --rerun-spawn]
 
 The vehicle is ``sitl run --out udp:HOST:PORT`` (or a real one) with the same mission, seed, rate and clocking
-(``--lockstep`` on both sides). ``--compare passive`` flies a second flight with the passive policy after the first:
+(``--lockstep`` on both sides). The companion arms and switches modes only when asked, with ``--takeoff``; without
+it, it waits (``--connect-timeout``) for the operator to arm the vehicle in GUIDED (``sitl run --armed-guided``
+starts a simulated one so), and a vehicle never armed in GUIDED is exit 3 with nothing commanded. ``--compare passive`` flies a second flight with the passive policy after the first:
 it waits (``--connect-timeout``, default 60 s) for a *new* vehicle process on the same port, which the caller starts
 once the first one has ended (a simulated vehicle cannot be reset over MAVLink); the summary then has the second
 flight under ``"compare"`` and the corrected-fuel saving under ``"saving_vs_passive_pct"``.
@@ -60,7 +62,8 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
     r.add_argument("--lockstep", action="store_true", help="the vehicle is in lockstep: each setpoint is a tick")
     r.add_argument("--takeoff", action="store_true",
-                   help="GUIDED takeoff to the mission altitude first (default: the reference flies the climb)")
+                   help="switch to GUIDED, arm and take off to the mission altitude first (default: wait for the "
+                        "operator to arm the vehicle in GUIDED; the reference then flies the climb)")
     r.add_argument("--duration", type=float, default=None, metavar="S",
                    help="reference seconds to fly (default: the mission's duration)")
     r.add_argument("--summary", default=None, metavar="F.json", help="write the summary here")

@@ -49,7 +49,7 @@ def fly_closed_loop(out: pathlib.Path, mission: str = "M1", policy: str = "decen
     logs = {name: out / f"{mission.lower()}_{name}.bin" for name in (policy, "passive")}
 
     def vehicle(name):
-        return subprocess.Popen(_tool("sitl") + ["run", "--mission", mission, "--lockstep", "--out",
+        return subprocess.Popen(_tool("sitl") + ["run", "--mission", mission, "--lockstep", "--armed-guided", "--out",
                                                  f"udp:127.0.0.1:{port}", "--log", str(logs[name]),
                                                  "--wall-timeout", "300"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -1,10 +1,12 @@
 """``sitl`` command line: ``sitl run`` serves the simulated hybrid multirotor over MAVLink.
 
     sitl run [--mission M1..M5] [--out udp:HOST:PORT ...] [--lockstep | --speed N|max] [--duration S]
-             [--log OUT.bin] [--seed N] [--params FILE] [--rate HZ] [--auto] [--signing-key FILE]
+             [--log OUT.bin] [--seed N] [--params FILE] [--rate HZ] [--auto | --armed-guided] [--signing-key FILE]
 
 ``--rate`` is the control rate (one lockstep period is ``1/rate`` s, default 10 Hz). ``--auto`` arms the vehicle and
-flies the mission in AUTO from the start (no companion needed). ``--params`` takes an ArduPilot-style parameter file
+flies the mission in AUTO from the start (no companion needed); ``--armed-guided`` starts it armed in GUIDED, on
+the ground, as an operator hands a vehicle to a companion computer (``companion run`` arms only when asked to, with
+``--takeoff``). ``--params`` takes an ArduPilot-style parameter file
 (``.parm``/``.param``: ``NAME VALUE`` or ``NAME,VALUE`` lines, ``#`` comments) for the vehicle's own parameters, or a
 ``.toml`` plant parameter file (:func:`sitl.model.params.load_params`); it may be given more than once.
 ``--signing-key`` turns on MAVLink 2 signing as ArduPilot does with a key set: FILE holds the 32-byte secret key,
@@ -63,7 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--params", metavar="FILE", action="append", default=[],
                    help="vehicle parameters (.parm) or plant parameters (.toml, sitl.model.params); repeatable")
     r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
-    r.add_argument("--auto", action="store_true", help="arm and fly the mission in AUTO at start")
+    start = r.add_mutually_exclusive_group()
+    start.add_argument("--auto", action="store_true", help="arm and fly the mission in AUTO at start")
+    start.add_argument("--armed-guided", action="store_true",
+                       help="start armed in GUIDED (what an operator does before a companion takes over)")
     r.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: 32 raw bytes or 64 hex digits; sign all output, drop unsigned input")
     r.add_argument("--wall-timeout", type=float, help=argparse.SUPPRESS)
@@ -168,6 +173,9 @@ def run(args) -> int:
     if args.auto:
         vehicle.arm(True)
         vehicle.set_mode("AUTO")
+    elif args.armed_guided:
+        vehicle.set_mode("GUIDED")
+        vehicle.arm(True)
     clock = Clock(speed=None if args.lockstep else args.speed, lockstep=args.lockstep)
     endpoint = MavlinkVehicle(vehicle, outs, clock, signing_key=signing_key)
     ok = False

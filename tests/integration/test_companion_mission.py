@@ -292,10 +292,11 @@ def test_link_notices_restarts():
 
 # ----------------------------------------------------------------------------------------------- --takeoff
 def test_takeoff_climbs_in_guided_then_flies_the_reference(tmp_path, procs):
-    """`--takeoff`: the vehicle's own GUIDED takeoff to the mission altitude, then the reference from the end of
-    its climb; the mission's flight is scored from there (the climb is setup, not mission)."""
+    """`--takeoff` on a disarmed vehicle: the companion switches it to GUIDED, arms it, has it take off to the mission
+    altitude, then flies the reference from the end of its climb; the mission's flight is scored from there (the
+    climb is setup, not mission)."""
     port = free_port()
-    procs.append(Proc(vehicle(port, 120.0, "--lockstep", wall_timeout=60), "vehicle"))
+    procs.append(Proc(vehicle(port, 120.0, "--lockstep", wall_timeout=60, armed_guided=False), "vehicle"))
     summary = tmp_path / "takeoff.json"
     c = Proc(companion(port, "decentralized", 20.0, summary, "--lockstep", "--takeoff"), "companion")
     procs.append(c)

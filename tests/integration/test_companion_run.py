@@ -91,9 +91,11 @@ class Proc:
             self.p.wait(5)
 
 
-def vehicle(port: int, duration: float, *extra, wall_timeout: float = 80.0) -> list[str]:
+def vehicle(port: int, duration: float, *extra, wall_timeout: float = 80.0, armed_guided: bool = True) -> list[str]:
+    """``sitl run`` for M1, by default armed in GUIDED as an operator would leave it for the companion."""
     return ["-m", "sitl.cli", "run", "--mission", "M1", "--out", f"udp:127.0.0.1:{port}", "--duration",
-            str(duration), "--wall-timeout", str(wall_timeout), *extra]
+            str(duration), "--wall-timeout", str(wall_timeout), *(["--armed-guided"] if armed_guided else []),
+            *extra]
 
 
 def companion(port: int, policy: str, duration: float, summary, *extra) -> list[str]:
@@ -289,6 +291,8 @@ class _SetpointRecorder:
         self.mav.robust_parsing = True
         self.targets: list = []
         self.battery: list[float] = []
+        self.commands: list[int] = []        # COMMAND_LONG / COMMAND_INT ids; SET_MODE as -1
+        self.param_sets: list[str] = []
         self.lock = threading.Lock()
 
     def __call__(self, direction: str, data: bytes) -> None:
@@ -304,6 +308,60 @@ class _SetpointRecorder:
                     self.targets.append(m)
                 elif t == "HYBRID_BATTERY_SETPOINT":
                     self.battery.append(m.power_w)
+                elif t in ("COMMAND_LONG", "COMMAND_INT"):
+                    self.commands.append(m.command)
+                elif t == "SET_MODE":
+                    self.commands.append(-1)
+                elif t == "PARAM_SET":
+                    self.param_sets.append(m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id)
+
+
+#: what only the operator, or --takeoff, may ask of the vehicle: arm/disarm, a mode, a takeoff (and SET_MODE)
+_OPERATOR_COMMANDS = {400, 176, 22, -1}
+
+
+def test_the_companion_arms_and_switches_modes_only_when_asked(tmp_path, procs):
+    """Without ``--takeoff`` the companion never arms the vehicle nor changes its mode. (1) A disarmed vehicle: the
+    companion waits, commanding nothing, until the operator (a ground station on the vehicle's second --out) arms it
+    in GUIDED, then flies. (2) A vehicle nobody arms: exit 3 after --connect-timeout, nothing commanded at all."""
+    flights = {}
+    for case in ("operator-arms", "nobody-arms"):
+        cport, gport = free_port(), free_port()
+        rec = _SetpointRecorder()
+        relay = LossyRelay(cport, drop=0.0, duplicate=0.0, reorder=0.0, inspect=rec, wall_timeout_s=60).start()
+        v = Proc(vehicle(relay.port, 30.0, "--lockstep", "--out", f"udp:127.0.0.1:{gport}", wall_timeout=50,
+                         armed_guided=False), f"vehicle-{case}")
+        c = Proc(companion(cport, "passive", 3.0, tmp_path / f"{case}.json", "--lockstep", "--connect-timeout",
+                           "25" if case == "operator-arms" else "4"), case)
+        procs += [v, c]
+        flights[case] = (relay, rec, c, gport)
+    try:
+        relay, rec, c, gport = flights["operator-arms"]
+        gcs = Link(f"udpin:127.0.0.1:{gport}", source_component=191).open()
+        try:
+            assert gcs.wait_heartbeat(20.0)
+            # the companion's last set-up step before the hand-over (WPNAV_SPEED), then a second of waiting
+            assert gcs.wait_for(lambda: "WPNAV_SPEED" in rec.param_sets, 20.0), rec.param_sets
+            time.sleep(1.0)
+            assert c.p.poll() is None, c.stderr
+            assert not rec.targets and not rec.battery and not _OPERATOR_COMMANDS & set(rec.commands), rec.commands
+            assert not gcs.tel.armed
+            assert gcs.set_mode("GUIDED") and gcs.arm(True)       # the operator
+        finally:
+            gcs.close()
+        assert c.wait(timeout=40) == 0, c.stderr
+        assert len(rec.targets) >= 30 and not _OPERATOR_COMMANDS & set(rec.commands), rec.commands
+
+        relay, rec, c, _ = flights["nobody-arms"]
+        rc = c.wait(timeout=30)
+        s = json.loads((tmp_path / "nobody-arms.json").read_text())
+        print(f"\nnobody arms: exit {rc}: {s['reason']}")
+        assert rc == 3 and "not armed in GUIDED" in s["reason"] and "Traceback" not in c.stderr, c.stderr
+        assert s["steps"] == 0
+        assert not rec.targets and not rec.battery and not _OPERATOR_COMMANDS & set(rec.commands), rec.commands
+    finally:
+        for relay, *_ in flights.values():
+            relay.stop()
 
 
 def test_lossy_relay_realtime(tmp_path, procs):
@@ -745,7 +803,7 @@ def test_m2_wind_over_mavlink_flies_like_the_harness(tmp_path, procs):
     from sitl.model.params import default
     port, summary = free_port(), tmp_path / "m2.json"
     procs.append(Proc(["-m", "sitl.cli", "run", "--mission", "M2", "--seed", "3", "--out", f"udp:127.0.0.1:{port}",
-                       "--duration", "600", "--wall-timeout", "150", "--lockstep"], "vehicle"))
+                       "--duration", "600", "--wall-timeout", "150", "--lockstep", "--armed-guided"], "vehicle"))
     c = Proc(["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--policy", "decentralized",
               "--mission", "M2", "--seed", "3", "--duration", "600", "--summary", str(summary), "--connect-timeout",
               "20", "--lockstep"], "companion")
