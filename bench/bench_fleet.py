@@ -142,7 +142,7 @@ def worker_memory(folder: str, work: str) -> tuple[list[float], float]:
     """Peak RSS (MB) of each worker of a 2-worker cluster after ingesting the whole folder, and the largest log's
     size (MB): one log at a time per worker keeps a worker's peak near one log's own, however many logs there are."""
     from logtools import fleet
-    from logtools.cluster import Cluster
+    from infra.cluster import Cluster
 
     inputs = fleet.discover([folder])
     names = fleet.output_names(inputs, ".parquet")

@@ -23,7 +23,7 @@ import shutil
 import sys
 import tempfile
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 
 class UsageError(Exception):

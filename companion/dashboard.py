@@ -1,6 +1,6 @@
-"""The companion's dashboard is :mod:`logtools.dashboard` (one blueprint for live flights and for ``logtools view``
+"""The companion's dashboard is :mod:`infra.dashboard` (one blueprint for live flights and for ``logtools view``
 replays; DESIGN.md's rule that nothing imports ``companion`` puts it on the logtools side)."""
 
-from logtools.dashboard import CHANNELS, SAMPLE_KEYS, Dashboard, DashboardError, build_blueprint, entity_path
+from infra.dashboard import CHANNELS, SAMPLE_KEYS, Dashboard, DashboardError, build_blueprint, entity_path
 
 __all__ = ["CHANNELS", "SAMPLE_KEYS", "Dashboard", "DashboardError", "build_blueprint", "entity_path"]

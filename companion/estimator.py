@@ -1,10 +1,10 @@
-"""The companion's online state estimator: the identification EKF of :mod:`logtools.ekf` in filtering form.
+"""The companion's online state estimator: the identification EKF of :mod:`infra.ekf` in filtering form.
 
 One predict + update per control period on the corrected model :mod:`sitl.model.hybrid` (``f`` and ``jacobians``
 are called, never re-derived; coefficients from :func:`sitl.model.hybrid.model_params`), state
 ``x = [x, y, v_x, v_y, m_f, E_b]`` (:data:`sitl.model.state.HYBRID`), input ``u = [F_x, F_y, P_b]``:
 
-* prediction: the Heun (2nd order) step of :func:`logtools.ekf.ekf_rts` over the interval with the inputs at both
+* prediction: the Heun (2nd order) step of :func:`infra.ekf.ekf_rts` over the interval with the inputs at both
   ends, transition Jacobian ``I + dt A + dt² A²/2`` (the same step as ``ekf_rts``; it has no per-step entry point, so
   the three lines are repeated here and nowhere else);
 * update: filterpy's ``update`` (Joseph form), as ``ekf_rts`` uses it, on whichever of the measured states arrived:
@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from logtools.ekf import heun_predict
+from infra.ekf import heun_predict
 from sitl.model import hybrid
 from sitl.model.airframe import horizontal_force_from_attitude
 from sitl.model.params import HybridParams
@@ -136,7 +136,7 @@ class _RunningNoise:
 
 
 class OnlineEstimator:
-    """EKF (filtering form of :mod:`logtools.ekf`) on :mod:`sitl.model.hybrid`, one :meth:`step` per period.
+    """EKF (filtering form of :mod:`infra.ekf`) on :mod:`sitl.model.hybrid`, one :meth:`step` per period.
 
     Parameters
     ----------
@@ -191,7 +191,7 @@ class OnlineEstimator:
         self.steps = 0
         self._gated_run = {g: 0 for g, _ in GROUPS}
         self.step_s: list[float] = []
-        from filterpy.kalman import update as kf_update   # logtools.ekf's update (Joseph form)
+        from filterpy.kalman import update as kf_update   # infra.ekf's update (Joseph form)
         self._kf_update = kf_update
 
     # ---------------------------------------------------------------------------------------------- state
@@ -272,7 +272,7 @@ class OnlineEstimator:
         return Estimate(self.x.copy(), self.P.copy(), used, gated)
 
     def _predict(self, u: np.ndarray, dt: float) -> None:
-        # the prediction of logtools.ekf (Heun over one sample, inputs at both ends)
+        # the prediction of infra.ekf (Heun over one sample, inputs at both ends)
         p, s = self.model, self.x
         u0 = self.u_prev if self.u_prev is not None else u
         if self.power_is_period_mean:

@@ -8,7 +8,7 @@ empties the pack pays for it; the gap to the clairvoyant optimum of the same mis
 One *group* is a (mission, seed): it flies the mission-plan forecast once (the mean wind only, no turbulence, the
 generator following the load: what a planner can know), the generator-only flight on the real wind (its 1-s load is
 the clairvoyant profile the optimum plans on: dispatch does not change the load except through the fuel mass), then
-each policy. Groups run in parallel (Dask, :mod:`logtools.cluster`). Nothing here talks to a network but Dask's own.
+each policy. Groups run in parallel (Dask, :mod:`infra.cluster`). Nothing here talks to a network but Dask's own.
 
 The flight: the baseline lateral law is ``sitl.autopilot.Autopilot.position_control`` on the time-parameterised mission
 reference with its velocity as feed-forward (same path, same arrival times for every policy); yaw faces the
@@ -295,8 +295,8 @@ def evaluate(missions, policies, seeds: int, params: HybridParams, soc0: float =
 def code_digest() -> str:
     """The sources every figure depends on (companion, sitl, logtools): a cached group made by other code is not
     reused."""
-    from logtools.fleet import tool_build
-    return tool_build("companion", "sitl", "logtools")
+    from infra.provenance import tool_build
+    return tool_build("companion", "sitl", "infra")
 
 
 def group_key(mission: str, seed: int, policies, params: HybridParams, soc0: float, traces: bool,
@@ -314,14 +314,14 @@ def evaluate_sets(sets, missions, policies, seeds: int, soc0: float = 0.8, worke
 
     Groups run in this process with ``workers=1`` (and one set, one group per worker otherwise), else as one Dask job
     each on a local cluster of ``workers`` processes (default: the CPU count) or on the cluster at ``scheduler``
-    (:class:`logtools.cluster.Cluster`). Rows come back in (set, mission, seed) order, each with key ``params`` = the
+    (:class:`infra.cluster.Cluster`). Rows come back in (set, mission, seed) order, each with key ``params`` = the
     set's name, whatever order the groups finish in. With ``cache_dir`` each finished group is kept there (pickled
     rows, written atomically) under :func:`group_key`, and a later call reuses it: a killed sweep resumes where it
     stopped. A group that fails twice raises (a table with a hole would not compare policies fairly).
     ``progress(mission, seed, kept)`` is called as each group is done."""
     import pickle
 
-    from logtools.cluster import Cluster, JobFailure
+    from infra.cluster import Cluster, JobFailure
 
     jobs, names = [], {}
     for name, params, design in sets:
@@ -375,7 +375,7 @@ def evaluate_sets(sets, missions, policies, seeds: int, soc0: float = 0.8, worke
 def _write_pickle(obj, path: str) -> None:
     import pickle
 
-    from logtools.files import replacing
+    from infra.files import replacing
     with replacing(path, ".pkl") as tmp, open(tmp, "wb") as f:
         pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
 

@@ -68,7 +68,7 @@ import scipy.optimize
 from companion.design import (CompositeDesign, composite_lqr, composite_lqr_discrete, epsilon_from_drag,
                               sampled_lqr_weights, zoh)
 from companion.preview import PreviewGain, preview_gain
-from logtools.files import replacing
+from infra.files import replacing
 from sitl.autopilot import AutopilotParams
 from sitl.model.airframe import drag_axis_derivative, drag_axis_n, drag_axis_n_array
 from sitl.model.constants import GRAVITY_M_S2

@@ -1,7 +1,7 @@
 """The companion's MAVLink 2 client: one vehicle (system 1, component 1) over UDP, pymavlink underneath.
 
 :class:`Link` opens ``mavutil.mavlink_connection('udpin:HOST:PORT')`` as system 255, component 190
-(MAV_COMP_ID_ONBOARD_COMPUTER) with the ``hybrid_uav`` dialect of :mod:`sitl.dialects` (ardupilotmega plus
+(MAV_COMP_ID_ONBOARD_COMPUTER) with the ``hybrid_uav`` dialect of :mod:`infra.mavlink.dialect` (ardupilotmega plus
 HYBRID_BATTERY_SETPOINT), waits for the vehicle's heartbeat, requests its streams with SET_MESSAGE_INTERVAL, changes
 mode, arms and takes off, and parses what arrives into a plain :class:`Telemetry` (SI units, NED, the wire scalings
 undone here and nowhere else). Outgoing setpoints pass :class:`SetpointLimits` first: speed, acceleration (the tilt
@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sitl.dialects import BATTERY_SETPOINT_NAME
+from infra.mavlink.dialect import BATTERY_SETPOINT_NAME
 
 os.environ.setdefault("MAVLINK20", "1")   # GENERATOR_STATUS (id 373) exists only in MAVLink 2
 
@@ -60,7 +60,7 @@ CMD_DO_SET_MODE = 176
 CMD_COMPONENT_ARM_DISARM = 400
 CMD_NAV_TAKEOFF = 22
 CMD_SET_MESSAGE_INTERVAL = 511
-#: The battery setpoint's two encodings (see :class:`Link`); the named value (sitl.dialects.BATTERY_SETPOINT_NAME)
+#: The battery setpoint's two encodings (see :class:`Link`); the named value (infra.mavlink.dialect.BATTERY_SETPOINT_NAME)
 #: is what the ArduPilot script reads.
 BATTERY_TRANSPORTS = ("dialect", "named-value")
 CMD_REQUEST_MESSAGE = 512
@@ -361,8 +361,8 @@ class Link:
             return self
         from pymavlink import mavutil
 
-        from sitl import dialects
-        self.mod = dialects.load()
+        from infra.mavlink import dialect
+        self.mod = dialect.load()
         self.conn = mavutil.mavlink_connection(f"{self.kind}:{self.host}:{self.port}",
                                                source_system=self.source_system,
                                                source_component=self.source_component)

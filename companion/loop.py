@@ -28,7 +28,7 @@ Clocking
 
 State estimate
     Each period, once the period's telemetry is in and before the policy and the lateral law run, the online EKF
-    :class:`companion.estimator.OnlineEstimator` (the identification EKF of :mod:`logtools.ekf` in filtering form,
+    :class:`companion.estimator.OnlineEstimator` (the identification EKF of :mod:`infra.ekf` in filtering form,
     on the corrected model :mod:`sitl.model.hybrid`) takes the new LOCAL_POSITION_NED (north/east position and
     velocity), the horizontal force from ATTITUDE and the mass (down acceleration from the change of ``vz``), the
     battery power and the EFI fuel used; it steps on the vehicle's clock (no new LOCAL_POSITION_NED: no step).

@@ -13,7 +13,7 @@ from collections import defaultdict
 import numpy as np
 
 from companion.evaluate import ROW_FIELDS
-from logtools.files import replacing, shareable
+from infra.files import replacing, shareable
 
 __all__ = ["shareable", "write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
            "lateral_energy_table", "fuel_per_km_markdown"]

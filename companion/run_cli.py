@@ -211,7 +211,7 @@ def _write_summary(path: str | None, summary: dict) -> None:
     sys.stdout.write(text + "\n")
     sys.stdout.flush()
     if path:
-        from logtools.files import replacing
+        from infra.files import replacing
         with replacing(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as f:
             f.write(text + "\n")
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 __all__ = ["ingest", "info", "LogError"]
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 
 def ingest(path, rate_hz: float = 10.0, mass_kg: float | None = None):

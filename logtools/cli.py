@@ -12,7 +12,7 @@ import math
 import os
 import sys
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 
 class _Parser(argparse.ArgumentParser):

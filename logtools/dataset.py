@@ -15,8 +15,8 @@ import numpy as np
 import pandas as pd
 
 from logtools.channels import Extraction, Series, wrap_pi
-from logtools.errors import LogError
-from logtools.files import replacing
+from infra.errors import LogError
+from infra.files import replacing
 
 #: Canonical columns, in order, with the unit each is in (DESIGN.md, "Canonical dataset").
 COLUMNS: dict[str, str] = {

@@ -12,7 +12,7 @@ temporary name and renamed, so a killed run leaves no half-written output; its t
 run (only those of processes that no longer exist on this host).
 
 A job never raises for bad input: it returns a row with ``status`` "error" and the reason. An exception that is not
-bad input (a reader bug) or a worker that died is retried once (:mod:`logtools.cluster`), then reported as "failed".
+bad input (a reader bug) or a worker that died is retried once (:mod:`infra.cluster`), then reported as "failed".
 
 Memory: each job holds one log; the client holds one small row per log (about 1 kB: 100 MB at 100 000 logs) and
 writes the table in row groups.
@@ -30,8 +30,9 @@ from typing import Callable
 
 import numpy as np
 
-from logtools.errors import LogError
-from logtools.files import remove_stale_temporaries, replacing
+from infra.errors import LogError
+from infra.files import remove_stale_temporaries, replacing
+from infra.provenance import tool_build as _provenance_build
 
 LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
 FLEET_TABLE = "fleet.parquet"
@@ -65,23 +66,13 @@ FLEET_COLUMNS = (
 
 
 # --------------------------------------------------------------------------------------------- the tool's identity
-_BUILD: dict[tuple, str] = {}
+#: What an output's ``tool_build`` digests: the code that reads logs and the model and mechanisms under it.
+TOOL_PACKAGES = ("logtools", "infra", "sitl/model")
 
 
-def tool_build(*packages: str) -> str:
-    """A digest of the sources of ``packages`` (default: logtools), so outputs made by other code are not reused,
-    whatever the version says."""
-    packages = packages or ("logtools",)
-    if packages not in _BUILD:
-        repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        h = hashlib.sha256()
-        for pkg in packages:
-            for p in sorted(glob.glob(os.path.join(repo, pkg, "**", "*.py"), recursive=True)):
-                h.update(os.path.relpath(p, repo).encode())
-                with open(p, "rb") as f:
-                    h.update(f.read())
-        _BUILD[packages] = h.hexdigest()[:16]
-    return _BUILD[packages]
+def tool_build() -> str:
+    """A digest of the sources that make a dataset or an identification (:data:`TOOL_PACKAGES`)."""
+    return _provenance_build(*TOOL_PACKAGES)
 
 
 # --------------------------------------------------------------------------------------------------- the inputs
@@ -252,9 +243,9 @@ def kept_outputs(fn: Callable, jobs: list[tuple[str, tuple]], threads: int | Non
 def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, workers: int | None,
              scheduler: str | None, dashboard: str | None = None):
     """``fn(*args)`` per job: in this process when neither ``workers`` nor ``scheduler`` is given, else on Dask
-    (:class:`logtools.cluster.Cluster`). In this process a job that raises is retried once too. Outputs that stand
+    (:class:`infra.cluster.Cluster`). In this process a job that raises is retried once too. Outputs that stand
     are found first (:func:`kept_outputs`); no cluster is started when nothing is left to do."""
-    from logtools.cluster import Cluster, JobFailure, RunStats, _describe
+    from infra.cluster import Cluster, JobFailure, RunStats, _describe
 
     kept, jobs = kept_outputs(fn, jobs)
     for key, row in kept:
@@ -318,7 +309,7 @@ def _cell(v, typ):
 
 
 def _progress(total: int, label: str, quiet: bool):
-    from logtools.cluster import Progress
+    from infra.cluster import Progress
     return Progress(total, label, enabled=not quiet)
 
 
@@ -336,7 +327,7 @@ def _run_folder(label: str, fn: Callable, jobs, inputs, failed_row: Callable, wo
     "stats"}``."""
     import time
 
-    from logtools.cluster import JobFailure
+    from infra.cluster import JobFailure
 
     rows: list[dict] = []
     counts = {"ok": 0, "reused": 0, "error": 0, "failed": 0}

@@ -3,7 +3,7 @@
 Work in progress (issue 4): the thesis model (eq. 2.26-2.30) is identified here by
 
 1. an equation-error least-squares fit on differenced data, to start the filter near the answer;
-2. an extended Kalman filter (:mod:`logtools.ekf`, filterpy's update) on the augmented state ``[x, y, vx, vy, f, log m, log b_x, log b_y, α, β,
+2. an extended Kalman filter (:mod:`infra.ekf`, filterpy's update) on the augmented state ``[x, y, vx, vy, f, log m, log b_x, log b_y, α, β,
    γ, log T_f]`` (thesis eq. 3.18-3.20; positive parameters in log space, constant parameters with a small random
    walk), followed by a Rauch-Tung-Striebel pass, so the estimate uses the whole log;
 3. an output-error fit (scipy.optimize.least_squares, simulating the model on the log's inputs) as an independent
@@ -24,8 +24,8 @@ import math
 
 import numpy as np
 
-from logtools.ekf import ekf_rts
-from logtools.errors import LogError
+from infra.ekf import ekf_rts
+from infra.errors import LogError
 
 THESIS_PARAMS = ("m", "b_x", "b_y", "alpha", "beta", "gamma", "T_f")
 _FIELD = {"m": "m_kg", "b_x": "b_x_n_s_m", "b_y": "b_y_n_s_m", "alpha": "alpha", "beta": "beta", "gamma": "gamma",

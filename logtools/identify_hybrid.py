@@ -40,7 +40,7 @@ import math
 
 import numpy as np
 
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.identify import MIN_SAMPLES, _noise_var, select_columns
 
 WINDOW_S = 1.0          # integral-equation-error window
@@ -215,7 +215,7 @@ def _ekf_estimate(hybrid, base, d, X, U, dt, names, r_vel, nw, L, r_fuel, has_fl
     least-squares residuals (velocity: the window residual variance spread over the window's steps; fuel mass: the
     fuel-row residual variance × dt²).
     """
-    from logtools.ekf import ekf_rts
+    from infra.ekf import ekf_rts
 
     prior = hybrid.model_params()
     th0 = []
@@ -482,7 +482,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
                 "r2": float(1.0 - np.var(rf) / max(np.var(rhs), 1e-300)),
                 "mean_burn_kg_s": float(np.mean(burn_fit))}
 
-    # ---- 3. extended Kalman filter + RTS (logtools.ekf), started from the model's physical prior --------------
+    # ---- 3. extended Kalman filter + RTS (infra.ekf), started from the model's physical prior --------------
     ekf_names = list(vel_names) + list(fuel_names)
     ekf = _ekf_estimate(hybrid, base, d, X, U, dt, ekf_names, r, nw, L, rf, has_flow) if _with_checks else None
 
@@ -542,7 +542,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
                 "measurement_noise_var": {c: _noise_var(d[c]) for c in ("vx_m_s", "vy_m_s")}},
         "method": "velocity: integral equation error (trapezoid windows) + Gauss-Newton through sitl.model.hybrid.f; "
                   "fuel: linear least squares on the fuel row of f; std: Newey-West sandwich. Cross-check: an EKF "
-                  "on the augmented state with an RTS pass (logtools.ekf), started from the model's physical "
+                  "on the augmented state with an RTS pass (infra.ekf), started from the model's physical "
                   "prior (value_ekf, std_ekf)",
     }
     if trimmed:

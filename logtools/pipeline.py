@@ -8,7 +8,7 @@ import pandas as pd
 
 from logtools import channels
 from logtools.dataset import build_frame, sha256_file, write_parquet
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.readers import detect_format
 
 TOOL_VERSION = "0.1.0"

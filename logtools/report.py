@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 
-from logtools.errors import LogError
-from logtools.files import shareable
+from infra.errors import LogError
+from infra.files import shareable
 
 __all__ = ["render_report", "Progress"]
 

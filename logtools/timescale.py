@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 __all__ = ["timescale_analysis", "volatility", "state_volatility", "thesis_params", "EPSILON_JUSTIFIED",
            "T_F_MAX_LOG_SPANS"]

@@ -2,7 +2,7 @@
 
     logtools view DATASET.parquet [--rerun-save F.rrd | --rerun-connect [URL] | --rerun-spawn]
 
-Every non-empty column goes through :meth:`logtools.dashboard.Dashboard.log_columns` (one ``send_columns`` per
+Every non-empty column goes through :meth:`infra.dashboard.Dashboard.log_columns` (one ``send_columns`` per
 column) as the run ``log``, so a flight log and a SITL run share one blueprint: ``x_m y_m z_m`` become the
 position (``/position/pn_m/log`` ...) and the 3-D trajectory, ``vx_m_s``... the velocity, ``batt_soc`` the SOC,
 ``gen_rpm`` the engine speed (:data:`DATASET_KEYS`); the other columns keep their names
@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 #: dataset column -> dashboard sample key, where the names differ (the rest are the same key).
 DATASET_KEYS = {
@@ -55,12 +55,12 @@ def _load(dataset_path: str):
 
 
 def view(dataset_path: str, mode: str | None = "spawn", target: str | None = None, run: str = RUN) -> str | None:
-    """Replay ``dataset_path`` into a :class:`~logtools.dashboard.Dashboard` (``mode``/``target`` as there).
+    """Replay ``dataset_path`` into a :class:`~infra.dashboard.Dashboard` (``mode``/``target`` as there).
 
     Returns the ``.rrd`` written (save, or spawn without a display), else the URL streamed to. Raises
     :class:`LogError` for bad input, before anything is written.
     """
-    from logtools.dashboard import Dashboard, DashboardError
+    from infra.dashboard import Dashboard, DashboardError
 
     dataset_path = os.fspath(dataset_path)
     t, data, _ = _load(dataset_path)

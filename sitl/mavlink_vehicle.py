@@ -3,7 +3,7 @@
 Links are UDP "outs" as ArduPilot SITL and MAVProxy make them (``--out udp:HOST:PORT``): the vehicle sends to a
 listening GCS or companion from its own socket and takes the replies arriving on that socket. Each out has its own
 parser. Messages are encoded and decoded with the ``hybrid_uav`` dialect (ardupilotmega plus
-``HYBRID_BATTERY_SETPOINT``, see :mod:`sitl.dialects`), MAVLink 2.
+``HYBRID_BATTERY_SETPOINT``, see :mod:`infra.mavlink.dialect`), MAVLink 2.
 
 Streams (rates in simulated time, as the ArduPilot scheduler runs in simulated time): HEARTBEAT 1 Hz; ATTITUDE
 10 Hz; SYS_STATUS, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, BATTERY_STATUS (id 0 flight battery, id 1 fuel),
@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl import dialects
+from infra.mavlink import dialect
 from sitl.autopilot import (CMD_DO_CHANGE_SPEED, CMD_NAV_LAND, CMD_NAV_LOITER_TIME, CMD_NAV_LOITER_UNLIM,
                             CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT, GuidedTarget, MissionItem)
 from sitl.flightlog import EARTH_RADIUS_M, HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG
@@ -300,7 +300,7 @@ class MavlinkVehicle:
     def open(self) -> "MavlinkVehicle":
         if self.mod is not None:
             return self
-        self.mod = dialects.load()
+        self.mod = dialect.load()
         self._enc = self.mod.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         self._enc.robust_parsing = True
         if self.signing_key is not None:
@@ -864,7 +864,7 @@ class MavlinkVehicle:
 
     def _on_named_value_float(self, link, msg) -> None:
         # the transport stock ArduPilot firmware can carry (ardupilot/scripts/hybrid_battery_setpoint.lua reads it)
-        if _text(msg.name) == dialects.BATTERY_SETPOINT_NAME:
+        if _text(msg.name) == dialect.BATTERY_SETPOINT_NAME:
             self._battery_setpoint(msg.value)
 
     def _battery_setpoint(self, p: float) -> None:

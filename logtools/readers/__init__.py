@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 _DATAFLASH_HEAD = b"\xa3\x95\x80"
 _ULOG_MAGIC = b"ULog\x01\x12\x35"

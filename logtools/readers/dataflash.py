@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.readers.mapped import MappedFile
 
 HEAD1 = 0xA3

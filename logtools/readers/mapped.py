@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 
 class MappedFile:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import os
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 TOPICS = ("vehicle_local_position", "vehicle_attitude", "battery_status")

@@ -107,8 +107,8 @@ class FakeArduPilot:
 
 @pytest.fixture()
 def mav():
-    from sitl import dialects
-    mod = dialects.load()
+    from infra.mavlink import dialect
+    mod = dialect.load()
     return mod, mod.MAVLink(None, srcSystem=255, srcComponent=190)
 
 

@@ -30,8 +30,8 @@ from tests.integration.test_companion_run import (Proc, _SetpointRecorder, check
 
 @pytest.fixture(scope="module", autouse=True)
 def dialect_generated():
-    from sitl import dialects
-    dialects.load()
+    from infra.mavlink import dialect
+    dialect.load()
 
 
 # ------------------------------------------------------------------------------------ 1. --mission vehicle
@@ -238,8 +238,8 @@ def test_link_notices_restarts():
     while the vehicle is silent is only recorded."""
     from pymavlink import mavutil
 
-    from sitl import dialects
-    mod = dialects.load()
+    from infra.mavlink import dialect
+    mod = dialect.load()
     port = free_port()
     link = Link(f"udpin:127.0.0.1:{port}").open()
     link.replaced_after_s = 0.1

@@ -106,8 +106,8 @@ def companion(port: int, policy: str, duration: float, summary, *extra) -> list[
 @pytest.fixture(scope="module", autouse=True)
 def dialect_generated():
     """Generate the dialect once, before several processes race to do it."""
-    from sitl import dialects
-    dialects.load()
+    from infra.mavlink import dialect
+    dialect.load()
 
 
 # ------------------------------------------------------------------------------------- (a), (b): the whole M1
@@ -285,8 +285,8 @@ class _SetpointRecorder:
     """Decodes what the companion sends (before the relay's loss) with the vehicle's dialect."""
 
     def __init__(self):
-        from sitl import dialects
-        self.mod = dialects.load()
+        from infra.mavlink import dialect
+        self.mod = dialect.load()
         self.mav = self.mod.MAVLink(None)
         self.mav.robust_parsing = True
         self.targets: list = []
@@ -483,8 +483,8 @@ def test_signing_key_file_formats(tmp_path):
 def _sender(port: int, key: bytes | None):
     from pymavlink import mavutil
 
-    from sitl import dialects
-    mod = dialects.load()
+    from infra.mavlink import dialect
+    mod = dialect.load()
     conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     conn.mav = mod.MAVLink(conn, srcSystem=1, srcComponent=1)
     if key is not None:
@@ -586,7 +586,7 @@ def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys
 
     import companion.dashboard
     from companion.run_cli import main
-    from sitl import dialects
+    from infra.mavlink import dialect
     monkeypatch.setattr(companion.dashboard, "Dashboard", _FakeDashboard)
     _FakeDashboard.made = []
     port = free_port()
@@ -595,7 +595,7 @@ def test_compare_passive_and_dashboard_hook(tmp_path, procs, monkeypatch, capsys
     # both must be transmitting before the companion binds, or the first 5-s flight can end before the second
     # vehicle's interpreter has started (seen on a loaded CI machine)
     assert len(wait_for_senders(port, 2, timeout_s=20.0)) == 2, [pr.stderr for pr in procs]
-    mod = dialects.load()
+    mod = dialect.load()
     cam = mod.MAVLink(None, srcSystem=1, srcComponent=100)        # MAV_COMP_ID_CAMERA of system 1
     hb = cam.heartbeat_encode(mod.MAV_TYPE_CAMERA, mod.MAV_AUTOPILOT_INVALID, 0, 0, mod.MAV_STATE_ACTIVE).pack(cam)
     stop = threading.Event()

@@ -26,7 +26,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from logtools.dashboard import _COLORS, _TRAJ_COLORS
+from infra.dashboard import _COLORS, _TRAJ_COLORS
 from tests.logtools.test_dashboard import write_flight_rrd
 
 pytestmark = pytest.mark.slow

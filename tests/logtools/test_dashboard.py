@@ -1,4 +1,4 @@
-"""logtools.dashboard and logtools view: what lands in the .rrd (read back with rerun.chunk.RrdReader)."""
+"""infra.dashboard and logtools view: what lands in the .rrd (read back with rerun.chunk.RrdReader)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from logtools.dashboard import CHANNELS, SAMPLE_KEYS, Dashboard, DashboardError, build_blueprint, entity_path
+from infra.dashboard import CHANNELS, SAMPLE_KEYS, Dashboard, DashboardError, build_blueprint, entity_path
 from logtools import dataset as ds
 from tests.logpaths import REPO
 

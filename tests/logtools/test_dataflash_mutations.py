@@ -15,7 +15,7 @@ import os
 import numpy as np
 from hypothesis import HealthCheck, assume, given, settings, strategies as st
 
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.readers.dataflash import DataFlashLog, _walk_vectorised
 from tests.logpaths import small_log
 

@@ -1,4 +1,4 @@
-"""Folders of logs on Dask (logtools.fleet, logtools.cluster): the fleet table's figures against a known truth, the
+"""Folders of logs on Dask (logtools.fleet, infra.cluster): the fleet table's figures against a known truth, the
 same bytes in every output whether run in this process, on ``--workers 1``, ``--workers 2`` or an external
 ``dask scheduler`` + ``dask worker`` started here; re-runs that keep what is done; a killed run that leaves no
 half-written output and no worker behind; worker deaths and reader bugs retried once, then reported; bad logs
@@ -224,7 +224,7 @@ def test_worker_deaths_are_retried_once_and_one_job_runs_per_worker(tmp_path):
     """Real worker processes killed by their job (os._exit): a job that kills its worker once succeeds on the
     retry; one that always does is reported after two deaths; the others are unharmed; no worker ever runs two jobs
     at once (one log in memory per worker)."""
-    from logtools.cluster import Cluster, JobFailure
+    from infra.cluster import Cluster, JobFailure
     from tests.logtools import fleet_jobs
 
     got = {}
@@ -283,7 +283,7 @@ def test_no_dashboard_unless_asked_and_then_on_127_0_0_1():
     import socket
     import urllib.request
 
-    from logtools.cluster import Cluster
+    from infra.cluster import Cluster
 
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
@@ -320,7 +320,7 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
 def test_progress_plain_lines_off_a_terminal_and_a_bar_on_one():
     import io
 
-    from logtools.cluster import Progress
+    from infra.cluster import Progress
 
     s = io.StringIO()
     p = Progress(2, "logtools ingest", stream=s)

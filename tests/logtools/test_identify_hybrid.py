@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.identify_hybrid import identify_hybrid
 from sitl.model import hybrid
 from tests.logtools.simdata_hybrid import hybrid_dataset, param_sets

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.identify import identify
 from sitl.model.thesis import THESIS_TABLE_6_1 as P
 from tests.logtools.simdata import thesis_dataset

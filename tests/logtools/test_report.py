@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from logtools.dataset import write_parquet
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.report import Progress, _envelope, render_report, simulate_open_loop
 from sitl.model.thesis import THESIS_TABLE_6_1 as P
 from tests.logpaths import small_log

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.timescale import EPSILON_JUSTIFIED, timescale_analysis, volatility
 from sitl.model.thesis import THESIS_TABLE_6_1 as P
 from tests.logtools.simdata import thesis_dataset

@@ -18,7 +18,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from logtools.errors import LogError
+from infra.errors import LogError
 from logtools.readers import tlog as T
 from logtools.readers.tlog import TlogLog, TlogTable
 from tests.logpaths import LARGE_TLOG, SMALL_BIN, SMALL_TLOG, any_log

@@ -21,7 +21,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from sitl import dialects  # noqa: E402
+from infra.mavlink import dialect  # noqa: E402
 from sitl.cli import main  # noqa: E402
 from sitl.mavlink_vehicle import Clock, MavlinkVehicle, load_signing_key, signing_timestamp_now  # noqa: E402
 from sitl.vehicle import Vehicle  # noqa: E402
@@ -180,7 +180,7 @@ def test_wrong_key_impersonator_is_ignored_and_cannot_lock_out_the_real_client()
 
 def test_replayed_signed_packet_is_dropped():
     with SignedSim() as sim:
-        enc = dialects.load().MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
+        enc = dialect.load().MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
         enc.signing.secret_key, enc.signing.sign_outgoing = KEY, True
         enc.signing.link_id, enc.signing.timestamp = 7, signing_timestamp_now()
         frame = enc.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, MODE_GUIDED, 0, 0, 0, 0, 0).pack(enc)
@@ -224,7 +224,7 @@ def test_every_outgoing_packet_is_signed_and_verifies_with_the_key():
         assert all(b > a for a, b in zip(stamps, stamps[1:]))  # strictly increasing: never a replay
         assert abs(stamps[-1] - signing_timestamp_now()) < 60 * 100_000  # about wall-clock time
         # pymavlink with the key agrees; with a wrong key it refuses
-        mod = dialects.load()
+        mod = dialect.load()
         for key, want in ((KEY, True), (WRONG_KEY, False)):
             p = mod.MAVLink(None)
             p.robust_parsing = True

@@ -22,7 +22,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
-from sitl import dialects  # noqa: E402
+from infra.mavlink import dialect  # noqa: E402
 from sitl.autopilot import Autopilot, GuidedTarget, ModeState, sqrt_controller  # noqa: E402
 from sitl.mavlink_vehicle import DEFAULT_INTERVALS_S, Clock, MavlinkVehicle, parse_out  # noqa: E402
 from sitl.vehicle import Vehicle, mission_items_from_waypoints  # noqa: E402
@@ -397,7 +397,7 @@ def test_lockstep_runs_are_exactly_repeatable():
 
 
 def test_battery_setpoint_message_reaches_the_plant():
-    mod = dialects.load()
+    mod = dialect.load()
     enc = mod.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
     with Sim(lockstep=True) as sim:
         def send(power_w, target=1):

@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-from logtools.files import shareable
+from infra.files import shareable
 from sitl.model.state import PLANT
 
 TIMELINE = "flight_time"

@@ -84,7 +84,7 @@ def load() -> ModuleType:
         return _loaded
     os.environ.setdefault("MAVLINK20", "1")
     path = generate(_cache_root() / _key())
-    spec = importlib.util.spec_from_file_location(f"sitl_dialects_{MODULE_NAME}", path)
+    spec = importlib.util.spec_from_file_location(f"hybrid_uav_dialect_{MODULE_NAME}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)

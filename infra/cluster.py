@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable
 
 from distributed import WorkerPlugin
 
-from logtools.errors import LogError
+from infra.errors import LogError
 
 #: Jobs in flight per worker thread. One: the scheduler then hands each idle worker exactly one job, so a worker
 #: that dies takes only the job it was running (independent jobs are not "root-ish", so the scheduler does not queue

@@ -1,0 +1,41 @@
+"""The MAVLink numbers both ends of our links use: MAV_CMD, MAV_RESULT, MAV_MISSION_RESULT and ArduCopter's flight
+modes. One table, so the vehicle and the companion cannot disagree on a number.
+
+Sources: common.xml and ardupilotmega.xml (MAV_CMD, MAV_RESULT), loweheiser.xml (the generator command), and
+ArduCopter's ``mode.h`` (``Mode::Number``) for the custom modes.
+"""
+
+from __future__ import annotations
+
+# MAV_CMD: navigation (mission items)
+CMD_NAV_WAYPOINT = 16
+CMD_NAV_LOITER_UNLIM = 17
+CMD_NAV_LOITER_TIME = 19
+CMD_NAV_RETURN_TO_LAUNCH = 20
+CMD_NAV_LAND = 21
+CMD_NAV_TAKEOFF = 22
+NAV_COMMANDS = frozenset({CMD_NAV_WAYPOINT, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER_TIME, CMD_NAV_RETURN_TO_LAUNCH,
+                          CMD_NAV_LAND, CMD_NAV_TAKEOFF})
+# MAV_CMD: actions
+CMD_DO_SET_MODE = 176
+CMD_DO_CHANGE_SPEED = 178
+CMD_DO_GRIPPER = 211             # param2 0 = release (the payload drop)
+CMD_DO_ENGINE_CONTROL = 223
+CMD_DO_SET_MISSION_CURRENT = 224
+CMD_MISSION_START = 300
+CMD_COMPONENT_ARM_DISARM = 400
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+CMD_LOWEHEISER_SET_STATE = 10151
+ARM_FORCE_MAGIC = 21196          # param2 of COMPONENT_ARM_DISARM that skips the pre-arm checks
+
+# MAV_RESULT
+RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 1, 2, 3, 4
+# MAV_MISSION_RESULT / MAV_MISSION_TYPE
+MISSION_ACCEPTED = 0
+MISSION_TYPE_MISSION = 0
+
+#: ArduCopter custom_mode numbers (ArduCopter/mode.h) of the modes our vehicle flies.
+COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
+MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}

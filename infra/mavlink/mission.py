@@ -1,0 +1,95 @@
+"""Missions as both ends of a link hold them: :class:`MissionItem` (NED about home, what the autopilot flies),
+:class:`MissionWireItem` (what MISSION_ITEM_INT carries, scalings undone), and :func:`mission_items_from_waypoints`
+(a ``sitl.model.missions`` waypoint list as the items a ground station would upload).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from infra.mavlink.commands import CMD_DO_GRIPPER, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT
+from infra.mavlink.frames import LOCAL_FRAMES
+
+MAX_MISSION_ITEMS = 700   # what our vehicle stores (ArduCopter's limit depends on its storage; 700 on SITL)
+
+
+@dataclass
+class MissionItem:
+    """One mission item in the local frame: ``command`` a MAV_CMD number, position NED relative to home, m."""
+
+    command: int
+    north_m: float = 0.0
+    east_m: float = 0.0
+    down_m: float = 0.0
+    hold_s: float = 0.0
+    speed_m_s: float | None = None
+    relative: bool = True          # position given (False: this item keeps the current position, e.g. LAND here)
+
+
+@dataclass(frozen=True)
+class MissionWireItem:
+    """One mission item as MISSION_ITEM_INT carries it, with the integer scalings undone: ``x``/``y`` are latitude /
+    longitude in degrees in the global frames, north / east in metres in the local ones; ``z`` as on the wire
+    (altitude m, relative or MSL by the frame; down m in MAV_FRAME_LOCAL_NED)."""
+
+    seq: int
+    frame: int
+    command: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    current: int = 0
+    autocontinue: int = 1
+
+    @classmethod
+    def from_msg(cls, msg) -> "MissionWireItem":
+        """From a MISSION_ITEM_INT (x, y scaled integers) or a MISSION_ITEM (floats)."""
+        x, y = float(msg.x), float(msg.y)
+        if msg.get_type() == "MISSION_ITEM_INT":
+            scale = 1e-4 if msg.frame in LOCAL_FRAMES else 1e-7
+            x, y = x * scale, y * scale
+        return cls(int(msg.seq), int(msg.frame), int(msg.command), float(msg.param1), float(msg.param2),
+                   float(msg.param3), float(msg.param4), x, y, float(msg.z), int(msg.current),
+                   int(msg.autocontinue))
+
+    def wire_xy(self) -> tuple[int, int]:
+        """``x``, ``y`` as MISSION_ITEM_INT's scaled integers (1e-7 deg, or 1e-4 m in the local frames), clipped."""
+        scale = 1e4 if self.frame in LOCAL_FRAMES else 1e7
+        return (int(min(max(round(self.x * scale), -2 ** 31), 2 ** 31 - 1)),
+                int(min(max(round(self.y * scale), -2 ** 31), 2 ** 31 - 1)))
+
+
+def mission_items_from_waypoints(waypoints, altitude_m: float | None = None,
+                                 payload_drop: tuple[int, float] | None = None) -> list[MissionItem]:
+    """Mission items (seq 0 home, then a takeoff, then the waypoints) for ``sitl.model.missions`` waypoints.
+
+    ``waypoints`` are objects with ``north_m, east_m, down_m, speed_m_s, hold_s`` (or tuples in that order), NED
+    relative to home. The takeoff goes to ``altitude_m`` (default: the first waypoint's height). ``payload_drop``
+    ``(waypoint index, kg)`` splits that waypoint's hold in two halves with a DO_GRIPPER release between them.
+    """
+    wps = []
+    for w in waypoints:
+        if not hasattr(w, "north_m"):
+            n, e, d, *rest = w
+            w = dataclasses.make_dataclass("W", ["north_m", "east_m", "down_m", "speed_m_s", "hold_s"])(
+                n, e, d, rest[0] if rest else None, rest[1] if len(rest) > 1 else 0.0)
+        wps.append(w)
+    items = [MissionItem(CMD_NAV_WAYPOINT)]  # home
+    if wps:
+        alt = altitude_m if altitude_m is not None else -float(wps[0].down_m)
+        items.append(MissionItem(CMD_NAV_TAKEOFF, down_m=-float(alt), relative=False))
+    for k, w in enumerate(wps):
+        hold = float(getattr(w, "hold_s", 0.0) or 0.0)
+        drop = payload_drop is not None and int(payload_drop[0]) == k
+        wp = MissionItem(CMD_NAV_WAYPOINT, float(w.north_m), float(w.east_m), float(w.down_m),
+                         hold_s=hold / 2 if drop else hold, speed_m_s=getattr(w, "speed_m_s", None))
+        items.append(wp)
+        if drop:
+            items.append(MissionItem(CMD_DO_GRIPPER, hold_s=0.0))
+            items.append(dataclasses.replace(wp))
+    return items
