@@ -43,7 +43,8 @@ def _free_port() -> int:
 def _vehicle(mission_name: str = "M1"):
     from sitl.model.missions import get_mission
     from sitl.plant import Plant
-    from sitl.vehicle import Vehicle, mission_items_from_waypoints
+    from infra.mavlink.mission import mission_items_from_waypoints
+    from sitl.vehicle import Vehicle
 
     m = get_mission(mission_name, 0)
     v = Vehicle(Plant(seed=0, wind=m.wind),

@@ -33,22 +33,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from infra.mavlink.commands import (CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_LAND, CMD_NAV_LOITER_TIME,
+                                   CMD_NAV_LOITER_UNLIM, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT,
+                                   NAV_COMMANDS)
+from infra.mavlink.mission import MissionItem
 from sitl.model.constants import GRAVITY_M_S2
 from sitl.plant import Command
 
-# MAV_CMD numbers of the mission items the autopilot understands (common.xml).
-CMD_NAV_WAYPOINT = 16
-CMD_NAV_LOITER_UNLIM = 17
-CMD_NAV_LOITER_TIME = 19
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_CHANGE_SPEED = 178
-CMD_DO_GRIPPER = 211            # param2 0 = release (the payload drop); stored in MissionItem.hold_s
 #: The command for idling rotors on the ground: an acceleration of g downwards is zero thrust (plant convention).
 IDLE_ACCEL = np.array([0.0, 0.0, GRAVITY_M_S2])
-NAV_COMMANDS = {CMD_NAV_WAYPOINT, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER_TIME, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND,
-                CMD_NAV_TAKEOFF}
 
 
 @dataclass(frozen=True)
@@ -76,19 +69,6 @@ class AutopilotParams:
     rtl_alt_m: float = 15.0           # RTL_ALT 1500 cm
     guided_timeout_s: float = 3.0     # GUID_TIMEOUT 3 s
     takeoff_alt_m: float = 10.0       # default when NAV_TAKEOFF gives none (PILOT_TKOFF_ALT is 0 in 4.6)
-
-
-@dataclass
-class MissionItem:
-    """One mission item in the local frame: ``command`` a MAV_CMD number, position NED relative to home, m."""
-
-    command: int
-    north_m: float = 0.0
-    east_m: float = 0.0
-    down_m: float = 0.0
-    hold_s: float = 0.0
-    speed_m_s: float | None = None
-    relative: bool = True          # position given (False: this item keeps the current position, e.g. LAND here)
 
 
 @dataclass

@@ -109,7 +109,8 @@ def _load_plant_class(spec: str):
 
 def run(args) -> int:
     from sitl.mavlink_vehicle import Clock, MavlinkVehicle, load_signing_key, parse_out
-    from sitl.vehicle import PARAMS, Vehicle, mission_items_from_waypoints
+    from infra.mavlink.mission import mission_items_from_waypoints
+    from sitl.vehicle import PARAMS, Vehicle
 
     if not (args.rate > 0 and math.isfinite(args.rate)) or args.rate > 400:
         raise UsageError(f"--rate must be in (0, 400] Hz, got {args.rate}")

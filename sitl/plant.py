@@ -1,11 +1,12 @@
-"""The simulated vehicle: integrates sitl.model (airframe, rotor power, engine, generator, bus, battery, fuel, wind).
+"""The plant: sitl.model integrated one control period per ``step``, whichever clock (real, fast, lockstep) calls it.
 
-Everything physical lives in :mod:`sitl.model`; this module only holds the state and steps it. Each
-``step(cmd, dt_s)`` holds the command over ``dt_s`` and advances in sub-steps of ``internal_dt_s`` (0.01 s,
-CONTROL_AND_MODEL §3.1): the wind (Dryden, one sample per call) is held over the call; attitude (first-order lag),
-translation (semi-implicit Euler, drag time constant m/b ≈ 9 s ≫ 0.01 s), bus solve, governor and engine speed
-(explicit Euler), battery (exact for the sub-step's constant current), fuel and mass evolve every sub-step. Plain
-floats in the inner loop: numpy on 3-vectors costs more than it saves here.
+Everything physical (airframe, rotor power, engine, generator, bus, battery, fuel, wind) lives in :mod:`sitl.model`;
+this module only holds the state and steps it. Each ``step(cmd, dt_s)`` holds the command over ``dt_s`` and
+advances in sub-steps of ``internal_dt_s`` (0.01 s, CONTROL_AND_MODEL §3.1): the wind (Dryden, one sample per call)
+is held over the call; attitude (first-order lag), translation (semi-implicit Euler, drag time constant
+m/b ≈ 9 s ≫ 0.01 s), bus solve, governor and engine speed (explicit Euler), battery (exact for the sub-step's
+constant current), fuel and mass evolve every sub-step. Plain floats in the inner loop: numpy on 3-vectors costs
+more than it saves here.
 
 Conventions: NED, thrust along body −z (FRD), ZYX Euler angles; battery current and power > 0 = discharging. The
 commanded acceleration is the autopilot's (gravity excluded); the plant adds nothing to it (no drag feed-forward),

@@ -1,4 +1,4 @@
-"""The simulated vehicle: flight-mode state machine + plant + baseline autopilot + simulation clock.
+"""ArduCopter's modes, arming and missions around the plant and the baseline autopilot, on a simulated clock.
 
 :class:`Vehicle` knows nothing about MAVLink; :mod:`sitl.mavlink_vehicle` translates messages into its methods. Each
 call that ArduCopter would answer with a COMMAND_ACK returns a :class:`Result` (``ok`` plus the reason, which the
@@ -12,7 +12,6 @@ The plant is any object with ``step(cmd, dt_s) -> state`` and a ``state`` proper
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -20,12 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sitl.autopilot import (CMD_DO_GRIPPER, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT, Autopilot, AutopilotParams, GuidedTarget,
-                            MissionItem, ModeState)
+from infra.mavlink.commands import COPTER_MODES, MODE_NAMES
+from infra.mavlink.mission import MissionItem
+from sitl.autopilot import Autopilot, AutopilotParams, GuidedTarget, ModeState
 
-#: ArduCopter custom_mode numbers of the modes this vehicle flies.
-COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
-MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
 ARMABLE_MODES = {"STABILIZE", "GUIDED", "LOITER", "AUTO"}
 
 
@@ -90,7 +87,7 @@ class Vehicle:
     plant : the plant (see module docstring).
     period_s : control period, s (ArduCopter's position controller runs faster; 0.1 s is the companion's rate).
     params : parameter overrides, ``{name: value}`` (names of :data:`PARAMS`); unknown names raise KeyError.
-    mission : optional list of :class:`~sitl.autopilot.MissionItem` (seq 0 = home) preloaded.
+    mission : optional list of :class:`~infra.mavlink.mission.MissionItem` (seq 0 = home) preloaded.
     command_type : the plant's command class; default ``Command`` from the plant's module.
     """
 
@@ -351,35 +348,3 @@ class Vehicle:
         for _ in range(n):
             self.step()
         return n
-
-
-# -------------------------------------------------------------------------------------------- mission helpers
-def mission_items_from_waypoints(waypoints, altitude_m: float | None = None,
-                                 payload_drop: tuple[int, float] | None = None) -> list[MissionItem]:
-    """Mission items (seq 0 home, then a takeoff, then the waypoints) for ``sitl.model.missions`` waypoints.
-
-    ``waypoints`` are objects with ``north_m, east_m, down_m, speed_m_s, hold_s`` (or tuples in that order), NED
-    relative to home. The takeoff goes to ``altitude_m`` (default: the first waypoint's height). ``payload_drop``
-    ``(waypoint index, kg)`` splits that waypoint's hold in two halves with a DO_GRIPPER release between them.
-    """
-    wps = []
-    for w in waypoints:
-        if not hasattr(w, "north_m"):
-            n, e, d, *rest = w
-            w = dataclasses.make_dataclass("W", ["north_m", "east_m", "down_m", "speed_m_s", "hold_s"])(
-                n, e, d, rest[0] if rest else None, rest[1] if len(rest) > 1 else 0.0)
-        wps.append(w)
-    items = [MissionItem(CMD_NAV_WAYPOINT)]  # home
-    if wps:
-        alt = altitude_m if altitude_m is not None else -float(wps[0].down_m)
-        items.append(MissionItem(CMD_NAV_TAKEOFF, down_m=-float(alt), relative=False))
-    for k, w in enumerate(wps):
-        hold = float(getattr(w, "hold_s", 0.0) or 0.0)
-        drop = payload_drop is not None and int(payload_drop[0]) == k
-        wp = MissionItem(CMD_NAV_WAYPOINT, float(w.north_m), float(w.east_m), float(w.down_m),
-                         hold_s=hold / 2 if drop else hold, speed_m_s=getattr(w, "speed_m_s", None))
-        items.append(wp)
-        if drop:
-            items.append(MissionItem(CMD_DO_GRIPPER, hold_s=0.0))
-            items.append(dataclasses.replace(wp))
-    return items

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 import logtools
+from infra.mavlink.mission import mission_items_from_waypoints
 from sitl.flightlog import FlightLog
 from sitl.model.missions import get_mission
 from sitl.plant import Plant
-from sitl.vehicle import Vehicle, mission_items_from_waypoints
+from sitl.vehicle import Vehicle
 
 
 def fly(tmp_path, seconds=150.0, noise=False):

@@ -23,9 +23,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from infra.mavlink import dialect  # noqa: E402
+from infra.mavlink.mission import mission_items_from_waypoints  # noqa: E402
 from sitl.autopilot import Autopilot, GuidedTarget, ModeState, sqrt_controller  # noqa: E402
 from sitl.mavlink_vehicle import DEFAULT_INTERVALS_S, Clock, MavlinkVehicle, parse_out  # noqa: E402
-from sitl.vehicle import Vehicle, mission_items_from_waypoints  # noqa: E402
+from sitl.vehicle import Vehicle  # noqa: E402
 from tests.logpaths import REPO  # noqa: E402
 from tests.sitl import fake_plant  # noqa: E402
 
