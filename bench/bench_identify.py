@@ -1,7 +1,7 @@
 """``identify_hybrid`` on a 15-minute 10 Hz log (9000 samples) against a naive per-step EKF on the same data.
 
 Data: a flight simulated with sitl.model.hybrid (tests/logtools/simdata_hybrid.py: sensor noise like real logs,
-measured fuel flow), built before timing. Ours: the full ``logtools.identify_hybrid.identify_hybrid`` (velocity
+measured fuel flow), built before timing. Ours: the full ``logtools.identify.hybrid.identify_hybrid`` (velocity
 rows by integral equation error + Gauss-Newton, fuel row by linear least squares, Newey-West covariances), best
 of ``--repeat``. Anchor (measured in the same run, on the same data): one forward pass of a plain filterpy
 ``ExtendedKalmanFilter`` over the hybrid model's 6 states with the parameters *known* (no augmentation, no
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=15.0)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
-    from logtools.identify_hybrid import identify_hybrid
+    from logtools.identify.hybrid import identify_hybrid
     from tests.logtools.simdata_hybrid import hybrid_dataset, param_sets
 
     p = param_sets()["plant"]

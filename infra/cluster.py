@@ -203,7 +203,7 @@ class Cluster:
                 else:
                     stats.failed += 1
                     args_of.pop(key, None)
-                    failure = JobFailure(key, _describe(exc), attempts[key])
+                    failure = JobFailure(key, describe_job_failure(exc), attempts[key])
                     stats.failures.append(failure)
                     on_result(key, failure)
             fut.release()
@@ -212,7 +212,9 @@ class Cluster:
         return stats
 
 
-def _describe(exc: BaseException | None) -> str:
+def describe_job_failure(exc: BaseException | None) -> str:
+    """The one line a failed job's row reports: the exception's type and first line (160 characters at most), or
+    what a lost worker means in words."""
     if exc is None:
         return "unknown failure"
     name = type(exc).__name__

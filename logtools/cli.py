@@ -6,24 +6,18 @@ partial output; 1 a bug.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import sys
 
+from infra.cli import UsageParser, parse_args_or_exit
 from infra.errors import LogError
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, like every other bad input
-        sys.stderr.write(f"{self.prog}: {message}\n")
-        raise SystemExit(2)
-
-
-def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="logtools", description="Flight logs to the canonical hybrid-uav dataset.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def _parser() -> UsageParser:
+    p = UsageParser(prog="logtools", description="Flight logs to the canonical hybrid-uav dataset.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=UsageParser)
     ing = sub.add_parser("ingest", help="logs (.bin, .tlog, .ulg) to canonical Parquet datasets")
     ing.add_argument("logs", nargs="+", metavar="LOG_OR_DIR")
     ing.add_argument("-o", "--out", required=True,
@@ -186,7 +180,7 @@ def _info(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = parse_args_or_exit(_parser(), argv)  # a usage error: one line and exit 2, like every other bad input
     try:
         if args.command == "ingest":
             return _ingest(args)

@@ -245,7 +245,7 @@ def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, w
     """``fn(*args)`` per job: in this process when neither ``workers`` nor ``scheduler`` is given, else on Dask
     (:class:`infra.cluster.Cluster`). In this process a job that raises is retried once too. Outputs that stand
     are found first (:func:`kept_outputs`); no cluster is started when nothing is left to do."""
-    from infra.cluster import Cluster, JobFailure, RunStats, _describe
+    from infra.cluster import Cluster, JobFailure, RunStats, describe_job_failure
 
     kept, jobs = kept_outputs(fn, jobs)
     for key, row in kept:
@@ -264,7 +264,7 @@ def run_jobs(fn: Callable, jobs: list[tuple[str, tuple]], on_result: Callable, w
                         stats.retried += 1
                         continue
                     stats.failed += 1
-                    result = JobFailure(key, _describe(e), attempt)
+                    result = JobFailure(key, describe_job_failure(e), attempt)
                     stats.failures.append(result)
                 else:
                     stats.done += 1

@@ -21,6 +21,7 @@ import sys
 
 import numpy as np
 
+from infra.cli import UsageParser, parse_args_or_exit
 from infra.errors import LogError
 
 #: dataset column -> dashboard sample key, where the names differ (the rest are the same key).
@@ -115,12 +116,10 @@ def view_cmd(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m logtools.view DATASET [...]`` (the same as ``logtools view``)."""
-    from logtools.cli import _Parser
-
-    p = _Parser(prog="logtools")
-    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    p = UsageParser(prog="logtools")
+    sub = p.add_subparsers(dest="command", parser_class=UsageParser)
     add_view_parser(sub)
-    args = p.parse_args(["view", *(sys.argv[1:] if argv is None else argv)])
+    args = parse_args_or_exit(p, ["view", *(sys.argv[1:] if argv is None else argv)])
     return view_cmd(args)
 
 

@@ -1,4 +1,4 @@
-"""Identification of the corrected hybrid model (logtools.identify_hybrid) on data with a known truth: datasets
+"""Identification of the corrected hybrid model (logtools.identify.hybrid) on data with a known truth: datasets
 simulated with sitl.model.hybrid itself (several parameter sets, seeded sensor noise like real logs), and a sitl
 vehicle flight logged to DataFlash and ingested back (end to end). Bad input must give a LogError."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from infra.errors import LogError
-from logtools.identify_hybrid import identify_hybrid
+from logtools.identify.hybrid import identify_hybrid
 from sitl.model import hybrid
 from tests.logtools.simdata_hybrid import hybrid_dataset, param_sets
 

@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from infra.errors import LogError
-from logtools.identify import MIN_SAMPLES, _noise_var, select_columns
+from logtools.identify.common import MIN_SAMPLES, VALIDATION_FRAC, noise_var, select_columns, validate_held_back
 
 WINDOW_S = 1.0          # integral-equation-error window
 LONG_LOG_S = 3600.0     # 1/T_f is identified only on logs longer than this (CAM §2.4)
@@ -190,8 +190,6 @@ def _generator_cross_check(d, has_flow, rho_f, dt, gamma, gamma_sd, notes) -> di
 
 def _held_back_validation(df, d, X, U, dt, span, mass_known_kg, dry_mass_kg, rho_f, hybrid) -> dict | None:
     """Fit on the first 80 % of the stretch, simulate the model open loop over the last 20 %: NRMSE per state."""
-    from logtools.identify import VALIDATION_FRAC, _validate
-
     n = X.shape[0]
     k_split = int(round(n * (1.0 - VALIDATION_FRAC)))
     t_split = float(d["time_s"][k_split])
@@ -202,7 +200,7 @@ def _held_back_validation(df, d, X, U, dt, span, mass_known_kg, dry_mass_kg, rho
         return {"skipped": f"training part not identifiable: {e.problem}"}
     p_train = hybrid.HybridModelParams(**train["hybrid_model_params"])
     names = ("x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_kg")
-    return _validate(X[:, :5], U, dt, k_split, p_train, hybrid, x0=X[k_split], names=names)
+    return validate_held_back(X[:, :5], U, dt, k_split, p_train, hybrid, x0=X[k_split], names=names)
 
 
 _LOG_EKF = {"b_x", "b_y", "cda_x", "cda_y", "m_dry"}  # estimated as logarithms in the filter (positive)
@@ -211,7 +209,7 @@ _LOG_EKF = {"b_x", "b_y", "cda_x", "cda_y", "m_dry"}  # estimated as logarithms 
 def _ekf_estimate(hybrid, base, d, X, U, dt, names, r_vel, nw, L, r_fuel, has_flow):
     """The EKF/RTS estimate of ``names`` (value, std in the parameters' own units), or None if it fails.
 
-    Noise from the data, by the rule of :mod:`logtools.identify`: R = var(Δ²y)/6 per measured state; Q from the
+    Noise from the data, by the rule of :mod:`logtools.identify.common`: R = var(Δ²y)/6 per measured state; Q from the
     least-squares residuals (velocity: the window residual variance spread over the window's steps; fuel mass: the
     fuel-row residual variance × dt²).
     """
@@ -238,7 +236,7 @@ def _ekf_estimate(hybrid, base, d, X, U, dt, names, r_vel, nw, L, r_fuel, has_fl
         return _replace(base, names, vals)
 
     meas = X[:, :5]
-    r_var = np.array([max(_noise_var(meas[:, k]), 1e-14) for k in range(5)])
+    r_var = np.array([max(noise_var(meas[:, k]), 1e-14) for k in range(5)])
     q_v = np.var(r_vel[:nw]) / L, np.var(r_vel[nw:]) / L
     q = np.concatenate([[r_var[0] * 1e-4, r_var[1] * 1e-4, max(q_v[0], r_var[2] * 1e-4),
                          max(q_v[1], r_var[3] * 1e-4), max(np.var(r_fuel) * dt * dt if has_flow else 0.0,
@@ -539,7 +537,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
         "cross_check": cross,
         "ekf_vs_least_squares_disagree": disagree,
         "fit": {"velocity": vel_fit, "fuel": fuel_fit,
-                "measurement_noise_var": {c: _noise_var(d[c]) for c in ("vx_m_s", "vy_m_s")}},
+                "measurement_noise_var": {c: noise_var(d[c]) for c in ("vx_m_s", "vy_m_s")}},
         "method": "velocity: integral equation error (trapezoid windows) + Gauss-Newton through sitl.model.hybrid.f; "
                   "fuel: linear least squares on the fuel row of f; std: Newey-West sandwich. Cross-check: an EKF "
                   "on the augmented state with an RTS pass (infra.ekf), started from the model's physical "

@@ -1,6 +1,7 @@
-"""``logtools identify``: joint state-parameter estimation of the flight-and-fuel model from a canonical dataset.
+"""``logtools identify --model thesis``: joint state-parameter estimation of the thesis flight-and-fuel model
+(eq. 2.26-2.30, f = ``fuel_l``) from a canonical dataset.
 
-Work in progress (issue 4): the thesis model (eq. 2.26-2.30) is identified here by
+Work in progress (issue 4): the thesis model is identified here by
 
 1. an equation-error least-squares fit on differenced data, to start the filter near the answer;
 2. an extended Kalman filter (:mod:`infra.ekf`, filterpy's update) on the augmented state ``[x, y, vx, vy, f, log m, log b_x, log b_y, α, β,
@@ -11,9 +12,8 @@ Work in progress (issue 4): the thesis model (eq. 2.26-2.30) is identified here 
 
 The model itself is not written here: every prediction calls :func:`sitl.model.thesis.f` and its Jacobians.
 
-Noise rule (documented, from the data): the measurement noise variance of each measured state is var(Δ²y)/6, the
-variance of the second difference of the signal over 6 (for white noise n on a smooth signal, Δ²n has variance
-6σ²). The process noise of each state is the variance of the equation-error residual of step 1 per sample.
+Noise: the measurement noise by the rule of :mod:`logtools.identify.common` (var(Δ²y)/6); the process noise of
+each state is the variance of the equation-error residual of step 1 per sample.
 """
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ import numpy as np
 
 from infra.ekf import ekf_rts
 from infra.errors import LogError
+from logtools.identify.common import (MIN_SAMPLES, VALIDATION_FRAC, noise_var, select_columns, simulate,
+                                     validate_held_back)
 
 THESIS_PARAMS = ("m", "b_x", "b_y", "alpha", "beta", "gamma", "T_f")
 _FIELD = {"m": "m_kg", "b_x": "b_x_n_s_m", "b_y": "b_y_n_s_m", "alpha": "alpha", "beta": "beta", "gamma": "gamma",
@@ -37,30 +39,6 @@ _LOG = {"m", "b_x", "b_y"}  # kept positive by estimating their logarithm
 # EKF's linearisation needs (in log space its estimate locked in a bias while the fuel state was still uncertain).
 _INV = {"T_f"}
 NEEDED = ("time_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l", "fx_n", "fy_n", "batt_power_w")
-VALIDATION_FRAC = 0.2
-MIN_SAMPLES = 300  # 30 s at 10 Hz: below that no time constant of ~10 s can be told apart
-
-
-def _noise_var(y: np.ndarray) -> float:
-    """Measurement noise variance from the data: var(second difference) / 6 (module docstring)."""
-    d2 = np.diff(y, 2)
-    return float(np.var(d2) / 6.0) if d2.size > 3 else 0.0
-
-
-def select_columns(df, segment, cols, missing=()):
-    """The rows of ``segment`` (t0, t1 in s) as float arrays of ``cols``, their all-finite mask, and the frame.
-
-    LogError naming the missing columns (``cols`` absent from ``df`` plus the caller's own ``missing``)."""
-    missing = [c for c in cols if c not in df.columns] + list(missing)
-    if missing:
-        raise LogError(None, "dataset lacks the columns " + ", ".join(missing))
-    d = df
-    if segment is not None:
-        t0, t1 = segment
-        d = df[(df["time_s"] >= t0) & (df["time_s"] <= t1)]
-    arr = {c: d[c].to_numpy(np.float64) for c in cols}
-    ok = np.all([np.isfinite(arr[c]) for c in cols], axis=0)
-    return arr, ok, d
 
 
 def _prepare(df, segment):
@@ -117,14 +95,12 @@ def _equation_error_fit(d, dt):
             "T_f": tf}, res
 
 
-def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | None = None, **kw) -> dict:
-    """Identify the model's parameters from a canonical dataset.
+def identify_thesis(df, segment=None, mass_known_kg: float | None = None) -> dict:
+    """Identify the thesis model's parameters (eq. 2.26-2.30 as printed, f = ``fuel_l``) from a canonical dataset.
 
     Parameters
     ----------
     df : pandas.DataFrame with the canonical columns (``logtools.ingest``).
-    model : "hybrid" (default: the corrected model, :mod:`logtools.identify_hybrid`) or "thesis" (eq. 2.26-2.30 as
-        printed, f = ``fuel_l``).
     segment : optional (t0_s, t1_s) to use only part of the log.
     mass_known_kg : when the force inputs were reconstructed from attitude with an assumed mass, that mass; m is then
         fixed to it and reported as not identifiable.
@@ -134,12 +110,6 @@ def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | Non
     dict with, per parameter, ``{"value", "std", "std_output_error", "value_output_error", "unit"}``, plus the model
     name, the dataset hash, fit metrics and the identifiability notes.
     """
-    if model == "hybrid":
-        from logtools.identify_hybrid import identify_hybrid
-
-        return identify_hybrid(df, segment=segment, mass_known_kg=mass_known_kg, **kw)
-    if model != "thesis":
-        raise LogError(None, f"unknown model {model!r} (thesis or hybrid)")
     from sitl.model import thesis
 
     d, span, trimmed = _prepare(df, segment)
@@ -166,7 +136,7 @@ def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | Non
     nz = ns + npar
     meas = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], d["fuel_l"]])
     u = np.column_stack([d["fx_n"], d["fy_n"], d["batt_power_w"]])
-    r_var = np.array([max(_noise_var(meas[:k_split, k]), 1e-12) for k in range(ns)])
+    r_var = np.array([max(noise_var(meas[:k_split, k]), 1e-12) for k in range(ns)])
     # Process noise: what the equation-error residual holds beyond the measurement noise's own share (a central
     # difference of white noise of variance r has variance r / (2 dt^2)), per step. An excess smaller than four
     # standard errors of the variance estimate (sqrt(2/N) of it) is indistinguishable from none: the floor, 1e-4 R.
@@ -221,7 +191,7 @@ def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | Non
                 and abs(params[k]["value"] - params[k]["value_output_error"])
                 > 3.0 * math.hypot(params[k]["std"], params[k]["std_output_error"])]
     out["filter_vs_output_error_disagree"] = disagree
-    out["validation"] = _validate(meas, u, dt, k_split, _params_from_vector(base, names, theta_train), thesis)
+    out["validation"] = validate_held_back(meas, u, dt, k_split, _params_from_vector(base, names, theta_train), thesis)
     innov = meas - xsm[:, :ns]
     out["fit"] = {"rms_residual": np.sqrt(np.mean(innov ** 2, axis=0)).tolist(),
                   "states": ["x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l"]}
@@ -235,39 +205,6 @@ def identify(df, model: str = "hybrid", segment=None, mass_known_kg: float | Non
     return out
 
 
-STATE_NAMES = ("x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l")
-
-
-def _simulate(x0, u, dt, p, model):
-    """Open-loop Heun simulation of ``model.f`` from ``x0`` on the inputs ``u`` (one row per sample)."""
-    x = np.array(x0, float)
-    out = np.empty((u.shape[0], x.size))
-    out[0] = x
-    for k in range(u.shape[0] - 1):
-        k1 = model.f(x, u[k], p)
-        x = x + 0.5 * dt * (k1 + model.f(x + dt * k1, u[k + 1], p))
-        out[k + 1] = x
-    return out
-
-
-def _validate(meas, u, dt, k_split, p_train, model, x0=None, names=STATE_NAMES) -> dict:
-    """NRMSE and fit % (as system-identification tools report them) of the held-back part, per measured state.
-
-    ``meas`` holds the measured states (the first columns of the model's state); ``x0`` the full initial state
-    where the model has unmeasured ones (default: the measured states at the split)."""
-    x_start = meas[k_split] if x0 is None else x0
-    sim = _simulate(x_start, u[k_split:], dt, p_train, model)
-    y = meas[k_split:]
-    out = {"held_back_s": float((y.shape[0] - 1) * dt), "from_sample": int(k_split), "states": {}}
-    for j, name in enumerate(names):
-        err = sim[:, j] - y[:, j]
-        spread = float(np.std(y[:, j]))
-        rmse = float(np.sqrt(np.mean(err ** 2)))
-        fit = 100.0 * (1.0 - np.linalg.norm(err) / max(np.linalg.norm(y[:, j] - y[:, j].mean()), 1e-300))
-        out["states"][name] = {"rmse": rmse, "nrmse": rmse / spread if spread > 0 else None, "fit_percent": fit}
-    return out
-
-
 def _output_error(d, dt, base, names, theta, thesis):
     """Output-error fit: simulate velocity and fuel on the log's inputs; returns (values, stds) per parameter."""
     from scipy.optimize import least_squares
@@ -278,7 +215,7 @@ def _output_error(d, dt, base, names, theta, thesis):
     scale = np.array([max(np.std(meas[:, k]), 1e-9) for k in range(5)])
 
     def resid(th):
-        sim = _simulate(meas[0], u, dt, _params_from_vector(base, names, th), thesis)
+        sim = simulate(meas[0], u, dt, _params_from_vector(base, names, th), thesis)
         return ((sim[:, 2:] - meas[:, 2:]) / scale[2:]).ravel()
 
     try:

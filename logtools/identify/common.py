@@ -1,0 +1,69 @@
+"""What both identifications share: the data-selection rule, the measurement-noise rule and the held-back
+validation (an open-loop simulation of the model over the part of the log the fit did not see).
+
+Noise rule (documented, from the data): the measurement noise variance of a measured state is var(Δ²y)/6, the
+variance of the second difference of the signal over 6 (for white noise n on a smooth signal, Δ²n has variance
+6σ²).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from infra.errors import LogError
+
+VALIDATION_FRAC = 0.2  # the last fifth of the log is held back for the validation
+MIN_SAMPLES = 300  # 30 s at 10 Hz: below that no time constant of ~10 s can be told apart
+STATE_NAMES = ("x_m", "y_m", "vx_m_s", "vy_m_s", "fuel_l")
+
+
+def noise_var(y: np.ndarray) -> float:
+    """Measurement noise variance from the data: var(second difference) / 6 (module docstring)."""
+    d2 = np.diff(y, 2)
+    return float(np.var(d2) / 6.0) if d2.size > 3 else 0.0
+
+
+def select_columns(df, segment, cols, missing=()):
+    """The rows of ``segment`` (t0, t1 in s) as float arrays of ``cols``, their all-finite mask, and the frame.
+
+    LogError naming the missing columns (``cols`` absent from ``df`` plus the caller's own ``missing``)."""
+    missing = [c for c in cols if c not in df.columns] + list(missing)
+    if missing:
+        raise LogError(None, "dataset lacks the columns " + ", ".join(missing))
+    d = df
+    if segment is not None:
+        t0, t1 = segment
+        d = df[(df["time_s"] >= t0) & (df["time_s"] <= t1)]
+    arr = {c: d[c].to_numpy(np.float64) for c in cols}
+    ok = np.all([np.isfinite(arr[c]) for c in cols], axis=0)
+    return arr, ok, d
+
+
+def simulate(x0, u, dt, p, model):
+    """Open-loop Heun simulation of ``model.f`` from ``x0`` on the inputs ``u`` (one row per sample)."""
+    x = np.array(x0, float)
+    out = np.empty((u.shape[0], x.size))
+    out[0] = x
+    for k in range(u.shape[0] - 1):
+        k1 = model.f(x, u[k], p)
+        x = x + 0.5 * dt * (k1 + model.f(x + dt * k1, u[k + 1], p))
+        out[k + 1] = x
+    return out
+
+
+def validate_held_back(meas, u, dt, k_split, p_train, model, x0=None, names=STATE_NAMES) -> dict:
+    """NRMSE and fit % (as system-identification tools report them) of the held-back part, per measured state.
+
+    ``meas`` holds the measured states (the first columns of the model's state); ``x0`` the full initial state
+    where the model has unmeasured ones (default: the measured states at the split)."""
+    x_start = meas[k_split] if x0 is None else x0
+    sim = simulate(x_start, u[k_split:], dt, p_train, model)
+    y = meas[k_split:]
+    out = {"held_back_s": float((y.shape[0] - 1) * dt), "from_sample": int(k_split), "states": {}}
+    for j, name in enumerate(names):
+        err = sim[:, j] - y[:, j]
+        spread = float(np.std(y[:, j]))
+        rmse = float(np.sqrt(np.mean(err ** 2)))
+        fit = 100.0 * (1.0 - np.linalg.norm(err) / max(np.linalg.norm(y[:, j] - y[:, j].mean()), 1e-300))
+        out["states"][name] = {"rmse": rmse, "nrmse": rmse / spread if spread > 0 else None, "fit_percent": fit}
+    return out
