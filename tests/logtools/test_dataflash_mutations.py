@@ -16,7 +16,8 @@ import numpy as np
 from hypothesis import HealthCheck, assume, given, settings, strategies as st
 
 from infra.errors import LogError
-from logtools.readers.dataflash import DataFlashLog, _walk_vectorised
+from logtools.readers.dataflash import DataFlashLog
+from logtools.readers.dataflash_walk import walk_vectorised
 from tests.logpaths import small_log
 
 SOURCES = {name: small_log(name).read_bytes() for name in ("amc_backend_log_80k.bin", "pymavlink_test.BIN")}
@@ -128,7 +129,7 @@ def check(data: bytes, tmp_path):
             fast = log._walk.offsets.copy()
         with DataFlashLog(path, vectorised=False) as log:
             assert np.array_equal(fast, log._walk.offsets), "vectorised and sequential walks disagree"
-            small = _walk_vectorised(log._buf, block=997)  # many block boundaries, records across them
+            small = walk_vectorised(log._buf, block=997)  # many block boundaries, records across them
             assert small is not None and np.array_equal(small.offsets, fast)
     except LogError as e:
         assert str(path) in e.line() and "\n" not in e.line()

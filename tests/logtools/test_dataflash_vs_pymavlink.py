@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from logtools.readers.dataflash import DataFlashLog, _walk_vectorised
+from logtools.readers.dataflash import DataFlashLog
+from logtools.readers.dataflash_walk import walk_vectorised
 from tests.logpaths import LARGE_BIN, SMALL_BIN, any_log
 from tests.pymavlink_ref import pymavlink_records
 
@@ -55,7 +56,7 @@ def test_vectorised_walk_equals_sequential_walk(name):
         assert fast.truncated == slow.truncated
         # Block boundaries inside records, FMT tables and the truncated tail.
         for block in ((89, 1000, 65536) if slow.size_bytes < 200_000 else (65536,)):
-            w = _walk_vectorised(slow._buf, block=block)
+            w = walk_vectorised(slow._buf, block=block)
             assert np.array_equal(w.offsets, slow._walk.offsets) and np.array_equal(w.fmt_index, fast._walk.fmt_index)
 
 
