@@ -25,8 +25,8 @@ import numpy as np
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from sitl.dataflash import DataFlashWriter  # noqa: E402
-from sitl.logformats import LAYOUTS  # noqa: E402
+from sitl.flightlog.layouts import LAYOUTS  # noqa: E402
+from sitl.flightlog.writer import DataFlashWriter  # noqa: E402
 
 RATE_HZ = 10
 STREAMS = [("ATT", {}), ("POS", {}), ("XKF1", {"C": 0}), ("CTUN", {}), ("BAT", {"Inst": 0}), ("BAT", {"Inst": 1}),

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sitl.dataflash import DataFlashWriter
+from sitl.flightlog.writer import DataFlashWriter
 
 RATES_HZ = {"ATT": 10, "XKF1": 10, "POS": 10, "CTUN": 10, "RCOU": 10, "IMU": 25, "GPS": 5, "BAT": 10, "GEN": 1}
 
@@ -34,7 +34,7 @@ def _cols(layout, n, t_us, rng):
 
 def write_long_log(path, hours: float, seed: int = 0) -> int:
     """Write ``hours`` of flight to ``path``; returns the number of records."""
-    from sitl.logformats import LAYOUTS
+    from sitl.flightlog.layouts import LAYOUTS
 
     rng = np.random.default_rng(seed)
     slice_s = 600

@@ -204,14 +204,8 @@ def run(args) -> int:
 def _open_log(path, vehicle, seed):
     if not path:
         return None
-    try:
-        from sitl import flightlog
-    except ImportError:
-        sys.stderr.write("sitl: --log is not implemented (no sitl.flightlog)\n")
-        return None
-    if not hasattr(flightlog, "FlightLog"):
-        sys.stderr.write("sitl: --log is not implemented (sitl.flightlog has no FlightLog)\n")
-        return None
+    from sitl.flightlog import FlightLog
+
     s = vehicle.state
     battery = getattr(getattr(vehicle.plant, "params", None), "battery", None)
     cap_ah = float(getattr(battery, "capacity_ah", None) or getattr(vehicle.plant, "capacity_ah", 5.0))
@@ -219,8 +213,7 @@ def _open_log(path, vehicle, seed):
     if not os.path.isdir(folder):
         raise UsageError(f"--log {path}: no folder {folder}")
     try:
-        log = flightlog.FlightLog(path, params=dict(vehicle.params), seed=seed).open(float(s.fuel_capacity_l),
-                                                                                    cap_ah)
+        log = FlightLog(path, params=dict(vehicle.params), seed=seed).open(float(s.fuel_capacity_l), cap_ah)
     except OSError as exc:
         raise UsageError(f"--log {path}: {exc.strerror}") from None
     return log.attach(vehicle)

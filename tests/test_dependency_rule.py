@@ -74,6 +74,6 @@ def test_the_model_and_the_byte_tables_import_no_io_stack(modules):
 
 
 def test_sitl_dataflash_writer_is_numpy_only():
-    code = (f"import sys, sitl.dataflash; bad = [m for m in {FORBIDDEN!r} if m in sys.modules]; print(','.join(bad))")
+    code = (f"import sys, sitl.flightlog.writer; bad = [m for m in {FORBIDDEN!r} if m in sys.modules]; print(','.join(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "", out.stdout + out.stderr

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sitl.dataflash import DataFlashWriter
+from sitl.flightlog.writer import DataFlashWriter
 
 TANK_ML = 4000.0
 

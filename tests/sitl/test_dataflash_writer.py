@@ -14,8 +14,9 @@ import pytest
 
 from logtools.readers.dataflash import DataFlashLog
 from tests.pymavlink_ref import pymavlink_records
-from sitl.dataflash import DataFlashWriter
-from sitl.logformats import FROM_462_LOG, FROM_LOGS_MD, LAYOUTS, MULTS, UNITS
+from infra.dataflash import MULTS, UNITS
+from sitl.flightlog.layouts import FROM_462_LOG, FROM_LOGS_MD, LAYOUTS
+from sitl.flightlog.writer import DataFlashWriter
 from tests.logpaths import REPO, small_log
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink is imported anywhere below
@@ -472,7 +473,7 @@ def test_record_buffer_flushes_in_time_order(tmp_path):
 
 
 def test_importing_the_writer_needs_numpy_only():
-    code = ("import sys, sitl.dataflash; "
+    code = ("import sys, sitl.flightlog.writer; "
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'pymavlink', 'pandas', 'rerun', 'dask'}))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 0, res.stderr
@@ -505,7 +506,7 @@ def test_early_timestamps_do_not_trip_pymavlink(tmp_path):
 
 
 def test_custom_layout_with_every_format_character(tmp_path):
-    from sitl.logformats import Layout
+    from sitl.flightlog.layouts import Layout
 
     lay = Layout("TST", "QabgdqnhMiIeEC", ("TimeUS", "Arr", "Sb", "Half", "Dbl", "Big", "Tag", "Sh", "Mode", "I32",
                                          "U32", "E", "EU", "CU"),
@@ -540,8 +541,27 @@ def test_custom_layout_with_every_format_character(tmp_path):
     (dict(columns=("TimeUS", "TimeUS")), "distinct"),
 ])
 def test_bad_layouts_are_refused(kwargs, match):
-    from sitl.logformats import Layout
+    from sitl.flightlog.layouts import Layout
 
     args = dict(name="TST", format="Qf", columns=("TimeUS", "V"), units="s-", mults="F-")
     with pytest.raises(ValueError, match=match):
         Layout(**{**args, **kwargs})
+
+
+def test_mode_character_takes_0_to_127_and_reads_back_the_same_everywhere(tmp_path):
+    """The M rule (infra.dataflash): ArduPilot stores M as uint8, pymavlink reads it as int8, so the writer accepts
+    0..127 only; every value in that range reads back equal with pymavlink's DFReader and with our reader."""
+    path = tmp_path / "modes.bin"
+    modes = np.arange(128)
+    with DataFlashWriter(path) as w:
+        for bad in (128, 255):
+            fits = re.escape("does not fit uint8 ('M', 0..127)")
+            with pytest.raises(ValueError, match=rf"MODE\.Mode: value {bad} {fits}"):
+                w.write("MODE", 1000, bad, 0, 1)
+            with pytest.raises(ValueError, match=rf"MODE\.Mode: value {bad} \(row 1\) {fits}"):
+                w.write_columns("MODE", {"TimeUS": [1000, 1001], "Mode": [0, bad], "ModeNum": 0, "Rsn": 1})
+        w.write_columns("MODE", {"TimeUS": 1000 + modes, "Mode": modes, "ModeNum": modes, "Rsn": 1})
+    got = [d["Mode"] for n, d in pymavlink_records(path) if n == "MODE"]
+    assert got == modes.tolist()  # the refused calls wrote nothing
+    with DataFlashLog(path) as log:
+        assert log.read("MODE").columns["Mode"].tolist() == modes.tolist()

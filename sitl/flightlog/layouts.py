@@ -1,8 +1,9 @@
 """Message layouts the simulated vehicle logs, as ArduCopter 4.6.2 defines them (LOGS.md §B).
 
 A :class:`Layout` is what one FMT record plus its FMTU record state about a message type: name, format characters,
-column names, and one unit character and one multiplier character per field (decoded by :data:`UNITS` and
-:data:`MULTS`, LOGS.md §B.5). Nothing here writes bytes; :mod:`sitl.dataflash` does.
+column names, and one unit character and one multiplier character per field (decoded by
+:data:`infra.dataflash.UNITS` and :data:`infra.dataflash.MULTS`, LOGS.md §B.5). Nothing here writes bytes;
+:mod:`sitl.flightlog.writer` does.
 
 Where each layout comes from is said next to it:
 
@@ -19,29 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-# Bytes per format character (LOGS.md §B.5). 'a' is int16[32]; 'g' is a half float (newer firmware only).
-FORMAT_SIZES: dict[str, int] = {
-    "a": 64, "b": 1, "B": 1, "M": 1, "h": 2, "H": 2, "i": 4, "I": 4, "f": 4, "d": 8, "q": 8, "Q": 8,
-    "n": 4, "N": 16, "Z": 64, "c": 2, "C": 2, "e": 4, "E": 4, "L": 4, "g": 2,
-}
-HEADER_LEN = 3  # 0xA3 0x95 <msgid>
-
-# Unit id -> label, in the order and spelling the 4.6.2 log's UNIT records give (from the 4.6.2 log).
-UNITS: dict[str, str] = {
-    "-": "", "?": "UNKNOWN", "A": "A", "a": "Ah", "d": "deg", "b": "B", "B": "B/s", "k": "deg/s",
-    "D": "deglatitude", "e": "deg/s/s", "E": "rad/s", "G": "Gauss", "h": "degheading", "i": "A.s", "J": "W.s",
-    "l": "l", "L": "rad/s/s", "m": "m", "n": "m/s", "o": "m/s/s", "O": "degC", "%": "%", "S": "satellites",
-    "s": "s", "q": "rpm", "r": "rad", "U": "deglongitude", "u": "ppm", "v": "V", "P": "Pa", "w": "Ohm",
-    "W": "Watt", "X": "W.h", "y": "l/s", "Y": "us", "z": "Hz", "#": "instance",
-}
-
-# Multiplier id -> factor, in the 4.6.2 log's MULT order (from the 4.6.2 log). The log stores each as a double that
-# was converted from a 32-bit float (0.1 appears as 0.10000000149011612); the nominal decimal value is kept here and
-# the writer reproduces the float32 rounding when it writes MULT records. '-' (0) means "no multiplier".
-MULTS: dict[str, float] = {
-    "-": 0.0, "?": 1.0, "2": 1e2, "1": 1e1, "0": 1.0, "A": 1e-1, "B": 1e-2, "C": 1e-3, "D": 1e-4, "E": 1e-5,
-    "F": 1e-6, "G": 1e-7, "I": 1e-9, "!": 3.6, "/": 3600.0,
-}
+from infra.dataflash import FORMAT_SIZES, HEADER_LEN, MULTS, UNITS
 
 
 @dataclass(frozen=True)
@@ -53,13 +32,13 @@ class Layout:
     name : str
         Message name, 1-4 ASCII characters.
     format : str
-        One format character per field (at most 16), see :data:`FORMAT_SIZES`.
+        One format character per field (at most 16), see :data:`infra.dataflash.FORMAT_CHARS`.
     columns : tuple of str
         Field names, one per format character; joined with commas they must fit in 64 bytes.
     units : str
-        One unit id per field (keys of :data:`UNITS`).
+        One unit id per field (keys of :data:`infra.dataflash.UNITS`).
     mults : str
-        One multiplier id per field (keys of :data:`MULTS`).
+        One multiplier id per field (keys of :data:`infra.dataflash.MULTS`).
     type_id : int or None
         The message id ArduCopter 4.6.2 uses for this type, or None for dynamically numbered types. The writer uses
         it when free; readers must never rely on it (ids drift between firmware versions).

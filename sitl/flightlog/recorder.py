@@ -1,4 +1,5 @@
-"""The simulated vehicle's DataFlash log, laid out as ArduCopter 4.6 with a Loweheiser-type hybrid unit writes it.
+"""What the simulated vehicle logs: its DataFlash log, laid out as ArduCopter 4.6 with a Loweheiser-type hybrid
+unit writes it.
 
 What goes in (rates as a default-bitmask ArduCopter logs them, at each control period of the vehicle):
 
@@ -21,19 +22,15 @@ import os
 
 import numpy as np
 
-from sitl.dataflash import DataFlashWriter
-
-HOME_LAT_DEG = -35.363261  # ArduPilot SITL's default home (CMAC)
-HOME_LON_DEG = 149.165230
-HOME_ALT_M = 584.0
-EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius, for the flat-earth offset of POS
+from infra.mavlink.frames import EARTH_RADIUS_M, HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG
+from sitl.flightlog.writer import DataFlashWriter
 
 NOISE = {"pos_m": 0.02, "vel_m_s": 0.02, "att_deg": 0.05, "volt_v": 0.02, "curr_a": 0.1, "flow_frac": 0.01}
 
-COPTER_MODES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND", 17: "BRAKE"}
 
-# The parameters a user of this vehicle would find in its log.
 def default_params(tank_l: float, batt_capacity_ah: float) -> dict[str, float]:
+    """The parameters a user of this vehicle would find in its log (the PARM table), for a tank of ``tank_l``
+    litres and a flight pack of ``batt_capacity_ah``."""
     return {"BATT_MONITOR": 4, "BATT_CAPACITY": batt_capacity_ah * 1000.0, "BATT2_MONITOR": 17,
             "BATT3_MONITOR": 11, "BATT3_CAPACITY": tank_l * 1000.0, "AHRS_EKF_TYPE": 3, "EK3_ENABLE": 1,
             "EK3_PRIMARY": 0, "FRAME_CLASS": 2, "FRAME_TYPE": 1, "GEN_TYPE": 6, "EFI_TYPE": 0, "LOG_BITMASK": 176126}
