@@ -20,8 +20,6 @@ writes the table in row groups.
 
 from __future__ import annotations
 
-import glob
-import hashlib
 import json
 import math
 import os

@@ -304,9 +304,9 @@ def _sentence(r: dict, unstable: list) -> str:
     head = "justified" if r["verdict"] == "justified" else "not justified"
     cmp = "<" if r["verdict"] == "justified" else "≥"
     worst = max(eps.values())
-    tail = (f"so a composite slow/fast LQR is within O(ε) of the optimal gains and O(ε²) of the optimal cost"
+    tail = ("so a composite slow/fast LQR is within O(ε) of the optimal gains and O(ε²) of the optimal cost"
             if r["verdict"] == "justified" else
-            f"so the composite slow/fast LQR's O(ε) gain error is not small; design the full-order LQR instead")
+            "so the composite slow/fast LQR's O(ε) gain error is not small; design the full-order LQR instead")
     return (f"Time-scale separation is {head}: the velocity time constants m/b_x = {tc['vx']:.3g} s and "
             f"m/b_y = {tc['vy']:.3g} s against {slow} give ε_x = {eps['x']:.3g} and ε_y = {eps['y']:.3g} "
             f"(largest {worst:.3g} {cmp} {r['threshold']:g}), {tail}.")

@@ -133,7 +133,6 @@ def identify_thesis(df, segment=None, mass_known_kg: float | None = None) -> dic
                                alpha=init["alpha"], beta=init["beta"], gamma=init["gamma"], t_f_s=init["T_f"])
     theta0 = np.array([math.log(init[k]) if k in _LOG else 1.0 / init[k] if k in _INV else init[k] for k in names])
     ns, npar = 5, len(names)
-    nz = ns + npar
     meas = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], d["fuel_l"]])
     u = np.column_stack([d["fx_n"], d["fy_n"], d["batt_power_w"]])
     r_var = np.array([max(noise_var(meas[:k_split, k]), 1e-12) for k in range(ns)])
@@ -211,7 +210,6 @@ def _output_error(d, dt, base, names, theta, thesis):
 
     meas = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], d["fuel_l"]])
     u = np.column_stack([d["fx_n"], d["fy_n"], d["batt_power_w"]])
-    n = meas.shape[0]
     scale = np.array([max(np.std(meas[:, k]), 1e-9) for k in range(5)])
 
     def resid(th):

@@ -1,21 +1,18 @@
-"""What vendor messages mean: from a decoded log to time series of canonical channels, in SI units.
-
-The readers (``logtools.readers``) know bytes; this module knows that ArduPilot's ``XKF1.PN`` is north position of an
-EKF3 core in metres, that a ``BAT`` instance whose ``BATTn_MONITOR`` is 11 logs litres per hour in its ``Curr`` field,
-and which unit labels in the logs are wrong (LOGS.md §B.1). Every conversion from a logged unit to the canonical one
-is here, once. The result is an :class:`Extraction`: one :class:`Series` per canonical column that the log can fill,
-plus what a user needs to trust it (the message that fed each column, overrides applied, warnings).
+"""ArduPilot DataFlash (``.bin``): what its messages mean. The log's own FMTU/UNIT/MULT metadata with the fields
+whose labels are known to be wrong (:data:`UNIT_OVERRIDES`), the primary EKF core, ``BATTn_MONITOR`` roles (a
+``BAT`` instance may be a fuel-flow meter or a generator), and the generators and EFIs ArduPilot logs.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
 
 import numpy as np
 
-# --- units -----------------------------------------------------------------------------------------------------------
+from infra.dataflash import FORMAT_CHARS
+from logtools.channels.extraction import Extraction, unreset_counter, wrap_pi
+
 DEG = math.pi / 180.0
 
 # Unit corrections for ArduPilot logs (LOGS.md §B.1, §B.5): (message, field) -> (true unit, true multiplier).
@@ -51,61 +48,13 @@ MONITOR_NAMES = {0: "Off", 3: "Analog voltage", 4: "Analog voltage and current",
                  18: "Generator_Fuel", 19: "Rotoye", 20: "MPPT", 21: "INA2XX", 22: "LTC2946", 23: "Torqeedo",
                  24: "FuelLevel_Analog", 25: "Synthetic current", 26: "INA239_SPI", 27: "EFI", 28: "AD7091R5",
                  29: "Scripting"}
-_NOT_ELECTRICAL = {MONITOR_FUEL_FLOW, MONITOR_FUEL_LEVEL_PWM, MONITOR_GENERATOR_ELEC, MONITOR_GENERATOR_FUEL,
-                   MONITOR_FUEL_LEVEL_ANALOG, 27}
+NOT_ELECTRICAL_MONITORS = {MONITOR_FUEL_FLOW, MONITOR_FUEL_LEVEL_PWM, MONITOR_GENERATOR_ELEC, MONITOR_GENERATOR_FUEL,
+                           MONITOR_FUEL_LEVEL_ANALOG, 27}
 
 
-@dataclass
-class Series:
-    """One channel as logged: sample times (s since boot) and values (canonical SI unit).
 
-    ``rule`` tells the resampler how to fill the grid: ``linear`` interpolation, ``hold`` (last value, for counters
-    and states) or ``angle`` (linear on the unwrapped angle, wrapped back to (-pi, pi]).
-    """
-
-    time_s: np.ndarray
-    values: np.ndarray
-    source: str
-    rule: str = "linear"
-
-
-@dataclass
-class Extraction:
-    """Everything a log says about the canonical channels, before resampling."""
-
-    format: str  # "dataflash" | "tlog" | "ulog"
-    vendor: str
-    firmware: str | None
-    vehicle: str | None
-    series: dict[str, Series] = field(default_factory=dict)
-    unit_overrides: list[str] = field(default_factory=list)
-    warnings: list[str] = field(default_factory=list)
-    message_counts: dict[str, int] = field(default_factory=dict)
-    params: dict[str, float] = field(default_factory=dict)
-    notes: dict[str, str] = field(default_factory=dict)
-
-    def put(self, column: str, time_s, values, source: str, rule: str = "linear") -> None:
-        t = np.asarray(time_s, np.float64)
-        v = np.asarray(values, np.float64)
-        ok = np.isfinite(t)
-        if not ok.all():  # keep the time array shared between channels of one message where possible
-            t, v = t[ok], v[ok]
-        if t.size == 0:
-            return
-        if np.any(np.diff(t) < 0):
-            order = np.argsort(t, kind="stable")
-            t, v = t[order], v[order]
-        self.series[column] = Series(t, v, source, rule)
-
-
-def wrap_pi(angle_rad):
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(angle_rad, float)
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
-
-
-# --- ArduPilot DataFlash ---------------------------------------------------------------------------------------------
-_SCALED_FORMATS = set("cCeEL")
+# Format characters that carry their own scaling (c C e E L): the reader has applied it, and FMTU never adds one.
+_SCALED_FORMATS = frozenset(c for c, spec in FORMAT_CHARS.items() if spec.scale != 1.0)
 
 
 # The fields this module reads of each message (the reader then decodes just these, in one pass).
@@ -319,7 +268,7 @@ def _extract_batteries(f: _ArduPilotFields, ex: Extraction, params) -> None:
         roles[inst] = mt
         ex.notes[f"battery_instance_{inst}"] = (f"{battery_param_prefix(inst)}MONITOR={mt} "
                                                 f"({MONITOR_NAMES.get(mt, 'unknown') if mt is not None else 'not logged'})")
-    flight = [i for i in sorted(insts) if roles[i] is None or roles[i] not in _NOT_ELECTRICAL]
+    flight = [i for i in sorted(insts) if roles[i] is None or roles[i] not in NOT_ELECTRICAL_MONITORS]
     if flight:
         inst = flight[0]
         t, mask = insts[inst]
@@ -344,7 +293,7 @@ def _extract_batteries(f: _ArduPilotFields, ex: Extraction, params) -> None:
                    f"{label}.CurrTot / {battery_param_prefix(inst)}CAPACITY")
     for inst in sorted(insts):
         mt = roles[inst]
-        if mt not in _NOT_ELECTRICAL:
+        if mt not in NOT_ELECTRICAL_MONITORS:
             continue
         t, mask = insts[inst]
         sel = (lambda a: a[mask]) if mask is not None else (lambda a: a)
@@ -442,264 +391,3 @@ def _extract_generators(f: _ArduPilotFields, ex: Extraction) -> None:
             ex.put("fuel_frac", ts, f.value(t, tank, "fraction"), f"{name}.{tank}")
         if pout in t.columns and "gen_power_w" not in ex.series:
             ex.put("gen_power_w", ts, t.columns[pout].astype(float), f"{name}.{pout}")
-
-
-def unreset_counter(values: np.ndarray) -> np.ndarray:
-    """A cumulative counter that restarts from zero (e.g. EFI consumed fuel at each engine stop), made monotone."""
-    v = np.asarray(values, float)
-    if v.size == 0:
-        return v
-    d = np.diff(v, prepend=v[0])
-    d = np.where(d < 0, np.maximum(v, 0.0), d)  # after a reset the new reading is what was burnt since
-    return v[0] + np.cumsum(np.where(np.isfinite(d), d, 0.0))
-
-
-# --- PX4 ULog --------------------------------------------------------------------------------------------------------
-def quaternion_to_euler(w, x, y, z):
-    """ZYX Euler angles (roll, pitch, yaw; rad) of unit quaternions (Hamilton, body FRD to NED, as PX4 logs them)."""
-    w, x, y, z = (np.asarray(a, float) for a in (w, x, y, z))
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-_MAV_TYPES = {1: "FIXED_WING", 2: "QUADROTOR", 4: "HELICOPTER", 13: "HEXAROTOR", 14: "OCTOROTOR", 15: "TRICOPTER",
-              19: "VTOL_TAILSITTER_DUOROTOR", 20: "VTOL_TAILSITTER_QUADROTOR", 21: "VTOL_TILTROTOR",
-              22: "VTOL_FIXEDROTOR", 29: "DODECAROTOR"}
-
-
-def extract_ulog(ulog) -> Extraction:
-    """Canonical channels of a parsed pyulog ``ULog``."""
-    info = ulog.msg_info_dict
-    fw = info.get("ver_sw_release") or info.get("ver_sw")
-    fw = f"PX4 {info.get('ver_sw', '')}".strip() if fw is not None else None
-    params = {}
-    for k, v in ulog.initial_parameters.items():
-        try:
-            params[k] = float(v)
-        except (TypeError, ValueError):  # a corrupt parameter record decodes as bytes
-            continue
-    mav_type = params.get("MAV_TYPE")
-    vehicle = _MAV_TYPES.get(int(mav_type), f"MAV_TYPE {int(mav_type)}") if mav_type is not None else None
-    counts = {}
-    for d in ulog.data_list:
-        key = d.name if d.multi_id == 0 else f"{d.name}[{d.multi_id}]"
-        counts[key] = int(len(d.data["timestamp"]))
-    ex = Extraction("ulog", "PX4", fw, vehicle, params=params, message_counts=dict(sorted(counts.items())))
-    if info.get("ver_hw"):
-        ex.notes["hardware"] = str(info["ver_hw"])
-
-    def topic(name, multi=0):
-        for d in ulog.data_list:
-            if d.name == name and d.multi_id == multi:
-                return d.data
-        return None
-
-    lp = topic("vehicle_local_position")
-    if lp is not None:
-        ts = lp["timestamp"] * 1e-6
-        for col, fld in (("x_m", "x"), ("y_m", "y"), ("z_m", "z"), ("vx_m_s", "vx"), ("vy_m_s", "vy"),
-                         ("vz_m_s", "vz")):
-            ex.put(col, ts, lp[fld], f"vehicle_local_position.{fld}")
-    else:
-        ex.warnings.append("no vehicle_local_position topic")
-    att = topic("vehicle_attitude")
-    if att is not None:
-        r, p, y = quaternion_to_euler(att["q[0]"], att["q[1]"], att["q[2]"], att["q[3]"])
-        ts = att["timestamp"] * 1e-6
-        ex.put("roll_rad", ts, r, "vehicle_attitude.q", "angle")
-        ex.put("pitch_rad", ts, p, "vehicle_attitude.q", "angle")
-        ex.put("yaw_rad", ts, y, "vehicle_attitude.q", "angle")
-    bats = sorted(d.multi_id for d in ulog.data_list if d.name == "battery_status")
-    if bats:
-        b = topic("battery_status", bats[0])
-        label = f"battery_status[{bats[0]}]"
-        ts = b["timestamp"] * 1e-6
-        v = np.where(b["voltage_v"] > 0, b["voltage_v"], np.nan)
-        i = np.where(b["current_a"] >= 0, b["current_a"], np.nan)  # -1 = not measured
-        ex.put("batt_voltage_v", ts, v, f"{label}.voltage_v")
-        ex.put("batt_current_a", ts, i, f"{label}.current_a")
-        ex.put("batt_power_w", ts, v * i, f"{label}.voltage_v*current_a")
-        soc = np.where(b["remaining"] >= 0, b["remaining"], np.nan)
-        ex.put("batt_soc", ts, soc, f"{label}.remaining")
-        if len(bats) > 1:
-            ex.notes["other_batteries"] = ", ".join(f"battery_status[{k}]" for k in bats[1:])
-    return ex
-
-
-# --- MAVLink telemetry log -------------------------------------------------------------------------------------------
-_AUTOPILOTS = {3: "ArduPilot", 12: "PX4", 0: "generic"}
-_UINT16_MAX = 65535
-
-
-def _vehicle_system(tlog):
-    """(sysid, autopilot, mav_type) of the vehicle: the system whose component 1 heartbeats as an autopilot."""
-    hb = tlog.read("HEARTBEAT")
-    if hb is None or len(hb) == 0:
-        return None, None, None
-    ok = (hb.columns["autopilot"] != 8) & (hb.columns["type"] != 6)  # not INVALID, not a GCS
-    if not ok.any():
-        return None, None, None
-    sys_ids, counts = np.unique(hb.sysid[ok], return_counts=True)
-    sysid = int(sys_ids[np.argmax(counts)])
-    sel = ok & (hb.sysid == sysid)
-    return sysid, int(np.bincount(hb.columns["autopilot"][sel]).argmax()), int(np.bincount(hb.columns["type"][sel]).argmax())
-
-
-class _BootClock:
-    """Maps tlog receive times to the vehicle's time since boot, for the longest boot session in the log.
-
-    Messages with ``time_boot_ms`` give the map directly; others (SYS_STATUS, BATTERY_STATUS, ...) are placed by
-    interpolating the receive-time -> boot-time pairs of the session. A reboot shows as boot time going back.
-    """
-
-    def __init__(self, recv_us, boot_s, boots, t0_us, t1_us):
-        self.recv_us, self.boot, self.boots, self.t0_us, self.t1_us = recv_us, boot_s, boots, t0_us, t1_us
-
-    @classmethod
-    def from_tables(cls, tables):
-        recv, boot = [], []
-        for t, m in tables:
-            if t is not None:
-                recv.append(t.timestamp_us[m].astype(np.int64))
-                boot.append(t.columns["time_boot_ms"][m] * 1e-3)
-        if not recv:
-            return None
-        recv = np.concatenate(recv)
-        boot = np.concatenate(boot)
-        order = np.argsort(recv, kind="stable")
-        recv, boot = recv[order], boot[order]
-        cuts = np.flatnonzero(np.diff(boot) < -1.0) + 1  # boot time going back by more than 1 s: a reboot
-        edges = np.concatenate([[0], cuts, [recv.size]])
-        k = int(np.argmax([recv[e - 1] - recv[s] for s, e in zip(edges[:-1], edges[1:])]))
-        s, e = edges[k], edges[k + 1]
-        # Within a session the boot time is monotone; a stray late packet must not fold the map.
-        b = np.maximum.accumulate(boot[s:e])
-        return cls(recv[s:e], b, len(edges) - 1, int(recv[s]), int(recv[e - 1]))
-
-    def boot_s(self, recv_us, time_boot_ms=None):
-        recv_us = np.asarray(recv_us, np.int64)
-        inside = (recv_us >= self.t0_us - 500_000) & (recv_us <= self.t1_us + 500_000)
-        if time_boot_ms is not None:
-            b = np.asarray(time_boot_ms, float) * 1e-3
-            expect = np.interp(recv_us, self.recv_us, self.boot)
-            ok = inside & (np.abs(b - expect) < 5.0)  # a message from another boot session
-            return np.where(ok, b, np.nan)
-        return np.where(inside, np.interp(recv_us, self.recv_us, self.boot), np.nan)
-
-
-def extract_tlog(tlog) -> Extraction:
-    """Canonical channels of an opened :class:`~logtools.readers.tlog.TlogLog`."""
-    sysid, autopilot, mav_type = _vehicle_system(tlog)
-    vendor = _AUTOPILOTS.get(autopilot, f"MAV_AUTOPILOT {autopilot}") if autopilot is not None else "unknown"
-    vehicle = _MAV_TYPES.get(mav_type, f"MAV_TYPE {mav_type}") if mav_type is not None else None
-    ex = Extraction("tlog", vendor, None, vehicle, message_counts=tlog.counts())
-
-    def table(name):
-        t = tlog.read(name)
-        if t is None or len(t) == 0:
-            return None, None
-        mask = (t.sysid == sysid) if sysid is not None else np.ones(len(t), bool)
-        return (t, mask) if mask.any() else (None, None)
-
-    clock = _BootClock.from_tables([table(n) for n in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")])
-    if clock is None:
-        ex.notes["time_base"] = "no message with time_boot_ms: time_s counts from the first tlog record"
-    elif clock.boots > 1:
-        ex.warnings.append(f"the vehicle booted {clock.boots} times during this log; the dataset holds the longest "
-                           f"boot session ({clock.t0_us * 1e-6:.0f}..{clock.t1_us * 1e-6:.0f} s UNIX time)")
-
-    def boot_time(t, m):
-        """Seconds since boot of the selected rows, NaN for rows outside the boot session kept."""
-        if clock is None:
-            return t.timestamp_us[m] * 1e-6 - t.timestamp_us[0] * 1e-6
-        return clock.boot_s(t.timestamp_us[m], t.columns["time_boot_ms"][m] if "time_boot_ms" in t.columns else None)
-
-    params = {}
-    t, m = table("PARAM_VALUE")
-    if t is not None:
-        for pid, val in zip(t.columns["param_id"][m], t.columns["param_value"][m]):
-            params[str(pid)] = float(val)
-    ex.params = params
-
-    t, m = table("LOCAL_POSITION_NED")
-    if t is not None:
-        ts = boot_time(t, m)
-        for col, fld in (("x_m", "x"), ("y_m", "y"), ("z_m", "z"), ("vx_m_s", "vx"), ("vy_m_s", "vy"),
-                         ("vz_m_s", "vz")):
-            ex.put(col, ts, t.columns[fld][m], f"LOCAL_POSITION_NED.{fld}")
-    else:
-        ex.warnings.append("no LOCAL_POSITION_NED messages")
-    t, m = table("ATTITUDE")
-    if t is not None:
-        ts = boot_time(t, m)
-        for col, fld in (("roll_rad", "roll"), ("pitch_rad", "pitch"), ("yaw_rad", "yaw")):
-            ex.put(col, ts, t.columns[fld][m], f"ATTITUDE.{fld}", "angle")
-
-    # Flight battery: BATTERY_STATUS id 0 when present (ArduPilot sends one per monitor instance), else SYS_STATUS.
-    t, m = table("BATTERY_STATUS")
-    fuel_ids = set()
-    if t is not None:
-        for bid in np.unique(t.columns["id"][m]):
-            mt = params.get(battery_param_prefix(int(bid)) + "MONITOR")
-            if mt is not None and int(mt) in _NOT_ELECTRICAL:
-                fuel_ids.add(int(bid))
-        m0 = m & (t.columns["id"] == (min(set(np.unique(t.columns["id"][m]).tolist()) - fuel_ids)
-                                       if set(np.unique(t.columns["id"][m]).tolist()) - fuel_ids else -1))
-        if m0.any():
-            ts = boot_time(t, m0)
-            cells = t.columns["voltages"][m0].astype(float)
-            cells = np.where(cells == _UINT16_MAX, 0.0, cells)
-            v = cells.sum(axis=1) / 1000.0
-            if "voltages_ext" in t.columns:
-                ext = t.columns["voltages_ext"][m0].astype(float)
-                v = v + np.where((ext == _UINT16_MAX) | (ext == 0), 0.0, ext).sum(axis=1) / 1000.0
-            v = np.where(v > 0, v, np.nan)
-            i = t.columns["current_battery"][m0].astype(float)
-            i = np.where(i == -1, np.nan, i / 100.0)
-            ex.put("batt_voltage_v", ts, v, "BATTERY_STATUS.voltages")
-            ex.put("batt_current_a", ts, i, "BATTERY_STATUS.current_battery")
-            ex.put("batt_power_w", ts, v * i, "BATTERY_STATUS.voltages*current_battery")
-            rem = t.columns["battery_remaining"][m0].astype(float)
-            ex.put("batt_soc", ts, np.where(rem < 0, np.nan, rem / 100.0), "BATTERY_STATUS.battery_remaining")
-    if "batt_voltage_v" not in ex.series:
-        t, m = table("SYS_STATUS")
-        if t is not None:
-            ts = boot_time(t, m)
-            v = t.columns["voltage_battery"][m].astype(float)
-            v = np.where((v == _UINT16_MAX) | (v <= 0), np.nan, v / 1000.0)  # 0: no monitor
-            i = t.columns["current_battery"][m].astype(float)
-            i = np.where(i == -1, np.nan, i / 100.0)
-            rem = t.columns["battery_remaining"][m].astype(float)
-            ex.put("batt_voltage_v", ts, v, "SYS_STATUS.voltage_battery")
-            ex.put("batt_current_a", ts, i, "SYS_STATUS.current_battery")
-            ex.put("batt_power_w", ts, v * i, "SYS_STATUS.voltage_battery*current_battery")
-            ex.put("batt_soc", ts, np.where(rem < 0, np.nan, rem / 100.0), "SYS_STATUS.battery_remaining")
-
-    t, m = table("GENERATOR_STATUS")
-    if t is not None:
-        ts = boot_time(t, m)
-        rpm = t.columns["generator_speed"][m].astype(float)
-        ex.put("gen_rpm", ts, np.where(rpm == _UINT16_MAX, np.nan, rpm), "GENERATOR_STATUS.generator_speed")
-        bus = t.columns["bus_voltage"][m].astype(float)
-        pg = t.columns["power_generated"][m].astype(float)
-        load_i = t.columns["load_current"][m].astype(float)
-        bat_i = t.columns["battery_current"][m].astype(float)
-        ex.put("gen_voltage_v", ts, bus, "GENERATOR_STATUS.bus_voltage")
-        ex.put("gen_power_w", ts, pg, "GENERATOR_STATUS.power_generated")
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ex.put("gen_current_a", ts, np.where(bus > 0, pg / bus, np.nan), "GENERATOR_STATUS.power_generated/bus_voltage")
-        ex.put("load_power_w", ts, load_i * bus, "GENERATOR_STATUS.load_current*bus_voltage")
-        if "batt_current_a" not in ex.series:
-            ex.put("batt_current_a", ts, bat_i, "GENERATOR_STATUS.battery_current")
-            ex.put("batt_power_w", ts, bat_i * bus, "GENERATOR_STATUS.battery_current*bus_voltage")
-    t, m = table("EFI_STATUS")
-    if t is not None:
-        ts = boot_time(t, m)
-        if "gen_rpm" not in ex.series:
-            ex.put("gen_rpm", ts, t.columns["rpm"][m], "EFI_STATUS.rpm")
-        ex.put("fuel_flow_l_h", ts, t.columns["fuel_flow"][m] * 0.06, "EFI_STATUS.fuel_flow (cm³/min × 0.06)")
-        ex.put("fuel_consumed_l_total", ts, unreset_counter(t.columns["fuel_consumed"][m] / 1000.0),
-               "EFI_STATUS.fuel_consumed", "hold")
-    return ex

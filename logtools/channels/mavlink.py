@@ -1,0 +1,186 @@
+"""MAVLink telemetry logs (``.tlog``): what the messages a ground station recorded mean, on the vehicle's boot
+clock (a tlog stamps each message with the ground station's wall time).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from logtools.channels.ardupilot import NOT_ELECTRICAL_MONITORS, battery_param_prefix
+from logtools.channels.extraction import MAV_TYPE_NAMES, Extraction, unreset_counter
+
+
+_AUTOPILOTS = {3: "ArduPilot", 12: "PX4", 0: "generic"}
+_UINT16_MAX = 65535
+
+
+def _vehicle_system(tlog):
+    """(sysid, autopilot, mav_type) of the vehicle: the system whose component 1 heartbeats as an autopilot."""
+    hb = tlog.read("HEARTBEAT")
+    if hb is None or len(hb) == 0:
+        return None, None, None
+    ok = (hb.columns["autopilot"] != 8) & (hb.columns["type"] != 6)  # not INVALID, not a GCS
+    if not ok.any():
+        return None, None, None
+    sys_ids, counts = np.unique(hb.sysid[ok], return_counts=True)
+    sysid = int(sys_ids[np.argmax(counts)])
+    sel = ok & (hb.sysid == sysid)
+    return sysid, int(np.bincount(hb.columns["autopilot"][sel]).argmax()), int(np.bincount(hb.columns["type"][sel]).argmax())
+
+
+class _BootClock:
+    """Maps tlog receive times to the vehicle's time since boot, for the longest boot session in the log.
+
+    Messages with ``time_boot_ms`` give the map directly; others (SYS_STATUS, BATTERY_STATUS, ...) are placed by
+    interpolating the receive-time -> boot-time pairs of the session. A reboot shows as boot time going back.
+    """
+
+    def __init__(self, recv_us, boot_s, boots, t0_us, t1_us):
+        self.recv_us, self.boot, self.boots, self.t0_us, self.t1_us = recv_us, boot_s, boots, t0_us, t1_us
+
+    @classmethod
+    def from_tables(cls, tables):
+        recv, boot = [], []
+        for t, m in tables:
+            if t is not None:
+                recv.append(t.timestamp_us[m].astype(np.int64))
+                boot.append(t.columns["time_boot_ms"][m] * 1e-3)
+        if not recv:
+            return None
+        recv = np.concatenate(recv)
+        boot = np.concatenate(boot)
+        order = np.argsort(recv, kind="stable")
+        recv, boot = recv[order], boot[order]
+        cuts = np.flatnonzero(np.diff(boot) < -1.0) + 1  # boot time going back by more than 1 s: a reboot
+        edges = np.concatenate([[0], cuts, [recv.size]])
+        k = int(np.argmax([recv[e - 1] - recv[s] for s, e in zip(edges[:-1], edges[1:])]))
+        s, e = edges[k], edges[k + 1]
+        # Within a session the boot time is monotone; a stray late packet must not fold the map.
+        b = np.maximum.accumulate(boot[s:e])
+        return cls(recv[s:e], b, len(edges) - 1, int(recv[s]), int(recv[e - 1]))
+
+    def boot_s(self, recv_us, time_boot_ms=None):
+        recv_us = np.asarray(recv_us, np.int64)
+        inside = (recv_us >= self.t0_us - 500_000) & (recv_us <= self.t1_us + 500_000)
+        if time_boot_ms is not None:
+            b = np.asarray(time_boot_ms, float) * 1e-3
+            expect = np.interp(recv_us, self.recv_us, self.boot)
+            ok = inside & (np.abs(b - expect) < 5.0)  # a message from another boot session
+            return np.where(ok, b, np.nan)
+        return np.where(inside, np.interp(recv_us, self.recv_us, self.boot), np.nan)
+
+
+def extract_tlog(tlog) -> Extraction:
+    """Canonical channels of an opened :class:`~logtools.readers.tlog.TlogLog`."""
+    sysid, autopilot, mav_type = _vehicle_system(tlog)
+    vendor = _AUTOPILOTS.get(autopilot, f"MAV_AUTOPILOT {autopilot}") if autopilot is not None else "unknown"
+    vehicle = MAV_TYPE_NAMES.get(mav_type, f"MAV_TYPE {mav_type}") if mav_type is not None else None
+    ex = Extraction("tlog", vendor, None, vehicle, message_counts=tlog.counts())
+
+    def table(name):
+        t = tlog.read(name)
+        if t is None or len(t) == 0:
+            return None, None
+        mask = (t.sysid == sysid) if sysid is not None else np.ones(len(t), bool)
+        return (t, mask) if mask.any() else (None, None)
+
+    clock = _BootClock.from_tables([table(n) for n in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")])
+    if clock is None:
+        ex.notes["time_base"] = "no message with time_boot_ms: time_s counts from the first tlog record"
+    elif clock.boots > 1:
+        ex.warnings.append(f"the vehicle booted {clock.boots} times during this log; the dataset holds the longest "
+                           f"boot session ({clock.t0_us * 1e-6:.0f}..{clock.t1_us * 1e-6:.0f} s UNIX time)")
+
+    def boot_time(t, m):
+        """Seconds since boot of the selected rows, NaN for rows outside the boot session kept."""
+        if clock is None:
+            return t.timestamp_us[m] * 1e-6 - t.timestamp_us[0] * 1e-6
+        return clock.boot_s(t.timestamp_us[m], t.columns["time_boot_ms"][m] if "time_boot_ms" in t.columns else None)
+
+    params = {}
+    t, m = table("PARAM_VALUE")
+    if t is not None:
+        for pid, val in zip(t.columns["param_id"][m], t.columns["param_value"][m]):
+            params[str(pid)] = float(val)
+    ex.params = params
+
+    t, m = table("LOCAL_POSITION_NED")
+    if t is not None:
+        ts = boot_time(t, m)
+        for col, fld in (("x_m", "x"), ("y_m", "y"), ("z_m", "z"), ("vx_m_s", "vx"), ("vy_m_s", "vy"),
+                         ("vz_m_s", "vz")):
+            ex.put(col, ts, t.columns[fld][m], f"LOCAL_POSITION_NED.{fld}")
+    else:
+        ex.warnings.append("no LOCAL_POSITION_NED messages")
+    t, m = table("ATTITUDE")
+    if t is not None:
+        ts = boot_time(t, m)
+        for col, fld in (("roll_rad", "roll"), ("pitch_rad", "pitch"), ("yaw_rad", "yaw")):
+            ex.put(col, ts, t.columns[fld][m], f"ATTITUDE.{fld}", "angle")
+
+    # Flight battery: BATTERY_STATUS id 0 when present (ArduPilot sends one per monitor instance), else SYS_STATUS.
+    t, m = table("BATTERY_STATUS")
+    fuel_ids = set()
+    if t is not None:
+        for bid in np.unique(t.columns["id"][m]):
+            mt = params.get(battery_param_prefix(int(bid)) + "MONITOR")
+            if mt is not None and int(mt) in NOT_ELECTRICAL_MONITORS:
+                fuel_ids.add(int(bid))
+        m0 = m & (t.columns["id"] == (min(set(np.unique(t.columns["id"][m]).tolist()) - fuel_ids)
+                                       if set(np.unique(t.columns["id"][m]).tolist()) - fuel_ids else -1))
+        if m0.any():
+            ts = boot_time(t, m0)
+            cells = t.columns["voltages"][m0].astype(float)
+            cells = np.where(cells == _UINT16_MAX, 0.0, cells)
+            v = cells.sum(axis=1) / 1000.0
+            if "voltages_ext" in t.columns:
+                ext = t.columns["voltages_ext"][m0].astype(float)
+                v = v + np.where((ext == _UINT16_MAX) | (ext == 0), 0.0, ext).sum(axis=1) / 1000.0
+            v = np.where(v > 0, v, np.nan)
+            i = t.columns["current_battery"][m0].astype(float)
+            i = np.where(i == -1, np.nan, i / 100.0)
+            ex.put("batt_voltage_v", ts, v, "BATTERY_STATUS.voltages")
+            ex.put("batt_current_a", ts, i, "BATTERY_STATUS.current_battery")
+            ex.put("batt_power_w", ts, v * i, "BATTERY_STATUS.voltages*current_battery")
+            rem = t.columns["battery_remaining"][m0].astype(float)
+            ex.put("batt_soc", ts, np.where(rem < 0, np.nan, rem / 100.0), "BATTERY_STATUS.battery_remaining")
+    if "batt_voltage_v" not in ex.series:
+        t, m = table("SYS_STATUS")
+        if t is not None:
+            ts = boot_time(t, m)
+            v = t.columns["voltage_battery"][m].astype(float)
+            v = np.where((v == _UINT16_MAX) | (v <= 0), np.nan, v / 1000.0)  # 0: no monitor
+            i = t.columns["current_battery"][m].astype(float)
+            i = np.where(i == -1, np.nan, i / 100.0)
+            rem = t.columns["battery_remaining"][m].astype(float)
+            ex.put("batt_voltage_v", ts, v, "SYS_STATUS.voltage_battery")
+            ex.put("batt_current_a", ts, i, "SYS_STATUS.current_battery")
+            ex.put("batt_power_w", ts, v * i, "SYS_STATUS.voltage_battery*current_battery")
+            ex.put("batt_soc", ts, np.where(rem < 0, np.nan, rem / 100.0), "SYS_STATUS.battery_remaining")
+
+    t, m = table("GENERATOR_STATUS")
+    if t is not None:
+        ts = boot_time(t, m)
+        rpm = t.columns["generator_speed"][m].astype(float)
+        ex.put("gen_rpm", ts, np.where(rpm == _UINT16_MAX, np.nan, rpm), "GENERATOR_STATUS.generator_speed")
+        bus = t.columns["bus_voltage"][m].astype(float)
+        pg = t.columns["power_generated"][m].astype(float)
+        load_i = t.columns["load_current"][m].astype(float)
+        bat_i = t.columns["battery_current"][m].astype(float)
+        ex.put("gen_voltage_v", ts, bus, "GENERATOR_STATUS.bus_voltage")
+        ex.put("gen_power_w", ts, pg, "GENERATOR_STATUS.power_generated")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ex.put("gen_current_a", ts, np.where(bus > 0, pg / bus, np.nan), "GENERATOR_STATUS.power_generated/bus_voltage")
+        ex.put("load_power_w", ts, load_i * bus, "GENERATOR_STATUS.load_current*bus_voltage")
+        if "batt_current_a" not in ex.series:
+            ex.put("batt_current_a", ts, bat_i, "GENERATOR_STATUS.battery_current")
+            ex.put("batt_power_w", ts, bat_i * bus, "GENERATOR_STATUS.battery_current*bus_voltage")
+    t, m = table("EFI_STATUS")
+    if t is not None:
+        ts = boot_time(t, m)
+        if "gen_rpm" not in ex.series:
+            ex.put("gen_rpm", ts, t.columns["rpm"][m], "EFI_STATUS.rpm")
+        ex.put("fuel_flow_l_h", ts, t.columns["fuel_flow"][m] * 0.06, "EFI_STATUS.fuel_flow (cm³/min × 0.06)")
+        ex.put("fuel_consumed_l_total", ts, unreset_counter(t.columns["fuel_consumed"][m] / 1000.0),
+               "EFI_STATUS.fuel_consumed", "hold")
+    return ex
