@@ -19,7 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from infra.errors import LogError
-from logtools.readers import tlog as T
+from logtools.readers import mavlink_dialect, tlog_walk
+from logtools.readers.tlog import decode_chars
 from logtools.readers.tlog import TlogLog, TlogTable
 from tests.logpaths import LARGE_TLOG, SMALL_BIN, SMALL_TLOG, any_log
 
@@ -494,15 +495,15 @@ def test_truncated_logs_drop_only_the_cut_frame(tmp_path):
             continue
         assert counts == dict(sorted(expected.items())), cut
         # the cut frame is counted as dropped when its marker made it into the file
-        assert bad == (1 if cut - last_end > T.TIME_BYTES else 0), cut
+        assert bad == (1 if cut - last_end > tlog_walk.TIME_BYTES else 0), cut
 
 
 # -- the vectorised walk against the rules stated sequentially ---------------------------------------------------------
 def _same_walk(data: bytes) -> None:
     buf = np.frombuffer(data, np.uint8)
-    dia = T.dialect()
-    fr, valid, _, walk = T._walk_vectorised(buf, dia)
-    records, ref_valid, ref_truncated = T._walk_sequential(buf, dia)
+    dia = mavlink_dialect.dialect()
+    fr, valid, _, walk = tlog_walk.walk_vectorised(buf, dia)
+    records, ref_valid, ref_truncated = tlog_walk.walk_sequential(buf, dia)
     assert fr.pos.tolist() == records
     assert valid.tolist() == ref_valid
     assert walk.truncated == ref_truncated
@@ -544,12 +545,12 @@ def test_walk_does_not_depend_on_timestamps():
     """Records whose times share no prefix (the fast path's filter misses them all) are still all found."""
     data = bytearray(any_log("uavlogviewer_vtol.tlog").read_bytes()[:60_000])
     buf = np.frombuffer(bytes(data), np.uint8)
-    fr, valid, _, _ = T._walk_vectorised(buf, T.dialect())
+    fr, valid, _, _ = tlog_walk.walk_vectorised(buf, mavlink_dialect.dialect())
     rng = np.random.default_rng(5)
     for p in fr.pos.tolist():
         data[p:p + 8] = rng.integers(0, 256, 8, dtype=np.uint8).tobytes()
     _same_walk(bytes(data))
-    fr2, valid2, _, _ = T._walk_vectorised(np.frombuffer(bytes(data), np.uint8), T.dialect())
+    fr2, valid2, _, _ = tlog_walk.walk_vectorised(np.frombuffer(bytes(data), np.uint8), mavlink_dialect.dialect())
     assert fr2.pos.tolist() == fr.pos.tolist() and valid2.tolist() == valid.tolist()
 
 
@@ -574,7 +575,7 @@ def test_concatenated_logs_resynchronise(tmp_path):
 def test_crc_matches_pymavlink(data):
     from pymavlink.generator.mavcrc import x25crc
 
-    assert T.crc16_mcrf4xx(data) == x25crc(data).crc
+    assert tlog_walk.crc16_mcrf4xx(data) == x25crc(data).crc
 
 
 @settings(max_examples=150, deadline=None)
@@ -601,7 +602,7 @@ def test_vectorised_crc_on_any_length(plen, v2, seed, corrupt):
     data = b"".join(struct.pack(">Q", 1000 + i) + bytes(frame) for i in range(3))
     buf = np.frombuffer(b"\x00" + data, np.uint8)
     pos = np.array([1 + i * (8 + len(frame)) for i in range(3)], np.int64)
-    valid, ids = T._validate(buf, T.dialect(), T._frame_shapes(buf, pos))
+    valid, ids = tlog_walk.validate_frames(buf, mavlink_dialect.dialect(), tlog_walk.frame_shapes(buf, pos))
     length_changed = corrupt and frame[1] != plen
     if not corrupt:
         assert valid.all() and (ids == msgid).all()
@@ -612,7 +613,7 @@ def test_vectorised_crc_on_any_length(plen, v2, seed, corrupt):
 @pytest.mark.parametrize("dialect_name", ["ardupilotmega", "all"])
 def test_char_fields_decode_as_pymavlink_does(dialect_name):
     """For every char field of the dialect, the same bytes give the same str as pymavlink's message class."""
-    dia = T.dialect(dialect_name)
+    dia = mavlink_dialect.dialect(dialect_name)
     samples = [b"ATT_RATE\x00junk", b"\xe9t\xe9", b"plain", b"", b"\x00lead", b"tab\tnl\n"]
     checked = 0
     for cls in dia.classes.values():
@@ -620,7 +621,7 @@ def test_char_fields_decode_as_pymavlink_does(dialect_name):
         for field in lay.char_fields:
             n = lay.dtype[field].itemsize
             raws = [s[:n] for s in samples]
-            ours = T._decode_chars(np.array(raws, dtype=f"S{n}"))
+            ours = decode_chars(np.array(raws, dtype=f"S{n}"))
             for raw, got in zip(raws, ours):
                 args = _message_args(cls, np.random.default_rng(0), zero=True)
                 args[cls.fieldnames.index(field)] = raw.ljust(n, b"\x00")
@@ -630,7 +631,7 @@ def test_char_fields_decode_as_pymavlink_does(dialect_name):
 
 
 def test_layouts_come_from_pymavlink():
-    dia = T.dialect()
+    dia = mavlink_dialect.dialect()
     for mid, cls in dia.classes.items():
         lay = dia.layout(mid)
         assert lay.dtype.itemsize == cls.unpacker.size
