@@ -1,11 +1,13 @@
 # Two entry points (README): `make demo` runs the main job, `make test` runs the tests.
+# `make docs` regenerates every figure of README.md and docs/ (docs/regenerate.py); `make bench` runs the benchmarks
+# and writes their timings into docs/benchmarks.md.
 # Each builds its own virtual environment in .venv from pyproject.toml on first use.
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed-stamp
 export MAVLINK20 := 1
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,7 +22,10 @@ test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
 
 bench: $(STAMP)
-	$(VENV)/bin/python -m bench.run_all
+	$(VENV)/bin/python -m bench.run_all --write-docs
+
+docs: $(STAMP)
+	$(VENV)/bin/python docs/regenerate.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis
