@@ -15,7 +15,8 @@ import pytest
 
 from logtools.dataset import write_parquet
 from infra.errors import LogError
-from logtools.report import Progress, _envelope, render_report, simulate_open_loop
+from logtools.report import Progress, render_report
+from logtools.report.figures import envelope, simulate_open_loop
 from sitl.model.thesis import THESIS_TABLE_6_1 as P
 from tests.logpaths import small_log
 from tests.logtools.simdata import thesis_dataset
@@ -222,15 +223,15 @@ def test_envelope_keeps_spikes_and_gaps():
     y = np.sin(t / 50.0)
     y[123_457] = 40.0
     y[50_000:60_000] = np.nan
-    tt, yy = _envelope(t, y)
+    tt, yy = envelope(t, y)
     assert tt.size <= 4000 and np.nanmax(yy) == 40.0
     assert np.all(np.diff(tt) > 0)
     assert np.isnan(yy[(tt > 5_100) & (tt < 5_900)]).all()
 
 
 def test_yaw_through_south_is_unwrapped_for_plotting():
-    from logtools.report import _unwrap
+    from logtools.report.figures import unwrap_measured
 
     yaw = np.array([3.0, 3.1, -3.1, -3.0, np.nan, -2.9])
-    u = _unwrap(yaw)
+    u = unwrap_measured(yaw)
     assert np.all(np.abs(np.diff(u[:4])) < 0.3) and np.isnan(u[4]) and u[5] == pytest.approx(-2.9 + 2 * np.pi)
