@@ -1,7 +1,18 @@
-"""``logtools`` command line: ``ingest`` and ``info`` (identify, report and view join them as they land).
+"""``logtools`` command line, one subcommand per job:
+
+    logtools ingest LOG... -o OUT.parquet|OUTDIR [--rate HZ] [--mass-kg KG]   logs (.bin .tlog .ulg) to datasets
+    logtools info LOG [--json]                                                what a log holds
+    logtools identify DATASET... -o params.json|OUTDIR [--model hybrid|thesis] [--segment T0:T1] [--dry-mass-kg KG]
+    logtools report DATASET [params.json] [-o DIR]                            PNG figures and report.html
+    logtools view DATASET [--rerun-save F.rrd | --rerun-connect [URL] | --rerun-spawn]   the Rerun dashboard
+
+``ingest`` and ``identify`` take one input to one file, or several inputs (or folders, whose tree is mirrored) into
+an output folder with a table of every job (``fleet.parquet``, ``identify.parquet``: :mod:`logtools.fleet`); a
+folder run goes on past a bad input and can run on Dask (``--workers N`` locally, ``--scheduler ADDR``,
+``--dask-dashboard HOST:PORT``; :mod:`infra.cluster`).
 
 Exit codes (DESIGN.md): 0 done; 2 bad input or usage, with one line on stderr naming the file and the problem and no
-partial output; 1 a bug.
+partial output (a folder run: 2 when any input was bad or failed); 130 interrupted; 1 a bug.
 """
 
 from __future__ import annotations

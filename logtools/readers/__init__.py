@@ -1,12 +1,19 @@
-"""Log readers: bytes to arrays, one module per format. What the messages mean lives in :mod:`logtools.channels`."""
+"""Log readers: bytes to arrays, one reader per format. What the messages mean lives in :mod:`logtools.channels`.
+
+DataFlash ``.bin``: :mod:`~logtools.readers.dataflash_walk` finds the records, :mod:`~logtools.readers.dataflash`
+decodes them. MAVLink ``.tlog``: :mod:`~logtools.readers.tlog_walk` finds and checks the frames with the layouts of
+:mod:`~logtools.readers.mavlink_dialect`, :mod:`~logtools.readers.tlog` decodes them. PX4 ``.ulg``:
+:mod:`~logtools.readers.ulog` (pyulog). :func:`detect_format` tells the formats apart by content.
+"""
 
 from __future__ import annotations
 
 import os
 
+from infra.dataflash import FMT_ID, HEAD1, HEAD2
 from infra.errors import LogError
 
-_DATAFLASH_HEAD = b"\xa3\x95\x80"
+_DATAFLASH_HEAD = bytes([HEAD1, HEAD2, FMT_ID])  # the first FMT record's header
 _ULOG_MAGIC = b"ULog\x01\x12\x35"
 
 
@@ -26,7 +33,7 @@ def detect_format(path: str | os.PathLike) -> str:
         raise LogError(path, "empty file")
     if head.startswith(_ULOG_MAGIC):
         return "ulog"
-    if head.startswith(b"\xa3\x95") or _DATAFLASH_HEAD in head[:4096]:
+    if head.startswith(_DATAFLASH_HEAD[:2]) or _DATAFLASH_HEAD in head[:4096]:
         return "dataflash"
     if len(head) >= 9 and head[8] in (0xFE, 0xFD):
         return "tlog"
