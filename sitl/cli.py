@@ -12,7 +12,8 @@ the ground, as an operator hands a vehicle to a companion computer (``companion 
 ``--signing-key`` turns on MAVLink 2 signing as ArduPilot does with a key set: FILE holds the 32-byte secret key,
 either as exactly 32 raw bytes or as 64 hex digits (surrounding whitespace/newline allowed); an all-zero key is
 refused (ArduPilot takes it as "no signing"). The vehicle then signs everything it sends and drops, counting them,
-incoming packets that are unsigned or wrongly signed (RADIO_STATUS excepted, see :mod:`sitl.mavlink_vehicle`).
+incoming packets that are unsigned or wrongly signed (RADIO_STATUS excepted, see
+:mod:`sitl.mavlink_vehicle.endpoint`). ``--log`` writes the flight's DataFlash log (:mod:`sitl.flightlog`).
 Exit codes as DESIGN.md: 0 done, 2 bad usage (one line on stderr), 3 lockstep companion lost (10 s of silence
 after it started the clock), 1 a bug.
 """
@@ -108,7 +109,8 @@ def _load_plant_class(spec: str):
 
 
 def run(args) -> int:
-    from sitl.mavlink_vehicle import Clock, MavlinkVehicle, load_signing_key, parse_out
+    from infra.mavlink.signing import load_signing_key
+    from sitl.mavlink_vehicle import Clock, MavlinkVehicle, parse_out
     from infra.mavlink.mission import mission_items_from_waypoints
     from sitl.vehicle import PARAMS, Vehicle
 

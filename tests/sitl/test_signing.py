@@ -23,7 +23,8 @@ from pymavlink import mavutil  # noqa: E402
 
 from infra.mavlink import dialect  # noqa: E402
 from sitl.cli import main  # noqa: E402
-from sitl.mavlink_vehicle import Clock, MavlinkVehicle, load_signing_key, signing_timestamp_now  # noqa: E402
+from infra.mavlink.signing import load_signing_key, signing_timestamp_now  # noqa: E402
+from sitl.mavlink_vehicle import Clock, MavlinkVehicle  # noqa: E402
 from sitl.vehicle import Vehicle  # noqa: E402
 from tests.logpaths import REPO  # noqa: E402
 from tests.sitl import fake_plant  # noqa: E402

@@ -281,7 +281,7 @@ def test_mission_upload_download_and_auto_flight():
     mavlink = mavutil.mavlink
     wps = [(0.0, 0.0, 10.0), (30.0, 0.0, 10.0), (30.0, 30.0, 15.0), (0.0, 0.0, 10.0)]
     with Sim(speed=40.0) as sim:
-        from sitl.mavlink_vehicle import ned_to_global
+        from infra.mavlink.frames import ned_to_global
         items = [(mavlink.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, mavlink.MAV_FRAME_GLOBAL_INT)]  # seq 0: home
         items.append((mavlink.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 10.0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT))
         for n, e, alt in wps:
@@ -658,7 +658,7 @@ def test_wind_message_reports_the_plant_wind_as_ardupilot_does():
     try:
         for _ in range(3):
             v.step()
-        m = ep._build("WIND")
+        m = ep.builder.build("WIND")
         assert m.direction == pytest.approx(270.0, abs=1e-3) and m.speed == pytest.approx(6.0, abs=1e-4)
         d = _m.radians(m.direction)
         back = (-m.speed * _m.cos(d), -m.speed * _m.sin(d), -m.speed_z)

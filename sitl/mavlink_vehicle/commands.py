@@ -1,0 +1,243 @@
+"""What commands the simulated vehicle: COMMAND_LONG / COMMAND_INT (acked as ArduCopter acks them), SET_MODE, the
+GUIDED setpoints (SET_POSITION_TARGET_LOCAL_NED; in lockstep each one also advances the clock one period) and the
+battery setpoint (HYBRID_BATTERY_SETPOINT, or NAMED_VALUE_FLOAT ``HBS_SETP`` as stock firmware carries it).
+
+Unknown commands get COMMAND_ACK UNSUPPORTED, invalid arguments DENIED, refusals in the current state FAILED;
+non-finite or absurd setpoints are dropped and counted (``setpoint_rejected``); battery setpoints beyond
+HYB_BATT_PMAX are clamped by the vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from infra.mavlink import dialect
+from infra.mavlink.commands import (ARM_FORCE_MAGIC, CMD_COMPONENT_ARM_DISARM, CMD_DO_CHANGE_SPEED,
+                                    CMD_DO_ENGINE_CONTROL, CMD_DO_GRIPPER, CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE,
+                                    CMD_LOWEHEISER_SET_STATE, CMD_MISSION_START, CMD_NAV_LAND,
+                                    CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                    CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, MODE_NAMES, RESULT_ACCEPTED,
+                                    RESULT_DENIED, RESULT_FAILED, RESULT_UNSUPPORTED)
+from infra.mavlink.frames import (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_LOCAL_OFFSET_NED, LOCAL_FRAMES, MASK_ACC,
+                                  MASK_FORCE, MASK_POS, MASK_VEL, MASK_YAW, MASK_YAW_RATE)
+from sitl.autopilot import GuidedTarget
+from sitl.mavlink_vehicle.fields import text_field
+from sitl.mavlink_vehicle.streams import DEFAULT_INTERVALS_S
+from sitl.vehicle import Result
+
+#: MAV_RESULT of each :class:`~sitl.vehicle.Result` code.
+RESULT_OF = {"accepted": RESULT_ACCEPTED, "denied": RESULT_DENIED, "failed": RESULT_FAILED}
+#: Largest |position| (m), |velocity| (m/s), |acceleration| (m/s^2) of a GUIDED target taken as meant.
+MAX_ABS_POS_M, MAX_ABS_VEL_M_S, MAX_ABS_ACC_M_S2 = 1.0e5, 100.0, 50.0
+MSG_ID_SET_MODE = 11   # ArduPilot acks SET_MODE with command = the message id
+
+
+class CommandHandler:
+    """The command messages of one :class:`~sitl.mavlink_vehicle.endpoint.MavlinkVehicle` (``endpoint``)."""
+
+    def __init__(self, endpoint):
+        self.ep = endpoint
+
+    def handlers(self) -> dict:
+        """Message type -> ``handler(link, msg)``."""
+        return {"COMMAND_LONG": self._on_command_long, "COMMAND_INT": self._on_command_int,
+                "SET_MODE": self._on_set_mode, "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
+                "HYBRID_BATTERY_SETPOINT": self._on_hybrid_battery_setpoint,
+                "NAMED_VALUE_FLOAT": self._on_named_value_float}
+
+    def _ack(self, link, msg, command: int, result: int) -> None:
+        ack = self.ep.enc.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        self.ep.send(ack, link)
+
+    def _on_command_long(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        self._ack(link, msg, msg.command, self.command(link, msg.command, params, msg))
+
+    def _on_command_int(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z]
+        self._ack(link, msg, msg.command, self.command(link, msg.command, params, msg))
+
+    def command(self, link, cmd: int, p: list[float], msg=None) -> int:
+        """Execute MAV_CMD ``cmd`` with params ``p`` (7 floats); return the MAV_RESULT."""
+        v = self.ep.vehicle
+
+        def res(r: Result) -> int:
+            if not r.ok and r.reason:
+                v.say(r.reason[:50], 4)
+            return RESULT_OF[r.code]
+
+        if cmd == CMD_COMPONENT_ARM_DISARM:
+            if p[0] not in (0.0, 1.0):
+                return RESULT_DENIED
+            return res(v.arm(p[0] == 1.0, force=(p[1] == ARM_FORCE_MAGIC)))
+        if cmd == CMD_DO_SET_MODE:
+            if not all(math.isfinite(x) for x in p[:2]):
+                return RESULT_DENIED
+            if not int(p[0]) & 1:  # only custom modes, as ArduPilot
+                return RESULT_UNSUPPORTED
+            mode = int(p[1])
+            if mode != p[1] or mode not in MODE_NAMES:
+                return RESULT_DENIED
+            return res(v.set_mode(mode))
+        if cmd == CMD_NAV_TAKEOFF:
+            alt = p[6]
+            return res(v.takeoff(None if math.isnan(alt) else alt))
+        if cmd == CMD_NAV_LAND:
+            return res(v.set_mode("LAND"))
+        if cmd == CMD_NAV_RETURN_TO_LAUNCH:
+            return res(v.set_mode("RTL"))
+        if cmd == CMD_MISSION_START:
+            return res(v.set_mode("AUTO"))
+        if cmd == CMD_DO_SET_MISSION_CURRENT:
+            if not math.isfinite(p[0]):
+                return RESULT_DENIED
+            r = v.set_mission_current(int(p[0]))
+            if r.ok:
+                self.ep.send_named("MISSION_CURRENT")
+            return res(r)
+        if cmd == CMD_DO_CHANGE_SPEED:
+            speed = p[1]
+            if not math.isfinite(speed) or speed <= 0:
+                return RESULT_DENIED
+            v.ms.speed_m_s = min(speed, v.autopilot.params.speed_xy_m_s)
+            return RESULT_ACCEPTED
+        if cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            msg_id = 148 if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES else p[0]
+            if not math.isfinite(msg_id):
+                return RESULT_DENIED
+            cls = self.ep.mod.mavlink_map.get(int(msg_id))
+            if cls is None:
+                return RESULT_DENIED
+            name = cls.msgname
+            if name == "PARAM_VALUE" or name == "MISSION_COUNT":
+                return RESULT_UNSUPPORTED
+            ok = self.ep.send_named(name, link)
+            return RESULT_ACCEPTED if ok else RESULT_UNSUPPORTED
+        if cmd == CMD_SET_MESSAGE_INTERVAL:
+            if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+                return RESULT_DENIED
+            cls = self.ep.mod.mavlink_map.get(int(p[0]))
+            if cls is None or cls.msgname not in DEFAULT_INTERVALS_S:
+                return RESULT_UNSUPPORTED if cls is not None else RESULT_DENIED
+            us = p[1]
+            name = cls.msgname
+            if us == -1:
+                self.ep.set_stream_interval(name, None)
+            elif us == 0:
+                self.ep.set_stream_interval(name, DEFAULT_INTERVALS_S[name])
+            elif us > 0:
+                self.ep.set_stream_interval(name, max(us * 1e-6, 0.01), start_now=True)
+            else:
+                return RESULT_DENIED
+            return RESULT_ACCEPTED
+        if cmd == CMD_DO_ENGINE_CONTROL:
+            if p[0] not in (0.0, 1.0):
+                return RESULT_DENIED
+            return res(v.set_engine("run" if p[0] == 1.0 else "stop", v.ms.governor_rpm))
+        if cmd == CMD_LOWEHEISER_SET_STATE:
+            # p2 engine state 0 off / 1 run (2 = idle, our extension); p3 governor 0 manual / 1 governed;
+            # p4 manual throttle % (taken as a speed demand: rpm = 6000 x throttle / 100, the unit's nominal).
+            if not all(math.isfinite(x) for x in p[1:3]) or p[1] not in (0.0, 1.0, 2.0) or p[2] not in (0.0, 1.0):
+                return RESULT_DENIED
+            engine = {0.0: "stop", 1.0: "run", 2.0: "idle"}[p[1]]
+            rpm = None
+            if p[2] == 0.0:
+                if not math.isfinite(p[3]) or not 0.0 <= p[3] <= 100.0:
+                    return RESULT_DENIED
+                rpm = 6000.0 * p[3] / 100.0
+            return res(v.set_engine(engine, rpm))
+        if cmd == CMD_DO_GRIPPER:
+            return res(v.release_payload()) if p[1] == 0.0 else RESULT_ACCEPTED
+        self.ep.count("unsupported_command")
+        return RESULT_UNSUPPORTED
+
+    def _on_set_mode(self, link, msg) -> None:
+        if msg.target_system != self.ep.sysid:
+            self.ep.count("other_system")
+            return
+        if not msg.base_mode & 1:
+            result = RESULT_UNSUPPORTED
+        elif msg.custom_mode not in MODE_NAMES:
+            result = RESULT_DENIED
+        else:
+            result = RESULT_OF[self.ep.vehicle.set_mode(int(msg.custom_mode)).code]
+        self._ack(link, msg, MSG_ID_SET_MODE, result)
+
+    # setpoints ------------------------------------------------------------------------------------------
+    def _on_set_position_target_local_ned(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        try:
+            self._apply_target(msg)
+        finally:
+            if self.ep.clock.lockstep:
+                self.ep.tick()
+
+    def _apply_target(self, msg) -> None:
+        v = self.ep.vehicle
+        mask = msg.type_mask
+        if mask & (MASK_POS | MASK_VEL | MASK_ACC | MASK_YAW | MASK_YAW_RATE) == \
+                (MASK_POS | MASK_VEL | MASK_ACC | MASK_YAW | MASK_YAW_RATE):
+            return  # a pure clock tick
+        groups = {}
+        for key, bits, vals, limit in (("pos", MASK_POS, (msg.x, msg.y, msg.z), MAX_ABS_POS_M),
+                                       ("vel", MASK_VEL, (msg.vx, msg.vy, msg.vz), MAX_ABS_VEL_M_S),
+                                       ("acc", MASK_ACC, (msg.afx, msg.afy, msg.afz), MAX_ABS_ACC_M_S2)):
+            used = mask & bits
+            if used == bits:
+                continue
+            if used != 0 or (key == "acc" and mask & MASK_FORCE):
+                self.ep.count("setpoint_rejected")  # partly ignored vectors and force targets: ArduCopter refuses
+                return
+            arr = np.array(vals, float)
+            if not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > limit):
+                self.ep.count("setpoint_rejected")
+                v.say(f"Guided: bad {key} target ignored", 4)
+                return
+            groups[key] = arr
+        yaw = None if mask & MASK_YAW else msg.yaw
+        yaw_rate = None if mask & MASK_YAW_RATE else msg.yaw_rate
+        if (yaw is not None and not math.isfinite(yaw)) or (yaw_rate is not None and not math.isfinite(yaw_rate)):
+            self.ep.count("setpoint_rejected")
+            return
+        frame = msg.coordinate_frame
+        s = v.state
+        if frame in (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED):
+            c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+            rot = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+            groups = {k: rot @ a for k, a in groups.items()}
+            if yaw is not None and frame == FRAME_BODY_OFFSET_NED:
+                yaw = s.yaw_rad + yaw
+        elif frame not in LOCAL_FRAMES:
+            self.ep.count("setpoint_rejected")
+            return
+        if "pos" in groups and frame in (FRAME_LOCAL_OFFSET_NED, FRAME_BODY_OFFSET_NED, FRAME_BODY_NED):
+            groups["pos"] = groups["pos"] + s.pos_ned_m
+        if not groups and yaw is None and yaw_rate is None:
+            return
+        if not groups:  # yaw only: hold here with that heading
+            groups["pos"] = np.array(v.ms.hold_ned_m if v.ms.hold_ned_m is not None else s.pos_ned_m, float)
+        r = v.set_guided_target(GuidedTarget(groups.get("pos"), groups.get("vel"), groups.get("acc"), yaw, yaw_rate))
+        if not r.ok:
+            self.ep.count("setpoint_refused")
+
+    def _on_hybrid_battery_setpoint(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        self._battery_setpoint(msg.power_w)
+
+    def _on_named_value_float(self, link, msg) -> None:
+        # the transport stock ArduPilot firmware can carry (ardupilot/scripts/hybrid_battery_setpoint.lua reads it)
+        if text_field(msg.name) == dialect.BATTERY_SETPOINT_NAME:
+            self._battery_setpoint(msg.value)
+
+    def _battery_setpoint(self, p: float) -> None:
+        if math.isinf(p):
+            self.ep.count("batt_setpoint_clamped")
+        self.ep.vehicle.set_battery_setpoint(None if math.isnan(p) else p)

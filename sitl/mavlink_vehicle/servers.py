@@ -1,0 +1,290 @@
+"""The simulated vehicle's protocol servers: parameters (PARAM_REQUEST_LIST / _READ / PARAM_SET, each answered with
+PARAM_VALUE) and missions (upload, download, clear, set current; MISSION_ITEM_INT and MISSION_ITEM).
+
+Uploads are driven by the vehicle as ArduPilot drives them: MISSION_REQUEST_INT for each item in turn, re-sent after
+1 s of silence at most 5 times, then the upload is cancelled. Uploaded items are held in their wire form too, so a
+download gives back what went up; a preloaded mission (``sitl run --mission``) is put in that form as ArduPilot stores
+it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from infra.mavlink.commands import (CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_LAND, CMD_NAV_LOITER_TIME,
+                                    CMD_NAV_LOITER_UNLIM, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT)
+from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED, FRAME_MISSION,
+                                  GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES, global_to_ned, ned_to_global)
+from infra.mavlink.mission import MAX_MISSION_ITEMS, MissionItem
+from sitl.mavlink_vehicle.fields import int32, text_field
+from sitl.vehicle import PARAMS
+
+UPLOAD_RETRY_S = 1.0      # silence after which the item is asked for again
+UPLOAD_MAX_RETRIES = 5
+
+
+class ParamServer:
+    """The vehicle's parameters (:data:`sitl.vehicle.PARAMS`) over the parameter protocol of ``endpoint``."""
+
+    def __init__(self, endpoint):
+        self.ep = endpoint
+
+    def handlers(self) -> dict:
+        """Message type -> ``handler(link, msg)``."""
+        return {"PARAM_REQUEST_LIST": self._on_param_request_list, "PARAM_REQUEST_READ": self._on_param_request_read,
+                "PARAM_SET": self._on_param_set}
+
+    def _param_value(self, name: str, link) -> None:
+        names = list(PARAMS)
+        self.ep.send(self.ep.enc.param_value_encode(name.encode("ascii"), float(self.ep.vehicle.params[name]),
+                                                    self.ep.mod.MAV_PARAM_TYPE_REAL32, len(names),
+                                                    names.index(name)), link)
+
+    def _on_param_request_list(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        for name in PARAMS:
+            self._param_value(name, link)
+
+    def _on_param_request_read(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        names = list(PARAMS)
+        name = text_field(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index >= len(names):
+                self.ep.count("param_unknown")
+                return
+            name = names[msg.param_index]
+        if name not in PARAMS:
+            self.ep.count("param_unknown")
+            return
+        self._param_value(name, link)
+
+    def _on_param_set(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        name = text_field(msg.param_id)
+        if name not in PARAMS:
+            self.ep.count("param_unknown")
+            return
+        r = self.ep.vehicle.set_param(name, float(msg.param_value))
+        if not r.ok:
+            self.ep.vehicle.say(r.reason[:50], 4)
+        self._param_value(name, link)  # the echo carries the value now in force (old value if refused)
+
+
+class _Upload:
+    """A mission upload in progress: who sends it, how many items, what has arrived."""
+
+    def __init__(self, link, sysid, compid, count):
+        self.link, self.sysid, self.compid, self.count = link, sysid, compid, count
+        self.items: list = []
+        self.last_wall = 0.0
+        self.retries = 0
+
+
+class MissionServer:
+    """The mission protocol of ``endpoint``: uploads into the vehicle's mission, downloads of it.
+
+    ``raw_mission`` holds the mission in wire form (seq, frame, command, autocontinue, p1..p4, x, y, z; x, y in
+    degrees or metres, scalings undone), ``upload`` the upload in progress.
+    """
+
+    def __init__(self, endpoint):
+        self.ep = endpoint
+        self.upload: _Upload | None = None
+        self.raw_mission: list[tuple] = []   # what was uploaded, for download
+
+    def handlers(self) -> dict:
+        """Message type -> ``handler(link, msg)``."""
+        return {"MISSION_COUNT": self._on_mission_count, "MISSION_ITEM_INT": self._on_mission_item_int,
+                "MISSION_ITEM": self._on_mission_item, "MISSION_REQUEST_LIST": self._on_mission_request_list,
+                "MISSION_REQUEST_INT": self._on_mission_request_int,
+                "MISSION_REQUEST": self._on_mission_request_int,
+                "MISSION_ACK": self._on_mission_ack,
+                "MISSION_CLEAR_ALL": self._on_mission_clear_all, "MISSION_SET_CURRENT": self._on_mission_set_current}
+
+    def service(self) -> None:
+        """Wall-clock chore: ask again for the item an upload waits for, or give the upload up."""
+        up = self.upload
+        if up is not None and time.monotonic() - up.last_wall > UPLOAD_RETRY_S:
+            if up.retries >= UPLOAD_MAX_RETRIES:
+                self.upload = None
+                self._mission_ack(up.link, up.sysid, up.compid, self.ep.mod.MAV_MISSION_OPERATION_CANCELLED)
+            else:
+                up.retries += 1
+                self._request_next()
+
+    def _mission_ack(self, link, sysid, compid, result: int, mission_type: int = 0) -> None:
+        self.ep.send(self.ep.enc.mission_ack_encode(sysid, compid, result, mission_type), link)
+
+    def _on_mission_count(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype = getattr(msg, "mission_type", 0)
+        if mtype != 0:
+            self._mission_ack(link, *src, self.ep.mod.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if msg.count > MAX_MISSION_ITEMS:
+            self._mission_ack(link, *src, self.ep.mod.MAV_MISSION_NO_SPACE)
+            return
+        if msg.count == 0:
+            self.raw_mission = []
+            self.ep.vehicle.set_mission([])
+            self._mission_ack(link, *src, self.ep.mod.MAV_MISSION_ACCEPTED)
+            return
+        self.upload = _Upload(link, *src, msg.count)
+        self._request_next()
+
+    def _request_next(self) -> None:
+        up = self.upload
+        up.last_wall = time.monotonic()
+        self.ep.send(self.ep.enc.mission_request_int_encode(up.sysid, up.compid, len(up.items)), up.link)
+
+    def _on_mission_item_int(self, link, msg, scale: float = 1e-7) -> None:
+        if not self.ep.for_us(msg):
+            return
+        up = self.upload
+        if up is None or getattr(msg, "mission_type", 0) != 0:
+            self.ep.count("mission_unexpected")
+            return
+        if msg.seq != len(up.items):
+            self.ep.count("mission_out_of_sequence")
+            self._request_next()
+            return
+        frame = msg.frame
+        local = frame in LOCAL_FRAMES
+        xs = 1e-4 if local and scale != 1.0 else scale  # MISSION_ITEM_INT: local x, y are m * 1e4
+        raw = (msg.seq, frame, msg.command, msg.autocontinue, msg.param1, msg.param2, msg.param3, msg.param4,
+               msg.x * xs, msg.y * xs, msg.z)
+        if not all(math.isfinite(x) for x in raw[8:]):
+            self.upload = None
+            self._mission_ack(link, up.sysid, up.compid, self.ep.mod.MAV_MISSION_INVALID)
+            return
+        up.items.append(raw)
+        if len(up.items) < up.count:
+            self._request_next()
+            return
+        self.upload = None
+        try:
+            items = [self._to_item(r) for r in up.items]
+        except ValueError:
+            self._mission_ack(link, up.sysid, up.compid, self.ep.mod.MAV_MISSION_UNSUPPORTED_FRAME)
+            return
+        self.raw_mission = up.items
+        self.ep.vehicle.set_mission(items)
+        self._mission_ack(link, up.sysid, up.compid, self.ep.mod.MAV_MISSION_ACCEPTED)
+        self.ep.vehicle.say(f"Flight plan received ({len(items)} items)")
+
+    def _on_mission_item(self, link, msg) -> None:
+        self._on_mission_item_int(link, msg, scale=1.0)
+
+    def _to_item(self, raw) -> MissionItem:
+        """One uploaded item → local :class:`MissionItem` (NED about the home position)."""
+        seq, frame, cmd, _auto, p1, p2, _p3, _p4, x, y, z = raw
+        if cmd == CMD_DO_CHANGE_SPEED:
+            return MissionItem(cmd, speed_m_s=p2 if math.isfinite(p2) and p2 > 0 else None)
+        if cmd == CMD_DO_GRIPPER:
+            return MissionItem(cmd, hold_s=p2)
+        if cmd == CMD_NAV_RETURN_TO_LAUNCH or frame == FRAME_MISSION:
+            return MissionItem(cmd, relative=False)
+        home_down = float(self.ep.vehicle.ms.home_ned_m[2])
+        if frame == FRAME_LOCAL_NED:
+            n, e, d = x, y, z
+        elif frame in GLOBAL_FRAMES:
+            if x == 0 and y == 0:  # ArduPilot: no position = here
+                n = e = math.nan
+            else:
+                n, e = global_to_ned(x, y, self.ep.home)
+            d = -(z - self.ep.home[2]) if frame in GLOBAL_MSL_FRAMES else home_down - z
+        else:
+            raise ValueError(f"frame {frame}")
+        hold = p1 if cmd in (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TIME) and math.isfinite(p1) and p1 > 0 else 0.0
+        here = not (math.isfinite(n) and math.isfinite(e))
+        if cmd == CMD_NAV_TAKEOFF:
+            return MissionItem(cmd, down_m=home_down - abs(z) if frame != FRAME_LOCAL_NED else d, relative=False)
+        if cmd in (CMD_NAV_LAND, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER_TIME) and here:
+            return MissionItem(cmd, down_m=d, hold_s=hold, relative=False)
+        if here:
+            n, e = 0.0, 0.0
+        return MissionItem(cmd, n, e, d, hold_s=hold)
+
+    def _raw_from_items(self, items) -> list[tuple]:
+        """A preloaded mission (``sitl run --mission``) in the wire form a download returns, as ArduPilot stores
+        it: seq 0 home (global), NAV items in GLOBAL_RELATIVE_ALT_INT about home, a DO_CHANGE_SPEED before each
+        waypoint whose leg speed changes, DO_GRIPPER as a release (the inverse of :meth:`_to_item`)."""
+        raw: list[tuple] = []
+        home_down = float(self.ep.vehicle.ms.home_ned_m[2])
+        lat0, lon0, alt0 = self.ep.home
+        speed = None
+
+        def add(frame, cmd, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0.0, y=0.0, z=0.0):
+            raw.append((len(raw), frame, cmd, 1, float(p1), float(p2), float(p3), float(p4), x, y, float(z)))
+
+        for k, it in enumerate(items):
+            if k == 0:
+                add(FRAME_GLOBAL, it.command, x=lat0, y=lon0, z=alt0)
+                continue
+            if it.command == CMD_DO_GRIPPER:
+                add(FRAME_MISSION, it.command, p1=1.0, p2=it.hold_s)
+                continue
+            if it.command == CMD_DO_CHANGE_SPEED:
+                add(FRAME_MISSION, it.command, p1=1.0, p2=it.speed_m_s or -1.0, p3=-1.0)
+                speed = it.speed_m_s
+                continue
+            if it.command == CMD_NAV_TAKEOFF:
+                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, z=home_down - it.down_m)
+                continue
+            if it.speed_m_s is not None and it.speed_m_s != speed:
+                add(FRAME_MISSION, CMD_DO_CHANGE_SPEED, p1=1.0, p2=it.speed_m_s, p3=-1.0)
+                speed = it.speed_m_s
+            if not it.relative:
+                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, z=home_down - it.down_m)
+                continue
+            lat, lon, _ = ned_to_global(it.north_m, it.east_m, it.down_m, self.ep.home)
+            add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, x=lat, y=lon, z=home_down - it.down_m)
+        return raw
+
+    def _on_mission_request_list(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        if not self.raw_mission and self.ep.vehicle.ms.mission:
+            self.raw_mission = self._raw_from_items(self.ep.vehicle.ms.mission)
+        mtype = getattr(msg, "mission_type", 0)
+        count = len(self.raw_mission) if mtype == 0 else 0
+        self.ep.send(self.ep.enc.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count, mtype), link)
+
+    def _on_mission_request_int(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        if not 0 <= msg.seq < len(self.raw_mission):
+            self._mission_ack(link, msg.get_srcSystem(), msg.get_srcComponent(),
+                              self.ep.mod.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        seq, frame, cmd, auto, p1, p2, p3, p4, x, y, z = self.raw_mission[msg.seq]
+        xs = 1e4 if frame in LOCAL_FRAMES else 1e7
+        current = int(seq == self.ep.vehicle.ms.mission_index)
+        self.ep.send(self.ep.enc.mission_item_int_encode(msg.get_srcSystem(), msg.get_srcComponent(), seq, frame, cmd,
+                                                         current, auto, p1, p2, p3, p4, int32(x * xs), int32(y * xs),
+                                                         z), link)
+
+    def _on_mission_clear_all(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        self.raw_mission = []
+        self.upload = None
+        self.ep.vehicle.set_mission([])
+        self._mission_ack(link, msg.get_srcSystem(), msg.get_srcComponent(), self.ep.mod.MAV_MISSION_ACCEPTED,
+                          getattr(msg, "mission_type", 0))
+
+    def _on_mission_set_current(self, link, msg) -> None:
+        if not self.ep.for_us(msg):
+            return
+        if self.ep.vehicle.set_mission_current(int(msg.seq)).ok:
+            self.ep.send_named("MISSION_CURRENT")
+
+    def _on_mission_ack(self, link, msg) -> None:
+        """The end of a download: nothing to do."""
