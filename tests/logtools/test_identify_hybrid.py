@@ -12,7 +12,7 @@ import pytest
 from infra.errors import LogError
 from logtools.identify.hybrid import identify_hybrid
 from sitl.model import hybrid
-from tests.logtools.simdata_hybrid import hybrid_dataset, param_sets
+from tests.logtools.simdata_hybrid import DENSITY_KG_L, hybrid_dataset, param_sets
 
 FIELD = {"b_x": "b_x_n_s_m", "b_y": "b_y_n_s_m", "theta0": "theta0_kg_s", "theta1": "theta1_kg_j",
          "alpha": "alpha_kg_j", "beta": "beta_kg_j", "gamma": "gamma_kg_j", "m_dry": "dry_mass_kg",
@@ -295,8 +295,13 @@ def test_timescale_check_uses_the_position_time_scale():
     # With 1/T_f = 0 the slow time scale is the position's; m/b_y ~ 26 s against ~60 s does not separate, and the
     # result says so with the numbers (the thesis's ε used T_f = 398 s, an artefact of its fuel equation).
     p = param_sets()["plant"]
-    r = identify_hybrid(hybrid_dataset(p, seed=0), dry_mass_kg=p.dry_mass_kg)
+    df = hybrid_dataset(p, seed=0)
+    r = identify_hybrid(df, dry_mass_kg=p.dry_mass_kg)
     ts = r["timescale"]
     assert ts["t_slow_source"] == "position"
-    assert ts["epsilon"]["y"] == pytest.approx((p.dry_mass_kg + 2.0) / p.b_y_n_s_m / ts["t_slow_s"]["y"], rel=0.3)
+    # The true ε_y: the given dry mass plus the mean fuel on board (the simulated level), over the plant's b_y and
+    # the log's position time scale. The identified one differs only by b_y's error, whose own std on this log is
+    # 1.4 % of b_y: 5 % is over 3 of those (the mass is not identified: it is given and measured).
+    m_kg = p.dry_mass_kg + float(np.nanmean(df["fuel_l"])) * DENSITY_KG_L
+    assert ts["epsilon"]["y"] == pytest.approx(m_kg / p.b_y_n_s_m / ts["t_slow_s"]["y"], rel=0.05)
     assert ts["verdict"] in ("justified", "not justified") and "ε" in ts["summary"]

@@ -30,9 +30,10 @@ def as_result(p):
 
 def test_epsilon_eigenvalues_and_verdict_on_table_6_1(sim):
     r = timescale_analysis(sim, as_result(P))
-    # CONTROL_AND_MODEL §2.3.1: (17.49/1.907)/398 ≈ 0.023 and (17.49/0.702)/398 ≈ 0.063.
-    assert r["epsilon"]["x"] == pytest.approx(0.023, rel=0.05)
-    assert r["epsilon"]["y"] == pytest.approx(0.063, rel=0.05)
+    # CONTROL_AND_MODEL §2.3.1: (17.49/1.907)/398 ≈ 0.023 and (17.49/0.702)/398 ≈ 0.063, printed to two digits:
+    # within half a unit of the last one.
+    assert r["epsilon"]["x"] == pytest.approx(0.023, abs=5e-4)
+    assert r["epsilon"]["y"] == pytest.approx(0.063, abs=5e-4)
     assert r["t_slow_source"] == "T_f" and r["verdict"] == "justified"
     by_mode = {e["mode"]: e for e in r["eigenvalues"]}
     assert by_mode["vx"]["re"] == pytest.approx(-P.b_x_n_s_m / P.m_kg, rel=1e-9)
@@ -49,8 +50,10 @@ def test_identified_parameters_give_the_same_epsilon(sim):
     from logtools.identify import identify
 
     r = timescale_analysis(sim, identify(sim, model="thesis"))
-    assert r["epsilon"]["x"] == pytest.approx(0.023, rel=0.05)
-    assert r["epsilon"]["y"] == pytest.approx(0.063, rel=0.05)
+    # Against the true parameters' ε = (m/b)/T_f: its relative error is that of m, b and T_f together, whose own
+    # stds on this 15-minute log are 5e-5, 1.4e-4 and 2.6e-4 of their values; 0.2 % is several times their sum.
+    assert r["epsilon"]["x"] == pytest.approx(P.m_kg / P.b_x_n_s_m / P.t_f_s, rel=2e-3)
+    assert r["epsilon"]["y"] == pytest.approx(P.m_kg / P.b_y_n_s_m / P.t_f_s, rel=2e-3)
     assert r["verdict"] == "justified"
 
 
