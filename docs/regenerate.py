@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
 import functools
 import importlib.metadata
 import io
@@ -35,6 +34,7 @@ import re
 import shlex
 import subprocess
 import sys
+import textwrap
 from dataclasses import dataclass
 from typing import Callable
 
@@ -230,9 +230,16 @@ def _pct(v: float, nd: int = 3) -> str:
     return f"{v:+.{nd}f} %".replace("-", "−")
 
 
+def _num(v: float, nd: int) -> str:
+    return f"{v:.{nd}f}".replace("-", "−")
+
+
 def _rng(vals, nd: int = 1, unit: str = " %") -> str:
+    """``lo-hi`` (``lo to hi`` when a bound is negative) of ``vals``, or one number when they round alike."""
     lo, hi = min(vals), max(vals)
-    return (f"{lo:.{nd}f}" if round(lo, nd) == round(hi, nd) else f"{lo:.{nd}f}-{hi:.{nd}f}") + unit
+    if _num(lo, nd) == _num(hi, nd):
+        return _num(lo, nd) + unit
+    return _num(lo, nd) + (" to " if lo < 0 or hi < 0 else "-") + _num(hi, nd) + unit
 
 
 @producer("results-findings")
@@ -260,7 +267,7 @@ def results_findings() -> str:
     for m in missions:
         dp_save = mean(m, "optimal-engine-off", "saving_vs_gen_only_pct")
         on = mean(m, "engine-off", "saving_vs_gen_only_pct")
-        share = f" ({100.0 * on / dp_save:.0f} % of it)" if dp_save > 0.05 else ""
+        share = f" ({100.0 * on / dp_save:.0f} % of it)" if dp_save > 0.05 and on > 0 else ""
         eo.append(f"{m} {_pct(on)} against the DP optimum's {_pct(dp_save)}{share}")
     raw_less = [100.0 * (1.0 - mean(m, "distributed", "fuel_used_l") / mean(m, "gen-only", "fuel_used_l"))
                 for m in missions]
@@ -339,8 +346,9 @@ def demo_summary() -> str:
     (n1, a), (_, b) = _demo_rows(s)
     return (measured(DEMO_HOW) + "\n\n"
             f"On M1, `{n1}` ends with {1e3 * a['fuel_used_corrected_l']:.1f} mL of corrected fuel against "
-            f"passive's {1e3 * b['fuel_used_corrected_l']:.1f} mL ({_pct(s['flight']['saving_vs_passive_pct'], 2)}"
-            f" saving), tracking the reference to {a['tracking_rms_m']:.2f} m RMS.")
+            f"passive's {1e3 * b['fuel_used_corrected_l']:.1f} mL (saving against passive "
+            f"{_pct(s['flight']['saving_vs_passive_pct'], 2)}), tracking the reference to {a['tracking_rms_m']:.2f} m "
+            f"RMS. docs/companion.md has the whole table and the in-process benchmark's.")
 
 
 @producer("demo")
@@ -362,7 +370,7 @@ def demo_table() -> str:
     if s["timescale"]:
         out += ["", f"Time-scale check: {s['timescale']}"]
     real = s["real_log"]
-    out += ["", f"The public log `{real['file']}` ({real['vendor']}, {real['firmware']}) ingests to {real['rows']} "
+    out += ["", f"The public log `{real['file']}` ({real['vendor']}, {real['firmware'] or 'firmware not logged'}) ingests to {real['rows']} "
                 f"rows with {len(real['filled'])} canonical columns filled."]
     return "\n".join(out)
 
@@ -416,15 +424,34 @@ def lua_params() -> str:
     rows = []
     for m in re.finditer(r'bind\(\s*\d+\s*,\s*"(\w+)"\s*,\s*(-?[\d.]+)\s*\)(?:[ \t]*--[ \t]*(.*))?', path.read_text()):
         rows.append([f"`HBS_{m.group(1)}`", m.group(2), (m.group(3) or "").strip()])
+    report = re.search(r"REPORT_EVERY_MS\s*=\s*(\d+)", path.read_text())
     return "\n".join([asserted("tests/companion/test_ardupilot_script.py (the script in a Lua interpreter); read "
                                "from `ardupilot/scripts/hybrid_battery_setpoint.lua`"), "",
-                      _table(["parameter", "default", "meaning"], rows)])
+                      _table(["parameter", "default", "meaning"], rows), "",
+                      f"The applied value (`HBS_W`) is reported every {report.group(1)} ms."])
+
+
+@producer("companion-run-defaults", cheap=True)
+def companion_run_defaults() -> str:
+    import dataclasses
+    from companion import link, loop
+    d = {f.name: f.default for f in dataclasses.fields(loop.RunConfig)}
+    rows = [["MAVLink identity", f"system {link.SOURCE_SYSTEM}, component {link.SOURCE_COMPONENT}", "`companion.link`"],
+            ["control rate", f"{d['rate_hz']:g} Hz (`--rate`)", "`companion.loop`"],
+            ["stale LOCAL_POSITION_NED", f"{d['stale_periods']} control periods (`--stale-periods`)", "`companion.loop`"],
+            ["lost heartbeat", f"{d['heartbeat_timeout_s']:g} s without HEARTBEAT", "`companion.loop`"],
+            ["lockstep tick", f"{d['lockstep_wait_s']:g} s of wall time before the link counts as lost",
+             "`companion.loop`"]]
+    return "\n".join([asserted("tests/integration/test_companion_run.py (the failsafes); the values are the "
+                               "defaults of the modules named"), "", _table(["rule", "default", "set in"], rows)])
 
 
 @producer("logtools-constants", cheap=True)
 def logtools_constants() -> str:
     from logtools import channels, dataset, timescale
-    rows = [["gap rule", f"a grid point further than {dataset.GAP_SOURCE_INTERVALS:g} logged intervals from data is "
+    from logtools.identify import common
+    rows = [["held back for validation", f"the last {100 * common.VALIDATION_FRAC:.0f} % of the log",
+             "`logtools.identify`"],["gap rule", f"a grid point further than {dataset.GAP_SOURCE_INTERVALS:g} logged intervals from data is "
                          "NaN", "`logtools.dataset`"],
             ["`BATTn_MONITOR` fuel flow", f"{channels.MONITOR_FUEL_FLOW}: amps are l/h and mAh are ml",
              "`logtools.channels`"],
@@ -454,8 +481,26 @@ def tested_with() -> str:
 
 
 # ------------------------------------------------------------------------------------------------ the rewriting
+WIDTH = 118
+
+
+def wrap(text: str) -> str:
+    """Prose lines folded at the docs' width; tables, code and marker lines as they are."""
+    out, fenced = [], False
+    for line in text.split("\n"):
+        if line.startswith("```"):
+            fenced = not fenced
+        if fenced or line.startswith(("|", "```", "<!--")) or len(line) <= WIDTH:
+            out.append(line)
+            continue
+        indent = "  " if line.startswith("- ") else ""
+        out.append(textwrap.fill(line, WIDTH, subsequent_indent=indent, break_long_words=False,
+                                 break_on_hyphens=False))
+    return "\n".join(out)
+
+
 def render(name: str) -> str:
-    return PRODUCERS[name].fn().rstrip("\n")
+    return wrap(PRODUCERS[name].fn().rstrip("\n"))
 
 
 def rewrite(text: str, fresh: dict[str, str]) -> str:
@@ -495,7 +540,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"docs: {n}", file=sys.stderr, flush=True)
         fresh[n] = render(n)
     stale = 0
-    for path, text in files.items():
+    for path in files:
+        text = path.read_text(encoding="utf-8")      # again: a long run must not undo edits made meanwhile
         new = rewrite(text, fresh)
         if new == text:
             continue
