@@ -7,7 +7,6 @@ import math
 import os
 
 import numpy as np
-import pytest
 
 import logtools
 from sitl.flightlog import write_log

@@ -1,7 +1,7 @@
 """The simulated vehicle over real UDP on 127.0.0.1: pymavlink and MAVSDK 4.x clients, as against ArduCopter SITL.
 
-Every test runs the vehicle endpoint in a thread (or the CLI in a subprocess) with a wall-clock bound, and every wait
-has a timeout. The plant is ``sitl.plant.Plant`` when it exists and imports, else the point-mass stand-in.
+Every test runs the vehicle endpoint (on ``sitl.plant.Plant``) in a thread with a wall-clock bound, and every wait
+has a timeout. The vehicle without MAVLink is tests/sitl/test_modes.py, its clock test_clock.py, the CLI test_cli.py.
 """
 
 from __future__ import annotations
@@ -11,8 +11,6 @@ import json
 import math
 import os
 import struct
-import subprocess
-import sys
 import threading
 import time
 
@@ -24,25 +22,12 @@ from pymavlink import mavutil  # noqa: E402
 
 from infra.mavlink import dialect  # noqa: E402
 from infra.mavlink.mission import mission_items_from_waypoints  # noqa: E402
-from sitl.autopilot import Autopilot, GuidedTarget, ModeState, sqrt_controller  # noqa: E402
 from sitl.mavlink_vehicle import DEFAULT_INTERVALS_S, Clock, MavlinkVehicle, parse_out  # noqa: E402
+from sitl.plant import Plant  # noqa: E402
 from sitl.vehicle import Vehicle  # noqa: E402
-from tests.logpaths import REPO  # noqa: E402
-from tests.sitl import fake_plant  # noqa: E402
-
-try:  # the real plant, once the physics helper has delivered it
-    from sitl.plant import Plant as _RealPlant
-    _RealPlant().step  # noqa: B018
-    PLANT = _RealPlant
-    PLANT_SPEC = "sitl.plant:Plant"
-except Exception:  # noqa: BLE001
-    PLANT = fake_plant.Plant
-    PLANT_SPEC = "tests.sitl.fake_plant:Plant"
+from tests.net import free_port  # noqa: E402
 
 GCS = (255, 190)
-
-
-from tests.net import free_port  # noqa: E402
 
 
 class Sim:
@@ -52,7 +37,7 @@ class Sim:
         self.port = free_port()
         self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}", source_system=GCS[0],
                                               source_component=GCS[1]) if gcs else None
-        self.plant = PLANT()
+        self.plant = Plant()
         self.vehicle = Vehicle(self.plant, **vehicle_kw)
         self.ep = MavlinkVehicle(self.vehicle, [("127.0.0.1", self.port)], Clock(speed=speed, lockstep=lockstep))
         self.error = None
@@ -111,102 +96,6 @@ def send_velocity(gcs, vn, ve, vd, yaw=0.0):
                                                0, 0, 0, vn, ve, vd, 0, 0, 0, yaw, 0)
 
 
-# ------------------------------------------------------------------------------------------------ pure logic
-def test_sqrt_controller_linear_then_constant_deceleration():
-    assert sqrt_controller(0.5, 1.0, 2.5) == pytest.approx(0.5)
-    # far out the commanded speed brakes at exactly the limit: v^2 = 2 a (e - a / (2 p^2))
-    v = sqrt_controller(100.0, 1.0, 2.5)
-    assert v ** 2 == pytest.approx(2 * 2.5 * (100.0 - 1.25))
-    assert sqrt_controller(-100.0, 1.0, 2.5) == pytest.approx(-v)
-
-
-def test_velocity_control_respects_accel_and_speed_limits():
-    ap = Autopilot()
-    plant = fake_plant.Plant()
-    plant.step(fake_plant.Command(np.array([0.0, 0.0, -1.0])), 0.5)  # get off the ground
-    a = ap.velocity_control(plant.state, np.array([100.0, 0.0, -100.0]), 0.1)
-    p = ap.params
-    assert np.hypot(a[0], a[1]) <= p.accel_xy_max_m_s2 + 1e-9
-    assert np.hypot(a[0], a[1]) <= p.jerk_xy_m_s3 * 0.1 + 1e-9  # first step: jerk-limited from zero
-    ms = ModeState(mode="GUIDED", armed=True)
-    ms.target = GuidedTarget(vel_ned_m_s=np.array([20.0, 0.0, 0.0]), time_s=plant.state.time_s)
-    ap.reset()
-    for _ in range(300):
-        cmd = ap.step(plant.state, ms, 0.1)
-        plant.step(cmd, 0.1)
-        ms.target.time_s = plant.state.time_s
-    assert plant.state.vel_ned_m_s[0] == pytest.approx(p.speed_xy_m_s, abs=0.2)  # WPNAV_SPEED caps 20 m/s
-
-
-def test_guided_velocity_times_out_to_hold():
-    v = Vehicle(fake_plant.Plant())
-    assert v.set_mode("GUIDED").ok and v.arm().ok and v.takeoff(5.0).ok
-    while v.ms.takeoff_down_m is not None and v.time_s < 20:
-        v.step()
-    assert v.set_guided_target(GuidedTarget(vel_ned_m_s=np.array([3.0, 0.0, 0.0]))).ok
-    v.advance(2.0)
-    assert v.state.vel_ned_m_s[0] == pytest.approx(3.0, abs=0.3)
-    v.advance(8.0)  # GUID_TIMEOUT 3 s: brake and hold
-    assert abs(v.state.vel_ned_m_s[0]) < 0.3
-    assert ("timeout", None) in v.events
-
-
-def test_land_descends_slowly_and_disarms():
-    v = Vehicle(fake_plant.Plant())
-    v.set_mode("GUIDED"), v.arm(), v.takeoff(4.0)
-    v.advance(8.0)
-    assert v.set_mode("LAND").ok
-    vds = []
-    while v.armed and v.time_s < 60:
-        v.step()
-        vds.append(v.state.vel_ned_m_s[2])
-    assert not v.armed and v.landed
-    assert 0.4 < max(vds) < 0.6 + 1e-6  # LAND_SPEED 0.5 m/s below LAND_ALT_LOW
-
-
-def test_rtl_returns_home_lands_and_disarms():
-    v = Vehicle(PLANT())
-    assert v.set_mode("GUIDED").ok and v.arm().ok and v.takeoff(6.0).ok
-    v.advance(6.0)
-    assert v.set_guided_target(GuidedTarget(pos_ned_m=np.array([40.0, -30.0, -6.0]))).ok
-    v.advance(25.0)
-    assert np.hypot(*(v.state.pos_ned_m[:2] - [40.0, -30.0])) < 1.0
-    assert v.set_mode("RTL").ok
-    peak = 0.0
-    while v.armed and v.time_s < 150:
-        v.step()
-        peak = max(peak, -v.state.pos_ned_m[2])
-    assert not v.armed and v.landed
-    assert peak == pytest.approx(15.0, abs=0.5)  # RTL_ALT 15 m above home first
-    assert np.hypot(*v.state.pos_ned_m[:2]) < 1.0
-
-
-def test_auto_flies_m4_and_drops_the_payload_mid_hold():
-    from sitl.model.missions import get_mission
-    m = get_mission("M4", 0)
-    v = Vehicle(PLANT(wind=m.wind) if PLANT is not fake_plant.Plant else PLANT(),
-                mission=mission_items_from_waypoints(m.waypoints, m.altitude_m, m.payload_drop))
-    assert v.set_mode("AUTO").ok and v.arm().ok
-    released_at, done_at = None, None
-    while v.time_s < m.duration_s and done_at is None:
-        v.step()
-        if released_at is None and v.last_command.release_payload:
-            released_at = v.time_s
-            w = m.waypoints[m.payload_drop[0]]
-            assert np.linalg.norm(v.state.pos_ned_m - [w.north_m, w.east_m, w.down_m]) < 1.0
-        if any(e[0] == "mission_done" for e in v.events):
-            done_at = v.time_s
-        v.events.clear()
-    assert released_at is not None and done_at is not None and done_at < m.duration_s
-
-
-def test_vehicle_and_autopilot_import_no_mavlink():
-    code = ("import sys, sitl.autopilot, sitl.vehicle; "
-            "print(','.join(m for m in ('pymavlink', 'mavsdk') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
-    assert out.returncode == 0 and out.stdout.strip() == "", out.stdout + out.stderr
-
-
 # ----------------------------------------------------------------------------------------------- pymavlink
 def test_heartbeat_and_streams_look_like_arducopter():
     with Sim(speed=20.0) as sim:
@@ -236,17 +125,16 @@ def test_heartbeat_and_streams_look_like_arducopter():
         assert gp.lat == pytest.approx(-35.363261e7, abs=100) and gp.lon == pytest.approx(149.165230e7, abs=100)
         gen = seen["GENERATOR_STATUS"]
         assert gen.bus_voltage > 10.0
-        # the ratio of stream counts in simulated time: ATTITUDE 10 Hz vs GPS_RAW_INT 1 Hz
+        # the ratio of stream counts in simulated time: ATTITUDE 10 Hz vs GPS_RAW_INT 1 Hz (the pacing against the
+        # wall clock is test_speed_paces_simulated_time_by_the_wall_clock, on a simulated wall clock)
         n = {"ATTITUDE": 0, "GPS_RAW_INT": 0}
         t0 = sim.vehicle.time_s
-        wall0 = time.monotonic()
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
             m = sim.gcs.recv_match(type=list(n), blocking=True, timeout=0.2)
             if m is not None:
                 n[m.get_type()] += 1
         span = sim.vehicle.time_s - t0
-        assert span / (time.monotonic() - wall0) == pytest.approx(20.0, rel=0.5)  # --speed 20 (loose: shared CPUs)
         assert n["ATTITUDE"] == pytest.approx(10 * span, rel=0.25)
         assert n["GPS_RAW_INT"] == pytest.approx(span, abs=2)
 
@@ -498,7 +386,10 @@ def test_generator_commands_and_data_streams():
         # REQUEST_DATA_STREAM: EXTENDED_STATUS off, POSITION at 2 Hz
         sim.gcs.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, 0, 0)
         sim.gcs.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 2, 1)
-        time.sleep(0.2)
+        # a deadline rather than a fixed sleep: the endpoint thread may not run for a while (machine stalls)
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end and sim.ep.intervals_s["GLOBAL_POSITION_INT"] != pytest.approx(0.5):
+            time.sleep(0.01)
         assert sim.ep.intervals_s["SYS_STATUS"] is None
         assert sim.ep.intervals_s["GLOBAL_POSITION_INT"] == pytest.approx(0.5)
 
@@ -581,58 +472,6 @@ def test_mavsdk_action_arm_takeoff_offboard_velocity_and_land():
         assert not sim.vehicle.armed and sim.vehicle.mode == "LAND"
 
 
-# ----------------------------------------------------------------------------------------------------- CLI
-def test_cli_usage_errors_exit_2(capsys):
-    from sitl.cli import main
-    for argv in ([], ["run", "--speed", "fast"], ["run", "--out", "tcp:1.2.3.4"], ["run", "--rate", "0"],
-                 ["run", "--lockstep", "--speed", "2"], ["run", "--auto"], ["run", "--mission", "M9"],
-                 ["run", "--params", "/nonexistent.parm"], ["run", "--params", "x.json"],
-                 ["run", "--log", "/nonexistent/folder/x.bin"]):
-        assert main(argv) == 2, argv
-        err = capsys.readouterr().err
-        assert err.count("\n") == 1 and err.startswith("sitl: "), (argv, err)
-
-
-def test_cli_log_hook_writes_a_dataflash_log(tmp_path):
-    from sitl.cli import main
-    out = tmp_path / "flight.bin"
-    assert main(["run", "--plant", PLANT_SPEC, "--mission", "M4", "--auto", "--speed", "max", "--duration", "20",
-                 "--out", f"udp:127.0.0.1:{free_port()}", "--log", str(out), "--wall-timeout", "15"]) == 0
-    log = mavutil.mavlink_connection(str(out))
-    modes, pos = [], 0
-    while (m := log.recv_match(type=["MODE", "POS"])) is not None:
-        if m.get_type() == "MODE":
-            modes.append(m.Mode)
-        else:
-            pos += 1
-    assert modes == [3] and pos == 200  # AUTO, one POS per 0.1 s period
-
-
-def test_cli_runs_a_mission_at_max_speed_and_exits_0(tmp_path):
-    port = free_port()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
-    try:
-        parm = tmp_path / "v.parm"
-        parm.write_text("# test\nWPNAV_SPEED,800\n")
-        extra = []
-        if PLANT_SPEC == "sitl.plant:Plant":
-            toml = tmp_path / "plant.toml"
-            toml.write_text('preset = "large_battery"\n')
-            extra = ["--params", str(toml)]
-        t0 = time.monotonic()
-        out = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--plant", PLANT_SPEC, "--mission", "M4",
-                              "--auto", "--speed", "max", "--duration", "120", "--params", str(parm), *extra,
-                              "--out", f"udp:127.0.0.1:{port}", "--wall-timeout", "15"],
-                             cwd=REPO, capture_output=True, text=True, timeout=30)
-        assert out.returncode == 0, out.stderr
-        assert "t=120.0" in out.stderr
-        assert time.monotonic() - t0 < 15
-        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
-        assert hb is not None and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
-    finally:
-        gcs.close()
-
-
 def test_parse_out_and_mission_items():
     assert parse_out("udp:127.0.0.1:14550") == ("127.0.0.1", 14550)
     with pytest.raises(ValueError):
@@ -650,8 +489,7 @@ def test_wind_message_reports_the_plant_wind_as_ardupilot_does():
     import math as _m
 
     from sitl.model.params import WindParams
-    from sitl.plant import Plant as RealPlant
-    plant = RealPlant(wind=WindParams((0.0, 6.0, 0.0), 0.0))
+    plant = Plant(wind=WindParams((0.0, 6.0, 0.0), 0.0))
     v = Vehicle(plant)
     ep = MavlinkVehicle(v, [("127.0.0.1", free_port())], Clock(speed=None))
     ep.open()
