@@ -23,20 +23,12 @@ import shutil
 import sys
 import tempfile
 
+from infra.cli import EXIT_USAGE, UsageError, UsageParser, load_params
 from infra.errors import LogError
 
 
-class UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, no usage dump
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="companion", description="Controllers, dispatch and their benchmark for hybrid multirotors.")
+    p = UsageParser(prog="companion", description="Controllers, dispatch and their benchmark for hybrid multirotors.")
     sub = p.add_subparsers(dest="command")
     e = sub.add_parser("evaluate", help="benchmark policies on the in-process plant")
     e.add_argument("--missions", default="M1,M2,M3,M4,M5", help="comma-separated M1..M5 (default all)")
@@ -63,14 +55,6 @@ def build_parser() -> argparse.ArgumentParser:
     from companion.run_cli import add_run_parser
     add_run_parser(sub)
     return p
-
-
-def _load_params(spec: str):
-    from sitl.model.params import params_from_spec
-    try:
-        return params_from_spec(spec)
-    except ValueError as exc:
-        raise UsageError(f"--params {spec}: {exc}") from None
 
 
 def _names(text: str, known, what: str) -> list[str]:
@@ -112,7 +96,7 @@ def evaluate_cmd(args) -> int:
             raise UsageError(f"--model {args.model}: not JSON ({exc})") from None
     sets = []
     for spec in specs:                          # every set checked before anything flies
-        params = _load_params(spec)
+        params = load_params(spec)
         bp = params.battery
         if not (math.isfinite(args.soc0) and bp.soc_min <= args.soc0 <= bp.soc_max):
             raise UsageError(f"--soc0 {args.soc0} outside the battery's SOC window [{bp.soc_min}, {bp.soc_max}]"
@@ -208,10 +192,10 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError("expected a subcommand: evaluate or run")
     except UsageError as exc:
         sys.stderr.write(f"companion: {exc}\n")
-        return 2
+        return EXIT_USAGE
     except LogError as exc:                     # e.g. --scheduler unreachable
         sys.stderr.write(f"companion: {exc.line()}\n")
-        return 2
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

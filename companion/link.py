@@ -3,11 +3,11 @@
 :class:`Link` opens ``mavutil.mavlink_connection('udpin:HOST:PORT')`` as system 255, component 190
 (MAV_COMP_ID_ONBOARD_COMPUTER) with the ``hybrid_uav`` dialect of :mod:`infra.mavlink.dialect` (ardupilotmega plus
 HYBRID_BATTERY_SETPOINT), waits for the vehicle's heartbeat, requests its streams with SET_MESSAGE_INTERVAL, changes
-mode, arms and takes off, and parses what arrives into a plain :class:`Telemetry` (SI units, NED, the wire scalings
-undone here and nowhere else). Outgoing setpoints pass :class:`SetpointLimits` first: speed, acceleration (the tilt
-limit), a position fence, and the battery power window of the pack at its present SOC (C-rates and the SOC window,
-:func:`companion.dispatch.soc_limits_w`). A non-finite value anywhere in a setpoint raises
-:class:`NonFiniteSetpoint` and nothing is sent: the control loop takes that as a failsafe.
+mode, arms and takes off, and hands what arrives to :class:`companion.telemetry.Telemetry` (the companion's view of
+the vehicle, decoded there). Outgoing setpoints pass :class:`companion.limits.SetpointLimits` first; a non-finite
+value anywhere in a setpoint raises :class:`companion.limits.NonFiniteSetpoint` and nothing is sent: the control
+loop takes that as a failsafe. Every MAVLink number (commands, results, frames, type-mask bits, modes) is
+:mod:`infra.mavlink`'s, the vehicle's own.
 
 Receiving bypasses ``mavfile.recv_msg`` (whose per-message bookkeeping costs more than the decoding): each datagram
 is read from the connection's own socket and decoded with the connection's own ``MAVLink.parse_buffer``; the
@@ -17,8 +17,8 @@ link) are dropped by their ``time_boot_ms``.
 
 Mission protocol: :meth:`Link.download_mission` (MISSION_REQUEST_LIST → MISSION_COUNT → MISSION_REQUEST_INT per
 item → MISSION_ITEM_INT, each request retried, MISSION_ACK at the end) and :meth:`Link.upload_mission` (the other
-direction) carry :class:`MissionWireItem` (the wire's integer scalings undone: degrees for the global frames, metres
-for the local ones). HOME_POSITION is kept in :attr:`Link.home` (lat deg, lon deg, alt m MSL).
+direction) carry :class:`infra.mavlink.mission.MissionWireItem` (the wire's integer scalings undone: degrees for the
+global frames, metres for the local ones). HOME_POSITION is kept in :attr:`Link.home` (lat deg, lon deg, alt m MSL).
 
 A vehicle restart is noticed, never followed: LOCAL_POSITION_NED / ATTITUDE whose ``time_boot_ms`` goes back by
 more than :attr:`Link.restart_backstep_s`, or a HEARTBEAT with another system id from the vehicle's address, sets
@@ -27,7 +27,9 @@ address while the locked vehicle is silent is only recorded (``counters['new_veh
 since the heartbeat and stale-position rules already stop the loop.
 
 Signing (optional): :meth:`Link.open` with a 32-byte key signs everything sent and drops every packet that is not
-validly signed with that key (``allow_unsigned_callback`` refuses all), counting them in ``counters['bad_data']``.
+validly signed with that key, unsigned ones included, counting them in ``counters['bad_data']``. The check is
+:func:`infra.mavlink.signing.enable_signing`'s, the vehicle's: the signature first, then the stream's timestamp, so
+a forged frame cannot lock a stream out.
 
 Nothing is opened by the constructor; nothing happens at import.
 """
@@ -38,62 +40,38 @@ import math
 import os
 import select
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.limits import NonFiniteSetpoint, SetpointLimits, all_finite
+from companion.telemetry import TELEMETRY_MESSAGES, Stale, Telemetry
+from infra.mavlink.commands import (CMD_COMPONENT_ARM_DISARM, CMD_DO_GRIPPER, CMD_DO_SET_MODE,
+                                    CMD_LOWEHEISER_SET_STATE, CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE,
+                                    CMD_SET_MESSAGE_INTERVAL, COPTER_MODES, MISSION_ACCEPTED, MISSION_TYPE_MISSION,
+                                    RESULT_ACCEPTED)
 from infra.mavlink.dialect import BATTERY_SETPOINT_NAME
+from infra.mavlink.frames import FRAME_LOCAL_NED, MASK_ACC, MASK_POS, MASK_VEL, MASK_YAW, MASK_YAW_RATE
+from infra.mavlink.mission import MissionWireItem
+from infra.mavlink.signing import check_signing_key, enable_signing
 
 os.environ.setdefault("MAVLINK20", "1")   # GENERATOR_STATUS (id 373) exists only in MAVLink 2
 
-__all__ = ["Link", "Telemetry", "SetpointLimits", "NonFiniteSetpoint", "LinkError", "MissionWireItem", "parse_connect",
-           "load_signing_key", "COPTER_MODES", "SOURCE_SYSTEM", "SOURCE_COMPONENT"]
+__all__ = ["Link", "LinkError", "parse_connect", "BATTERY_TRANSPORTS", "SOURCE_SYSTEM", "SOURCE_COMPONENT"]
 
 SOURCE_SYSTEM = 255
 SOURCE_COMPONENT = 190                    # MAV_COMP_ID_ONBOARD_COMPUTER
-#: ArduCopter custom_mode numbers
-COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
-_MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
-
-# MAV_CMD
-CMD_DO_SET_MODE = 176
-CMD_COMPONENT_ARM_DISARM = 400
-CMD_NAV_TAKEOFF = 22
-CMD_SET_MESSAGE_INTERVAL = 511
 #: The battery setpoint's two encodings (see :class:`Link`); the named value (infra.mavlink.dialect.BATTERY_SETPOINT_NAME)
 #: is what the ArduPilot script reads.
 BATTERY_TRANSPORTS = ("dialect", "named-value")
-CMD_REQUEST_MESSAGE = 512
-CMD_DO_GRIPPER = 211
-CMD_DO_ENGINE_CONTROL = 223
-CMD_LOWEHEISER_SET_STATE = 10151
-MAV_RESULT_ACCEPTED = 0
-FRAME_LOCAL_NED = 1
-# POSITION_TARGET_TYPEMASK: a set bit ignores the field
-_IGN_POS, _IGN_VEL, _IGN_ACC, _IGN_YAW, _IGN_YAW_RATE = 0x7, 0x38, 0x1C0, 0x400, 0x800
-MASK_POS_VEL_YAW = _IGN_ACC | _IGN_YAW_RATE               # 0x9C0: position + velocity feed-forward + yaw
-MASK_POS_VEL_ACC_YAW = _IGN_YAW_RATE                      # 0x800
-MASK_ACC_YAW = _IGN_POS | _IGN_VEL | _IGN_YAW_RATE        # 0x83F
-MASK_TICK = _IGN_POS | _IGN_VEL | _IGN_ACC | _IGN_YAW | _IGN_YAW_RATE  # 0xDFF: a pure lockstep clock tick
-UINT16_MAX = 65535
-# mission protocol
-MAV_MISSION_ACCEPTED = 0
-MAV_MISSION_TYPE_MISSION = 0
-FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 0, 3, 5, 6
-FRAME_LOCAL_OFFSET_NED = 7
-GLOBAL_FRAMES = (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT,
-                 10, 11)                                    # + GLOBAL_TERRAIN_ALT(_INT)
-LOCAL_FRAMES = (FRAME_LOCAL_NED, FRAME_LOCAL_OFFSET_NED)
-GRAVITY_M_S2 = 9.80665
-SIGNING_KEY_LEN = 32
+# The type masks the link sends (SET_POSITION_TARGET_LOCAL_NED; a set bit ignores the field), from infra's groups.
+MASK_POS_VEL_YAW = MASK_ACC | MASK_YAW_RATE              # 0x9C0: the baseline's position + velocity feed-forward + yaw
+MASK_POS_VEL_ACC_YAW = MASK_YAW_RATE                     # 0x800: everything but the yaw rate (fields left out add bits)
+MASK_ACC_YAW = MASK_POS | MASK_VEL | MASK_YAW_RATE       # 0x83F: an acceleration target + yaw (the lqr-* laws)
+MASK_TICK = MASK_POS | MASK_VEL | MASK_ACC | MASK_YAW | MASK_YAW_RATE  # 0xDFF: a pure lockstep clock tick
 
 
 class LinkError(RuntimeError):
     """The link could not be set up (no heartbeat, a command refused, ...); the message says what."""
-
-
-class NonFiniteSetpoint(ValueError):
-    """A setpoint with a NaN or infinity in it: never sent; the loop goes to its failsafe."""
 
 
 def parse_connect(spec: str) -> tuple[str, str, int]:
@@ -105,190 +83,6 @@ def parse_connect(spec: str) -> tuple[str, str, int]:
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise ValueError(f"bad --connect {spec!r}: expected udpin:HOST:PORT")
     return ("udpin" if kind == "udp" else kind), host, int(port)
-
-
-def load_signing_key(path) -> bytes:
-    """A MAVLink 2 secret key file: 32 raw bytes or 64 hex digits; ValueError with a one-line message naming the file
-    otherwise. The same rules as the vehicle's ``sitl run --signing-key`` (one reader: sitl.mavlink_vehicle)."""
-    from sitl.mavlink_vehicle import load_signing_key as _load
-    return _load(path)
-
-
-@dataclass
-class SetpointLimits:
-    """What the companion may ask of the vehicle. Every outgoing setpoint is clamped to these.
-
-    speed_xy_m_s, speed_up_m_s, speed_dn_m_s : velocity limits, m/s (horizontal norm; climb; descent).
-    accel_xy_m_s2 : horizontal acceleration limit, m/s^2 (default: g·tan(max tilt)).
-    accel_z_m_s2 : vertical acceleration limit, m/s^2 (either sign).
-    fence_radius_m, fence_alt_m : position targets are kept within this horizontal radius of the origin and
-        between the ground (down = 0) and this height, m.
-    params : plant parameters whose battery (C-rates, SOC window) bounds the battery setpoint; None: no bound.
-    """
-
-    speed_xy_m_s: float = 15.0
-    speed_up_m_s: float = 2.5
-    speed_dn_m_s: float = 1.5
-    accel_xy_m_s2: float = GRAVITY_M_S2 * math.tan(math.radians(35.0))
-    accel_z_m_s2: float = 5.0
-    fence_radius_m: float = 5000.0
-    fence_alt_m: float = 150.0
-    params: object | None = None
-
-    @classmethod
-    def for_vehicle(cls, params, speed_xy_m_s: float, speed_up_m_s: float = 2.5, speed_dn_m_s: float = 1.5):
-        """Limits from the plant parameters (tilt → horizontal acceleration) and the mission's speed limit."""
-        tilt = float(params.airframe.max_tilt_rad)
-        return cls(speed_xy_m_s=float(speed_xy_m_s), speed_up_m_s=speed_up_m_s, speed_dn_m_s=speed_dn_m_s,
-                   accel_xy_m_s2=GRAVITY_M_S2 * math.tan(tilt), params=params)
-
-    def clamp_position(self, pos) -> np.ndarray:
-        p = np.array(pos, float)
-        r = math.hypot(p[0], p[1])
-        if r > self.fence_radius_m:
-            p[:2] *= self.fence_radius_m / r
-        p[2] = min(max(p[2], -self.fence_alt_m), 0.0)
-        return p
-
-    def clamp_velocity(self, vel) -> np.ndarray:
-        v = np.array(vel, float)
-        n = math.hypot(v[0], v[1])
-        if n > self.speed_xy_m_s:
-            v[:2] *= self.speed_xy_m_s / n
-        v[2] = min(max(v[2], -self.speed_up_m_s), self.speed_dn_m_s)
-        return v
-
-    def clamp_accel(self, acc) -> np.ndarray:
-        a = np.array(acc, float)
-        n = math.hypot(a[0], a[1])
-        if n > self.accel_xy_m_s2:
-            a[:2] *= self.accel_xy_m_s2 / n
-        a[2] = min(max(a[2], -self.accel_z_m_s2), self.accel_z_m_s2)
-        return a
-
-    def battery_window_w(self, soc: float) -> tuple[float, float]:
-        """(lowest, highest) battery terminal power, W, at ``soc`` (charge < 0)."""
-        if self.params is None or not math.isfinite(soc):
-            return -math.inf, math.inf
-        from companion.dispatch import soc_limits_w
-        chg, dis = soc_limits_w(min(max(soc, 0.0), 1.0), self.params)
-        return -chg, dis
-
-    def clamp_battery_w(self, power_w: float, soc: float) -> float:
-        lo, hi = self.battery_window_w(soc)
-        return float(min(max(power_w, lo), hi))
-
-    def check_position_target(self, pos, vel, acc) -> bool:
-        """Whether a (pos, vel, acc) target is within these limits (each may be None)."""
-        tol = 1e-6
-        ok = True
-        if pos is not None:
-            p = np.asarray(pos, float)
-            ok &= math.hypot(p[0], p[1]) <= self.fence_radius_m + tol and -self.fence_alt_m - tol <= p[2] <= tol
-        if vel is not None:
-            v = np.asarray(vel, float)
-            ok &= math.hypot(v[0], v[1]) <= self.speed_xy_m_s + tol and \
-                -self.speed_up_m_s - tol <= v[2] <= self.speed_dn_m_s + tol
-        if acc is not None:
-            a = np.asarray(acc, float)
-            ok &= math.hypot(a[0], a[1]) <= self.accel_xy_m_s2 + tol and abs(a[2]) <= self.accel_z_m_s2 + tol
-        return bool(ok)
-
-
-@dataclass(frozen=True)
-class MissionWireItem:
-    """One mission item as MISSION_ITEM_INT carries it, with the integer scalings undone: ``x``/``y`` are latitude /
-    longitude in degrees in the global frames, north / east in metres in the local ones; ``z`` as on the wire
-    (altitude m, relative or MSL by the frame; down m in MAV_FRAME_LOCAL_NED)."""
-
-    seq: int
-    frame: int
-    command: int
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: float = 0.0
-    y: float = 0.0
-    z: float = 0.0
-    current: int = 0
-    autocontinue: int = 1
-
-    @classmethod
-    def from_msg(cls, msg) -> "MissionWireItem":
-        """From a MISSION_ITEM_INT (x, y scaled integers) or a MISSION_ITEM (floats)."""
-        x, y = float(msg.x), float(msg.y)
-        if msg.get_type() == "MISSION_ITEM_INT":
-            scale = 1e-4 if msg.frame in LOCAL_FRAMES else 1e-7
-            x, y = x * scale, y * scale
-        return cls(int(msg.seq), int(msg.frame), int(msg.command), float(msg.param1), float(msg.param2),
-                   float(msg.param3), float(msg.param4), x, y, float(msg.z), int(msg.current),
-                   int(msg.autocontinue))
-
-    def wire_xy(self) -> tuple[int, int]:
-        scale = 1e4 if self.frame in LOCAL_FRAMES else 1e7
-        return (int(min(max(round(self.x * scale), -2 ** 31), 2 ** 31 - 1)),
-                int(min(max(round(self.y * scale), -2 ** 31), 2 ** 31 - 1)))
-
-
-def _finite(*arrays) -> bool:
-    for a in arrays:
-        if a is not None and not np.all(np.isfinite(np.asarray(a, float))):
-            return False
-    return True
-
-
-@dataclass
-class Telemetry:
-    """The latest of everything the vehicle reported, SI units, NED. NaN = not received yet.
-
-    ``last_seen`` maps a message name to the wall time (``time.monotonic()``) it last arrived; ``counts`` to how many
-    were taken (stale and duplicate LOCAL_POSITION_NED / ATTITUDE are not).
-    """
-
-    time_boot_s: float = math.nan                 # LOCAL_POSITION_NED time_boot_ms
-    pos_ned_m: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))
-    vel_ned_m_s: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))
-    attitude_time_s: float = math.nan
-    roll_rad: float = math.nan
-    pitch_rad: float = math.nan
-    yaw_rad: float = math.nan
-    mode: str = ""
-    armed: bool = False
-    batt_voltage_v: float = math.nan              # BATTERY_STATUS id 0 (cells summed), mV on the wire
-    batt_current_a: float = math.nan              # GENERATOR_STATUS battery_current (float) when present, else cA
-    batt_consumed_ah: float = math.nan            # BATTERY_STATUS id 0 current_consumed, mAh on the wire
-    batt_remaining: float = math.nan              # BATTERY_STATUS id 0 battery_remaining, 0..1 (1 % steps)
-    soc: float = math.nan                         # the loop's estimate (coulomb counting), 0..1
-    bus_voltage_v: float = math.nan               # GENERATOR_STATUS
-    gen_power_w: float = math.nan
-    load_current_a: float = math.nan
-    gen_speed_rpm: float = math.nan
-    gen_status_flags: int = 0
-    batt_current_setpoint_a: float = math.nan
-    engine_rpm: float = math.nan                  # EFI_STATUS
-    fuel_used_l: float = math.nan                 # EFI_STATUS fuel_consumed, cm^3 on the wire
-    fuel_flow_l_h: float = math.nan
-    fuel_frac: float = math.nan                   # BATTERY_STATUS id 1 (ArduPilot's generator-fuel monitor)
-    wind_ned_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))   # WIND if the vehicle sends it
-    last_seen: dict = field(default_factory=dict)
-    counts: dict = field(default_factory=dict)
-
-    @property
-    def load_power_w(self) -> float:
-        return self.load_current_a * self.bus_voltage_v
-
-    @property
-    def batt_power_w(self) -> float:
-        return self.batt_voltage_v * self.batt_current_a
-
-    @property
-    def engine_on(self) -> bool:
-        return not (self.gen_status_flags & 1)   # MAV_GENERATOR_STATUS_FLAG_OFF
-
-    def age_s(self, name: str, now: float | None = None) -> float:
-        t = self.last_seen.get(name)
-        return math.inf if t is None else (time.monotonic() if now is None else now) - t
 
 
 class Link:
@@ -315,9 +109,7 @@ class Link:
         self.kind, self.host, self.port = parse_connect(connect)
         self.connect = connect
         self.limits = limits or SetpointLimits()
-        if signing_key is not None and len(signing_key) != SIGNING_KEY_LEN:
-            raise ValueError(f"signing key must be {SIGNING_KEY_LEN} bytes")
-        self.signing_key = signing_key
+        self.signing_key = None if signing_key is None else check_signing_key(signing_key)
         self.target_system, self.target_component = int(target_system), int(target_component)
         self.source_system, self.source_component = int(source_system), int(source_component)
         self.conn = None
@@ -371,8 +163,7 @@ class Link:
         self.mav.robust_parsing = True
         self.conn.mav = self.mav
         if self.signing_key is not None:
-            self.conn.setup_signing(self.signing_key, sign_outgoing=True,
-                                    allow_unsigned_callback=lambda *a: False)
+            enable_signing(self.mav, self.signing_key)      # nothing accepted unsigned
         return self
 
     def close(self) -> None:
@@ -520,61 +311,21 @@ class Link:
         t = msg.get_type()
         tel = self.tel
         now = time.monotonic()
-        if t == "HEARTBEAT":
-            if msg.get_srcComponent() != self.target_component:
+        if t in TELEMETRY_MESSAGES:
+            taken = tel.take(msg, self.target_component)
+            if taken is None:
                 return
-            tel.mode = _MODE_NAMES.get(msg.custom_mode, str(msg.custom_mode))
-            tel.armed = bool(msg.base_mode & 128)        # MAV_MODE_FLAG_SAFETY_ARMED
-        elif t == "LOCAL_POSITION_NED":
-            ts = msg.time_boot_ms * 1e-3
-            if math.isfinite(tel.time_boot_s) and ts <= tel.time_boot_s:
-                self.count("stale_position" if ts < tel.time_boot_s else "duplicate_position")
-                self._went_back("LOCAL_POSITION_NED", ts, tel.time_boot_s)
+            if isinstance(taken, Stale):
+                self.count(taken.counter)
+                self._went_back(taken.message, taken.time_boot_s, taken.held_time_boot_s)
                 return
-            tel.time_boot_s = ts
-            tel.pos_ned_m = np.array([msg.x, msg.y, msg.z], float)
-            tel.vel_ned_m_s = np.array([msg.vx, msg.vy, msg.vz], float)
-        elif t == "ATTITUDE":
-            ts = msg.time_boot_ms * 1e-3
-            if math.isfinite(tel.attitude_time_s) and ts <= tel.attitude_time_s:
-                self.count("stale_attitude")
-                self._went_back("ATTITUDE", ts, tel.attitude_time_s)
-                return
-            tel.attitude_time_s = ts
-            tel.roll_rad, tel.pitch_rad, tel.yaw_rad = float(msg.roll), float(msg.pitch), float(msg.yaw)
-        elif t == "BATTERY_STATUS":
-            if msg.id == 0:
-                cells = [v for v in msg.voltages if v != UINT16_MAX]
-                tel.batt_voltage_v = sum(cells) * 1e-3 if cells else math.nan
-                if not math.isfinite(tel.gen_power_w) and msg.current_battery != -1:
-                    tel.batt_current_a = msg.current_battery * 1e-2
-                tel.batt_consumed_ah = msg.current_consumed * 1e-3 if msg.current_consumed >= 0 else math.nan
-                tel.batt_remaining = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
-            elif msg.id == 1:
-                tel.fuel_frac = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
-            t = f"BATTERY_STATUS{msg.id}"
-        elif t == "GENERATOR_STATUS":
-            tel.gen_status_flags = int(msg.status)
-            tel.gen_speed_rpm = float(msg.generator_speed) if msg.generator_speed != UINT16_MAX else math.nan
-            tel.batt_current_a = float(msg.battery_current)
-            tel.load_current_a = float(msg.load_current)
-            tel.gen_power_w = float(msg.power_generated)
-            tel.bus_voltage_v = float(msg.bus_voltage)
-            tel.batt_current_setpoint_a = float(msg.bat_current_setpoint)
-        elif t == "EFI_STATUS":
-            tel.engine_rpm = float(msg.rpm)
-            tel.fuel_used_l = float(msg.fuel_consumed) * 1e-3
-            tel.fuel_flow_l_h = float(msg.fuel_flow) * 60e-3
-        elif t == "WIND":
-            # direction the wind comes FROM, deg; speed m/s; speed_z m/s (up positive in ArduPilot)
-            d = math.radians(msg.direction)
-            tel.wind_ned_m_s = np.array([-msg.speed * math.cos(d), -msg.speed * math.sin(d), -msg.speed_z])
+            t = taken
         elif t == "COMMAND_ACK":
             self.acks[int(msg.command)] = (int(msg.result), now)
         elif t in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK", "MISSION_REQUEST_INT",
                    "MISSION_REQUEST"):
             if msg.target_system not in (0, self.source_system) or \
-                    getattr(msg, "mission_type", 0) != MAV_MISSION_TYPE_MISSION:
+                    getattr(msg, "mission_type", 0) != MISSION_TYPE_MISSION:
                 self.count("mission_not_for_us")
                 return
             if t == "MISSION_COUNT":
@@ -596,8 +347,7 @@ class Link:
             text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
             self.statustext.append((int(msg.severity), text.split("\x00", 1)[0]))
             del self.statustext[:-50]
-        tel.last_seen[t] = now
-        tel.counts[t] = tel.counts.get(t, 0) + 1
+        tel.stamp(t, now)
         if self.on_message is not None:
             self.on_message(msg)
 
@@ -634,14 +384,14 @@ class Link:
 
         def refused():
             for code, _ in self._mission_acks[acks0:]:
-                if code != MAV_MISSION_ACCEPTED:
+                if code != MISSION_ACCEPTED:
                     return code
             return None
 
         count = None
         for _ in range(retries + 1):
             sent = time.monotonic()
-            self.mav.mission_request_list_send(ts, tc, MAV_MISSION_TYPE_MISSION)
+            self.mav.mission_request_list_send(ts, tc, MISSION_TYPE_MISSION)
             if self.wait_for(lambda: self._mission_count_at >= sent or refused() is not None, timeout_s):
                 if refused() is not None:
                     raise LinkError(f"the vehicle refused the mission download (MAV_MISSION_RESULT {refused()})")
@@ -650,12 +400,12 @@ class Link:
         if count is None:
             raise LinkError(f"no MISSION_COUNT from the vehicle within {retries + 1} requests")
         if count == 0:
-            self.mav.mission_ack_send(ts, tc, MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_MISSION)
+            self.mav.mission_ack_send(ts, tc, MISSION_ACCEPTED, MISSION_TYPE_MISSION)
             return []
         items = []
         for seq in range(count):
             for _ in range(retries + 1):
-                self.mav.mission_request_int_send(ts, tc, seq, MAV_MISSION_TYPE_MISSION)
+                self.mav.mission_request_int_send(ts, tc, seq, MISSION_TYPE_MISSION)
                 if self.wait_for(lambda: seq in self._mission_items or refused() is not None, timeout_s):
                     break
             code = refused()
@@ -665,7 +415,7 @@ class Link:
                 raise LinkError(f"no MISSION_ITEM_INT {seq} of {count} from the vehicle within {retries + 1} "
                                 f"requests")
             items.append(self._mission_items[seq])
-        self.mav.mission_ack_send(ts, tc, MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_MISSION)
+        self.mav.mission_ack_send(ts, tc, MISSION_ACCEPTED, MISSION_TYPE_MISSION)
         self.count("mission_downloads")
         return items
 
@@ -681,12 +431,12 @@ class Link:
         acks0 = len(self._mission_acks)
         misses = 0
         served = 0
-        self.mav.mission_count_send(ts, tc, len(items), MAV_MISSION_TYPE_MISSION)
+        self.mav.mission_count_send(ts, tc, len(items), MISSION_TYPE_MISSION)
         while True:
             got = self.wait_for(lambda: bool(self._mission_requests) or len(self._mission_acks) > acks0, timeout_s)
             if len(self._mission_acks) > acks0:
                 code = self._mission_acks[acks0][0]
-                if code != MAV_MISSION_ACCEPTED:
+                if code != MISSION_ACCEPTED:
                     raise LinkError(f"the vehicle refused the mission (MAV_MISSION_RESULT {code})")
                 if served < len(items) and items:
                     raise LinkError(f"the vehicle ended the upload after {served} of {len(items)} items")
@@ -696,7 +446,7 @@ class Link:
                 if misses > retries:
                     raise LinkError("the vehicle stopped asking for mission items")
                 if served == 0:
-                    self.mav.mission_count_send(ts, tc, len(items), MAV_MISSION_TYPE_MISSION)
+                    self.mav.mission_count_send(ts, tc, len(items), MISSION_TYPE_MISSION)
                 continue
             misses = 0
             while self._mission_requests:
@@ -707,7 +457,7 @@ class Link:
                 x, y = it.wire_xy()
                 self.mav.mission_item_int_send(ts, tc, seq, it.frame, it.command, it.current, it.autocontinue,
                                                it.param1, it.param2, it.param3, it.param4, x, y, it.z,
-                                               MAV_MISSION_TYPE_MISSION)
+                                               MISSION_TYPE_MISSION)
                 served = max(served, seq + 1)
 
     # -------------------------------------------------------------------------------------------------- sending
@@ -735,22 +485,22 @@ class Link:
         for name, hz in rates_hz.items():
             msg_id = getattr(self.mod, f"MAVLINK_MSG_ID_{name}")
             us = -1.0 if hz <= 0 else 1e6 / hz
-            out[name] = self.command(CMD_SET_MESSAGE_INTERVAL, (msg_id, us), timeout_s) == MAV_RESULT_ACCEPTED
+            out[name] = self.command(CMD_SET_MESSAGE_INTERVAL, (msg_id, us), timeout_s) == RESULT_ACCEPTED
         return out
 
     def request_message(self, name: str, timeout_s: float | None = None) -> bool:
         msg_id = getattr(self.mod, f"MAVLINK_MSG_ID_{name}")
-        return self.command(CMD_REQUEST_MESSAGE, (msg_id,), timeout_s) == MAV_RESULT_ACCEPTED
+        return self.command(CMD_REQUEST_MESSAGE, (msg_id,), timeout_s) == RESULT_ACCEPTED
 
     def set_mode(self, name: str, timeout_s: float | None = None) -> bool:
         r = self.command(CMD_DO_SET_MODE, (1, COPTER_MODES[name]), timeout_s)
-        return r == MAV_RESULT_ACCEPTED
+        return r == RESULT_ACCEPTED
 
     def arm(self, arm: bool = True, timeout_s: float | None = None) -> bool:
-        return self.command(CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0,), timeout_s) == MAV_RESULT_ACCEPTED
+        return self.command(CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0,), timeout_s) == RESULT_ACCEPTED
 
     def takeoff(self, alt_m: float, timeout_s: float | None = None) -> bool:
-        return self.command(CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, float(alt_m)), timeout_s) == MAV_RESULT_ACCEPTED
+        return self.command(CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, float(alt_m)), timeout_s) == RESULT_ACCEPTED
 
     def set_param(self, name: str, value: float, timeout_s: float | None = None, retries: int | None = None) -> bool:
         """PARAM_SET until the echo carries ``value`` (float32 compare)."""
@@ -783,14 +533,14 @@ class Link:
     def send_position_target(self, pos_ned_m, vel_ned_m_s=None, accel_ned_m_s2=None, yaw_rad: float | None = None):
         """SET_POSITION_TARGET_LOCAL_NED with position (+ velocity, + acceleration feed-forward, + yaw), each clamped
         to :attr:`limits`; returns the (pos, vel, acc) sent. NonFiniteSetpoint if anything is not finite."""
-        if not _finite(pos_ned_m, vel_ned_m_s, accel_ned_m_s2, yaw_rad):
+        if not all_finite(pos_ned_m, vel_ned_m_s, accel_ned_m_s2, yaw_rad):
             raise NonFiniteSetpoint("non-finite position target")
         lim = self.limits
         pos = lim.clamp_position(pos_ned_m)
         vel = None if vel_ned_m_s is None else lim.clamp_velocity(vel_ned_m_s)
         acc = None if accel_ned_m_s2 is None else lim.clamp_accel(accel_ned_m_s2)
-        mask = _IGN_YAW_RATE | (_IGN_VEL if vel is None else 0) | (_IGN_ACC if acc is None else 0) | \
-            (_IGN_YAW if yaw_rad is None else 0)
+        mask = MASK_POS_VEL_ACC_YAW | (MASK_VEL if vel is None else 0) | (MASK_ACC if acc is None else 0) | \
+            (MASK_YAW if yaw_rad is None else 0)
         v = vel if vel is not None else np.zeros(3)
         a = acc if acc is not None else np.zeros(3)
         self.mav.set_position_target_local_ned_send(0, self.target_system, self.target_component, FRAME_LOCAL_NED,
@@ -801,10 +551,10 @@ class Link:
 
     def send_accel_target(self, accel_ned_m_s2, yaw_rad: float | None = None) -> np.ndarray:
         """SET_POSITION_TARGET_LOCAL_NED with acceleration only (+ yaw), clamped; returns the acceleration sent."""
-        if not _finite(accel_ned_m_s2, yaw_rad):
+        if not all_finite(accel_ned_m_s2, yaw_rad):
             raise NonFiniteSetpoint("non-finite acceleration target")
         a = self.limits.clamp_accel(accel_ned_m_s2)
-        mask = _IGN_POS | _IGN_VEL | _IGN_YAW_RATE | (_IGN_YAW if yaw_rad is None else 0)
+        mask = MASK_ACC_YAW | (MASK_YAW if yaw_rad is None else 0)
         self.mav.set_position_target_local_ned_send(0, self.target_system, self.target_component, FRAME_LOCAL_NED,
                                                     mask, 0, 0, 0, 0, 0, 0, a[0], a[1], a[2],
                                                     0.0 if yaw_rad is None else float(yaw_rad), 0.0)

@@ -1,5 +1,9 @@
 """The companion's control loop over MAVLink: telemetry → Observation → dispatch policy → setpoints, every period.
 
+Over 600 lines (90 of them this docstring) on purpose: one flight's period, in both clockings, reads top to
+bottom in one class (:class:`_Flight`); what is not the loop has its own module (the link, the telemetry, the
+limits, the mission conversion, the summary).
+
 It mirrors :func:`companion.evaluate.fly` so that a flight over the link and the in-process benchmark are the same
 experiment: the mission reference :func:`sitl.model.missions.reference` (time since the flight started), yaw facing
 the reference velocity, the mission-plan load forecast (:func:`companion.evaluate.forecast_load`) and the end-energy
@@ -42,15 +46,10 @@ State estimate
 
 Mission from the vehicle (``RunConfig.mission = "vehicle"``): before anything else the loop waits for the heartbeat,
 asks for HOME_POSITION and downloads the vehicle's mission (:meth:`companion.link.Link.download_mission`), and
-:func:`mission_from_items` turns it into the :class:`sitl.model.missions.Mission` the reference is built from: NED
-about home (the global frames through :func:`sitl.mavlink_vehicle.global_to_ned` about HOME_POSITION, else item 0,
-else the simulator's home; MAV_FRAME_LOCAL_NED as is), a NAV_TAKEOFF a climb at
-:data:`sitl.model.missions.CLIMB_SPEED_M_S` over home (merged with a first waypoint at the same place), leg speeds
-from DO_CHANGE_SPEED (param2), holds from NAV_WAYPOINT / NAV_LOITER_TIME param1, a DO_GRIPPER release between the two
-halves of a hold the payload drop, the altitude from the takeoff, calm wind, duration the path time + 10 s (rounded
-up, as :mod:`sitl.model.missions`). LAND / RTL / LOITER_UNLIM end the tracked path. A vehicle without a mission (or
-with one the reference cannot express) raises :class:`MissionError` (``companion run``: exit 2); a download the
-vehicle does not answer is a failsafe (exit 3, a short summary).
+:func:`companion.mission_plan.mission_from_items` turns it into the :class:`sitl.model.missions.Mission` the
+reference is built from (the rules are that module's). A vehicle without a mission (or with one the reference cannot
+express) raises :class:`companion.mission_plan.MissionError` (``companion run``: exit 2); a download the vehicle
+does not answer is a failsafe (exit 3, a short summary).
 
 Identified design model (``RunConfig.design_params``): the lateral laws are designed on it (their ``reset``), while
 the limits, the dispatch policy, the estimator and the accounting stay on ``RunConfig.params``; the summary's
@@ -72,17 +71,9 @@ Powertrain commands: the battery setpoint (HYBRID_BATTERY_SETPOINT, NaN = passiv
 engine command only when it changes (MAV_CMD_LOWEHEISER_SET_STATE); the payload release (MAV_CMD_DO_GRIPPER) once
 at the harness's release time. The initial SOC is the pack's BATTERY_STATUS ``battery_remaining`` (1 % steps).
 
-Summary (``FlightResult.summary``): fuel_used_l (EFI_STATUS, from the mission start), fuel_used_corrected_l
-(:func:`companion.optimal.corrected_fuel_kg` at the prices above), soc_start/soc_end (the estimate), tracking_rms_m
-(position after each period against the reference the setpoint was made for, as the harness scores it),
-wind_mean_ne_m_s (the mean of the WIND the vehicle sent, north/east: what the aware law's preview was given),
-violations_s (the harness's flags that telemetry can see: thrust saturation it cannot), loop_overruns (a period
-whose work ended after the next period's deadline) and overruns (the first 100 of them: reference time, the
-monotonic deadline, how late the work ended, how late the loop woke, the work's wall time), control_period_s, latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms (lockstep:
-tick sent → its LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), speed_x_real_time (reference seconds flown per
-wall second of the loop, set-up excluded), policy, mission, link_counters (stale/duplicate packets dropped, ...),
-estimator_outliers (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step
-time), estimator (its other counters) and lateral_state.
+Summary (``FlightResult.summary``): what was flown, the fuel (raw and corrected at the plan's end-energy prices), the
+SOC, the tracking, the violations, the loop's timing and the link's and the estimator's counters; the keys are
+:func:`companion.summary.flight_summary`'s.
 """
 
 from __future__ import annotations
@@ -91,22 +82,24 @@ import concurrent.futures
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from companion import dispatch as dp
 from companion.evaluate import reference_speed_limit_m_s, yaw_for
-from companion.link import Link, LinkError, MissionWireItem, NonFiniteSetpoint, SetpointLimits
+from companion.limits import NonFiniteSetpoint, SetpointLimits
+from companion.link import Link, LinkError
+from companion.mission_plan import VEHICLE_MISSION, MissionError, mission_from_items
+from companion.summary import FlightStats, download_failure_summary, flight_summary
+from infra.cli import EXIT_DONE, EXIT_FAILSAFE
+from infra.mavlink.commands import CMD_DO_SET_MODE, COPTER_MODES
 
-__all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "EXIT_DONE", "EXIT_FAILSAFE", "known_policies",
-           "MissionError", "mission_from_items", "mission_wire_items", "fetch_vehicle_mission", "VEHICLE_MISSION"]
+__all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "known_policies", "fetch_vehicle_mission"]
 
-EXIT_DONE, EXIT_FAILSAFE = 0, 3
 LATERAL_LAWS = ("lqr-blind", "lqr-aware")
 LATERAL_STATES = ("filtered-velocity", "filtered", "raw")
 PLAN_DT_S = 1.0
-OVERRUN_LOG_MAX = 100
 #: what a lockstep period must deliver besides LOCAL_POSITION_NED (BATTERY_STATUS0 = the flight battery)
 PERIOD_MESSAGES = ("ATTITUDE", "BATTERY_STATUS0", "GENERATOR_STATUS", "EFI_STATUS")
 STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS", "WIND")
@@ -116,147 +109,8 @@ UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POS
 _PLANS: dict = {}
 
 
-VEHICLE_MISSION = "vehicle"          # RunConfig.mission / --mission: download it from the vehicle
-# MAV_CMD numbers the mission conversion knows
-_NAV_WAYPOINT, _NAV_LOITER_UNLIM, _NAV_LOITER_TIME, _NAV_RTL, _NAV_LAND, _NAV_TAKEOFF = 16, 17, 19, 20, 21, 22
-_DO_CHANGE_SPEED, _DO_GRIPPER = 178, 211
-_FRAME_GLOBAL_MSL = (0, 5)
-_FRAME_GLOBAL_REL = (3, 6, 10, 11)   # relative altitude (terrain altitude taken as relative: flat ground)
-_FRAME_LOCAL_NED = 1
-_FRAME_MISSION = 2
-_SAME_M = 0.01
-
-
 def known_policies() -> tuple[str, ...]:
     return tuple(dp.DISPATCH_POLICIES) + LATERAL_LAWS
-
-
-class MissionError(ValueError):
-    """The vehicle's mission cannot be flown (none, or items the reference cannot express); the message says why."""
-
-
-def mission_from_items(items, home=None, name: str = VEHICLE_MISSION, seed: int = 0,
-                       default_speed_m_s: float = 10.0, payload_kg: float = 0.0):
-    """A :class:`sitl.model.missions.Mission` from downloaded :class:`~companion.link.MissionWireItem` (seq 0 =
-    home; see the module docstring for the rules). ``home`` (lat deg, lon deg, alt m MSL) for the global frames;
-    None: item 0 if it carries a position, else the simulator's home. ``default_speed_m_s`` until the first
-    DO_CHANGE_SPEED (ArduCopter: WPNAV_SPEED). MissionError if nothing can be flown."""
-    from sitl.flightlog import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG
-    from sitl.mavlink_vehicle import global_to_ned
-    from sitl.model import missions as ms
-    from sitl.model.params import WindParams
-    items = sorted(items, key=lambda it: it.seq)
-    if len(items) < 2:
-        raise MissionError("the vehicle has no mission (nothing after the home item)")
-    if home is None:
-        h = items[0]
-        if h.frame in _FRAME_GLOBAL_MSL + _FRAME_GLOBAL_REL and (h.x != 0.0 or h.y != 0.0) and \
-                all(math.isfinite(v) for v in (h.x, h.y, h.z)):
-            home = (h.x, h.y, h.z if h.frame in _FRAME_GLOBAL_MSL else HOME_ALT_M)
-        else:
-            home = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)
-
-    def position(it):
-        """(north, east, down); north/east None for "here" (no position on a global item)."""
-        if not all(math.isfinite(v) for v in (it.x, it.y, it.z)):
-            raise MissionError(f"mission item {it.seq}: non-finite position")
-        if it.frame == _FRAME_LOCAL_NED:
-            return it.x, it.y, it.z
-        if it.frame in _FRAME_GLOBAL_MSL + _FRAME_GLOBAL_REL:
-            n = e = None
-            if it.x != 0.0 or it.y != 0.0:
-                n, e = global_to_ned(it.x, it.y, home)
-            d = -(it.z - home[2]) if it.frame in _FRAME_GLOBAL_MSL else -it.z
-            return n, e, d
-        raise MissionError(f"mission item {it.seq}: frame {it.frame} is not supported (global or local NED only)")
-
-    speed = float(default_speed_m_s)
-    wps: list = []
-    takeoff_idx = None         # index of a takeoff climb waypoint a first waypoint at the same place replaces
-    drop_after = None          # waypoint index a DO_GRIPPER release followed
-    payload_drop = None
-    altitude = None
-    here = np.zeros(3)
-    for it in items[1:]:
-        cmd = it.command
-        if cmd == _DO_CHANGE_SPEED:
-            if math.isfinite(it.param2) and it.param2 > 0:
-                speed = float(it.param2)
-            continue
-        if cmd == _DO_GRIPPER:
-            if it.param2 == 0 and wps:            # param2 0: release
-                drop_after = len(wps) - 1
-            continue
-        if cmd in (_NAV_LAND, _NAV_RTL, _NAV_LOITER_UNLIM):
-            break                                 # the tracked path ends here (the reference holds)
-        if cmd not in (_NAV_WAYPOINT, _NAV_LOITER_TIME, _NAV_TAKEOFF):
-            continue                              # other DO items: nothing the reference tracks
-        n, e, d = position(it)
-        if cmd == _NAV_TAKEOFF:
-            d = -abs(it.z) if it.frame != _FRAME_LOCAL_NED else d
-            altitude = -d if altitude is None else altitude
-            wps.append(ms.Waypoint(float(here[0]), float(here[1]), float(d), ms.CLIMB_SPEED_M_S, 0.0))
-            takeoff_idx = len(wps) - 1
-            here = np.array([here[0], here[1], d])
-            continue
-        if n is None:
-            n, e = float(here[0]), float(here[1])
-        hold = float(it.param1) if math.isfinite(it.param1) and it.param1 > 0 else 0.0
-        q = np.array([n, e, d], float)
-        if drop_after is not None and drop_after == len(wps) - 1 and float(np.linalg.norm(q - here)) < _SAME_M:
-            w = wps[-1]                               # the second half of a hold split by the release
-            wps[-1] = dataclasses.replace(w, hold_s=w.hold_s + hold)
-            payload_drop = (len(wps) - 1, float(payload_kg))
-            drop_after = None
-            continue
-        drop_after = None
-        wp = ms.Waypoint(float(n), float(e), float(d), speed, hold)
-        if takeoff_idx is not None and takeoff_idx == len(wps) - 1 and float(np.linalg.norm(q - here)) < _SAME_M:
-            wps[-1] = wp                              # the first waypoint is the takeoff's target: one climb
-        else:
-            wps.append(wp)
-        takeoff_idx = None
-        here = q
-    if not wps:
-        raise MissionError("the vehicle's mission has no waypoint to fly")
-    if altitude is None:
-        altitude = -wps[0].down_m
-    wps = tuple(wps)
-    m = ms.Mission(name, 0.0, wps, float(altitude), WindParams.calm(), payload_drop,
-                   max(w.speed_m_s for w in wps), seed)
-    t_end = ms.path_time_s(m)
-    if not math.isfinite(t_end):
-        raise MissionError("the vehicle's mission has no finite path time")
-    return dataclasses.replace(m, duration_s=float(math.ceil(t_end + 10.0)))
-
-
-def mission_wire_items(mission, home=None) -> list[MissionWireItem]:
-    """The wire items of ``mission`` as a ground station would upload it: seq 0 home (MAV_FRAME_GLOBAL), a
-    NAV_TAKEOFF to the mission altitude, then per waypoint a DO_CHANGE_SPEED where the leg speed changes and a
-    NAV_WAYPOINT (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, hold in param1); the payload drop as a DO_GRIPPER release
-    between the halves of its hold (:func:`sitl.vehicle.mission_items_from_waypoints`). The inverse of
-    :func:`mission_from_items` up to the wire's 1e-7 degree resolution (about 1 cm)."""
-    from sitl.flightlog import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG
-    from sitl.mavlink_vehicle import ned_to_global
-    from sitl.vehicle import mission_items_from_waypoints
-    home = (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M) if home is None else tuple(home)
-    out = [MissionWireItem(0, 0, _NAV_WAYPOINT, x=home[0], y=home[1], z=home[2])]
-    speed = None
-    for it in mission_items_from_waypoints(mission.waypoints, mission.altitude_m, mission.payload_drop)[1:]:
-        seq = len(out)
-        if it.command == _NAV_TAKEOFF:
-            out.append(MissionWireItem(seq, 6, _NAV_TAKEOFF, z=-it.down_m))
-        elif it.command == _DO_GRIPPER:
-            out.append(MissionWireItem(seq, _FRAME_MISSION, _DO_GRIPPER, param1=1.0, param2=0.0))
-        elif it.command == _NAV_WAYPOINT:
-            if it.speed_m_s is not None and it.speed_m_s != speed:
-                speed = it.speed_m_s
-                out.append(MissionWireItem(seq, _FRAME_MISSION, _DO_CHANGE_SPEED, param1=1.0, param2=speed,
-                                           param3=-1.0))
-                seq += 1
-            lat, lon, _ = ned_to_global(it.north_m, it.east_m, it.down_m, home)
-            out.append(MissionWireItem(seq, 6, _NAV_WAYPOINT, param1=it.hold_s, x=lat, y=lon, z=-it.down_m))
-    return out
 
 
 def fetch_vehicle_mission(link: Link, cfg: "RunConfig"):
@@ -324,28 +178,6 @@ class _State:
     time_s: float = 0.0
 
 
-@dataclass
-class _Stats:
-    err2: float = 0.0
-    n_err: int = 0
-    wind_sum_ne: np.ndarray = field(default_factory=lambda: np.zeros(2))   # the WIND the aware law was given
-    latencies_ms: list = field(default_factory=list)
-    rtts_ms: list = field(default_factory=list)
-    jitter_ms: list = field(default_factory=list)
-    overruns: int = 0
-    overrun_log: list = field(default_factory=list)     # the first OVERRUN_LOG_MAX overruns, as the summary says
-    plan_late: int = 0
-    steps: int = 0
-    viol: dict = field(default_factory=lambda: dict(undervoltage_s=0.0, gen_overcurrent_s=0.0,
-                                                     charge_overcurrent_s=0.0, discharge_overcurrent_s=0.0,
-                                                     soc_low_s=0.0, violations_s=0.0))
-    batt_sent_w: list = field(default_factory=list)
-
-
-def _pct(values, q: float) -> float:
-    return float(np.percentile(values, q)) if len(values) else math.nan
-
-
 class _Flight:
     def __init__(self, link: Link, cfg: RunConfig, dashboard=None):
         from sitl.model import missions as ms
@@ -358,7 +190,7 @@ class _Flight:
         self.n_steps = int(round(self.duration / self.period))
         self.speed_limit = reference_speed_limit_m_s(self.mission)
         self.label = cfg.label or cfg.policy
-        self.stats = _Stats()
+        self.stats = FlightStats()
         self.reason = ""
         self.soc = math.nan
         self.soc_start = self.soc_initial = math.nan
@@ -732,12 +564,9 @@ class _Flight:
                 self._account(t_ref, pos_ref, sent_batt, latency_ms)
                 end = time.monotonic()
                 if end > t_next + period:
-                    s.overruns += 1
-                    if len(s.overrun_log) < OVERRUN_LOG_MAX:
-                        s.overrun_log.append(dict(t_s=round(t_ref, 4), monotonic_s=round(t_next, 4),
-                                                  late_ms=round(1e3 * (end - t_next - period), 2),
-                                                  wake_late_ms=round(1e3 * (wake - t_next), 2),
-                                                  work_ms=round(1e3 * (end - wake), 2)))
+                    s.record_overrun(t_s=round(t_ref, 4), monotonic_s=round(t_next, 4),
+                                     late_ms=round(1e3 * (end - t_next - period), 2),
+                                     wake_late_ms=round(1e3 * (wake - t_next), 2), work_ms=round(1e3 * (end - wake), 2))
                     t_next = end                    # skip what was missed; no burst to catch up
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
@@ -753,56 +582,22 @@ class _Flight:
             return                    # a vehicle never taken over is left as it is
         try:
             link.send_battery_setpoint(None)
-            link.command_nowait(176, (1, 5))          # MAV_CMD_DO_SET_MODE, LOITER
+            link.command_nowait(CMD_DO_SET_MODE, (1, COPTER_MODES["LOITER"]))
         except OSError:
             pass
 
     def summary(self, exit_code: int) -> dict:
-        s, tel, p = self.stats, self.link.tel, self.params
-        rho = p.fuel.density_kg_l
-        fuel_l = tel.fuel_used_l - self.fuel0 if math.isfinite(self.fuel0) else math.nan
-        corrected = math.nan
-        if math.isfinite(fuel_l) and math.isfinite(self.soc) and math.isfinite(self.soc_start) and \
-                hasattr(self, "lam"):
-            from companion import optimal as opt
-            corrected = opt.corrected_fuel_kg(fuel_l * rho, self.soc_start, self.soc, p, self.lam,
-                                              self.lam_surplus) / rho
-        wall = time.monotonic() - self.wall0
-        flown = self.last_t - self.t_offset
-        loop_wall = max(wall - self.setup_s, 1e-9)
-        out = dict(policy=self.cfg.policy, lateral=self.cfg.lateral or (self.cfg.policy if self.cfg.policy in
-                                                                          LATERAL_LAWS else "vehicle"),
-                   mission=self.mission.name, seed=self.cfg.seed, run=self.label,
-                   exit_code=exit_code, reason=self.reason, lockstep=self.cfg.lockstep,
-                   duration_s=self.duration, flown_s=flown, steps=s.steps,
-                   fuel_used_l=fuel_l, fuel_used_corrected_l=corrected,
-                   soc_start=self.soc_start, soc_end=self.soc, soc_reported_end=tel.batt_remaining,
-                   tracking_rms_m=math.sqrt(s.err2 / s.n_err) if s.n_err else math.nan,
-                   wind_mean_ne_m_s=[float(w) for w in s.wind_sum_ne / s.n_err] if s.n_err else None,
-                   violations_s=s.viol["violations_s"], violations=dict(s.viol),
-                   loop_overruns=s.overruns, overruns=s.overrun_log, plan_late=s.plan_late,
-                   control_period_s=self.period, deaf_count=self.link.counters.get("deaf", 0),
-                   deaf_max_ms=1e3 * self.link.deaf_max_s,
-                   latency_p50_ms=_pct(s.latencies_ms, 50), latency_p99_ms=_pct(s.latencies_ms, 99),
-                   rtt_p50_ms=_pct(s.rtts_ms, 50), rtt_p99_ms=_pct(s.rtts_ms, 99),
-                   jitter_p50_ms=_pct(s.jitter_ms, 50), jitter_p99_ms=_pct(s.jitter_ms, 99),
-                   wall_s=wall, setup_s=self.setup_s, loop_wall_s=loop_wall,
-                   speed_x_real_time=flown / loop_wall if flown > 0 else 0.0,
-                   **{"lambda": getattr(self, "lam", math.nan)}, lambda_surplus=getattr(self, "lam_surplus", math.nan),
-                   estimator_outliers=self.est.outliers,
-                   estimator_step_ms_p99=self.est.step_ms_percentile(99.0), lateral_state=self.cfg.lateral_state,
-                   estimator=dict(steps=self.est.steps, missing=self.est.missing,
-                                  predict_only=self.est.predict_only, gate_resets=self.est.gate_resets,
-                                  bad_inputs=self.est.bad_inputs, outliers_by_group=dict(self.est.outliers_by_group)),
-                   lateral_design_model=(None if self.lateral is None else
-                                         "identified" if self.cfg.design_params is not None else "plant")
-                   if hasattr(self, "lateral") else None,
-                   lateral_design_source=self.cfg.design_source,
-                   mission_source="vehicle" if self.mission.name == VEHICLE_MISSION else "named",
-                   mission_duration_s=self.mission.duration_s,
-                   setpoints_sent=self.link.sent_setpoints, battery_setpoints_sent=self.link.sent_battery,
-                   link_counters=dict(self.link.counters))
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+        """This flight's summary so far (:func:`companion.summary.flight_summary`)."""
+        cfg = self.cfg
+        planned = hasattr(self, "lam")                  # the plan (and the lateral law) are made in the set-up
+        return flight_summary(
+            cfg=cfg, mission=self.mission, label=self.label,
+            lateral=cfg.lateral or (cfg.policy if cfg.policy in LATERAL_LAWS else "vehicle"),
+            exit_code=exit_code, reason=self.reason, duration_s=self.duration, period_s=self.period,
+            stats=self.stats, link=self.link, estimator=self.est, params=self.params, fuel0_l=self.fuel0,
+            soc_start=self.soc_start, soc_end=self.soc, prices=(self.lam, self.lam_surplus) if planned else None,
+            lateral_law_flown=getattr(self, "lateral", None) is not None, flown_s=self.last_t - self.t_offset,
+            wall_s=time.monotonic() - self.wall0, setup_s=self.setup_s)
 
 
 class _Failsafe(Exception):
@@ -825,10 +620,7 @@ def fly_link(link: Link, cfg: RunConfig, dashboard=None, on_start=None) -> Fligh
             mission = fetch_vehicle_mission(link, cfg)
         except LinkError as exc:
             reason = f"mission download: {exc}"
-            bare = dict(policy=cfg.policy, mission=VEHICLE_MISSION, mission_source="vehicle",
-                        run=cfg.label or cfg.policy, exit_code=EXIT_FAILSAFE, reason=reason, lockstep=cfg.lockstep,
-                        steps=0, flown_s=0.0, link_counters=dict(link.counters))
-            return FlightResult(EXIT_FAILSAFE, bare, reason)
+            return FlightResult(EXIT_FAILSAFE, download_failure_summary(cfg, link, EXIT_FAILSAFE, reason), reason)
         cfg = dataclasses.replace(cfg, mission=mission)
     f = _Flight(link, cfg, dashboard)
     link.limits = SetpointLimits.for_vehicle(cfg.params, f.speed_limit)

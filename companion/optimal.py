@@ -45,16 +45,23 @@ class Result(NamedTuple):
     costate: np.ndarray | None = None   # fuel J per chemical J of E[k+1], k = 0..N−1 (LP energy-row duals)
 
 
-class _Battery(NamedTuple):
+class PlanningBattery(NamedTuple):
+    """The battery as the planners see it: a chemical store with constant efficiencies and power limits."""
+
     e_per_soc_j: float      # chemical J per unit SOC
     eta_dis: float          # bus-side → chemical: chem = P_d / eta_dis
     eta_chg: float          # chem = eta_chg · P_c
     pd_max_bus_w: float     # max bus-side discharge power
     pc_max_bus_w: float     # max bus-side charge power
-    eta_conv: float
+    eta_conv: float         # the bus converter's efficiency
 
 
-def _battery(params: HybridParams, soc0: float, eta_batt: float | None) -> _Battery:
+def planning_battery(params: HybridParams, soc0: float, eta_batt: float | None = None) -> PlanningBattery:
+    """The planning model of ``params.battery`` linearised at ``soc0``: energy per unit SOC at the open-circuit
+    voltage there, the converter's efficiency times ``eta_batt`` both ways (default: the ohmic efficiency at the
+    maximum charge current, ``1 − (R0 + R1)·I_c,max / OCV``), and the bus-side power limits at the C-rates (the
+    RC branch at rest, as :func:`sitl.model.powertrain.clamp_battery_power_w` with V1 = 0). Every planner here
+    (LP, DP, the ECMS equivalence) and the dispatch policies that plan share it."""
     bp, busp = params.battery, params.bus
     ocv = pt.ocv_v(soc0, bp)
     if eta_batt is None:
@@ -63,7 +70,7 @@ def _battery(params: HybridParams, soc0: float, eta_batt: float | None) -> _Batt
     i_d, i_c = bp.max_discharge_a, bp.max_charge_a
     p_dis_term = (ocv - bp.r0_ohm * i_d) * i_d            # as clamp_battery_power_w, V1 = 0
     p_chg_term = (ocv + bp.r0_ohm * i_c) * i_c
-    return _Battery(bp.capacity_ah * 3600.0 * ocv, eta_c * eta_batt, eta_c * eta_batt,
+    return PlanningBattery(bp.capacity_ah * 3600.0 * ocv, eta_c * eta_batt, eta_c * eta_batt,
                     eta_c * p_dis_term, p_chg_term / eta_c, eta_c)
 
 
@@ -121,7 +128,7 @@ def generator_only_fuel_kg(load_w, dt_s: float, params: HybridParams, pwl=None, 
 
 # ------------------------------------------------------------------------------------------------ feasibility
 def _check_feasible(load: np.ndarray, dt_s, params: HybridParams, soc0: float, soc_end: float,
-                    bat: _Battery) -> None:
+                    bat: PlanningBattery) -> None:
     bp = params.battery
     p_rated = params.generator.rated_power_w
     if not (bp.soc_min - 1e-12 <= soc0 <= bp.soc_max + 1e-12):
@@ -182,7 +189,7 @@ def optimal_dispatch_lp(load_w, dt_s, params: HybridParams, soc0: float, soc_end
         soc_end = params.battery.soc_min if soc_end_min is None else float(soc_end_min)
     else:
         soc_end = soc0 if soc_end_min is None else float(soc_end_min)
-    bat = _battery(params, soc0 if soc_ocv is None else soc_ocv, eta_batt)
+    bat = planning_battery(params, soc0 if soc_ocv is None else soc_ocv, eta_batt)
     dt_s = dts
     _check_feasible(load, dt_s, params, soc0, soc_end, bat)
     bps, slopes, intercepts = fuel_map_pwl(params, n_segments) if pwl is None else pwl
@@ -293,7 +300,7 @@ def optimal_dispatch_dp(load_w, dt_s: float, params: HybridParams, soc0: float, 
     load = np.asarray(load_w, dtype=float).ravel()
     n = load.size
     soc_end = soc0 if soc_end_min is None else float(soc_end_min)
-    bat = _battery(params, soc0, eta_batt)
+    bat = planning_battery(params, soc0, eta_batt)
     _check_feasible(load, dt_s, params, soc0, soc_end, bat)
     bp = params.battery
     p_rated = params.generator.rated_power_w
@@ -381,7 +388,7 @@ def optimal_dispatch_dp_onoff(load_w, dt_s: float, params: HybridParams, soc0: f
     if n == 0:
         raise ValueError("optimal_dispatch_dp_onoff: empty load profile")
     soc_end = soc0 if soc_end_min is None else float(soc_end_min)
-    bat = _battery(params, soc0, eta_batt)
+    bat = planning_battery(params, soc0, eta_batt)
     _check_feasible(load, dt_s, params, soc0, soc_end, bat)
     bp, ep = params.battery, params.engine
     p_rated = params.generator.rated_power_w
@@ -494,7 +501,7 @@ def default_equivalence(params: HybridParams, p_ref_w: float = 1500.0, eta_batt:
     ≈ 1/(η_g e η_chg) ≈ 5.2); F' by central difference on the plant's map."""
     h = 10.0
     d = (pt.steady_fuel_power_w(p_ref_w + h, params) - pt.steady_fuel_power_w(p_ref_w - h, params)) / (2 * h)
-    bat = _battery(params, soc_ref, eta_batt)
+    bat = planning_battery(params, soc_ref, eta_batt)
     return d / bat.eta_chg
 
 
@@ -518,7 +525,7 @@ def end_energy_prices(load_w, dt_s, params: HybridParams, soc0: float, d_soc: fl
     fuel versus its end-SOC bound, by re-solving the LP with ``SOC_N ≥ soc0 ± d_soc``. The value function is convex,
     so the deficit price is ≥ the surplus price; charging a deficit at the first and crediting a surplus at the
     second is the conservative §4.5 correction (no policy gains by ending off SOC0)."""
-    bat = _battery(params, soc0, lp_kw.get("eta_batt"))
+    bat = planning_battery(params, soc0, lp_kw.get("eta_batt"))
     base = optimal_dispatch_lp(load_w, dt_s, params, soc0, **lp_kw) if base is None else base
     lhv = params.fuel.lhv_j_kg
     bp = params.battery
@@ -539,6 +546,6 @@ def end_energy_prices(load_w, dt_s, params: HybridParams, soc0: float, d_soc: fl
     return float(up), float(min(dn, up))
 
 
-__all__ = ["Result", "fuel_map_pwl", "pwl_fuel_power_w", "generator_only_fuel_kg", "optimal_dispatch_lp",
-           "fuel_power_curve", "optimal_dispatch_dp", "OnOffResult", "optimal_dispatch_dp_onoff", "battery_chem_energy_j", "default_equivalence",
-           "corrected_fuel_kg", "end_energy_prices"]
+__all__ = ["Result", "PlanningBattery", "planning_battery", "fuel_map_pwl", "pwl_fuel_power_w", "generator_only_fuel_kg",
+           "optimal_dispatch_lp", "fuel_power_curve", "optimal_dispatch_dp", "OnOffResult", "optimal_dispatch_dp_onoff",
+           "battery_chem_energy_j", "default_equivalence", "corrected_fuel_kg", "end_energy_prices"]

@@ -147,11 +147,13 @@ def fuel_per_km_markdown(params) -> str:
 
 def plot_group(rows: list[dict], path) -> None:
     """Fuel used, SOC, generator and battery power per policy for one (mission, seed) (rows carry ``_trace``)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # a Figure on its own Agg canvas: no pyplot, so the caller's matplotlib backend and figure list stay untouched
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
     path = pathlib.Path(path)
-    fig, axes = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
+    fig = Figure(figsize=(10, 11))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(4, 1, sharex=True)
     for r in rows:
         tr = r.get("_trace")
         if not tr:
@@ -169,8 +171,5 @@ def plot_group(rows: list[dict], path) -> None:
         axes[0].set_title(f"{rows[0]['mission']} seed {rows[0]['seed']}")
     axes[0].legend(fontsize=7, ncol=4)
     fig.tight_layout()
-    try:
-        with replacing(path, ".png") as tmp:
-            fig.savefig(tmp, dpi=90)
-    finally:
-        plt.close(fig)
+    with replacing(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=90)

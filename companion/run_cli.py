@@ -37,11 +37,9 @@ import math
 import pathlib
 import sys
 
-__all__ = ["add_run_parser", "run_cmd", "RunUsageError"]
+from infra.cli import EXIT_DONE, EXIT_USAGE, UsageError, UsageParser, load_params
 
-
-class RunUsageError(Exception):
-    """Bad input for ``companion run``: the message is the one line printed."""
+__all__ = ["add_run_parser", "run_cmd"]
 
 
 def add_run_parser(subparsers) -> argparse.ArgumentParser:
@@ -86,14 +84,6 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     return r
 
 
-def _load_params(spec: str):
-    from sitl.model.params import params_from_spec
-    try:
-        return params_from_spec(spec)
-    except ValueError as exc:
-        raise RunUsageError(f"--params {spec}: {exc}") from None
-
-
 def _is_identified(spec: str) -> bool:
     """A params.json (by suffix, or a file whose first non-blank character is '{')."""
     path = pathlib.Path(spec)
@@ -114,17 +104,17 @@ def _load_design(spec: str, params):
     try:
         text = pathlib.Path(spec).read_text(encoding="utf-8")
     except OSError as exc:
-        raise RunUsageError(f"--params {spec}: {exc.strerror or exc}") from None
+        raise UsageError(f"--params {spec}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
-        raise RunUsageError(f"--params {spec}: not a JSON text file") from None
+        raise UsageError(f"--params {spec}: not a JSON text file") from None
     try:
         model = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise RunUsageError(f"--params {spec}: not JSON ({exc})") from None
+        raise UsageError(f"--params {spec}: not JSON ({exc})") from None
     try:
         return ev.design_params_from_identified(model, params, spec)
     except ev.EvaluationError as exc:
-        raise RunUsageError(f"--params {exc}") from None
+        raise UsageError(f"--params {exc}") from None
 
 
 def _split_params(specs):
@@ -133,30 +123,31 @@ def _split_params(specs):
     for spec in specs or []:
         (ident if _is_identified(spec) else plant).append(spec)
     if len(plant) > 1:
-        raise RunUsageError(f"--params: one plant (preset or .toml) only, got {', '.join(plant)}")
+        raise UsageError(f"--params: one plant (preset or .toml) only, got {', '.join(plant)}")
     if len(ident) > 1:
-        raise RunUsageError(f"--params: one identified model (.json) only, got {', '.join(ident)}")
+        raise UsageError(f"--params: one identified model (.json) only, got {', '.join(ident)}")
     return (plant[0] if plant else "default"), (ident[0] if ident else None)
 
 
 def _validate(args):
-    from companion.link import load_signing_key, parse_connect
+    from companion.link import parse_connect
+    from infra.mavlink.signing import load_signing_key
     from companion.loop import known_policies
     try:
         parse_connect(args.connect)
     except ValueError as exc:
-        raise RunUsageError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     if args.policy not in known_policies():
-        raise RunUsageError(f"--policy: unknown '{args.policy}' (known: {', '.join(known_policies())})")
+        raise UsageError(f"--policy: unknown '{args.policy}' (known: {', '.join(known_policies())})")
     if not (math.isfinite(args.rate) and 0 < args.rate <= 400):
-        raise RunUsageError(f"--rate must be in (0, 400] Hz, got {args.rate}")
+        raise UsageError(f"--rate must be in (0, 400] Hz, got {args.rate}")
     if args.stale_periods < 1:
-        raise RunUsageError(f"--stale-periods must be at least 1, got {args.stale_periods}")
+        raise UsageError(f"--stale-periods must be at least 1, got {args.stale_periods}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise RunUsageError(f"--duration must be > 0 s, got {args.duration}")
+        raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
-        raise RunUsageError(f"--connect-timeout must be > 0 s, got {args.connect_timeout}")
-    from companion.loop import VEHICLE_MISSION
+        raise UsageError(f"--connect-timeout must be > 0 s, got {args.connect_timeout}")
+    from companion.mission_plan import VEHICLE_MISSION
     from sitl.model.missions import get_mission
     if args.mission.lower() == VEHICLE_MISSION:
         args.mission = VEHICLE_MISSION
@@ -164,13 +155,13 @@ def _validate(args):
         try:
             get_mission(args.mission, args.seed)
         except ValueError as exc:
-            raise RunUsageError(f"--mission: {exc}") from None
+            raise UsageError(f"--mission: {exc}") from None
     plant_spec, ident_spec = _split_params(args.params)
-    params = _load_params(plant_spec)
+    params = load_params(plant_spec)
     design = None
     if ident_spec is not None:
         if args.lateral == "vehicle" and args.policy not in ("lqr-blind", "lqr-aware"):
-            raise RunUsageError(f"--params {ident_spec}: an identified model is for the lqr-* lateral laws, "
+            raise UsageError(f"--params {ident_spec}: an identified model is for the lqr-* lateral laws, "
                                 f"and --lateral vehicle flies none")
         design = _load_design(ident_spec, params)
     args.design_params, args.design_source = design, ident_spec
@@ -179,11 +170,11 @@ def _validate(args):
         try:
             key = load_signing_key(args.signing_key)
         except ValueError as exc:
-            raise RunUsageError(f"--signing-key: {exc}") from None
+            raise UsageError(f"--signing-key: {exc}") from None
     if args.summary is not None:
         folder = pathlib.Path(args.summary).resolve().parent
         if not folder.is_dir():
-            raise RunUsageError(f"--summary {args.summary}: no folder {folder}")
+            raise UsageError(f"--summary {args.summary}: no folder {folder}")
     return params, key
 
 
@@ -199,21 +190,11 @@ def _dashboard(args):
     try:
         from companion.dashboard import Dashboard
     except ImportError as exc:
-        raise RunUsageError(f"--rerun-*: the dashboard is not available ({exc})") from None
+        raise UsageError(f"--rerun-*: the dashboard is not available ({exc})") from None
     try:
         return Dashboard(mode, target, compare=bool(args.compare))
     except (ValueError, OSError, ImportError) as exc:      # DashboardError is a ValueError
-        raise RunUsageError(f"--rerun-*: {exc}") from None
-
-
-def _write_summary(path: str | None, summary: dict) -> None:
-    text = json.dumps(summary, indent=2, sort_keys=True, allow_nan=False)
-    sys.stdout.write(text + "\n")
-    sys.stdout.flush()
-    if path:
-        from infra.files import replacing
-        with replacing(path, ".json") as tmp, open(tmp, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
+        raise UsageError(f"--rerun-*: {exc}") from None
 
 
 def run_cmd(args) -> int:
@@ -222,11 +203,12 @@ def run_cmd(args) -> int:
     try:
         params, key = _validate(args)
         dash = _dashboard(args)
-    except RunUsageError as exc:
+    except UsageError as exc:
         sys.stderr.write(f"companion run: {exc}\n")
-        return 2
+        return EXIT_USAGE
     from companion.link import Link
-    from companion.loop import EXIT_DONE, RunConfig, fly_link
+    from companion.loop import RunConfig, fly_link
+    from companion.summary import write_summary
 
     def cfg(policy: str, label: str | None = None) -> RunConfig:
         return RunConfig(policy=policy, lateral=None if args.lateral == "vehicle" else args.lateral,
@@ -241,7 +223,7 @@ def run_cmd(args) -> int:
             link.open()
         except OSError as exc:
             sys.stderr.write(f"companion run: cannot open {args.connect}: {exc.strerror or exc}\n")
-            return 2
+            return EXIT_USAGE
 
         def started(policy):
             def say():
@@ -250,20 +232,20 @@ def run_cmd(args) -> int:
                 sys.stderr.flush()
             return say
 
-        from companion.loop import MissionError
+        from companion.mission_plan import MissionError
 
         def fly(policy, label):
             try:
                 return fly_link(link, cfg(policy, label=label), dash, on_start=started(policy))
             except MissionError as exc:
-                raise RunUsageError(f"--mission {args.mission}: {exc}") from None
+                raise UsageError(f"--mission {args.mission}: {exc}") from None
 
         # dashboard run names: the flight "policy", the --compare flight "baseline" (overlaid in every panel)
         try:
             res = fly(args.policy, "policy")
-        except RunUsageError as exc:
+        except UsageError as exc:
             sys.stderr.write(f"companion run: {exc}\n")
-            return 2
+            return EXIT_USAGE
         summary = res.summary
         code = res.exit_code
         if code == EXIT_DONE and args.compare:
@@ -272,9 +254,9 @@ def run_cmd(args) -> int:
                              f"{args.compare}\n")
             try:
                 cmp = fly(args.compare, "baseline")
-            except RunUsageError as exc:
+            except UsageError as exc:
                 sys.stderr.write(f"companion run: {exc}\n")
-                return 2
+                return EXIT_USAGE
             summary = dict(summary, compare=cmp.summary)
             a, b = summary.get("fuel_used_corrected_l"), cmp.summary.get("fuel_used_corrected_l")
             summary["saving_vs_passive_pct"] = 100.0 * (b - a) / b if a is not None and b else None
@@ -282,7 +264,7 @@ def run_cmd(args) -> int:
             res = cmp
         if code != EXIT_DONE:
             sys.stderr.write(f"companion run: failsafe: {res.reason}\n")
-        _write_summary(args.summary, summary)
+        write_summary(args.summary, summary)
         return code
     finally:
         link.close()
@@ -296,11 +278,7 @@ def run_cmd(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m companion.run_cli ...``) until ``companion/cli.py`` wires ``run`` in."""
 
-    class _P(argparse.ArgumentParser):
-        def error(self, message):
-            raise RunUsageError(message)
-
-    p = _P(prog="companion")
+    p = UsageParser(prog="companion")
     sub = p.add_subparsers(dest="command")
     add_run_parser(sub)
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -308,9 +286,9 @@ def main(argv: list[str] | None = None) -> int:
         argv = ["run"] + argv
     try:
         args = p.parse_args(argv)
-    except RunUsageError as exc:
+    except UsageError as exc:
         sys.stderr.write(f"companion run: {exc}\n")
-        return 2
+        return EXIT_USAGE
     return run_cmd(args)
 
 

@@ -347,8 +347,8 @@ def thesis_reproduction(load_w, dt_s: float, params: HybridParams,
         ``E_N ≥ E_0``).
 
     Every run uses the planning model of ``companion.optimal`` (converter η_c and battery η_b of
-    ``optimal._battery`` at soc0, discharge/charge limits, generator rating, fuel on the ``fuel_map_pwl`` fit, whose
-    B1 fuel is the denominator). The pack may be emptied to ``soc_min``: the available chemical energy is
+    :func:`companion.optimal.planning_battery` at soc0, discharge/charge limits, generator rating, fuel on the
+    ``fuel_map_pwl`` fit, whose B1 fuel is the denominator). The pack may be emptied to ``soc_min``: the available chemical energy is
     ``battery_chem_energy_j(soc_min, soc0)`` (the OCV integral, which is ≤ the LP's fixed-OCV(soc0) energy, so every
     thesis plan is feasible for the LP too), the distributed LP gets its bus-side value ``η_dis ×`` that, and the end
     SOC inverts the same integral, so the correction charges back exactly the energy used.
@@ -390,7 +390,7 @@ def thesis_reproduction(load_w, dt_s: float, params: HybridParams,
 
     rows: list[dict] = []
     for soc0 in sweep:
-        bat = opt._battery(params, soc0, None)
+        bat = opt.planning_battery(params, soc0, None)
         best = opt.optimal_dispatch_lp(load, dt_s, params, soc0, pwl=pwl)
         lam, lam_src = best.lam, "lp_dual"
         if not math.isfinite(lam):

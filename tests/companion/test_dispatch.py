@@ -147,7 +147,7 @@ def test_engine_off_lands_on_the_battery_when_the_pack_can_carry_the_rest():
     f = np.full(600, 1500.0)
     pol = dp.EngineOff()
     pol.reset(p, 0.8, f, 1.0, 600.0)
-    bat = opt._battery(p, 0.8, None)
+    bat = opt.planning_battery(p, 0.8, None)
     t0 = pol.window_start_s
     assert 0.0 < t0 < 600.0
     need = (600.0 - t0) * 1500.0 * 1.05
@@ -170,7 +170,7 @@ def test_distributed_spends_the_usable_energy_on_the_forecast():
     f = forecast(300)
     pol = dp.Distributed()
     pol.reset(p, 0.8, f, 1.0, 300.0)
-    bat = opt._battery(p, 0.8, None)
+    bat = opt.planning_battery(p, 0.8, None)
     e_avail = (0.8 - p.battery.soc_min) * bat.e_per_soc_j * bat.eta_dis
     # HiGHS's primal feasibility tolerance (1e-7, on rows scaled by Δt·P ≈ 1e3) leaves ~1e-4 of the budget
     assert float(np.sum(pol.plan_bus_w)) == pytest.approx(min(e_avail, float(np.sum(f))), rel=1e-3)

@@ -22,7 +22,8 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from companion.link import Link, MissionWireItem  # noqa: E402
+from companion.link import Link  # noqa: E402
+from infra.mavlink.mission import MissionWireItem  # noqa: E402
 from tests.integration.relay import LossyRelay  # noqa: E402
 from tests.integration.test_companion_run import (Proc, _SetpointRecorder, check_setpoints,  # noqa: E402
                                                   companion, free_port, m1_limits, vehicle)
@@ -36,7 +37,7 @@ def dialect_generated():
 
 # ------------------------------------------------------------------------------------ 1. --mission vehicle
 def test_mission_from_vehicle_reproduces_m1_and_flies(tmp_path, procs, capsys):
-    from companion.loop import mission_from_items, mission_wire_items
+    from companion.mission_plan import mission_from_items, mission_wire_items
     from companion.run_cli import main
     from sitl.model import missions as ms
     # a vehicle with no mission has nothing to download: refused, exit 2, one line, nothing written
@@ -101,7 +102,7 @@ def test_mission_from_vehicle_reproduces_m1_and_flies(tmp_path, procs, capsys):
 
 
 def test_mission_conversion_local_frame_payload_and_refusals():
-    from companion.loop import MissionError, mission_from_items, mission_wire_items
+    from companion.mission_plan import MissionError, mission_from_items, mission_wire_items
     from sitl.model import missions as ms
     m4 = ms.get_mission("M4", 0)
     items = mission_wire_items(m4)

@@ -31,7 +31,9 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from companion.dispatch import soc_limits_w  # noqa: E402
 from companion.evaluate import reference_speed_limit_m_s  # noqa: E402
-from companion.link import Link, NonFiniteSetpoint, SetpointLimits, load_signing_key  # noqa: E402
+from companion.limits import NonFiniteSetpoint, SetpointLimits  # noqa: E402
+from companion.link import Link  # noqa: E402
+from infra.mavlink.signing import load_signing_key  # noqa: E402
 from sitl.model import missions as ms  # noqa: E402
 from sitl.model.params import default  # noqa: E402
 from tests.integration.relay import LossyRelay  # noqa: E402

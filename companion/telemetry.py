@@ -1,0 +1,168 @@
+"""The vehicle as the companion sees it: :class:`Telemetry`, the latest of every report in SI units and NED, and
+:meth:`Telemetry.take`, which decodes one MAVLink message into it (the wire's scalings undone here and nowhere
+else).
+
+What is decoded: HEARTBEAT (mode by ArduCopter's numbers, :data:`infra.mavlink.commands.MODE_NAMES`; armed),
+LOCAL_POSITION_NED, ATTITUDE, BATTERY_STATUS (id 0 the flight battery, id 1 ArduPilot's generator-fuel monitor),
+GENERATOR_STATUS, EFI_STATUS and WIND. A LOCAL_POSITION_NED or ATTITUDE whose ``time_boot_ms`` is not newer than the
+one held (a lossy or reordering link) is dropped and reported as :class:`Stale`, so that the link can count it and
+tell a reboot (the clock going back by more than a little) from a late packet. Everything else about the link
+(commands, missions, parameters, who sends) is :mod:`companion.link`'s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from infra.mavlink.commands import MODE_NAMES
+
+__all__ = ["Telemetry", "Stale", "TELEMETRY_MESSAGES"]
+
+UINT16_MAX = 65535                # "unknown" in BATTERY_STATUS voltages and GENERATOR_STATUS generator_speed
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_GENERATOR_STATUS_FLAG_OFF = 1
+#: the message types :meth:`Telemetry.take` decodes
+TELEMETRY_MESSAGES = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS",
+                                "EFI_STATUS", "WIND"})
+
+
+@dataclass(frozen=True)
+class Stale:
+    """A LOCAL_POSITION_NED or ATTITUDE not newer than the one held, dropped by :meth:`Telemetry.take`.
+
+    counter : the link counter it goes to (``stale_position``, ``duplicate_position``, ``stale_attitude``).
+    message : the message type.
+    time_boot_s, held_time_boot_s : its ``time_boot_ms`` and the held one's, s.
+    """
+
+    counter: str
+    message: str
+    time_boot_s: float
+    held_time_boot_s: float
+
+
+@dataclass
+class Telemetry:
+    """The latest of everything the vehicle reported, SI units, NED. NaN = not received yet.
+
+    ``last_seen`` maps a message name to the wall time (``time.monotonic()``) it last arrived; ``counts`` to how many
+    were taken (stale and duplicate LOCAL_POSITION_NED / ATTITUDE are not). The link stamps both for every message it
+    takes (:meth:`stamp`), decoded here or not.
+    """
+
+    time_boot_s: float = math.nan                 # LOCAL_POSITION_NED time_boot_ms
+    pos_ned_m: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))
+    vel_ned_m_s: np.ndarray = field(default_factory=lambda: np.full(3, math.nan))
+    attitude_time_s: float = math.nan
+    roll_rad: float = math.nan
+    pitch_rad: float = math.nan
+    yaw_rad: float = math.nan
+    mode: str = ""
+    armed: bool = False
+    batt_voltage_v: float = math.nan              # BATTERY_STATUS id 0 (cells summed), mV on the wire
+    batt_current_a: float = math.nan              # GENERATOR_STATUS battery_current (float) when present, else cA
+    batt_consumed_ah: float = math.nan            # BATTERY_STATUS id 0 current_consumed, mAh on the wire
+    batt_remaining: float = math.nan              # BATTERY_STATUS id 0 battery_remaining, 0..1 (1 % steps)
+    soc: float = math.nan                         # the loop's estimate (coulomb counting), 0..1
+    bus_voltage_v: float = math.nan               # GENERATOR_STATUS
+    gen_power_w: float = math.nan
+    load_current_a: float = math.nan
+    gen_speed_rpm: float = math.nan
+    gen_status_flags: int = 0
+    batt_current_setpoint_a: float = math.nan
+    engine_rpm: float = math.nan                  # EFI_STATUS
+    fuel_used_l: float = math.nan                 # EFI_STATUS fuel_consumed, cm^3 on the wire
+    fuel_flow_l_h: float = math.nan
+    fuel_frac: float = math.nan                   # BATTERY_STATUS id 1 (ArduPilot's generator-fuel monitor)
+    wind_ned_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))   # WIND if the vehicle sends it
+    last_seen: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+
+    @property
+    def load_power_w(self) -> float:
+        """Power the load draws from the bus, W."""
+        return self.load_current_a * self.bus_voltage_v
+
+    @property
+    def batt_power_w(self) -> float:
+        """Battery terminal power, W (> 0 discharging)."""
+        return self.batt_voltage_v * self.batt_current_a
+
+    @property
+    def engine_on(self) -> bool:
+        """Whether the generator reports itself running (its OFF flag clear)."""
+        return not (self.gen_status_flags & MAV_GENERATOR_STATUS_FLAG_OFF)
+
+    def age_s(self, name: str, now: float | None = None) -> float:
+        """Wall time since ``name`` last arrived, s; inf if it never did."""
+        t = self.last_seen.get(name)
+        return math.inf if t is None else (time.monotonic() if now is None else now) - t
+
+    def stamp(self, name: str, now: float) -> None:
+        """Record that a message ``name`` was taken at wall time ``now``."""
+        self.last_seen[name] = now
+        self.counts[name] = self.counts.get(name, 0) + 1
+
+    def take(self, msg, component: int):
+        """Decode ``msg`` (one of :data:`TELEMETRY_MESSAGES`) into this view.
+
+        ``component``: the vehicle's component id; another component's HEARTBEAT (a camera, a gimbal) says nothing
+        about the vehicle's mode. Returns the name to :meth:`stamp` it under (``BATTERY_STATUS0`` / ``1`` by battery
+        id, else the message type), a :class:`Stale` for a dropped position or attitude, or None when the message is
+        not about the vehicle.
+        """
+        t = msg.get_type()
+        if t == "HEARTBEAT":
+            if msg.get_srcComponent() != component:
+                return None
+            self.mode = MODE_NAMES.get(msg.custom_mode, str(msg.custom_mode))
+            self.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        elif t == "LOCAL_POSITION_NED":
+            ts = msg.time_boot_ms * 1e-3
+            if math.isfinite(self.time_boot_s) and ts <= self.time_boot_s:
+                return Stale("stale_position" if ts < self.time_boot_s else "duplicate_position", t, ts,
+                             self.time_boot_s)
+            self.time_boot_s = ts
+            self.pos_ned_m = np.array([msg.x, msg.y, msg.z], float)
+            self.vel_ned_m_s = np.array([msg.vx, msg.vy, msg.vz], float)
+        elif t == "ATTITUDE":
+            ts = msg.time_boot_ms * 1e-3
+            if math.isfinite(self.attitude_time_s) and ts <= self.attitude_time_s:
+                return Stale("stale_attitude", t, ts, self.attitude_time_s)
+            self.attitude_time_s = ts
+            self.roll_rad, self.pitch_rad, self.yaw_rad = float(msg.roll), float(msg.pitch), float(msg.yaw)
+        elif t == "BATTERY_STATUS":
+            if msg.id == 0:
+                cells = [v for v in msg.voltages if v != UINT16_MAX]
+                self.batt_voltage_v = sum(cells) * 1e-3 if cells else math.nan
+                # GENERATOR_STATUS's float current is the better one; the centiamperes only until it comes
+                if not math.isfinite(self.gen_power_w) and msg.current_battery != -1:
+                    self.batt_current_a = msg.current_battery * 1e-2
+                self.batt_consumed_ah = msg.current_consumed * 1e-3 if msg.current_consumed >= 0 else math.nan
+                self.batt_remaining = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
+            elif msg.id == 1:
+                self.fuel_frac = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
+            return f"BATTERY_STATUS{msg.id}"
+        elif t == "GENERATOR_STATUS":
+            self.gen_status_flags = int(msg.status)
+            self.gen_speed_rpm = float(msg.generator_speed) if msg.generator_speed != UINT16_MAX else math.nan
+            self.batt_current_a = float(msg.battery_current)
+            self.load_current_a = float(msg.load_current)
+            self.gen_power_w = float(msg.power_generated)
+            self.bus_voltage_v = float(msg.bus_voltage)
+            self.batt_current_setpoint_a = float(msg.bat_current_setpoint)
+        elif t == "EFI_STATUS":
+            self.engine_rpm = float(msg.rpm)
+            self.fuel_used_l = float(msg.fuel_consumed) * 1e-3
+            self.fuel_flow_l_h = float(msg.fuel_flow) * 60e-3
+        elif t == "WIND":
+            # direction the wind comes FROM, deg; speed m/s; speed_z m/s (up positive in ArduPilot)
+            d = math.radians(msg.direction)
+            self.wind_ned_m_s = np.array([-msg.speed * math.cos(d), -msg.speed * math.sin(d), -msg.speed_z])
+        else:
+            raise ValueError(f"{t} is not a telemetry message")
+        return t
