@@ -1,5 +1,5 @@
 """The DataFlash (``.bin``) format's byte-level facts, one table for the reader (``logtools.readers.dataflash``) and
-the writer (``sitl.flightlog``).
+the writer (``sitl.flightlog.codec`` and ``sitl.flightlog.writer``).
 
 Record framing: ``A3 95 <type id>`` then the packed little-endian payload; the payload's length is known only from
 the FMT record of that id. FMT describes itself as id 128, 89 bytes, format ``BBnNZ`` (LOGS.md §B.5).
