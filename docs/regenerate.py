@@ -535,10 +535,14 @@ def main(argv: list[str] | None = None) -> int:
         names = [n for n in names if n in wanted]
     if args.cheap:
         names = [n for n in names if PRODUCERS[n].cheap]
-    fresh = {}
+    fresh, failed = {}, []
     for n in names:
         print(f"docs: {n}", file=sys.stderr, flush=True)
-        fresh[n] = render(n)
+        try:
+            fresh[n] = render(n)
+        except Exception as exc:            # the others are still written; the command fails at the end
+            failed.append(n)
+            print(f"docs: {n} FAILED: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
     stale = 0
     for path in files:
         text = path.read_text(encoding="utf-8")      # again: a long run must not undo edits made meanwhile
@@ -551,7 +555,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{'stale' if args.check else 'rewrote'}: {path.relative_to(ROOT)}: {n}")
         if not args.check:
             path.write_text(new, encoding="utf-8")
-    return 1 if args.check and stale else 0
+    if failed:
+        print(f"docs: not regenerated (their blocks left as they were): {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed or (args.check and stale) else 0
 
 
 if __name__ == "__main__":
