@@ -34,9 +34,20 @@ def _plant(path: pathlib.Path, code: str) -> None:
 def test_the_checker_finds_a_forbidden_deferred_import(tmp_path):
     root = _copy_tree(tmp_path)
     assert check(root, TABLE) == []                      # the copy is clean, so what follows is the planted edge
+    # sitl.cli is imported by nobody, so the planted edge makes no cycle: it is the one problem
+    _plant(root / "sitl" / "cli.py", "def _leak():\n    from companion import loop  # noqa")
+    problems = check(root, TABLE)
+    assert len(problems) == 1 and "sitl.cli imports companion.loop, not allowed by row 'sitl.cli'" in problems[0], \
+        problems
+
+
+def test_the_checker_finds_the_model_importing_the_companion(tmp_path):
+    root = _copy_tree(tmp_path)
     _plant(root / "sitl" / "model" / "airframe.py", "def _leak():\n    from companion import loop  # noqa")
     problems = check(root, TABLE)
-    assert len(problems) == 1 and "sitl.model.airframe imports companion.loop" in problems[0], problems
+    # the companion uses the model, so the edge also closes a cycle; the table's refusal is what is asserted here
+    assert any("sitl.model.airframe imports companion.loop, not allowed by row 'sitl.model'" in p for p in problems), \
+        problems
 
 
 def test_the_checker_finds_the_companion_reaching_into_the_vehicle(tmp_path):
