@@ -120,8 +120,9 @@ def test_decentralized_equals_the_energy_space_exchange():
     ref = es.generator_reference_w(load, soc, 0.1, es.DispatchParams(
         tau_lpf_s=20.0, k_soc_w=3000.0, soc_ref=0.8, p2_min_w=-1e9, p_dis_max_w=1e9, p_gen_min_w=0.0,
         p_gen_rated_w=p.generator.rated_power_w, ramp_w_s=300.0), lpf0_w=float(load[0]))
-    # both are the same first-order filter and clamp; discretisations may differ by the filter's step form
-    assert np.max(np.abs(np.asarray(ours) - np.asarray(ref))) < 25.0
+    # both are the same first-order filter, SOC term, ramp and clamp in the same step form: they agree to float
+    # rounding (measured 1e-12 W on ~1.5 kW). Was < 25 W, which a wrong filter constant or a missing ramp would pass.
+    assert np.max(np.abs(np.asarray(ours) - np.asarray(ref))) < 1e-6
 
 
 def test_governor_operating_point_keeps_a_reserve_only_when_asked():

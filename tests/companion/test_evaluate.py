@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from companion import evaluate as ev
-from companion import optimal as opt
 from companion.dispatch import POLICY_NAMES
 from sitl.model import params as P
 from tests.logpaths import REPO
@@ -99,14 +98,35 @@ def test_lateral_rows_keep_the_battery_passive_and_change_the_energy(m1_rows):
     assert abs(m1_rows["ecms"]["tracking_rms_m"] - base["tracking_rms_m"]) < 0.05
 
 
+def _chemical_energy_j(soc_lo: float, soc_hi: float, bp) -> float:
+    """∫ OCV dQ from ``soc_lo`` to ``soc_hi``, J, written out from the pack's table: the OCV is linear between the
+    table's points (and flat outside it), so trapezoids over those points and the two ends are exact."""
+    xs = np.asarray(bp.ocv_soc, float)
+    ocv = np.asarray(bp.ocv_cell_v, float) * bp.n_series
+    socs = np.unique(np.concatenate([[soc_lo, soc_hi], xs[(xs > soc_lo) & (xs < soc_hi)]]))
+    v = np.interp(socs, xs, ocv)
+    return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(socs))) * bp.capacity_ah * 3600.0
+
+
 def test_corrected_fuel_uses_one_sided_prices(m1_rows):
-    r = m1_rows["passive"]
-    assert r["lambda"] >= r["lambda_surplus"] > 0.0
+    """Corrected fuel from first principles: the raw fuel plus the chemical energy the pack ended short (or long),
+    priced at the deficit price (or the surplus price) in fuel J per chemical J, over the fuel's heating value."""
     p = P.default()
-    rho = p.fuel.density_kg_l
-    want = opt.corrected_fuel_kg(r["fuel_used_l"] * rho, r["soc_start"], r["soc_end"], p, r["lambda"],
-                                 r["lambda_surplus"]) / rho
-    assert r["fuel_used_corrected_l"] == pytest.approx(want, rel=1e-9)
+    rho, lhv = p.fuel.density_kg_l, p.fuel.lhv_j_kg
+    sides = set()
+    for name, r in m1_rows.items():
+        assert r["lambda"] >= r["lambda_surplus"] > 0.0, name
+        lo, hi = sorted((r["soc_end"], r["soc_start"]))
+        short_j = math.copysign(_chemical_energy_j(lo, hi, p.battery), r["soc_start"] - r["soc_end"])
+        price = r["lambda"] if short_j >= 0.0 else r["lambda_surplus"]
+        sides.add(short_j >= 0.0)
+        want_l = (r["fuel_used_l"] * rho + price * short_j / lhv) / rho
+        # was: opt.corrected_fuel_kg recomputed here (the function under test), passive only, rel 1e-9. Now every
+        # row against the formula written out; rel 1e-7 because the harness integrates the OCV with a 201-point
+        # trapezoid, whose error at the table's kinks is largest on the row that spends the most SOC (distributed,
+        # 0.6 of SOC: measured 9 nl of its 0.18 l, 5e-8 of it); 1e-7 allows 18 nl there
+        assert r["fuel_used_corrected_l"] == pytest.approx(want_l, rel=1e-7), name
+    assert sides == {True, False}         # both prices exercised: some rows end below SOC0, some above
 
 
 def test_generator_below_hover_is_refused_naming_the_constraint():
@@ -175,8 +195,18 @@ def test_cli_sweeps_parameter_sets(tmp_path):
     assert [(x["params"], x["policy"]) for x in rows] == [
         (p, q) for p in ("default", "large_battery") for q in ("passive", "ecms", "optimal")]
     by = {(x["params"], x["policy"]): x for x in rows}
+    fuel = {k: float(x["fuel_used_corrected_l"]) for k, x in by.items()}
     for p in ("default", "large_battery"):
-        assert float(by[(p, "optimal")]["gap_to_optimal_pct"]) == 0.0
+        # was: the optimum's gap to itself == 0.0 (true by construction). Now an independent oracle on the same
+        # mission, seed and set: the optimum's corrected fuel is at or below the active policy's (within the
+        # planning-model resolution) and within the passive band of the passive bus's ...
+        assert fuel[(p, "optimal")] <= fuel[(p, "ecms")] * (1.0 + BEAT_TOL_PCT / 100.0), p
+        assert abs(fuel[(p, "passive")] / fuel[(p, "optimal")] - 1.0) < PASSIVE_BAND_PCT / 100.0, p
+        # ... and each row's gap is to its own set's optimum, recomputed from the CSV's own corrected fuels (to the
+        # CSV's 6 significant digits: two roundings of at most 5e-6 each, 1e-3 of a percentage point; 2e-3 allowed)
+        for q in ("passive", "ecms", "optimal"):
+            want_pct = 100.0 * (fuel[(p, q)] - fuel[(p, "optimal")]) / fuel[(p, "optimal")]
+            assert float(by[(p, q)]["gap_to_optimal_pct"]) == pytest.approx(want_pct, abs=2e-3), (p, q)
     # the larger pack changes the plant: the two sets' optima differ
     assert by[("default", "optimal")]["fuel_used_corrected_l"] != by[("large_battery", "optimal")][
         "fuel_used_corrected_l"]

@@ -238,7 +238,7 @@ def test_terminal_price_at_lambda_is_the_lagrangian_of_the_charge_sustaining_lp(
     load = hover_turns_load(300, seed=5)
     cs = o.optimal_dispatch_lp(load, 1.0, p, SOC0)
     assert cs.lam > 0
-    bat = o._battery(p, SOC0, None)
+    bat = o.planning_battery(p, SOC0, None)
     lhv = p.fuel.lhv_j_kg
 
     def lagrangian(r):
@@ -306,6 +306,6 @@ def test_dp_onoff_saves_on_a_fixed_speed_engine_and_respects_the_charge_limit():
     assert (~r.engine_on).sum() > 10
     saving = 100.0 * (lp.fuel_kg - r.fuel_kg) / lp.fuel_kg
     assert 0.1 < saving < 5.0
-    bat = o._battery(p, SOC0, None)
+    bat = o.planning_battery(p, SOC0, None)
     assert np.all(r.battery_power_w >= -bat.pc_max_bus_w - 1e-6)
     assert np.all(r.battery_power_w[~r.engine_on] <= bat.pd_max_bus_w + 1e-6)

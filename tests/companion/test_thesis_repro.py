@@ -50,7 +50,7 @@ def _row(rows, policy, soc0):
 def test_distributed_lp_spends_all_available_energy(params, load):
     """T-5.27 binds whenever the pack cannot carry the whole load. Degenerate LP: check the energy total, not the
     vertex (any β with Σ P_2 ΔT = E_avail has the same objective; a uniform β is one of them)."""
-    bat = o._battery(params, 0.95, None)
+    bat = o.planning_battery(params, 0.95, None)
     e_load = float(np.sum(load) * DT)
     e_avail = 0.3 * e_load
     d = tr.distributed_dispatch_thesis(load, load, DT, e_avail, bat.pd_max_bus_w)
@@ -67,7 +67,7 @@ def test_distributed_lp_spends_all_available_energy(params, load):
 
 def test_distributed_slack_energy_row_is_unique(params, load):
     """A pack larger than the mission: the row is slack, β sits at its P_dis,max floor (unique, not degenerate)."""
-    bat = o._battery(params, 0.95, None)
+    bat = o.planning_battery(params, 0.95, None)
     d = tr.distributed_dispatch_thesis(load, load, DT, 2.0 * float(np.sum(load) * DT), bat.pd_max_bus_w)
     assert not d.degenerate
     np.testing.assert_allclose(d.battery_power_w, np.minimum(load, bat.pd_max_bus_w), atol=1e-6)

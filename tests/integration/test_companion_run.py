@@ -229,35 +229,75 @@ def test_vehicle_killed_mid_flight_exits_3(tmp_path, procs):
     assert s["fuel_used_l"] > 0
 
 
+#: The vehicle is resumed this long after the companion (both frozen): its silence must not be blamed on the link.
+RESUME_GAP_S = 0.06
+#: The companion judges the link once it has listened a whole period (0.1 s at 10 Hz) since its own stall; a resume
+#: that this machine itself delayed past this gap, or a stall of the machine (it freezes both CPUs for up to
+#: ~160 ms several times a minute) inside the period the vehicle has to answer in, is not the case under test.
+RESUME_GAP_MAX_S = 0.08
+STALL_PROBE_SLACK_S = 0.02
+
+
+def _probe_sleep(duration_s: float, slice_s: float = 0.005) -> float:
+    """Sleep ``duration_s`` in short slices; return the longest a slice overslept, s (a stall of this machine, or of
+    this process, shows up as one long slice)."""
+    worst = 0.0
+    end = time.monotonic() + duration_s
+    while True:
+        now = time.monotonic()
+        if now >= end:
+            return worst
+        want = min(slice_s, end - now)
+        time.sleep(want)
+        worst = max(worst, time.monotonic() - now - want)
+
+
+def _stall_pair(port: int, duration_s: float, summary, case: str):
+    v = Proc(vehicle(port, 40.0, "--speed", "1", "--rate", "10", wall_timeout=40), f"vehicle-{case}")
+    c = Proc(companion(port, "passive", duration_s, summary, "--rate", "10"), case)
+    return v, c
+
+
 def test_a_stall_of_the_machine_is_not_blamed_on_the_link(tmp_path, procs):
     """Both processes frozen at once (SIGSTOP), as a paused virtual machine or an overloaded computer freezes them,
     for 0.6 s: twice the 10 Hz stale rule's 3 periods. (1) The companion resumes first and the vehicle 60 ms later:
     the silence was not the link's, the flight goes on to the end (exit 0), and the stall is on record: a deaf
     stretch of at least the freeze, the overrun it caused. (2) The vehicle stays frozen: the failsafe still comes
     (exit 3, LOCAL_POSITION_NED stale), at most a period after the 3-period rule would have fired had the
-    companion not been frozen too, well within the issue's 5 s."""
+    companion not been frozen too, well within the issue's 5 s.
+
+    Case (1) is timed by this process, which this machine's own stalls can delay: the gap between the two resumes
+    and every sleep of the test up to a period after the vehicle's resume are measured, and an attempt that a stall
+    disturbed and that then failed is flown again (at most three attempts). An undisturbed attempt must pass, and
+    one must have been flown."""
     flights = {}
     # the flight that must end by failsafe is started first and long, the one that must finish second and short
     for case, duration in (("vehicle-stays-frozen", 30.0), ("vehicle-resumes", 8.0)):
-        port = free_port()
-        v = Proc(vehicle(port, 40.0, "--speed", "1", "--rate", "10", wall_timeout=40), f"vehicle-{case}")
-        c = Proc(companion(port, "passive", duration, tmp_path / f"{case}.json", "--rate", "10"), case)
-        procs += [v, c]
-        flights[case] = (v, c)
+        flights[case] = _stall_pair(free_port(), duration, tmp_path / f"{case}.json", case)
+        procs += list(flights[case])
     for case, (v, c) in flights.items():
         assert c.wait_line("flying passive", timeout=40), c.stderr
     time.sleep(1.0)
     resumed = {}
-    for case, (v, c) in flights.items():
-        assert c.p.poll() is None, f"{case} ended before the freeze: {c.stderr}"
-        os.kill(v.p.pid, signal.SIGSTOP)
-        os.kill(c.p.pid, signal.SIGSTOP)
-    time.sleep(0.6)
-    for case, (v, c) in flights.items():
-        os.kill(c.p.pid, signal.SIGCONT)
-        resumed[case] = time.monotonic()
-    time.sleep(0.06)
-    os.kill(flights["vehicle-resumes"][0].p.pid, signal.SIGCONT)
+
+    def freeze(pairs):
+        """Freeze every pair, resume every companion and then the vehicle that resumes; whether a stall of the
+        machine disturbed the resume (and the period after it)."""
+        for case, (v, c) in pairs.items():
+            assert c.p.poll() is None, f"{case} ended before the freeze: {c.stderr}"
+            os.kill(v.p.pid, signal.SIGSTOP)
+            os.kill(c.p.pid, signal.SIGSTOP)
+        time.sleep(0.6)
+        for case, (v, c) in pairs.items():
+            os.kill(c.p.pid, signal.SIGCONT)
+            resumed[case] = time.monotonic()
+        worst = _probe_sleep(RESUME_GAP_S)
+        os.kill(pairs["vehicle-resumes"][0].p.pid, signal.SIGCONT)
+        gap = time.monotonic() - resumed["vehicle-resumes"]
+        worst = max(worst, _probe_sleep(0.15))
+        return gap > RESUME_GAP_MAX_S or worst > STALL_PROBE_SLACK_S, gap, worst
+
+    disturbed, gap, worst = freeze(flights)
 
     v, c = flights["vehicle-stays-frozen"]
     rc = c.wait(timeout=15)
@@ -269,12 +309,28 @@ def test_a_stall_of_the_machine_is_not_blamed_on_the_link(tmp_path, procs):
     assert after_resume_s < 5.0
     assert s["deaf_max_ms"] >= 550.0, s         # the freeze (0.6 s), less the select granularity
 
-    v, c = flights["vehicle-resumes"]
-    rc = c.wait(timeout=30)
-    s = json.loads((tmp_path / "vehicle-resumes.json").read_text())
+    summary = tmp_path / "vehicle-resumes.json"
+    for attempt in (1, 2, 3):
+        v, c = flights["vehicle-resumes"]
+        rc = c.wait(timeout=30)
+        print(f"vehicle resumed {1e3 * gap:.0f} ms after the companion, a sleep of the test overslept by up to "
+              f"{1e3 * worst:.0f} ms: exit {rc}")
+        if rc == 0 or not disturbed or attempt == 3:
+            break
+        # a stall of this machine made it another experiment than the one described: fly it again
+        summary = tmp_path / f"vehicle-resumes-{attempt + 1}.json"
+        v, c = _stall_pair(free_port(), 8.0, summary, f"vehicle-resumes-{attempt + 1}")
+        procs += [v, c]
+        flights = {"vehicle-resumes": (v, c)}
+        assert c.wait_line("flying passive", timeout=40), c.stderr
+        time.sleep(1.0)
+        disturbed, gap, worst = freeze(flights)
+    s = json.loads(summary.read_text())
     MEASURED["stall"] = {k: s[k] for k in ("deaf_count", "deaf_max_ms", "loop_overruns", "overruns")}
-    print("both frozen, vehicle resumed 60 ms after the companion:", MEASURED["stall"])
+    print("both frozen, vehicle resumed after the companion:", MEASURED["stall"])
     assert "Traceback" not in c.stderr
+    # was: exit 0 whatever this machine did in the 60 ms between the resumes; now exit 0 on every attempt no stall
+    # disturbed, and on the last of three attempts whatever happened
     assert rc == 0, c.stderr
     assert s["deaf_count"] >= 1 and s["deaf_max_ms"] >= 550.0, MEASURED["stall"]
     # the freeze is a missed deadline, counted and described, not hidden: the work ended at least the freeze (0.6 s)
