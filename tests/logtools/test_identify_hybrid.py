@@ -194,7 +194,8 @@ def test_sitl_vehicle_log_end_to_end(tmp_path):
     from sitl.flightlog import FlightLog
     from sitl.model.missions import Waypoint
     from sitl.plant import Plant
-    from sitl.vehicle import Vehicle, mission_items_from_waypoints
+    from infra.mavlink.mission import mission_items_from_waypoints
+    from sitl.vehicle import Vehicle
 
     plant = Plant(seed=0)
     truth = hybrid.model_params(plant.params)
@@ -250,7 +251,8 @@ def test_sitl_passive_bus_fuel_map_is_flagged_not_silently_wrong(tmp_path):
     from sitl.flightlog import FlightLog
     from sitl.model.missions import get_mission
     from sitl.plant import Plant
-    from sitl.vehicle import Vehicle, mission_items_from_waypoints
+    from infra.mavlink.mission import mission_items_from_waypoints
+    from sitl.vehicle import Vehicle
 
     ms = get_mission("M1", 0)
     plant = Plant(seed=0, wind=ms.wind)
