@@ -12,7 +12,7 @@ are called, never re-derived; coefficients from :func:`sitl.model.hybrid.model_p
   measured: it is the integral of the battery power through the model's ``Ė_b`` row, with its variance growing.
 * no smoothing, no parameter augmentation (the model's coefficients are the plant-derived prior).
 
-Noise, by the rules of :mod:`logtools.identify_hybrid`: R = var(Δ²y)/6 per measured state (identify's
+Noise, by the rules of :mod:`logtools.identify.common`: R = var(Δ²y)/6 per measured state (identify's
 ``_noise_var``), here a running estimate over the last ``r_window_s`` of measurements (``r_var=None``; each Δ²
 clipped at 4 σ of the present estimate, so an outlier barely moves it), floored at ``r_floor``; or fixed (``r_var`` given). Q per step: position ``r·1e-4`` (identify's rule) plus the
 position part of the unmodelled acceleration; velocity ``(σ_a dt)²`` with σ_a = ``accel_noise_m_s2``, the model's
@@ -92,7 +92,7 @@ class Estimate:
 
 
 class _RunningNoise:
-    """R = var(Δ²y)/6 per channel (logtools.identify._noise_var), over an exponential window of the samples."""
+    """R = var(Δ²y)/6 per channel (logtools.identify.common.noise_var), over an exponential window of the samples."""
 
     CLIP = 4.0
 
