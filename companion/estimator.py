@@ -13,7 +13,7 @@ are called, never re-derived; coefficients from :func:`sitl.model.hybrid.model_p
 * no smoothing, no parameter augmentation (the model's coefficients are the plant-derived prior).
 
 Noise, by the rules of :mod:`logtools.identify.common`: R = var(Δ²y)/6 per measured state (identify's
-``_noise_var``), here a running estimate over the last ``r_window_s`` of measurements (``r_var=None``; each Δ²
+``noise_var``), here a running estimate over the last ``r_window_s`` of measurements (``r_var=None``; each Δ²
 clipped at 4 σ of the present estimate, so an outlier barely moves it), floored at ``r_floor``; or fixed (``r_var`` given). Q per step: position ``r·1e-4`` (identify's rule) plus the
 position part of the unmodelled acceleration; velocity ``(σ_a dt)²`` with σ_a = ``accel_noise_m_s2``, the model's
 one-step velocity residual (drag applied in the heading frame by the plant, attitude lag, the vertical coupling);
