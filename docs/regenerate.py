@@ -494,8 +494,9 @@ def wrap(text: str) -> str:
             out.append(line)
             continue
         indent = "  " if line.startswith("- ") else ""
-        out.append(textwrap.fill(line, WIDTH, subsequent_indent=indent, break_long_words=False,
-                                 break_on_hyphens=False))
+        glued = line.replace(" %", "\0%")        # a number and its per cent sign stay on one line
+        out.append(textwrap.fill(glued, WIDTH, subsequent_indent=indent, break_long_words=False,
+                                 break_on_hyphens=False).replace("\0%", " %"))
     return "\n".join(out)
 
 
