@@ -120,25 +120,46 @@ def _all_blocks():
             yield path, name, body
 
 
-def test_blocks_are_well_formed_and_name_a_producer():
-    for path in DOCS:
-        text = path.read_text(encoding="utf-8")
-        opened = re.findall(r"<!-- generated: ([\w.-]+)", text)
-        closed = re.findall(r"<!-- /generated: ([\w.-]+) -->", text)
-        found = [n for n, _ in rg.blocks(text)]
-        assert opened == found == closed, f"{path.name}: unmatched or nested block markers"
-    names = set()
-    for path, name, body in _all_blocks():
-        names.add(name)
+def block_problems(text: str) -> list[str]:
+    """What is wrong with the generated blocks of one document (empty: nothing)."""
+    problems = []
+    opened = re.findall(r"<!-- generated: ([\w.-]+)", text)
+    closed = re.findall(r"<!-- /generated: ([\w.-]+) -->", text)
+    if not opened == [n for n, _ in rg.blocks(text)] == closed:
+        problems.append("unmatched or nested block markers")
+    for name, body in rg.blocks(text):
         if name.startswith("bench."):
-            assert (ROOT / "bench" / f"{name.split('.', 1)[1]}.py").exists(), f"{path.name}: no module {name}"
-        else:
-            assert name in rg.PRODUCERS, f"{path.name}: block {name} has no producer in docs/regenerate.py"
+            if not (ROOT / "bench" / f"{name.split('.', 1)[1]}.py").exists():
+                problems.append(f"{name}: no such benchmark module")
+        elif name not in rg.PRODUCERS:
+            problems.append(f"{name}: no producer in docs/regenerate.py")
         first = body.strip().splitlines()[0] if body.strip() else ""
-        assert re.match(r"\*(Asserted by|Measured by) ", first), f"{path.name}: block {name} does not say how"
-        if name.startswith("bench."):
-            assert f"python -m {name}" in first
-    assert {n for n in rg.PRODUCERS} <= names, "a producer whose block is in no document"
+        if not re.match(r"\*(Asserted by|Measured by) ", first):
+            problems.append(f"{name}: does not start by saying whether a test asserts it or a run measures it")
+        elif name.startswith("bench.") and f"python -m {name}" not in first:
+            problems.append(f"{name}: does not name its benchmark command")
+    return problems
+
+
+@pytest.mark.parametrize("path", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_blocks_are_well_formed_and_name_a_producer(path):
+    assert block_problems(path.read_text(encoding="utf-8")) == []
+
+
+def test_every_producer_has_a_block():
+    assert set(rg.PRODUCERS) <= {name for _, name, _ in _all_blocks()}
+
+
+def test_the_block_checks_fail_on_planted_mistakes():
+    good = "<!-- generated: policies -->\n*Asserted by x.*\n\n1\n<!-- /generated: policies -->\n"
+    assert block_problems(good) == []
+    for bad in (good.replace("policies", "no-such-producer"),
+                good.replace("*Asserted by x.*", "hand-made"),
+                good.replace("<!-- /generated: policies -->", ""),
+                "<!-- generated: bench.bench_nothing -->\n*Measured by `python -m bench.bench_nothing`.*\n"
+                "<!-- /generated: bench.bench_nothing -->",
+                "<!-- generated: bench.bench_sitl -->\n*Measured by hand.*\n<!-- /generated: bench.bench_sitl -->"):
+        assert block_problems(bad), bad
 
 
 def _tested_python() -> str | None:
