@@ -38,7 +38,7 @@ def _parser() -> UsageParser:
                      help="vehicle mass, to reconstruct the force inputs fx_n/fy_n from attitude")
     ing.add_argument("-q", "--quiet", action="store_true", help="no summary on stdout, no progress on stderr")
     _cluster_options(ing)
-    idf = sub.add_parser("identify", help="identify the flight-and-fuel model from a dataset (work in progress)")
+    idf = sub.add_parser("identify", help="identify the flight-and-fuel model from a dataset")
     idf.add_argument("dataset", nargs="+", metavar="DATASET_OR_DIR",
                      help="a dataset (.parquet), several, or folders of them (e.g. an ingest OUTDIR)")
     idf.add_argument("-o", "--out", required=True, metavar="params.json|OUTDIR",
