@@ -1,4 +1,5 @@
-"""Shared by the integration tests: every subprocess a test starts is killed by its pid at teardown."""
+"""Shared by the integration tests: every subprocess a test starts is killed by its pid at teardown, and the
+dialect is generated once per module before its processes race to do it."""
 
 from __future__ import annotations
 
@@ -12,3 +13,10 @@ def procs():
     yield started
     for pr in started:
         pr.kill()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def dialect_generated():
+    """Generate the dialect once, before several processes race to do it."""
+    from infra.mavlink import dialect
+    dialect.load()

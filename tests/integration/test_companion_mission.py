@@ -24,15 +24,10 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from companion.link import Link  # noqa: E402
 from infra.mavlink.mission import MissionWireItem  # noqa: E402
+from tests.integration.flights import (Proc, _SetpointRecorder, check_setpoints, companion,  # noqa: E402
+                                       m1_limits, vehicle)
 from tests.integration.relay import LossyRelay  # noqa: E402
-from tests.integration.test_companion_run import (Proc, _SetpointRecorder, check_setpoints,  # noqa: E402
-                                                  companion, free_port, m1_limits, vehicle)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def dialect_generated():
-    from infra.mavlink import dialect
-    dialect.load()
+from tests.net import free_port  # noqa: E402
 
 
 # ------------------------------------------------------------------------------------ 1. --mission vehicle
