@@ -442,7 +442,7 @@ def companion_run_defaults() -> str:
             ["lost heartbeat", f"{d['heartbeat_timeout_s']:g} s without HEARTBEAT", "`companion.loop`"],
             ["lockstep tick", f"{d['lockstep_wait_s']:g} s of wall time before the link counts as lost",
              "`companion.loop`"]]
-    return "\n".join([asserted("tests/integration/test_companion_run.py (the failsafes); the values are the "
+    return "\n".join([asserted("tests/integration/test_companion_faults.py (the failsafes); the values are the "
                                "defaults of the modules named"), "", _table(["rule", "default", "set in"], rows)])
 
 
