@@ -120,9 +120,10 @@ def test_yaw_crossing_180_is_continuous(tmp_path):
     jumps = np.abs(np.angle(np.exp(1j * np.diff(y))))
     assert jumps.max() < np.deg2rad(2.0)  # 40 deg/min: 0.07 deg per 0.1 s step, never a spurious 360
     # and the values are the logged heading, wrapped: the truth (unwrapped so that interpolating it onto the grid
-    # does not cut across 360) against the dataset, as an angle difference. 2e-4 rad: ATT stores yaw in centidegrees
-    # (half a step is 9e-5 rad) and the grid lies microseconds from the samples (0.7 deg/s moves it far less).
+    # does not cut across 360) against the dataset, as an angle difference. 1e-6 rad: ATT.Yaw is float32 degrees (half
+    # a unit in the last place near 360 deg is 2.7e-7 rad) and the grid lies microseconds from the samples (0.7 deg/s
+    # moves the heading 6e-8 rad in 5 us).
     ok = df["yaw_rad"].notna().to_numpy()
     want = at(df, truth["t10"] + 5e-6, np.unwrap(np.deg2rad(truth["yaw_deg"])))[ok]
     err = np.angle(np.exp(1j * (df["yaw_rad"].to_numpy()[ok] - want)))
-    assert np.abs(err).max() < 2e-4, np.abs(err).max()
+    assert np.abs(err).max() < 1e-6, np.abs(err).max()
