@@ -64,7 +64,6 @@ SOURCE_COMPONENT = 190                    # MAV_COMP_ID_ONBOARD_COMPUTER
 #: is what the ArduPilot script reads.
 BATTERY_TRANSPORTS = ("dialect", "named-value")
 # The type masks the link sends (SET_POSITION_TARGET_LOCAL_NED; a set bit ignores the field), from infra's groups.
-MASK_POS_VEL_YAW = MASK_ACC | MASK_YAW_RATE              # 0x9C0: the baseline's position + velocity feed-forward + yaw
 MASK_POS_VEL_ACC_YAW = MASK_YAW_RATE                     # 0x800: everything but the yaw rate (fields left out add bits)
 MASK_ACC_YAW = MASK_POS | MASK_VEL | MASK_YAW_RATE       # 0x83F: an acceleration target + yaw (the lqr-* laws)
 MASK_TICK = MASK_POS | MASK_VEL | MASK_ACC | MASK_YAW | MASK_YAW_RATE  # 0xDFF: a pure lockstep clock tick
