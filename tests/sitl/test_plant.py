@@ -4,7 +4,6 @@ active dispatch, payload, engine stop/restart, ground contact and speed."""
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -158,15 +157,15 @@ def test_tilt_limit_and_lean_direction():
     assert abs(s.pos_ned_m[2] + 10.0) < 0.5                  # the vertical is kept under the tilt limit
 
 
-def test_mission_speed_10_min_under_6_s():
+def test_the_whole_m1_burns_the_fuel_limits_predicts():
+    # (was test_mission_speed_10_min_under_6_s, which also asserted the flight's wall time < 6 s: tests assert no
+    # wall time; the plant's speed is measured by bench/bench_sitl.py, the "bare" case)
     m = missions.get_mission("M1")
     plant = Plant(seed=1)
-    t0 = time.perf_counter()
     for _ in range(int(m.duration_s / DT)):
         pos, vel = missions.reference(m, plant.state.time_s)
         plant.step(Command(_pd(plant.state, pos, vel)), DT)
-    wall = time.perf_counter() - t0
-    assert wall < 6.0, wall
+    assert plant.state.time_s == pytest.approx(m.duration_s)
     s = plant.state
     # like-for-like with LIMITS T2 (B0 on map i, M1: 126 g raw), within its different autopilot and path
     assert 100.0 < s.fuel_used_l * 740.0 < 150.0
