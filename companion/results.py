@@ -88,7 +88,7 @@ def _ml(s: dict, k: str) -> dict:
 
 
 def markdown_table(rows: list[dict], title: str | None = None) -> str:
-    """The README table: corrected fuel, savings, gap to optimal, end SOC, tracking, violations per policy."""
+    """The results table (docs/companion.md): corrected fuel, savings, gap to optimal, end SOC, tracking, violations per policy."""
     lines = []
     if title:
         lines += [f"**{title}**", ""]

@@ -132,7 +132,7 @@ def main() -> int:
               f"{r['loop_overruns']:9d}")
     if "saving_vs_passive_pct" in f:
         print(f"  decentralized vs passive, corrected fuel: {f['saving_vs_passive_pct']:+.2f} % "
-              f"(a passive battery is often within 0.2 % of the optimum: see the README's tables)")
+              f"(a passive battery is often within 0.2 % of the optimum: see docs/companion.md's tables)")
     print(f"  loop latency p50 {f['latency_p50_ms']:.2f} ms, p99 {f['latency_p99_ms']:.2f} ms")
     if f.get("rrd"):
         print(f"dashboard recording: {f['rrd']}  (open it with: rerun {f['rrd']})")
