@@ -451,8 +451,12 @@ def logtools_constants() -> str:
     from logtools import channels, dataset, timescale
     from logtools.identify import common
     rows = [["held back for validation", f"the last {100 * common.VALIDATION_FRAC:.0f} % of the log",
-             "`logtools.identify`"],["gap rule", f"a grid point further than {dataset.GAP_SOURCE_INTERVALS:g} logged intervals from data is "
-                         "NaN", "`logtools.dataset`"],
+             "`logtools.identify`"],
+            ["gap rule", f"a grid point between two logged samples more than {dataset.GAP_SOURCE_INTERVALS:g} local "
+             f"intervals apart (the median of the {dataset.GAP_LOCAL_NEIGHBOURS} intervals either side) is NaN, "
+             f"unless within {dataset.GAP_SAMPLE_TOLERANCE_STEPS:g} grid step of a sample", "`logtools.dataset`"],
+            ["interval means (energy, charge and fuel kept)",
+             ", ".join(f"`{c}`" for c in dataset.INTERVAL_MEAN_COLUMNS), "`logtools.dataset`"],
             ["`BATTn_MONITOR` fuel flow", f"{channels.MONITOR_FUEL_FLOW}: amps are l/h and mAh are ml",
              "`logtools.channels`"],
             ["`BATTn_MONITOR` fuel level", f"{channels.MONITOR_FUEL_LEVEL_PWM} and {channels.MONITOR_FUEL_LEVEL_ANALOG}"
@@ -460,7 +464,8 @@ def logtools_constants() -> str:
             ["`BATTn_MONITOR` generator", f"{channels.MONITOR_GENERATOR_ELEC} electrical, "
              f"{channels.MONITOR_GENERATOR_FUEL} fuel (% of the tank used)", "`logtools.channels`"],
             ["slow/fast split justified", f"ε < {timescale.EPSILON_JUSTIFIED:g}", "`logtools.timescale`"]]
-    return "\n".join([asserted("tests/logtools/ (test_resample.py, test_hybrid_channels.py, test_timescale.py); "
+    return "\n".join([asserted("tests/logtools/ (test_resample.py, test_resample_gaps.py, test_hybrid_channels.py, "
+                               "test_timescale.py); "
                                "the values are read from the modules named"), "",
                       _table(["rule", "value", "set in"], rows)])
 

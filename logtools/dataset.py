@@ -1,8 +1,10 @@
 """The canonical dataset: schema, resampling onto a uniform grid, derived columns, Parquet with metadata.
 
 One row per sample of a uniform time grid (default 10 Hz), the columns of DESIGN.md in SI units and NED. A channel
-the log cannot fill is a column of NaN, never a missing column. The grid never invents data: a grid point further
-than a few source samples from the nearest logged sample is NaN (see :func:`resample`).
+the log cannot fill is a column of NaN, never a missing column. The grid never invents data: a grid point inside a
+hole of the log (two samples further apart than a few of the channel's local sampling intervals) is NaN, and power,
+current and flow are resampled as means over each grid cell, so that energy and fuel are those of the log (see
+:func:`resample`).
 """
 
 from __future__ import annotations
@@ -36,8 +38,18 @@ DATA_COLUMNS = [c for c in COLUMNS if c != "time_s"]
 #: Resampling rule per column (see channels.Series.rule): counters and states hold, angles wrap.
 HOLD_COLUMNS = {"fuel_used_l"}
 
-#: A grid point is filled only if the logged samples around it are at most this many source intervals apart.
+#: Power, current and flow: each grid value is the mean of the logged signal over the grid cell around it (see
+#: :func:`resample`), so that their integrals (energy, charge, fuel) over the flight are those of the log.
+INTERVAL_MEAN_COLUMNS = ("batt_current_a", "batt_power_w", "gen_current_a", "gen_power_w", "load_power_w",
+                         "fuel_flow_l_h")
+
+#: The gap rule (see :func:`resample`): two consecutive logged samples further apart than this many local sampling
+#: intervals bound a hole ...
 GAP_SOURCE_INTERVALS = 3.0
+#: ... the local interval being the median of the logged intervals up to this many either side of the pair ...
+GAP_LOCAL_NEIGHBOURS = 2
+#: ... and a grid point this many grid steps from a logged sample is never NaN.
+GAP_SAMPLE_TOLERANCE_STEPS = 0.5
 
 METADATA_KEY = b"hybrid_uav"
 SCHEMA_VERSION = 1
@@ -54,20 +66,101 @@ def sha256_file(path: str, chunk: int = 1 << 22) -> str:
     return h.hexdigest()
 
 
-def _source_interval(t: np.ndarray) -> float:
-    d = np.diff(t)
-    d = d[d > 0]
-    return float(np.median(d)) if d.size else np.inf
+def _local_interval(h: np.ndarray) -> np.ndarray:
+    """For each logged interval ``h[i]``, the median of the intervals up to ``GAP_LOCAL_NEIGHBOURS`` either side of
+    it, itself left out (so that a hole never vouches for itself); ``h[i]`` itself where it has no neighbour."""
+    n, k = h.size, GAP_LOCAL_NEIGHBOURS
+    out = h.copy()
+    if n > 2 * k:  # where all 2k neighbours exist (vectorised: 2 either side is the median of 4, the mean of the
+        nb = [h[k + o: n - k + o] for o in range(-k, k + 1) if o != 0]  # middle two: sum minus max and min, halved)
+        if len(nb) == 4:
+            a, b, c, d = nb
+            out[k:n - k] = 0.5 * (a + b + c + d - np.maximum(np.maximum(a, b), np.maximum(c, d))
+                                  - np.minimum(np.minimum(a, b), np.minimum(c, d)))
+        else:
+            out[k:n - k] = np.median(np.stack(nb, axis=1), axis=1)
+    for i in [*range(min(k, n)), *range(max(n - k, k), n)]:  # the few at the ends: fewer neighbours
+        nb = np.concatenate([h[max(i - k, 0):i], h[i + 1:i + 1 + k]])
+        if nb.size:
+            out[i] = np.median(nb)
+    return out
 
 
-def resample(s: Series, grid: np.ndarray, max_gap_s: float | None = None, _plan_cache: dict | None = None
-             ) -> tuple[np.ndarray, list[list[float]]]:
-    """Values of ``s`` on ``grid`` by its rule, NaN where the log has no sample close enough.
+def _plan(t: np.ndarray, grid: np.ndarray, step: float, max_gap_s: float | None) -> dict:
+    """Where each grid point falls among the logged samples ``t`` and which points the gap rule fills."""
+    h = np.diff(t)
+    if max_gap_s is None:
+        limit = np.maximum(GAP_SOURCE_INTERVALS * _local_interval(h), 1.5 * step)
+    else:
+        limit = np.full(h.shape, float(max_gap_s))
+    seg_ok = h <= limit + 1e-6  # 1 µs: the logs' own time resolution
+    # 1 µs of slack at the ends too, so float rounding never drops a sample.
+    inside = (grid >= t[0] - 1e-6) & (grid <= t[-1] + 1e-6)
+    j = np.clip(np.searchsorted(t, grid, side="right"), 1, t.size - 1)
+    d0, d1 = np.abs(grid - t[j - 1]), np.abs(grid - t[j])
+    ok = seg_ok[j - 1]
+    near = np.minimum(d0, d1) <= max(GAP_SAMPLE_TOLERANCE_STEPS * step, 1e-6)
+    fill = np.flatnonzero(inside & (ok | near))
+    jf = j[fill]
+    w = np.clip((grid[fill] - t[jf - 1]) / (t[jf] - t[jf - 1]), 0.0, 1.0)
+    hold = np.where(grid[fill] >= t[jf] - 1e-6, jf, jf - 1)
+    holes = np.unique(j[inside & ~(ok | near)] - 1)  # the holes that leave at least one grid point NaN
+    gaps = [[float(t[k]), float(t[k + 1])] for k in holes]
+    return {"t": t, "h": h, "seg_ok": seg_ok, "fill": fill, "jf": jf, "w": w, "hold": hold,
+            "gaps": gaps, "step": step}
 
-    A grid point is filled when it lies inside the logged span and the two logged samples around it are at most
-    ``max_gap_s`` apart (default: ``GAP_SOURCE_INTERVALS`` × the median logged interval, and never less than one grid
-    step, so a 1 Hz channel is not blanked on a 10 Hz grid). Returns the values and the gaps found, as [t0, t1] pairs.
+
+def _cell_edges(plan: dict, grid: np.ndarray) -> None:
+    """For the interval means: each filled point's cell [g - step/2, g + step/2], clipped to the logged span, as
+    (segment, offset into it) at both edges, and how much of the cell the log covers (holes left out)."""
+    t, h, seg_ok, step = plan["t"], plan["h"], plan["seg_ok"], plan["step"]
+    g = grid[plan["fill"]]
+    okh = np.where(seg_ok, h, 0.0)
+    cum_len = np.concatenate([[0.0], np.cumsum(okh)])
+    edges = []
+    for x in (g - step / 2, g + step / 2):
+        x = np.clip(x, t[0], t[-1])
+        k = np.clip(np.searchsorted(t, x, side="right") - 1, 0, t.size - 2)
+        d = np.where(seg_ok[k], x - t[k], 0.0)
+        edges.append((k, d, cum_len[k] + d))
+    (ka, da, la), (kb, db, lb) = edges
+    plan["cells"] = (ka, da, kb, db, lb - la)
+
+
+def _integral_at(v: np.ndarray, plan: dict, k: np.ndarray, d: np.ndarray, cum: np.ndarray) -> np.ndarray:
+    """The integral of the piecewise-linear signal from the first sample to t[k] + d (holes count zero)."""
+    h = plan["h"][k]
+    return cum[k] + d * v[k] + (v[k + 1] - v[k]) * d * d / (2.0 * h)
+
+
+def resample(s: Series, grid: np.ndarray, max_gap_s: float | None = None, _plan_cache: dict | None = None,
+             rule: str | None = None) -> tuple[np.ndarray, list[list[float]]]:
+    """Values of ``s`` on ``grid`` by its rule (or ``rule``), NaN where the log has no sample close enough.
+
+    **The gap rule.** A grid point between two consecutive logged samples t_i < t < t_(i+1) is filled when
+    t_(i+1) - t_i is at most ``GAP_SOURCE_INTERVALS`` (k = 3) times the *local* sampling interval: the median of
+    the logged intervals up to ``GAP_LOCAL_NEIGHBOURS`` (2) either side of that pair, the pair's own interval left
+    out (so a hole cannot vouch for itself; a run of holes is outvoted by the steady samples around it). k = 3
+    bridges one or two lost samples, which interpolation recovers, and no more. Because the interval is local, a
+    stretch where a 4 Hz message comes at 1 Hz stays filled (1 s is that stretch's normal interval), while a 19 s
+    hole in a 1 Hz stream or a 5 s hole in a 4 Hz one is NaN. The limit is never below 1.5 grid steps (the grid
+    cannot show a shorter hole), and a grid point within ``GAP_SAMPLE_TOLERANCE_STEPS`` (half) a grid step of a
+    logged sample is never NaN (its value is the rule's, from the samples either side). ``max_gap_s`` replaces the
+    limit by a fixed one. Outside the logged span is NaN. Returns the values and the holes that leave grid points
+    NaN, as [t_i, t_(i+1)] (the logged samples either side).
+
+    **Rules.** ``linear``: linear interpolation between the two samples; ``hold``: the last sample; ``angle``: linear
+    on the unwrapped angle, wrapped back to (-pi, pi]; ``mean`` (power, current, flow: ``INTERVAL_MEAN_COLUMNS``):
+    the mean over the grid cell [t - step/2, t + step/2] of the piecewise-linear signal through the samples (they
+    are instantaneous readings, so linear between them is the signal's best reconstruction and its integral is the
+    trapezoid rule over the samples), i.e. the exact integral over the cell divided by the part of the cell the log
+    covers (holes and the outside of the logged span left out, so a mean never spreads across a hole). The sum of
+    the grid values times the step is then the trapezoid integral of the log (energy, charge, fuel) whether the log
+    is faster or slower than the grid, except that a cell the log covers only in part (at each end of the data)
+    counts whole: at most half a step of the signal per end. Point interpolation of a 50 Hz log with fast content
+    onto a 10 Hz grid misses by far more (tests/logtools/test_resample_gaps.py).
     """
+    rule = rule or s.rule
     t, v = s.time_s, s.values
     ok = np.isfinite(v)
     out = np.full(grid.shape, np.nan)
@@ -86,30 +179,33 @@ def resample(s: Series, grid: np.ndarray, max_gap_s: float | None = None, _plan_
     # Channels from one message share their sample times: the grid lookup is done once per time array.
     cacheable = _plan_cache is not None and t is s.time_s
     plan = _plan_cache.get((id(t), max_gap_s)) if cacheable else None
-    if plan is None or plan[0] is not t:
-        gap = max(GAP_SOURCE_INTERVALS * _source_interval(t), 1.5 * step) if max_gap_s is None else max_gap_s
-        # 1 µs of slack at the ends: the logs' own time resolution, so float rounding never drops a sample.
-        inside = (grid >= t[0] - 1e-6) & (grid <= t[-1] + 1e-6)
-        j = np.clip(np.searchsorted(t, grid, side="right"), 1, t.size - 1)
-        span = t[j] - t[j - 1]
-        on_sample = np.minimum(np.abs(grid - t[j - 1]), np.abs(grid - t[j])) <= 1e-6
-        fill = np.flatnonzero(inside & ((span <= gap) | on_sample))
-        jf = j[fill]
-        w = np.clip((grid[fill] - t[jf - 1]) / (t[jf] - t[jf - 1]), 0.0, 1.0)
-        hold = np.where(grid[fill] >= t[jf] - 1e-6, jf, jf - 1)
-        plan = (t, gap, fill, jf, w, hold)
+    if plan is None or plan["t"] is not t:
+        plan = _plan(t, grid, step, max_gap_s)
         if cacheable:
             _plan_cache[(id(t), max_gap_s)] = plan
-    _, max_gap_s, fill, jf, w, hold = plan
-    if s.rule == "hold":
-        out[fill] = v[hold]
+    fill, jf, w = plan["fill"], plan["jf"], plan["w"]
+    if rule == "hold":
+        out[fill] = v[plan["hold"]]
+    elif rule == "angle":
+        u = np.unwrap(v)
+        out[fill] = wrap_pi(u[jf - 1] + w * (u[jf] - u[jf - 1]))
     else:
-        u = np.unwrap(v) if s.rule == "angle" else v
-        val = u[jf - 1] + w * (u[jf] - u[jf - 1])
-        out[fill] = wrap_pi(val) if s.rule == "angle" else val
-    big = np.flatnonzero(np.diff(t) > max_gap_s)
-    gaps = [[float(t[k]), float(t[k + 1])] for k in big]
-    return out, gaps
+        val = v[jf - 1] + w * (v[jf] - v[jf - 1])
+        if rule == "mean":
+            if "cells" not in plan:
+                _cell_edges(plan, grid)
+            ka, da, kb, db, covered = plan["cells"]
+            # Integrated relative to one logged value, so that a constant signal comes out exactly and a long log's
+            # running integral keeps its digits.
+            ref = v[0]
+            r = v - ref
+            seg = np.where(plan["seg_ok"], 0.5 * plan["h"] * (r[:-1] + r[1:]), 0.0)
+            cum = np.concatenate([[0.0], np.cumsum(seg)])
+            area = _integral_at(r, plan, kb, db, cum) - _integral_at(r, plan, ka, da, cum)
+            has = covered > 1e-9 * step  # an isolated sample between two holes covers nothing: its value stays
+            val = np.where(has, ref + area / np.where(has, covered, 1.0), val)
+        out[fill] = val
+    return out, [list(g) for g in plan["gaps"]]
 
 
 def build_frame(ex: Extraction, rate_hz: float, mass_kg: float | None = None) -> tuple[pd.DataFrame, dict]:
@@ -136,7 +232,8 @@ def build_frame(ex: Extraction, rate_hz: float, mass_kg: float | None = None) ->
     gaps: dict[str, list] = {}
     plans: dict = {}
     for name, s in ex.series.items():
-        vals, g = resample(s, grid, _plan_cache=plans)
+        rule = "mean" if name in INTERVAL_MEAN_COLUMNS and s.rule == "linear" else None
+        vals, g = resample(s, grid, _plan_cache=plans, rule=rule)
         cols[name] = vals
         sources[name] = s.source
         if g:

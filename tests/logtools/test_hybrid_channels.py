@@ -7,11 +7,17 @@ import pytest
 
 import logtools
 from tests.logtools import hybrid_logs
+from tests.logtools.resample_oracle import cell_means
 
 
 def at(df, t, values):
     """Truth interpolated onto the dataset's grid."""
     return np.interp(df["time_s"].to_numpy(), t, values)
+
+
+def mean_at(df, t, values):
+    """Truth as the dataset holds power, current and flow: its mean over each grid cell (interval means, issue 13)."""
+    return cell_means(t, values, df["time_s"].to_numpy())
 
 
 def meta(df):
@@ -34,11 +40,21 @@ def test_richenpower_generator_and_battery_instances(tmp_path, name):
     assert m["sources"]["batt_current_a"] == "BAT[0].Curr"
     g = df["time_s"].to_numpy()
     ok = df["gen_current_a"].notna().to_numpy()
-    np.testing.assert_allclose(df["gen_current_a"][ok], at(df, truth["t10"] + 12e-6, truth["gen_current_a"])[ok],
-                               atol=1e-4)  # f32 storage of ~30 A: 4e-6 A; interpolation of a smooth sine: 1e-4 A
-    # Power is V*I at each logged sample, then resampled: equal to the product of the resampled V and I to 1e-6
-    # (the grid points lie 12 µs from the samples, over which V*I changes by far less).
-    np.testing.assert_allclose(df["gen_power_w"][ok], (df["gen_voltage_v"] * df["gen_current_a"])[ok], rtol=1e-6)
+    # Current is an interval mean (charge kept): the truth's mean over each grid cell, to the same 1e-4 A as the
+    # point interpolation was held to before (f32 storage of ~30 A: 4e-6 A; the sine between samples: 1e-4 A).
+    np.testing.assert_allclose(df["gen_current_a"][ok],
+                               mean_at(df, truth["t10"] + 12e-6, truth["gen_current_a"])[ok], atol=1e-4)
+    # Power is V*I at each logged sample, then resampled as an interval mean (energy kept): the cell means of the
+    # truth's V*I to 1e-6 (f32 storage: 6e-8). This replaces "the product of the resampled V and I to 1e-6", which
+    # holds for point values but not in a cell the log covers only in part (the last one), and it is the stronger
+    # check: against the truth, not against two other columns of the dataset.
+    np.testing.assert_allclose(df["gen_power_w"][ok],
+                               mean_at(df, truth["t10"] + 12e-6, truth["gen_voltage_v"] * truth["gen_current_a"])[ok],
+                               rtol=1e-6)
+    inner = ok.copy()
+    inner[[0, -1]] = False  # away from the ends, the product of the resampled V and I still agrees to 1e-6
+    np.testing.assert_allclose(df["gen_power_w"][inner], (df["gen_voltage_v"] * df["gen_current_a"])[inner],
+                               rtol=1e-6)
     # Generator-Fuel (BATT3_MONITOR=18): CurrTot is % of tank used -> fuel fraction.
     ok = df["fuel_frac"].notna().to_numpy()
     np.testing.assert_allclose(df["fuel_frac"][ok], at(df, truth["t10"] + 13e-6, truth["fuel_frac"])[ok], atol=1e-6)
@@ -63,7 +79,8 @@ def test_loweheiser_fuel_flow_label_is_corrected(tmp_path):
     ok = df["fuel_flow_l_h"].notna().to_numpy()
     assert ok.mean() > 0.95
     # 1.2 l/h, not 1.2 l/s (4320 l/h): the override, checked against the truth to f32 resolution.
-    np.testing.assert_allclose(df["fuel_flow_l_h"][ok], at(df, truth["t"] + 13e-6, truth["fuel_flow_l_h"])[ok],
+    # (Flow is an interval mean: the truth's cell means, at the same tolerance the point values were held to.)
+    np.testing.assert_allclose(df["fuel_flow_l_h"][ok], mean_at(df, truth["t"] + 13e-6, truth["fuel_flow_l_h"])[ok],
                                atol=2e-3)
     # Fuel level from the FuelLevel_PWM instance: capacity (ml) minus "mAh" used (really ml).
     ok = df["fuel_l"].notna().to_numpy()
@@ -84,8 +101,8 @@ def test_efi_consumed_counter_resets_are_joined(tmp_path):
     assert any("MONITOR=11" in o for o in m["unit_overrides"])
     # FuelFlow instance (BATT2_MONITOR=11): Curr is l/h, CurrTot is ml; it is preferred over EFI.
     ok = df["fuel_flow_l_h"].notna().to_numpy()
-    np.testing.assert_allclose(df["fuel_flow_l_h"][ok], at(df, truth["t"] + 12e-6, truth["fuel_flow_l_h"])[ok],
-                               atol=2e-3)
+    np.testing.assert_allclose(df["fuel_flow_l_h"][ok], mean_at(df, truth["t"] + 12e-6, truth["fuel_flow_l_h"])[ok],
+                               atol=2e-3)  # an interval mean, as above
     used = df["fuel_used_l"].dropna().to_numpy()
     want = truth["burnt_l"][-1] - truth["burnt_l"][0]
     assert used[-1] == pytest.approx(want, rel=1e-3)

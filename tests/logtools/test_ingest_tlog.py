@@ -9,6 +9,7 @@ import pytest
 
 import logtools
 from tests.logpaths import LARGE_TLOG, SMALL_TLOG, any_log
+from tests.logtools.resample_oracle import cell_means
 
 
 class TlogFile:
@@ -75,20 +76,27 @@ def test_hybrid_tlog_channels(tmp_path):
     def at(key):
         return np.interp(g, tr["t"], tr[key])
 
+    def mean_at(key):
+        return cell_means(tr["t"], tr[key], g)
+
     np.testing.assert_allclose(df["x_m"], at("x"), atol=1e-5)  # float32 on the wire
     np.testing.assert_allclose(df["roll_rad"], at("roll"), atol=1e-6)
     ok = df["gen_rpm"].notna()
     np.testing.assert_allclose(df["gen_rpm"][ok], at("rpm")[ok], atol=1.0)  # GENERATOR_STATUS rpm is uint16
     # EFI fuel flow is cm³/min on the wire: 20 cm³/min = 1.2 l/h.
     ok = df["fuel_flow_l_h"].notna()
-    np.testing.assert_allclose(df["fuel_flow_l_h"][ok], 0.06 * at("flow")[ok], atol=1e-4)
+    # (An interval mean, energy-conserving: the truth's mean over each grid cell, at the point values' tolerance.)
+    np.testing.assert_allclose(df["fuel_flow_l_h"][ok], 0.06 * mean_at("flow")[ok], atol=1e-4)
     used = df["fuel_used_l"].dropna().to_numpy()
     assert used[-1] == pytest.approx((tr["consumed"][-1] - tr["consumed"][0]) / 1000, abs=1e-3)
     # SYS_STATUS: mV and cA; receive-time placement onto boot time, within one 10 Hz period.
     ok = df["batt_voltage_v"].notna()
     np.testing.assert_allclose(df["batt_voltage_v"][ok], at("v")[ok], atol=2e-3)
-    np.testing.assert_allclose(df["gen_power_w"].dropna(), at("pg")[df["gen_power_w"].notna()], atol=0.2)
-    np.testing.assert_allclose(df["load_power_w"].dropna(), (40.0 * df["gen_voltage_v"]).dropna(), rtol=1e-6)
+    np.testing.assert_allclose(df["gen_power_w"].dropna(), mean_at("pg")[df["gen_power_w"].notna()], atol=0.2)
+    # Load power (40 A times the bus voltage) is an interval mean: against the truth's cell means, at the tolerance the
+    # product with the point-resampled voltage was held to (a cell half outside the log differs from that product).
+    ok = df["load_power_w"].notna()
+    np.testing.assert_allclose(df["load_power_w"][ok], 40.0 * mean_at("v")[ok], rtol=1e-6)
 
 
 def test_reboot_keeps_the_longest_boot_session(tmp_path):
