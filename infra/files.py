@@ -33,6 +33,51 @@ def replacing(path, suffix: str = ""):
         raise
 
 
+def same_file(a, b) -> bool:
+    """Whether two paths name one file: the same device and inode, so also through a symlink or a hard link
+    (False when either does not exist)."""
+    try:
+        sa, sb = os.stat(a), os.stat(b)
+    except (OSError, ValueError):
+        return False
+    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
+
+
+def file_ids(paths) -> dict:
+    """``{(st_dev, st_ino): path}`` of the paths that exist (symlinks followed), to tell whether an output path is
+    one of them (:func:`same_file` against many)."""
+    ids = {}
+    for p in paths:
+        try:
+            st = os.stat(p)
+        except (OSError, ValueError):
+            continue
+        ids.setdefault((st.st_dev, st.st_ino), p)
+    return ids
+
+
+def file_id(path):
+    """``(st_dev, st_ino)`` of ``path`` (symlinks followed), None when it does not exist."""
+    try:
+        st = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return st.st_dev, st.st_ino
+
+
+def cannot_write_in(folder) -> str | None:
+    """Why a new file cannot be created in ``folder`` (the system's words: "Permission denied", "Read-only file
+    system", ...), or None when it can: a temporary file (:func:`temp_prefix`) is created there and removed. This
+    is what really fails, also for root, whom file modes do not stop."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".probe", dir=folder)
+    except OSError as e:
+        return e.strerror or str(e)
+    os.close(fd)
+    os.unlink(tmp)
+    return None
+
+
 def remove_stale_temporaries(out_dir: str) -> list[str]:
     """Temporary outputs (``.tmp-HOST-PID-*``) left under ``out_dir`` by processes of this host that have ended."""
     removed = []

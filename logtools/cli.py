@@ -11,6 +11,10 @@ an output folder with a table of every job (``fleet.parquet``, ``identify.parque
 folder run goes on past a bad input and can run on Dask (``--workers N`` locally, ``--scheduler ADDR``,
 ``--dask-dashboard HOST:PORT``; :mod:`infra.cluster`).
 
+Outputs never destroy anything: an output that is an input (also through a symlink or a hard link), an existing
+file that logtools did not write (unless ``--force``), several inputs to a file path, and an output that cannot be
+written are refused before any work, with one line and exit 2.
+
 Exit codes (DESIGN.md): 0 done; 2 bad input or usage, with one line on stderr naming the file and the problem and no
 partial output (a folder run: 2 when any input was bad or failed); 130 interrupted; 1 a bug.
 """
@@ -37,6 +41,7 @@ def _parser() -> UsageParser:
     ing.add_argument("--mass-kg", type=float, default=None,
                      help="vehicle mass, to reconstruct the force inputs fx_n/fy_n from attitude")
     ing.add_argument("-q", "--quiet", action="store_true", help="no summary on stdout, no progress on stderr")
+    _force_option(ing, "dataset")
     _cluster_options(ing)
     idf = sub.add_parser("identify", help="identify the flight-and-fuel model from a dataset")
     idf.add_argument("dataset", nargs="+", metavar="DATASET_OR_DIR",
@@ -49,6 +54,7 @@ def _parser() -> UsageParser:
     idf.add_argument("--segment", default=None, metavar="T0:T1", help="use only this time span (s since boot)")
     idf.add_argument("-q", "--quiet", action="store_true",
                      help="several datasets: no progress on stderr, no summary on stdout")
+    _force_option(idf, "params file")
     _cluster_options(idf)
     rep = sub.add_parser("report", help="PNG figures and report.html for a dataset (and its identified model)")
     rep.add_argument("dataset", metavar="DATASET.parquet")
@@ -63,6 +69,11 @@ def _parser() -> UsageParser:
     return p
 
 
+def _force_option(p, what: str) -> None:
+    p.add_argument("--force", action="store_true",
+                   help=f"replace an existing output file that is not a logtools {what} (never an input)")
+
+
 def _cluster_options(p) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None, metavar="N",
@@ -74,7 +85,41 @@ def _cluster_options(p) -> None:
 
 
 def _many(inputs: list[str], out: str) -> bool:
+    """Folder mode: several inputs, a folder among them, or an output folder (several inputs to a path that names a
+    file are refused by :mod:`logtools.fleet`, rather than turned into a folder of that name)."""
     return len(inputs) > 1 or any(os.path.isdir(p) for p in inputs) or os.path.isdir(out) or out.endswith(os.sep)
+
+
+def _check_output_file(out: str, source: str, what: str, ours, force: bool) -> None:
+    """Before any work: ``out`` is not the input (also through a symlink or a hard link), its folder exists and
+    takes new files, and a file already there is ours (unless ``--force``). LogError naming ``out`` otherwise."""
+    from infra.files import cannot_write_in, same_file
+
+    if same_file(out, source) or os.path.abspath(out) == os.path.abspath(source):
+        raise LogError(out, f"is the {what} {source} (refusing to write over it)")
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder):
+        raise LogError(out, "output folder does not exist" if not os.path.lexists(folder)
+                       else f"output folder {folder} is not a folder")
+    if os.path.isdir(out):
+        raise LogError(out, "exists and is a folder")
+    if os.path.lexists(out) and not force and not ours(out):
+        raise LogError(out, "exists and was not written by logtools (remove it, or give --force to replace it)")
+    problem = cannot_write_in(folder)
+    if problem:
+        raise LogError(out, f"cannot write here: {problem}")
+
+
+def _written(write, out: str, inputs=()):
+    """``write()``, with a failure of the system to write ``out`` (disk full, gone read-only) as a LogError naming
+    ``out`` (the atomic writers leave nothing behind); one on reading one of ``inputs`` names that input."""
+    try:
+        return write()
+    except OSError as e:
+        read = [p for p in inputs if e.filename and os.path.realpath(e.filename) == os.path.realpath(p)]
+        if read:
+            raise LogError(read[0], e.strerror or str(e)) from None
+        raise LogError(out, f"cannot write: {e.strerror or e}") from None
 
 
 def _fleet_summary(kind: str, counts: dict, table: str) -> str:
@@ -108,23 +153,25 @@ def _ingest(args) -> int:
         from logtools.fleet import FLEET_TABLE, ingest_fleet
 
         rows, counts = ingest_fleet(args.logs, args.out, args.rate, args.mass_kg, workers=args.workers,
-                                    scheduler=args.scheduler, quiet=args.quiet, dashboard=args.dask_dashboard)
+                                    scheduler=args.scheduler, quiet=args.quiet, dashboard=args.dask_dashboard,
+                                    force=args.force)
         if not args.quiet:
             print(_fleet_summary("logs", counts, os.path.join(args.out, FLEET_TABLE)))
         return 2 if counts["error"] or counts["failed"] else 0
-    if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
-        raise LogError(args.out, "output folder does not exist")  # before any work, so it is the only line
+    from logtools.fleet import is_our_dataset
+    # before any work, so it is the only line
+    _check_output_file(args.out, args.logs[0], "input log", is_our_dataset, args.force)
     frame, meta = ingest_with_metadata(args.logs[0], args.rate, args.mass_kg)
     for w in meta["warnings"]:
         sys.stderr.write(f"logtools: {args.logs[0]}: warning: {w}\n")
-    write_parquet(frame, meta, args.out)
+    _written(lambda: write_parquet(frame, meta, args.out), args.out)
     if not args.quiet:
         print(_summary(args.logs[0], args.out, meta, len(frame)))
     return 0
 
 
 def _identify(args) -> int:
-    from logtools.fleet import IDENTIFY_TABLE, identify_fleet, identify_one, write_json
+    from logtools.fleet import IDENTIFY_TABLE, identify_fleet, identify_one, is_our_params, write_json
 
     segment = None
     if args.segment:
@@ -136,15 +183,13 @@ def _identify(args) -> int:
     if _many(args.dataset, args.out):
         rows, counts = identify_fleet(args.dataset, args.out, args.model, args.dry_mass_kg, segment,
                                       workers=args.workers, scheduler=args.scheduler, quiet=args.quiet,
-                                      dashboard=args.dask_dashboard)
+                                      dashboard=args.dask_dashboard, force=args.force)
         if not args.quiet:
             print(_fleet_summary("datasets", counts, os.path.join(args.out, IDENTIFY_TABLE)))
         return 2 if counts["error"] or counts["failed"] else 0
-    out_dir = os.path.dirname(os.path.abspath(args.out))
-    if not os.path.isdir(out_dir):
-        raise LogError(args.out, "output folder does not exist")
+    _check_output_file(args.out, args.dataset[0], "input dataset", is_our_params, args.force)
     result = identify_one(args.dataset[0], args.model, args.dry_mass_kg, segment)
-    write_json(result, args.out)
+    _written(lambda: write_json(result, args.out), args.out)
     for k, v in result["params"].items():
         if v.get("value") is None:
             print(f"  {k:<8} not identifiable (fixed to {v.get('fixed_to')} {v.get('unit', '')})")
@@ -157,10 +202,31 @@ def _identify(args) -> int:
 def _report(args) -> int:
     from logtools.report import render_report
 
-    r = render_report(args.dataset, params_path=args.params, out_dir=args.out, progress=not args.quiet)
+    out = args.out if args.out is not None else os.path.splitext(os.path.abspath(args.dataset))[0] + "_report"
+    _check_report_folder(out, [p for p in (args.dataset, args.params) if p is not None])
+    r = _written(lambda: render_report(args.dataset, params_path=args.params, out_dir=out, progress=not args.quiet),
+                 out, [p for p in (args.dataset, args.params) if p is not None])
     if not args.quiet:
         print(r["html"])
     return 0
+
+
+def _check_report_folder(out: str, inputs: list[str]) -> None:
+    """A report folder is replaced whole: refuse one that is, or holds, an input (by its real path, so also
+    through symlinks; a hard link inside it would go with it but the input keeps its bytes), and one that cannot
+    be written in."""
+    from infra.files import cannot_write_in
+
+    real = os.path.realpath(out)
+    for p in inputs:
+        rp = os.path.realpath(p)
+        if rp == real or rp.startswith(real.rstrip(os.sep) + os.sep):
+            raise LogError(out, f"holds the input {p} (the report folder is replaced whole; choose another)")
+    parent = os.path.dirname(os.path.abspath(out))
+    if os.path.isdir(parent):
+        problem = cannot_write_in(parent)
+        if problem:
+            raise LogError(out, f"cannot write here: {problem}")
 
 
 def _info(args) -> int:

@@ -11,6 +11,10 @@ matches (its fleet row is stored in it, so nothing is re-read but the Parquet fo
 temporary name and renamed, so a killed run leaves no half-written output; its temporary files are removed by the next
 run (only those of processes that no longer exist on this host).
 
+Nothing that is not ours is written over: before any work, every output path is checked (:func:`check_output`): one
+that is an input (also through a symlink or a hard link), a folder, or a file we did not write (unless ``force``) is
+refused with a LogError, as is an output folder that cannot be created or written in (:func:`prepare_out_dir`).
+
 A job never raises for bad input: it returns a row with ``status`` "error" and the reason. An exception that is not
 bad input (a reader bug) or a worker that died is retried once (:mod:`infra.cluster`), then reported as "failed".
 
@@ -29,7 +33,7 @@ from typing import Callable
 import numpy as np
 
 from infra.errors import LogError
-from infra.files import remove_stale_temporaries, replacing
+from infra.files import cannot_write_in, file_id, file_ids, remove_stale_temporaries, replacing
 from infra.provenance import tool_build as _provenance_build
 
 LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
@@ -94,26 +98,122 @@ def discover(paths: list[str], suffixes=LOG_SUFFIXES, exclude=()) -> list[tuple[
     return out
 
 
-def output_names(inputs: list[tuple[str, str, str]], suffix: str) -> dict[str, str]:
-    """Output path (relative to OUTDIR) per input label: its name with the suffix replaced by ``suffix``; where two
-    inputs would give the same output (``a.bin`` and ``a.tlog``), both keep their own suffix (``a.bin.parquet``).
-    LogError when two inputs still collide (the same file name given twice from different folders)."""
-    stems: dict[str, list[tuple[str, str]]] = {}
-    for label, _, name in inputs:
-        stems.setdefault(os.path.splitext(name)[0], []).append((label, name))
+def output_names(inputs: list[tuple[str, str, str]], suffix: str, log_suffixes=LOG_SUFFIXES) -> dict[str, str]:
+    """Output path (relative to OUTDIR) per input label: its name with the suffix replaced by ``suffix``, unless its
+    own folder holds another input of the same stem (``a.bin`` beside ``a.tlog``): then it keeps its own suffix
+    (``a.bin.parquet``). So a log's output name depends on its path and its folder only, never on which other
+    inputs a run was given or in what order. Two files given from different folders that would still meet on one
+    name keep their own suffixes; LogError when they meet even so (the same file name from two folders)."""
+    folders: dict[str, dict[str, int]] = {}
+
+    def stems_in(folder: str) -> dict[str, int]:
+        if folder not in folders:
+            count: dict[str, int] = {}
+            try:
+                entries = os.listdir(folder or ".")
+            except OSError:
+                entries = []
+            for f in entries:
+                if f.lower().endswith(log_suffixes) and not f.startswith("."):
+                    st = os.path.splitext(f)[0]
+                    count[st] = count.get(st, 0) + 1
+            folders[folder] = count
+        return folders[folder]
+
     names: dict[str, str] = {}
-    for stem, members in stems.items():
-        for label, name in members:
-            names[label] = (stem if len(members) == 1 else name) + suffix
+    for label, path, name in inputs:
+        base = os.path.basename(path)
+        crowded = stems_in(os.path.dirname(path)).get(os.path.splitext(base)[0], 0) > 1
+        names[label] = (name if crowded else os.path.splitext(name)[0]) + suffix
+    if len(names) != len(inputs):
+        dup = sorted({lab for lab, _, _ in inputs if [x for x, _, _ in inputs].count(lab) > 1})
+        raise LogError(dup[0], "given twice")
+    meet: dict[str, list[str]] = {}
+    for label, out in names.items():
+        meet.setdefault(out, []).append(label)
+    full = {label: name + suffix for label, _, name in inputs}
+    for members in meet.values():
+        if len(members) > 1:
+            for label in members:
+                names[label] = full[label]
     seen: dict[str, str] = {}
     for label, name in names.items():
         if name in seen:
             raise LogError(label, f"would be written to the same {name} as {seen[name]}; rename one of them")
         seen[name] = label
-    if len(names) != len(inputs):
-        dup = sorted({lab for lab, _, _ in inputs if [x for x, _, _ in inputs].count(lab) > 1})
-        raise LogError(dup[0], "given twice")
     return names
+
+
+# ------------------------------------------------------------------------------------------- the outputs, before work
+def is_our_dataset(path: str) -> bool:
+    """A Parquet file with the hybrid-uav metadata (:data:`logtools.dataset.METADATA_KEY`): ``logtools ingest``'s."""
+    return _stored_meta(path) is not None
+
+
+def is_our_table(path: str) -> bool:
+    """A Parquet file whose first columns are those of fleet.parquet and identify.parquet."""
+    import pyarrow.parquet as pq
+    try:
+        return pq.read_schema(path).names[:4] == ["file", "output", "status", "error"]
+    except Exception:               # not Parquet, damaged, unreadable: pyarrow's own errors among them
+        return False
+
+
+def is_our_params(path: str) -> bool:
+    """A JSON object as ``logtools identify`` writes it (its model and its parameters)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            d = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and d.get("model") in ("hybrid", "thesis") and isinstance(d.get("params"), dict)
+
+
+def check_output(path: str, inputs: dict, ours: Callable[[str], bool], force: bool = False,
+                 what: str = "input") -> None:
+    """LogError, before any work, when writing ``path`` would destroy something: it is one of the ``inputs``
+    (``{(st_dev, st_ino): path}``, :func:`infra.files.file_ids`; so also through a symlink or a hard link), it is a
+    folder, or it exists and is not an output of ours (``ours(path)`` False), unless ``force``."""
+    fid = file_id(path)
+    if fid is not None and fid in inputs:
+        raise LogError(path, f"is the {what} {inputs[fid]} (refusing to write over it)")
+    if not os.path.lexists(path):
+        return
+    if os.path.isdir(path):
+        raise LogError(path, "exists and is a folder")
+    if not force and not ours(path):
+        raise LogError(path, "exists and was not written by logtools (remove it, or give --force to replace it)")
+
+
+def prepare_out_dir(out_dir: str, inputs: dict, what: str = "input", file_suffix: str = "") -> None:
+    """Create the output folder (and its parents) and make sure files can be created in it: LogError naming it and
+    the system's reason otherwise (a file where the folder should be, /proc, a read-only file system). A path that
+    does not exist yet and ends in ``file_suffix`` (``-o two.parquet``) names a file, not a folder: refused."""
+    fid = file_id(out_dir)
+    if fid is not None and fid in inputs:
+        raise LogError(out_dir, f"is the {what} {inputs[fid]} (refusing to write over it)")
+    if os.path.lexists(out_dir) and not os.path.isdir(out_dir):
+        raise LogError(out_dir, "exists and is not a folder; several inputs need an output folder")
+    if file_suffix and not os.path.isdir(out_dir) and out_dir.lower().endswith(file_suffix) \
+            and not out_dir.endswith(os.sep):
+        n = f"{len(inputs)} inputs need" if len(inputs) > 1 else "a folder of inputs needs"
+        raise LogError(out_dir, f"{n} an output folder, not a {file_suffix} file")
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as e:
+        raise LogError(out_dir, f"cannot create the output folder: {e.strerror or e}") from None
+    problem = cannot_write_in(out_dir)
+    if problem:
+        raise LogError(out_dir, f"cannot write in the output folder: {problem}")
+
+
+def _check_folder_outputs(jobs, table: str, inputs: dict, ours: Callable, force: bool, what: str) -> None:
+    check_output(table, inputs, is_our_table, force, what)
+    for _, args in jobs:
+        check_output(args[2], inputs, ours, force, what)
+        sub = os.path.dirname(args[2])
+        if os.path.exists(sub) and not os.path.isdir(sub):
+            raise LogError(sub, "exists and is not a folder")
 
 
 # --------------------------------------------------------------------------------------------- one log (worker side)
@@ -357,8 +457,11 @@ def _run_folder(label: str, fn: Callable, jobs, inputs, failed_row: Callable, wo
 # ------------------------------------------------------------------------------------------------------- ingest
 def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg: float | None = None,
                  workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
-                 stderr=None, dashboard: str | None = None) -> tuple[list[dict], dict]:
+                 stderr=None, dashboard: str | None = None, force: bool = False) -> tuple[list[dict], dict]:
     """Ingest every log under ``paths`` into ``out_dir`` and write ``out_dir/fleet.parquet``.
+
+    Refused before any work (LogError) when an output would be an input, a folder, or a file that is not ours
+    (unless ``force``), and when the folder cannot be written (:func:`check_output`, :func:`prepare_out_dir`).
 
     Returns the fleet rows (sorted by file) and a summary ``{"ok", "reused", "error", "failed", "wall_s",
     "stats"}``. Each bad log is named on ``stderr`` with its reason as it is found.
@@ -369,10 +472,12 @@ def ingest_fleet(paths: list[str], out_dir: str, rate_hz: float = 10.0, mass_kg:
     if not inputs:
         raise LogError(paths[0], "no .bin, .tlog or .ulg files in this folder")
     names = output_names(inputs, ".parquet")
-    os.makedirs(out_dir, exist_ok=True)
-    remove_stale_temporaries(out_dir)
     jobs = [(lab, (path, lab, os.path.join(out_dir, names[lab]), names[lab], float(rate_hz), mass_kg))
             for lab, path, _ in inputs]
+    ids = file_ids(path for _, path, _ in inputs)
+    prepare_out_dir(out_dir, ids, "input log", ".parquet")
+    _check_folder_outputs(jobs, os.path.join(out_dir, FLEET_TABLE), ids, is_our_dataset, force, "input log")
+    remove_stale_temporaries(out_dir)
     def failed(key, error):
         row = _empty_row(key)
         row.update(status="failed", error=error)
@@ -471,7 +576,7 @@ def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, 
 
 def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_mass_kg: float | None = None,
                    segment=None, workers: int | None = None, scheduler: str | None = None, quiet: bool = False,
-                   stderr=None, dashboard: str | None = None) -> tuple[list[dict], dict]:
+                   stderr=None, dashboard: str | None = None, force: bool = False) -> tuple[list[dict], dict]:
     """Identify every dataset under ``paths`` (``*.parquet``, the fleet tables excepted) into ``out_dir`` (one
     ``.json`` each) and write ``out_dir/identify.parquet`` (one row per dataset: the parameters and their std)."""
     stderr = stderr or sys.stderr
@@ -479,12 +584,14 @@ def identify_fleet(paths: list[str], out_dir: str, model: str = "hybrid", dry_ma
     inputs = discover(paths, suffixes=(".parquet",), exclude=(FLEET_TABLE, IDENTIFY_TABLE))
     if not inputs:
         raise LogError(paths[0], "no .parquet datasets in this folder")
-    names = output_names(inputs, ".json")
-    os.makedirs(out_dir, exist_ok=True)
-    remove_stale_temporaries(out_dir)
+    names = output_names(inputs, ".json", (".parquet",))
     seg = tuple(segment) if segment else None
     jobs = [(lab, (path, lab, os.path.join(out_dir, names[lab]), names[lab], model, dry_mass_kg, seg))
             for lab, path, _ in inputs]
+    ids = file_ids(path for _, path, _ in inputs)
+    prepare_out_dir(out_dir, ids, "input dataset", ".json")
+    _check_folder_outputs(jobs, os.path.join(out_dir, IDENTIFY_TABLE), ids, is_our_params, force, "input dataset")
+    remove_stale_temporaries(out_dir)
     rows, counts = _run_folder("logtools identify", identify_job, jobs, inputs,
                                lambda key, error: {"file": key, "status": "failed", "error": error, "params": {}},
                                workers, scheduler, quiet, stderr, dashboard)
