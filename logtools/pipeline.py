@@ -10,13 +10,39 @@ from logtools import channels
 from logtools.dataset import build_frame, sha256_file, write_parquet
 from infra.errors import LogError
 from logtools.readers import detect_format
+from logtools.readers.source import LogSource, sha256_regular
 
 TOOL_VERSION = "0.1.0"
 
 
+def sha256_of_log(path: str | os.PathLike) -> str:
+    """The sha256 of a log file as given (of the compressed bytes, for a compressed log), the digest the dataset
+    records: LogError for a FIFO, a device or anything but a regular file, which is never opened or read."""
+    return sha256_regular(path)
+
+
 def extract(path: str | os.PathLike) -> channels.Extraction:
-    """Open any supported log and return its canonical channels (before resampling)."""
-    path = os.fspath(path)
+    """Open any supported log (plain or compressed, or ``-`` for standard input) and return its canonical channels
+    (before resampling)."""
+    with LogSource(path) as src:
+        return _extract(src)
+
+
+def _extract(src: LogSource) -> channels.Extraction:
+    """The channels of an open source; errors name the log as given, not the temporary copy the readers read."""
+    try:
+        ex = _extract_plain(src.path)
+    except LogError as e:
+        raise src.renamed(e) from None
+    if src.compression is not None:
+        ex.notes["compression"] = src.compression
+        ex.notes["decompressed_bytes"] = str(src.decompressed_bytes)
+        if src.member is not None:
+            ex.notes["compressed_member"] = src.member
+    return ex
+
+
+def _extract_plain(path: str) -> channels.Extraction:
     fmt = detect_format(path)
     if fmt == "dataflash":
         from logtools.readers.dataflash import DataFlashLog
@@ -46,16 +72,18 @@ def extract(path: str | os.PathLike) -> channels.Extraction:
 def ingest_with_metadata(path: str | os.PathLike, rate_hz: float = 10.0, mass_kg: float | None = None,
                          source_sha256: str | None = None) -> tuple[pd.DataFrame, dict]:
     """The canonical dataset of one log and the metadata that goes with it (``source_sha256``: the file's digest,
-    when the caller has it already)."""
-    path = os.fspath(path)
-    ex = extract(path)
+    when the caller has it already). ``path`` may be compressed, or ``-`` for standard input; the source's size and
+    sha256 are those of the bytes as given (compressed), ``compression`` says how they were compressed."""
+    with LogSource(path) as src:
+        ex = _extract(src)
+        source = {"source_file": os.path.basename(src.name),
+                  "source_sha256": source_sha256 or src.sha256 or sha256_file(src.given),
+                  "source_size_bytes": src.size_bytes, "compression": src.compression}
     try:
         frame, meta = build_frame(ex, rate_hz, mass_kg)
     except LogError as e:
-        raise LogError(path, e.problem) from None
-    meta.update({"source_file": os.path.basename(path), "source_sha256": source_sha256 or sha256_file(path),
-                 "source_size_bytes": os.path.getsize(path), "tool": "hybrid-uav logtools", "tool_version": TOOL_VERSION,
-                 "mass_kg": mass_kg})
+        raise LogError(src.name, e.problem) from None
+    meta.update({**source, "tool": "hybrid-uav logtools", "tool_version": TOOL_VERSION, "mass_kg": mass_kg})
     frame.attrs["hybrid_uav"] = meta
     return frame, meta
 
@@ -84,16 +112,18 @@ def ingest_to_file(path, out_path, rate_hz: float = 10.0, mass_kg: float | None 
 
 
 def info(path: str | os.PathLike) -> dict:
-    """What a log holds: format, vehicle, firmware, duration, message counts, which canonical channels it fills."""
-    path = os.fspath(path)
-    ex = extract(path)
+    """What a log holds: format, vehicle, firmware, duration, message counts, which canonical channels it fills
+    (``compression``: how the file is compressed, None for a plain log)."""
+    with LogSource(path) as src:
+        ex = _extract(src)
     spans = [(float(s.time_s[0]), float(s.time_s[-1])) for s in ex.series.values()]
     t0 = min(a for a, _ in spans) if spans else None
     t1 = max(b for _, b in spans) if spans else None
     return {
-        "file": path,
-        "size_bytes": os.path.getsize(path),
+        "file": src.name,
+        "size_bytes": src.size_bytes,
         "format": ex.format,
+        "compression": src.compression,
         "vendor": ex.vendor,
         "firmware": ex.firmware,
         "vehicle": ex.vehicle,

@@ -8,6 +8,7 @@ import os
 import numpy as np
 
 from infra.errors import LogError
+from logtools.readers.source import open_regular
 
 
 class MappedFile:
@@ -20,15 +21,9 @@ class MappedFile:
         self._buf: np.ndarray | None = None
 
     def _map(self) -> np.ndarray:
-        """Open and map the file as uint8; LogError for a missing, unreadable, directory or empty file."""
-        try:
-            self._file = open(self.path, "rb")
-        except FileNotFoundError:
-            raise LogError(self.path, "no such file") from None
-        except IsADirectoryError:
-            raise LogError(self.path, "is a directory, not a log") from None
-        except PermissionError:
-            raise LogError(self.path, "permission denied") from None
+        """Open and map the file as uint8; LogError for a missing, unreadable, directory or empty file, or anything
+        but a regular file (a FIFO, a device, a socket: refused without waiting or reading)."""
+        self._file = open_regular(self.path)
         if os.fstat(self._file.fileno()).st_size == 0:
             self.close()
             raise LogError(self.path, "empty file")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 
 from infra.errors import LogError
+from logtools.readers.source import open_regular
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 TOPICS = ("vehicle_local_position", "vehicle_attitude", "battery_status")
@@ -18,11 +19,8 @@ def open_ulog(path: str | os.PathLike, topics=TOPICS, full: bool = False):
     from pyulog import ULog
 
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(len(ULOG_MAGIC))
-    except FileNotFoundError:
-        raise LogError(path, "no such file") from None
+    with open_regular(path) as f:
+        head = f.read(len(ULOG_MAGIC))
     if head != ULOG_MAGIC:
         raise LogError(path, "not a PX4 ULog (bad magic)")
     try:
