@@ -286,18 +286,18 @@ def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: f
     """Ingest one log to ``out_path`` (unless an output for the same source, tool and options is there) and return
     its fleet row, with ``reused`` True when the existing output was kept. Bad input gives an "error" row.
     ``reuse_only``: return the kept output's row, or None when there is work to do."""
-    from logtools.dataset import sha256_file, write_parquet
-    from logtools.pipeline import TOOL_VERSION, ingest_with_metadata
+    from logtools.dataset import write_parquet
+    from logtools.pipeline import TOOL_VERSION, ingest_with_metadata, sha256_of_log
 
     row = _empty_row(label)
     row.update(tool_version=TOOL_VERSION, rate_hz=float(rate_hz))
     try:
         row["size_bytes"] = os.path.getsize(path)
-        sha = sha256_file(path)
-    except OSError as e:
+        sha = sha256_of_log(path)          # a FIFO or a device is an error row, never a read that blocks
+    except (OSError, LogError) as e:
         if reuse_only:
             return None
-        row.update(status="error", error=e.strerror or str(e))
+        row.update(status="error", error=e.problem if isinstance(e, LogError) else (e.strerror or str(e)))
         return {**row, "reused": False}
     row["sha256"] = sha
     stored = _stored_meta(out_path) if os.path.exists(out_path) else None
@@ -529,18 +529,17 @@ def identify_job(dataset_path: str, label: str, out_path: str, output_rel: str, 
     """Identify one dataset into ``out_path`` unless a result for the same dataset file, tool and options is there;
     returns its identify.parquet row (``params`` as ``{name: (value, std)}``). ``reuse_only``: the kept result's
     row, or None when there is work to do."""
-    from logtools.dataset import sha256_file
-    from logtools.pipeline import TOOL_VERSION
+    from logtools.pipeline import TOOL_VERSION, sha256_of_log
 
     opts = _identify_options(model, dry_mass_kg, segment)
     row = {"file": label, "output": None, "status": None, "error": None, "tool_version": TOOL_VERSION,
            "model": model, "params": {}}
     try:
-        file_sha = sha256_file(dataset_path)
-    except OSError as e:
+        file_sha = sha256_of_log(dataset_path)   # regular files only, as for logs: a FIFO never blocks the run
+    except (OSError, LogError) as e:
         if reuse_only:
             return None
-        row.update(status="error", error=e.strerror or str(e))
+        row.update(status="error", error=e.problem if isinstance(e, LogError) else (e.strerror or str(e)))
         return {**row, "reused": False}
     reused = False
     result = None

@@ -278,6 +278,24 @@ def test_a_fifo_is_refused_at_once(tmp_path):
     assert_refused(run("info", fifo), fifo, "not a regular file (a FIFO)")
 
 
+def test_a_fifo_in_folder_mode_is_an_error_row_and_the_rest_is_ingested(tmp_path):
+    # the fleet hashes each input before reading it; that hash must refuse a FIFO as the readers do, or the whole
+    # folder run waits for a writer that never comes
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    good = logs / "good.bin"
+    good.write_bytes(small_log("spark404_log.bin").read_bytes())
+    os.mkfifo(logs / "pipe.bin")
+    out_dir = tmp_path / "out"
+    r = run("ingest", logs, "-o", out_dir)
+    assert r.returncode == 2, r.stderr
+    assert "pipe.bin" in r.stderr.decode() and "not a regular file (a FIFO)" in r.stderr.decode(), r.stderr
+    table = pd.read_parquet(out_dir / "fleet.parquet").set_index("file")
+    assert table.loc["pipe.bin", "status"] == "error" and "FIFO" in table.loc["pipe.bin", "error"]
+    assert table.loc["good.bin", "status"] == "ok"
+    assert (out_dir / "good.parquet").is_file() and not (out_dir / "pipe.parquet").exists()
+
+
 def test_the_readers_refuse_a_fifo_without_waiting_for_a_writer(tmp_path):
     """Each way in (format detection, the mapped readers, the ULog reader, the digest), in a thread this test
     releases itself (by opening the FIFO for writing) if it blocks, so a regression fails instead of hanging."""
