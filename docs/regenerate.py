@@ -471,7 +471,7 @@ def logtools_constants() -> str:
 
 
 TESTED_WITH = ("numpy", "scipy", "pandas", "pyarrow", "pymavlink", "pyulog", "mavsdk", "filterpy", "control",
-               "rerun-sdk", "dask", "distributed", "tqdm", "pytest", "hypothesis")
+               "rerun-sdk", "dask", "distributed", "tqdm", "zstandard", "matplotlib", "pytest", "hypothesis", "lupa")
 
 
 @producer("tested-with")
