@@ -9,6 +9,7 @@ import os
 import numpy as np
 
 import logtools
+from tests.logtools.resample_oracle import cell_means
 from sitl.flightlog import write_log
 
 
@@ -80,17 +81,22 @@ def test_round_trip_to_truth(tmp_path):
     def truth(f):
         return np.interp(g, t, np.array([f(s) for s in st]))
 
+    def cells(f):
+        # flow and currents are resampled as interval means (logtools.dataset.INTERVAL_MEAN_COLUMNS): their oracle
+        # is the truth's mean over each grid cell, as point interpolation is for the other channels
+        return cell_means(t, np.array([f(s) for s in st]), g)
+
     ok = df["fuel_used_l"].notna().to_numpy()
     # Fuel: written as f32 ml (CurrTot) -> 1e-6 l; interpolation across 10 µs of record offset: negligible.
     used = truth(lambda s: s.fuel_used_l)[ok]
     np.testing.assert_allclose(df["fuel_used_l"][ok], used - used[0], atol=1e-5)  # "used since the dataset starts"
-    np.testing.assert_allclose(df["fuel_flow_l_h"].dropna(), truth(lambda s: s.fuel_flow_l_h)[df["fuel_flow_l_h"].notna()],
+    np.testing.assert_allclose(df["fuel_flow_l_h"].dropna(), cells(lambda s: s.fuel_flow_l_h)[df["fuel_flow_l_h"].notna()],
                                atol=1e-4)
     np.testing.assert_allclose(df["fuel_l"].dropna(), 4.0 - truth(lambda s: s.fuel_used_l)[df["fuel_l"].notna()],
                                atol=1e-5)
-    np.testing.assert_allclose(df["gen_current_a"].dropna(), truth(lambda s: s.gen_current_a)[df["gen_current_a"].notna()],
+    np.testing.assert_allclose(df["gen_current_a"].dropna(), cells(lambda s: s.gen_current_a)[df["gen_current_a"].notna()],
                                atol=1e-3)
-    np.testing.assert_allclose(df["batt_current_a"].dropna(), truth(lambda s: s.batt_current_a)[df["batt_current_a"].notna()],
+    np.testing.assert_allclose(df["batt_current_a"].dropna(), cells(lambda s: s.batt_current_a)[df["batt_current_a"].notna()],
                                atol=1e-3)
     np.testing.assert_allclose(df["batt_voltage_v"].dropna(), truth(lambda s: s.batt_voltage_v)[df["batt_voltage_v"].notna()],
                                atol=1e-4)

@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 import logtools
+from logtools.dataset import INTERVAL_MEAN_COLUMNS
 from infra.mavlink.mission import mission_items_from_waypoints
 from sitl.flightlog import FlightLog
 from sitl.model.missions import get_mission
 from sitl.plant import Plant
 from sitl.vehicle import Vehicle
+from tests.logtools.resample_oracle import cell_means
 
 
 def fly(tmp_path, seconds=150.0, noise=False):
@@ -39,7 +41,9 @@ def test_fuel_generator_battery_columns_match_the_simulator(tmp_path):
     def check(col, f, atol):
         ok = df[col].notna().to_numpy()
         assert ok.mean() > 0.95, col
-        np.testing.assert_allclose(df[col].to_numpy()[ok], at(f)[ok], atol=atol, err_msg=col)
+        # flow and currents are resampled as interval means: their oracle is the truth's mean over each grid cell
+        want = cell_means(t, np.array([f(s) for s in truth]), g) if col in INTERVAL_MEAN_COLUMNS else at(f)
+        np.testing.assert_allclose(df[col].to_numpy()[ok], want[ok], atol=atol, err_msg=col)
 
     # Tolerances: float32 storage in the log (1e-7 relative) and the 1-10 µs offsets between the records of one
     # period, over which a take-off ramp (fuel flow ~2 l/h per s, currents ~100 A/s) moves a value by up to 1e-3.
