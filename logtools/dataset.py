@@ -9,7 +9,6 @@ current and flow are resampled as means over each grid cell, so that energy and 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 
@@ -53,17 +52,6 @@ GAP_SAMPLE_TOLERANCE_STEPS = 0.5
 
 METADATA_KEY = b"hybrid_uav"
 SCHEMA_VERSION = 1
-
-
-def sha256_file(path: str, chunk: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return h.hexdigest()
 
 
 def _local_interval(h: np.ndarray) -> np.ndarray:

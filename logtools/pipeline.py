@@ -7,7 +7,7 @@ import os
 import pandas as pd
 
 from logtools import channels
-from logtools.dataset import build_frame, sha256_file, write_parquet
+from logtools.dataset import build_frame, write_parquet
 from infra.errors import LogError
 from logtools.readers import detect_format
 from logtools.readers.source import LogSource, sha256_regular
@@ -77,7 +77,7 @@ def ingest_with_metadata(path: str | os.PathLike, rate_hz: float = 10.0, mass_kg
     with LogSource(path) as src:
         ex = _extract(src)
         source = {"source_file": os.path.basename(src.name),
-                  "source_sha256": source_sha256 or src.sha256 or sha256_file(src.given),
+                  "source_sha256": source_sha256 or src.sha256 or sha256_regular(src.given),
                   "source_size_bytes": src.size_bytes, "compression": src.compression}
     try:
         frame, meta = build_frame(ex, rate_hz, mass_kg)
