@@ -39,6 +39,15 @@ LOG = "amc_backend_log_80k.bin"          # the smallest real DataFlash log of th
 LOG2 = "pymavlink_test.BIN"
 
 
+def alias(target, out, how: str):
+    """Make ``out`` another name of ``target`` as ``how`` says (symlink or hard link; "same"/"spelled": nothing)."""
+    if how == "symlink":
+        out.symlink_to(target)
+    elif how == "hardlink":
+        os.link(target, out)
+    return out
+
+
 def snapshot(folder) -> dict[str, str]:
     """``{relative path: sha256}`` of every file under ``folder`` (symlinks as ``-> target``)."""
     out = {}
@@ -91,10 +100,7 @@ def test_ingest_onto_its_own_input_is_refused(logs, capsys, how):
     log = logs / "a.bin"
     out = {"same": log, "spelled": logs / ".." / "logs" / "." / "a.bin", "symlink": logs / "link.parquet",
            "hardlink": logs / "hard.parquet"}[how]
-    if how == "symlink":
-        out.symlink_to(log)
-    elif how == "hardlink":
-        os.link(log, out)
+    alias(log, out, how)
     before = snapshot(logs)
     assert main(["ingest", str(log), "-o", str(out)]) == 2
     line = one_error_line(capsys)
@@ -147,10 +153,7 @@ def test_identify_onto_its_own_dataset_is_refused(dataset, tmp_path, capsys, how
     ds = tmp_path / "ds.parquet"
     shutil.copy(dataset, ds)
     out = {"same": ds, "symlink": tmp_path / "p.json", "hardlink": tmp_path / "p.json"}[how]
-    if how == "symlink":
-        out.symlink_to(ds)
-    elif how == "hardlink":
-        os.link(ds, out)
+    alias(ds, out, how)
     before = snapshot(tmp_path)
     assert main(["identify", str(ds), "-o", str(out)]) == 2
     assert one_error_line(capsys) == f"logtools: {out}: is the input dataset {ds} (refusing to write over it)"
