@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from logtools.channels.ardupilot import NOT_ELECTRICAL_MONITORS, battery_param_prefix
+from logtools.channels.ardupilot_fields import battery_param_prefix
+from logtools.channels.ardupilot_power import NOT_ELECTRICAL_MONITORS
 from logtools.channels.extraction import MAV_TYPE_NAMES, Extraction, unreset_counter
 
 
