@@ -142,7 +142,7 @@ def _summary(path: str, out: str, meta: dict, frame_rows: int) -> str:
 
 
 def _ingest(args) -> int:
-    from logtools.pipeline import ingest_with_metadata
+    from logtools.pipeline import ingest_columns
     from logtools.dataset import write_parquet
 
     if not (args.rate > 0 and math.isfinite(args.rate)):
@@ -161,12 +161,12 @@ def _ingest(args) -> int:
     from logtools.fleet import is_our_dataset
     # before any work, so it is the only line
     _check_output_file(args.out, args.logs[0], "input log", is_our_dataset, args.force)
-    frame, meta = ingest_with_metadata(args.logs[0], args.rate, args.mass_kg)
+    cols, meta = ingest_columns(args.logs[0], args.rate, args.mass_kg)
     for w in meta["warnings"]:
         sys.stderr.write(f"logtools: {args.logs[0]}: warning: {w}\n")
-    _written(lambda: write_parquet(frame, meta, args.out), args.out)
+    _written(lambda: write_parquet(cols, meta, args.out), args.out)
     if not args.quiet:
-        print(_summary(args.logs[0], args.out, meta, len(frame)))
+        print(_summary(args.logs[0], args.out, meta, len(cols["time_s"])))
     return 0
 
 

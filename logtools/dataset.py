@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import json
 import os
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from logtools.channels import Extraction, Series, wrap_pi
 from infra.errors import LogError
 from infra.files import replacing
+
+if TYPE_CHECKING:  # pandas costs a fifth of a second to import: only the DataFrame API loads it
+    import pandas as pd
 
 #: Canonical columns, in order, with the unit each is in (DESIGN.md, "Canonical dataset").
 COLUMNS: dict[str, str] = {
@@ -201,6 +204,15 @@ def build_frame(ex: Extraction, rate_hz: float, mass_kg: float | None = None) ->
 
     Returns the DataFrame (every canonical column present) and the metadata dict stored with it.
     """
+    import pandas as pd
+
+    cols, meta = build_columns(ex, rate_hz, mass_kg)
+    return pd.DataFrame(cols), meta
+
+
+def build_columns(ex: Extraction, rate_hz: float, mass_kg: float | None = None) -> tuple[dict[str, np.ndarray], dict]:
+    """:func:`build_frame` without pandas: every canonical column as a float64 array, in schema order (what the
+    command line writes, so that it never pays for importing pandas), and the metadata."""
     if not (rate_hz > 0 and np.isfinite(rate_hz)):
         raise LogError(None, f"--rate must be a positive number of Hz, got {rate_hz}")
     if not ex.series:
@@ -228,8 +240,8 @@ def build_frame(ex: Extraction, rate_hz: float, mass_kg: float | None = None) ->
             gaps[name] = g
     warnings = list(ex.warnings)
     _derive(cols, sources, ex, grid, mass_kg, warnings)
-    frame = pd.DataFrame({c: cols.get(c, np.full(grid.shape, np.nan)) for c in COLUMNS})
-    missing = [c for c in DATA_COLUMNS if not np.isfinite(frame[c].to_numpy()).any()]
+    out = {c: np.asarray(cols[c], np.float64) if c in cols else np.full(grid.shape, np.nan) for c in COLUMNS}
+    missing = [c for c in DATA_COLUMNS if not np.isfinite(out[c]).any()]
     if missing:
         warnings.append("no data for: " + ", ".join(missing))
     meta = {
@@ -248,7 +260,7 @@ def build_frame(ex: Extraction, rate_hz: float, mass_kg: float | None = None) ->
         "warnings": warnings,
         "missing_columns": missing,
     }
-    return frame, meta
+    return out, meta
 
 
 def _derive(cols, sources, ex: Extraction, grid, mass_kg, warnings) -> None:
@@ -299,12 +311,16 @@ def _derive(cols, sources, ex: Extraction, grid, mass_kg, warnings) -> None:
             sources["fx_n"] = sources["fy_n"] = src
 
 
-def write_parquet(frame: pd.DataFrame, meta: dict, out_path: str) -> None:
-    """Write atomically: a temporary file beside ``out_path``, renamed only once complete."""
+def write_parquet(frame: pd.DataFrame | dict[str, np.ndarray], meta: dict, out_path: str) -> None:
+    """Write atomically: a temporary file beside ``out_path``, renamed only once complete. ``frame``: a DataFrame,
+    or the columns of :func:`build_columns` (the same file, without pandas)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    table = pa.Table.from_pandas(frame, preserve_index=False)
+    if isinstance(frame, dict):
+        table = pa.Table.from_arrays([_arrow_float64(pa, frame[c]) for c in frame], names=list(frame))
+    else:
+        table = pa.Table.from_pandas(frame, preserve_index=False)
     md = dict(table.schema.metadata or {})
     md[METADATA_KEY] = json.dumps(meta, sort_keys=True, default=_json_default).encode()
     table = table.replace_schema_metadata(md)
@@ -313,6 +329,17 @@ def write_parquet(frame: pd.DataFrame, meta: dict, out_path: str) -> None:
         raise LogError(out_path, "output folder does not exist")
     with replacing(out_path, ".parquet") as tmp:
         pq.write_table(table, tmp, compression="zstd")
+
+
+def _arrow_float64(pa, x: np.ndarray):
+    """A float64 column as Arrow builds it from pandas (NaN stored as null), without pa.array, which imports pandas
+    to look at its argument."""
+    x = np.ascontiguousarray(x, np.float64)
+    nan = np.isnan(x)
+    if not nan.any():
+        return pa.Array.from_buffers(pa.float64(), x.size, [None, pa.py_buffer(x)])
+    valid = pa.py_buffer(np.packbits(~nan, bitorder="little"))
+    return pa.Array.from_buffers(pa.float64(), x.size, [valid, pa.py_buffer(x)], null_count=int(nan.sum()))
 
 
 def read_parquet(path: str) -> tuple[pd.DataFrame, dict]:

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import os
-
-import pandas as pd
+from typing import TYPE_CHECKING
 
 from logtools import channels
-from logtools.dataset import build_frame, write_parquet
 from infra.errors import LogError
 from logtools.readers import detect_format
 from logtools.readers.source import LogSource, sha256_regular
+
+if TYPE_CHECKING:  # the library API returns DataFrames; the command line writes columns and never imports pandas
+    import pandas as pd
 
 TOOL_VERSION = "0.1.0"
 
@@ -74,18 +75,31 @@ def ingest_with_metadata(path: str | os.PathLike, rate_hz: float = 10.0, mass_kg
     """The canonical dataset of one log and the metadata that goes with it (``source_sha256``: the file's digest,
     when the caller has it already). ``path`` may be compressed, or ``-`` for standard input; the source's size and
     sha256 are those of the bytes as given (compressed), ``compression`` says how they were compressed."""
+    import pandas as pd
+
+    cols, meta = ingest_columns(path, rate_hz, mass_kg, source_sha256)
+    frame = pd.DataFrame(cols)
+    frame.attrs["hybrid_uav"] = meta
+    return frame, meta
+
+
+def ingest_columns(path: str | os.PathLike, rate_hz: float = 10.0, mass_kg: float | None = None,
+                   source_sha256: str | None = None) -> tuple[dict, dict]:
+    """:func:`ingest_with_metadata` without pandas: the canonical columns as arrays (schema order) and the
+    metadata."""
+    from logtools.dataset import build_columns
+
     with LogSource(path) as src:
         ex = _extract(src)
         source = {"source_file": os.path.basename(src.name),
                   "source_sha256": source_sha256 or src.sha256 or sha256_regular(src.given),
                   "source_size_bytes": src.size_bytes, "compression": src.compression}
     try:
-        frame, meta = build_frame(ex, rate_hz, mass_kg)
+        cols, meta = build_columns(ex, rate_hz, mass_kg)
     except LogError as e:
         raise LogError(src.name, e.problem) from None
     meta.update({**source, "tool": "hybrid-uav logtools", "tool_version": TOOL_VERSION, "mass_kg": mass_kg})
-    frame.attrs["hybrid_uav"] = meta
-    return frame, meta
+    return cols, meta
 
 
 def ingest(path: str | os.PathLike, rate_hz: float = 10.0, mass_kg: float | None = None) -> pd.DataFrame:
@@ -106,8 +120,10 @@ def ingest(path: str | os.PathLike, rate_hz: float = 10.0, mass_kg: float | None
 
 def ingest_to_file(path, out_path, rate_hz: float = 10.0, mass_kg: float | None = None) -> dict:
     """Ingest one log and write it as Parquet (atomically). Returns the metadata."""
-    frame, meta = ingest_with_metadata(path, rate_hz, mass_kg)
-    write_parquet(frame, meta, os.fspath(out_path))
+    from logtools.dataset import write_parquet
+
+    cols, meta = ingest_columns(path, rate_hz, mass_kg)
+    write_parquet(cols, meta, os.fspath(out_path))
     return meta
 
 
