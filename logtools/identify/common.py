@@ -8,6 +8,8 @@ variance of the second difference of the signal over 6 (for white noise n on a s
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from infra.errors import LogError
@@ -67,3 +69,46 @@ def validate_held_back(meas, u, dt, k_split, p_train, model, x0=None, names=STAT
         fit = 100.0 * (1.0 - np.linalg.norm(err) / max(np.linalg.norm(y[:, j] - y[:, j].mean()), 1e-300))
         out["states"][name] = {"rmse": rmse, "nrmse": rmse / spread if spread > 0 else None, "fit_percent": fit}
     return out
+
+
+# ---- the parameter table and the least-squares covariance both fits use ---------------------------------------
+FIELD = {"m_dry": "dry_mass_kg", "b_x": "b_x_n_s_m", "b_y": "b_y_n_s_m", "cda_x": "cda_x_m2", "cda_y": "cda_y_m2",
+          "wind_x": "wind_x_m_s", "wind_y": "wind_y_m_s", "theta0": "theta0_kg_s", "theta1": "theta1_kg_j",
+          "alpha": "alpha_kg_j", "beta": "beta_kg_j", "gamma": "gamma_kg_j", "inv_T_f": "inv_t_f_1_s"}
+UNITS = {"m_dry": "kg", "b_x": "N s/m", "b_y": "N s/m", "cda_x": "m^2", "cda_y": "m^2", "wind_x": "m/s",
+          "wind_y": "m/s", "theta0": "kg/s", "theta1": "kg/J", "alpha": "kg/J", "beta": "kg/J", "gamma": "kg/J",
+          "inv_T_f": "1/s"}
+
+
+def replace_params(base, names, theta):
+    vals = {FIELD[n]: float(v) for n, v in zip(names, theta)}
+    if "gamma_kg_j" in vals:                                 # θ1 tied to γ (module docstring)
+        vals["theta1_kg_j"] = vals["gamma_kg_j"]
+    return dataclasses.replace(base, **vals)
+
+
+def rows_of(f, X, U, p):
+    """f at every sample, (n, 6)."""
+    return np.array([f(X[k], U[k], p) for k in range(X.shape[0])])
+
+
+def hac(scores, lag):
+    """Newey-West long-run covariance of per-observation scores (n, k), Bartlett weights up to ``lag``."""
+    s = scores                      # scores of an LS fit sum to ~0 at the optimum: no centring needed
+    out = s.T @ s
+    for l in range(1, lag + 1):
+        w = 1.0 - l / (lag + 1.0)
+        g = s[l:].T @ s[:-l]
+        out += w * (g + g.T)
+    return out
+
+
+def sandwich(J, r, lag):
+    """(cov, s2): HAC sandwich covariance of the LS estimate with Jacobian J (n, k) and residuals r (n,)."""
+    H = J.T @ J
+    Hi = np.linalg.pinv(H)
+    S = hac(J * r[:, None], lag)
+    cov = Hi @ S @ Hi
+    # Small-sample correction n/(n-k).
+    n, k = J.shape
+    return cov * n / max(n - k, 1)

@@ -3,7 +3,8 @@
 The model is :mod:`sitl.model.hybrid` and is never re-derived here: every prediction is a call of
 :func:`sitl.model.hybrid.f`, and the parameter Jacobians are finite differences through it. Two fits share it:
 
-1. **Velocity rows** (``m v̇ = F − D(v − w)``) by integral equation error: over non-overlapping windows of
+1. **Velocity rows** (``m v̇ = F − D(v − w)``, fitted in :mod:`logtools.identify.lateral`) by integral equation
+   error: over non-overlapping windows of
    ``WINDOW_S`` the measured change of velocity is compared with the trapezoidal integral of ``f`` along the
    measured states and inputs. The trapezoid weights a window's two end samples by ½ each, so the measurement noise
    of those samples cancels in the covariance between the regressor and the residual (cov(e₁ − e₀, e₀ + e₁) = 0):
@@ -41,9 +42,10 @@ import math
 import numpy as np
 
 from infra.errors import LogError
-from logtools.identify.common import MIN_SAMPLES, VALIDATION_FRAC, noise_var, select_columns, validate_held_back
+from logtools.identify.common import (FIELD, MIN_SAMPLES, UNITS, VALIDATION_FRAC, noise_var, replace_params,
+                                     rows_of, sandwich, select_columns, validate_held_back)
+from logtools.identify.lateral import fit_velocity_rows
 
-WINDOW_S = 1.0          # integral-equation-error window
 LONG_LOG_S = 3600.0     # 1/T_f is identified only on logs longer than this (CAM §2.4)
 AIRBORNE_M = 1.0        # samples below this height (−z_m) are on the ground: not the flight model
 DEFAULT_DENSITY_KG_L = 0.74
@@ -52,48 +54,6 @@ BASE_NEEDED = ("time_s", "x_m", "y_m", "vx_m_s", "vy_m_s", "fx_n", "fy_n", "batt
 
 PARAMS = ("m_dry", "b_x", "b_y", "cda_x", "cda_y", "wind_x", "wind_y", "theta0", "theta1", "alpha", "beta",
           "gamma", "inv_T_f")
-_FIELD = {"m_dry": "dry_mass_kg", "b_x": "b_x_n_s_m", "b_y": "b_y_n_s_m", "cda_x": "cda_x_m2", "cda_y": "cda_y_m2",
-          "wind_x": "wind_x_m_s", "wind_y": "wind_y_m_s", "theta0": "theta0_kg_s", "theta1": "theta1_kg_j",
-          "alpha": "alpha_kg_j", "beta": "beta_kg_j", "gamma": "gamma_kg_j", "inv_T_f": "inv_t_f_1_s"}
-_UNITS = {"m_dry": "kg", "b_x": "N s/m", "b_y": "N s/m", "cda_x": "m^2", "cda_y": "m^2", "wind_x": "m/s",
-          "wind_y": "m/s", "theta0": "kg/s", "theta1": "kg/J", "alpha": "kg/J", "beta": "kg/J", "gamma": "kg/J",
-          "inv_T_f": "1/s"}
-
-
-def _replace(base, names, theta):
-    vals = {_FIELD[n]: float(v) for n, v in zip(names, theta)}
-    if "gamma_kg_j" in vals:                                 # θ1 tied to γ (module docstring)
-        vals["theta1_kg_j"] = vals["gamma_kg_j"]
-    return dataclasses.replace(base, **vals)
-
-
-def _rows(f, X, U, p):
-    """f at every sample, (n, 6)."""
-    return np.array([f(X[k], U[k], p) for k in range(X.shape[0])])
-
-
-def _hac(scores, lag):
-    """Newey-West long-run covariance of per-observation scores (n, k), Bartlett weights up to ``lag``."""
-    s = scores                      # scores of an LS fit sum to ~0 at the optimum: no centring needed
-    out = s.T @ s
-    for l in range(1, lag + 1):
-        w = 1.0 - l / (lag + 1.0)
-        g = s[l:].T @ s[:-l]
-        out += w * (g + g.T)
-    return out
-
-
-def _sandwich(J, r, lag):
-    """(cov, s2): HAC sandwich covariance of the LS estimate with Jacobian J (n, k) and residuals r (n,)."""
-    H = J.T @ J
-    Hi = np.linalg.pinv(H)
-    S = _hac(J * r[:, None], lag)
-    cov = Hi @ S @ Hi
-    # Small-sample correction n/(n-k).
-    n, k = J.shape
-    return cov * n / max(n - k, 1)
-
-
 def _prepare(df, segment):
     has_flow = "fuel_flow_l_h" in df.columns and np.isfinite(df["fuel_flow_l_h"].to_numpy(float)).mean() > 0.5
     has_level = "fuel_l" in df.columns and np.isfinite(df["fuel_l"].to_numpy(float)).mean() > 0.5
@@ -173,7 +133,7 @@ def _generator_cross_check(d, has_flow, rho_f, dt, gamma, gamma_sd, notes) -> di
     y = d["fuel_flow_l_h"][ok] * rho_f / 3600.0
     A = np.column_stack([np.ones(int(ok.sum())), pg[ok]])
     sol = np.linalg.lstsq(A, y, rcond=None)[0]
-    cov = _sandwich(A, y - A @ sol, max(1, int(round(5.0 / dt))))
+    cov = sandwich(A, y - A @ sol, max(1, int(round(5.0 / dt))))
     g, sd = float(sol[1]), float(math.sqrt(max(cov[1, 1], 0.0)))
     out["gamma_from_gen_power"] = {"value": g, "std": sd, "unit": "kg/J",
                                    "method": "fuel flow vs gen_power_w, linear least squares"}
@@ -219,7 +179,7 @@ def _ekf_estimate(hybrid, base, d, X, U, dt, names, r_vel, nw, L, r_fuel, has_fl
     th0 = []
     sd0 = []
     for nm in names:
-        v = getattr(prior, _FIELD[nm]) if nm != "m_dry" else base.dry_mass_kg
+        v = getattr(prior, FIELD[nm]) if nm != "m_dry" else base.dry_mass_kg
         if nm in _LOG_EKF:
             th0.append(math.log(max(v, 1e-6)))
             sd0.append(1.0)
@@ -233,7 +193,7 @@ def _ekf_estimate(hybrid, base, d, X, U, dt, names, r_vel, nw, L, r_fuel, has_fl
 
     def params_of(th):
         vals = [math.exp(v) if nm in _LOG_EKF else v for nm, v in zip(names, th)]
-        return _replace(base, names, vals)
+        return replace_params(base, names, vals)
 
     meas = X[:, :5]
     r_var = np.array([max(noise_var(meas[:, k]), 1e-14) for k in range(5)])
@@ -339,99 +299,25 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
     X = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], m_f, np.zeros(n)])
     U = np.column_stack([fx, fy, d["batt_power_w"]])
 
-    # ---- 1. velocity rows -----------------------------------------------------------------------------------
-    L = max(2, int(round(WINDOW_S / dt)))
-    idx0 = np.arange(0, n - L, L)
-    dv = np.concatenate([X[idx0 + L, 2] - X[idx0, 2], X[idx0 + L, 3] - X[idx0, 3]])
+    # ---- 1. velocity rows (logtools.identify.lateral) ---------------------------------------------------
+    vs = fit_velocity_rows(hybrid, base, X, U, t, dt, m_dry, m_f)
+    vel_names, theta_v, cov_v, p, r = vs["names"], vs["theta"], vs["cov"], vs["params"], vs["residual"]
+    nw, L, vel_fit, speed_hi, base = vs["windows"], vs["window_samples"], vs["fit"], vs["speed_hi"], vs["base"]
     tw = np.diff(t)  # trapezoid weights per interval
-
-    def window_integrals(rows):
-        """∫ f over each window, trapezoid, for rows 2 and 3: (2 nw,)."""
-        seg = 0.5 * (rows[1:, 2:4] + rows[:-1, 2:4]) * tw[:, None]
-        c = np.vstack([np.zeros((1, 2)), np.cumsum(seg, axis=0)])
-        return np.concatenate([c[idx0 + L, 0] - c[idx0, 0], c[idx0 + L, 1] - c[idx0, 1]])
-
-    # Initial guesses: a linear regression of the window change on ∫F/m and ∫v/m.
-    m_guess = (m_dry if m_dry is not None else 18.0) + m_f
-    cF = np.vstack([np.zeros((1, 2)), np.cumsum(0.5 * ((U[1:, :2] / m_guess[1:, None]) + (U[:-1, :2]
-                                                                                         / m_guess[:-1, None]))
-                                                 * tw[:, None], axis=0)])
-    cV = np.vstack([np.zeros((1, 2)), np.cumsum(0.5 * ((X[1:, 2:4] / m_guess[1:, None]) + (X[:-1, 2:4]
-                                                                                          / m_guess[:-1, None]))
-                                                 * tw[:, None], axis=0)])
-    init = {}
-    for ax, nm in ((0, "x"), (1, "y")):
-        A = np.column_stack([cF[idx0 + L, ax] - cF[idx0, ax], -(cV[idx0 + L, ax] - cV[idx0, ax]),
-                             (idx0 * 0 + L * dt) / m_guess[idx0]])
-        sol = np.linalg.lstsq(A, X[idx0 + L, 2 + ax] - X[idx0, 2 + ax], rcond=None)[0]
-        b0 = float(sol[1] / sol[0]) if sol[0] > 0 else 1.0
-        init["b_" + nm] = max(b0, 0.05)
-        init["wind_" + nm] = float(sol[2] / sol[0] / max(b0, 0.05)) if sol[0] > 0 else 0.0
-        if m_dry is None:
-            init.setdefault("m_dry_list", []).append(float(m_guess.mean() / sol[0])
-                                                     if sol[0] > 0 else np.nan)
-    vel_names = ["b_x", "b_y", "wind_x", "wind_y"]
-    speed_hi = {}
-    for ax, nm in ((2, "x"), (3, "y")):
-        frac = float(np.mean(np.abs(X[:, ax] - init["wind_" + nm]) > base.blend_lo_m_s))
-        speed_hi[nm] = frac
-        if frac >= 0.05:
-            vel_names.append("cda_" + nm)
-    if m_dry is None:
-        vel_names.append("m_dry")
-        mg = np.nanmean(init.pop("m_dry_list"))
-        init["m_dry"] = float(mg - np.mean(m_f)) if np.isfinite(mg) and mg > np.mean(m_f) + 1 else 15.0
-    else:
-        init.pop("m_dry_list", None)
-    base = dataclasses.replace(base, dry_mass_kg=m_dry if m_dry is not None else init["m_dry"])
-    theta_v = np.array([init[k] if k in init else getattr(base, _FIELD[k]) for k in vel_names])
-    wts = np.ones(dv.size)
-    nw = idx0.size
-    for it in range(6):
-        p = _replace(base, vel_names, theta_v)
-        r = dv - window_integrals(_rows(hybrid.f, X, U, p))
-        J = np.empty((dv.size, len(vel_names)))
-        for j, nm in enumerate(vel_names):
-            h = 1e-5 * max(abs(theta_v[j]), 0.1 if nm.startswith(("b_", "cda", "wind")) else 1.0)
-            th = theta_v.copy()
-            th[j] += h
-            J[:, j] = window_integrals(_rows(hybrid.f, X, U, _replace(base, vel_names, th))) - (dv - r)
-            J[:, j] /= h
-        # Weights: each axis by its own residual spread (after the first pass).
-        if it >= 1:
-            sx, sy = np.std(r[:nw]), np.std(r[nw:])
-            wts = np.concatenate([np.full(nw, 1.0 / max(sx, 1e-12)), np.full(nw, 1.0 / max(sy, 1e-12))])
-        step = np.linalg.lstsq(J * wts[:, None], r * wts, rcond=None)[0]
-        theta_v = theta_v + step
-        for j, nm in enumerate(vel_names):
-            if nm.startswith(("b_", "cda")) or nm == "m_dry":
-                theta_v[j] = max(theta_v[j], 1e-3)
-        if np.all(np.abs(step) <= 1e-7 * np.maximum(np.abs(theta_v), 1e-3)) and it >= 1:
-            break
-    p = _replace(base, vel_names, theta_v)
-    r = dv - window_integrals(_rows(hybrid.f, X, U, p))
-    # Scores per window: the x and y windows of one time interval together (they are correlated through the wind
-    # and the mass), Newey-West over 3 windows (adjacent windows share an end sample, turbulence lasts seconds).
-    Jw, rw = J * wts[:, None], r * wts
-    sc = Jw[:nw] * rw[:nw, None] + Jw[nw:] * rw[nw:, None]
-    Hi = np.linalg.pinv(Jw.T @ Jw)
-    cov_v = Hi @ _hac(sc, 3) @ Hi * (2 * nw) / max(2 * nw - len(vel_names), 1)
-    vel_fit = {"rms_window_residual_m_s": [float(np.sqrt(np.mean(r[:nw] ** 2))), float(np.sqrt(np.mean(r[nw:] ** 2)))],
-               "window_s": L * dt, "windows": int(nw)}
 
     # ---- 2. fuel row ----------------------------------------------------------------------------------------
     long_log = duration > LONG_LOG_S
     fuel_names = ["theta0", "alpha", "beta", "gamma"] + (["inv_T_f"] if long_log else [])
     def fuel_fit(pv):
         """Linear LS of the fuel row with the velocity-stage parameters ``pv``: (sol, cov, residual, rhs, burn)."""
-        theta_f0 = np.array([getattr(pv, _FIELD[k]) for k in fuel_names])
-        burn0 = -_rows(hybrid.f, X, U, _replace(pv, fuel_names, theta_f0))[:, 4]
+        theta_f0 = np.array([getattr(pv, FIELD[k]) for k in fuel_names])
+        burn0 = -rows_of(hybrid.f, X, U, replace_params(pv, fuel_names, theta_f0))[:, 4]
         G = np.empty((n, len(fuel_names)))
         for j in range(len(fuel_names)):
             th = theta_f0.copy()
             h = max(abs(th[j]), 1e-9) * 1e-3
             th[j] += h
-            G[:, j] = (-_rows(hybrid.f, X, U, _replace(pv, fuel_names, th))[:, 4] - burn0) / h
+            G[:, j] = (-rows_of(hybrid.f, X, U, replace_params(pv, fuel_names, th))[:, 4] - burn0) / h
         # burn = burn0 + G (θ − θ_f0): exact, the fuel row is linear in its parameters.
         if has_flow:
             y = d["fuel_flow_l_h"] * rho_f / 3600.0
@@ -448,7 +334,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
         colscale = np.maximum(np.abs(A).max(axis=0), 1e-300)
         sol = np.linalg.lstsq(A / colscale, rhs, rcond=None)[0] / colscale
         rf = rhs - A @ sol
-        cov = _sandwich(A, rf, lag)
+        cov = sandwich(A, rf, lag)
         if not has_flow:
             cov, sol = cov[1:, 1:], sol[1:]
         return sol, cov, rf, rhs, burn0 + G @ (sol - theta_f0)
@@ -464,7 +350,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
             hj = max(math.sqrt(max(cov_v[j, j], 0.0)), 1e-6)
             th = theta_v.copy()
             th[j] += hj
-            D[:, j] = (fuel_fit(_replace(base, vel_names, th))[0] - sol) / hj
+            D[:, j] = (fuel_fit(replace_params(base, vel_names, th))[0] - sol) / hj
         cov_f = cov_f + D @ cov_v @ D.T
     cross = _generator_cross_check(d, has_flow, rho_f, dt, sol[fuel_names.index("gamma")],
                                    math.sqrt(max(cov_f[fuel_names.index("gamma"), fuel_names.index("gamma")], 0.0)),
@@ -474,7 +360,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
     if not has_flow:
         notes.append("no fuel-flow channel: the fuel map is fitted to the fuel level (output error), which is "
                      "coarser than a measured flow")
-    p_final = _replace(pv, fuel_names, sol)
+    p_final = replace_params(pv, fuel_names, sol)
     fuel_fit = {"source": src,
                 "rms_residual": float(np.sqrt(np.mean(rf ** 2))),
                 "r2": float(1.0 - np.var(rf) / max(np.var(rhs), 1e-300)),
@@ -489,7 +375,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
     for names, theta, cov in ((vel_names, theta_v, cov_v), (fuel_names, sol, cov_f)):
         for j, nm in enumerate(names):
             params[nm] = {"value": float(theta[j]), "std": float(math.sqrt(max(cov[j, j], 0.0))),
-                          "unit": _UNITS[nm], "identifiable": True}
+                          "unit": UNITS[nm], "identifiable": True}
     params["theta1"] = dict(params["gamma"], tied_to="gamma",
                             note="θ1 = γ = dṁ_f/dP_g (hover power and battery power both displace generator "
                                  "power); P_hov(m) varies too little within a flight to separate θ1 from θ0")
@@ -500,7 +386,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
     for nm in ("cda_x", "cda_y"):
         if nm not in params:
             params[nm] = {"value": None, "std": None, "unit": "m^2", "identifiable": False,
-                          "fixed_to": getattr(base, _FIELD[nm]),
+                          "fixed_to": getattr(base, FIELD[nm]),
                           "reason": f"{100 * speed_hi[nm[-1]]:.1f} % of samples above the linear-drag range "
                                     f"({base.blend_lo_m_s} m/s airspeed): quadratic drag not excited; prior kept"}
     if "inv_T_f" not in params:
