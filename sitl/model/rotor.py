@@ -73,3 +73,33 @@ def level_flight_electrical_power_w(mass_kg: float, airspeed_m_s: float, p: Airf
     weight = mass_kg * GRAVITY_M_S2
     thrust = (weight * weight + drag * drag) ** 0.5
     return electrical_power_w(shaft_power_w(thrust, airspeed_m_s, drag * airspeed_m_s, p), p)
+
+
+def load_power_w(mass_kg: float, vel_air_ned_m_s, accel_ned_m_s2, p: AirframeParams,
+                 g_m_s2: float | None = None) -> float:
+    """Electrical load of the rotors and avionics from the motion, W: CAM §2.4
+    ``P_dem = P_ind+prof(m, v_a)/η_m + F·v_a/η_m + P_aux`` with the rotor power of CAM §3.2 (:func:`shaft_power_w`).
+
+    The thrust vector is the one that makes the motion: ``T⃗ = m (a⃗ − g e_down) + D⃗(v⃗_a)`` with the airframe's drag
+    (:func:`sitl.model.airframe.drag_axis_n` along NED x and y, ``drag_b_z_n_s_m`` vertically), as ``sitl.plant``
+    integrates it (the plant takes the horizontal drag in the heading frame; with b_x = b_y the two agree). So a
+    speed, a climb rate and an acceleration give the bus power the plant draws for them (crank power not included).
+
+    Parameters
+    ----------
+    mass_kg : vehicle mass, kg.
+    vel_air_ned_m_s : air-relative velocity (north, east, down), m/s.
+    accel_ned_m_s2 : acceleration (north, east, down), m/s².
+    """
+    from sitl.model.airframe import drag_axis_n
+    from sitl.model.constants import GRAVITY_M_S2
+    g = GRAVITY_M_S2 if g_m_s2 is None else g_m_s2
+    vn, ve, vd = (float(v) for v in vel_air_ned_m_s)
+    an, ae, ad = (float(v) for v in accel_ned_m_s2)
+    lo, hi, rho = p.drag_blend_lo_m_s, p.drag_blend_hi_m_s, p.air_density_kg_m3
+    tn = mass_kg * an + drag_axis_n(vn, p.drag_b_x_n_s_m, p.drag_cda_x_m2, rho, lo, hi)
+    te = mass_kg * ae + drag_axis_n(ve, p.drag_b_y_n_s_m, p.drag_cda_y_m2, rho, lo, hi)
+    td = mass_kg * (ad - g) + p.drag_b_z_n_s_m * vd
+    thrust = (tn * tn + te * te + td * td) ** 0.5
+    work = tn * vn + te * ve + td * vd
+    return electrical_power_w(shaft_power_w(thrust, (vn * vn + ve * ve) ** 0.5, work, p), p)
