@@ -158,7 +158,7 @@ def _ingest(args) -> int:
         if not args.quiet:
             print(_fleet_summary("logs", counts, os.path.join(args.out, FLEET_TABLE)))
         return 2 if counts["error"] or counts["failed"] else 0
-    from logtools.fleet import is_our_dataset
+    from logtools.dataset import is_our_dataset
     # before any work, so it is the only line
     _check_output_file(args.out, args.logs[0], "input log", is_our_dataset, args.force)
     cols, meta = ingest_columns(args.logs[0], args.rate, args.mass_kg)

@@ -71,9 +71,9 @@ def _local_interval(h: np.ndarray) -> np.ndarray:
         else:
             out[k:n - k] = np.median(np.stack(nb, axis=1), axis=1)
     for i in [*range(min(k, n)), *range(max(n - k, k), n)]:  # the few at the ends: fewer neighbours
-        nb = np.concatenate([h[max(i - k, 0):i], h[i + 1:i + 1 + k]])
-        if nb.size:
-            out[i] = np.median(nb)
+        nb = np.sort(np.concatenate([h[max(i - k, 0):i], h[i + 1:i + 1 + k]]))
+        if nb.size:  # the median of a handful, by hand (np.median's first call costs more than the whole rule)
+            out[i] = 0.5 * (nb[(nb.size - 1) // 2] + nb[nb.size // 2])
     return out
 
 
@@ -355,6 +355,25 @@ def read_parquet(path: str) -> tuple[pd.DataFrame, dict]:
     md = table.schema.metadata or {}
     meta = json.loads(md[METADATA_KEY]) if METADATA_KEY in md else {}
     return table.to_pandas(), meta
+
+
+def stored_metadata(path: str) -> dict | None:
+    """The hybrid-uav metadata in a Parquet footer (:data:`METADATA_KEY`), or None when the file is missing or not
+    ours."""
+    import pyarrow.parquet as pq
+
+    try:
+        md = pq.read_schema(path).metadata or {}
+        return json.loads(md[METADATA_KEY]) if METADATA_KEY in md else None
+    except (OSError, ValueError, KeyError):
+        return None
+    except Exception:               # pyarrow's own errors for a damaged footer
+        return None
+
+
+def is_our_dataset(path: str) -> bool:
+    """A Parquet file with the hybrid-uav metadata: ``logtools ingest``'s."""
+    return stored_metadata(path) is not None
 
 
 def _json_default(o):

@@ -35,6 +35,7 @@ import numpy as np
 from infra.errors import LogError
 from infra.files import cannot_write_in, file_id, file_ids, remove_stale_temporaries, replacing
 from infra.provenance import tool_build as _provenance_build
+from logtools.dataset import is_our_dataset, stored_metadata
 
 LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
 FLEET_TABLE = "fleet.parquet"
@@ -145,11 +146,6 @@ def output_names(inputs: list[tuple[str, str, str]], suffix: str, log_suffixes=L
 
 
 # ------------------------------------------------------------------------------------------- the outputs, before work
-def is_our_dataset(path: str) -> bool:
-    """A Parquet file with the hybrid-uav metadata (:data:`logtools.dataset.METADATA_KEY`): ``logtools ingest``'s."""
-    return _stored_meta(path) is not None
-
-
 def is_our_table(path: str) -> bool:
     """A Parquet file whose first columns are those of fleet.parquet and identify.parquet."""
     import pyarrow.parquet as pq
@@ -267,20 +263,6 @@ def _empty_row(label: str) -> dict:
     return row
 
 
-def _stored_meta(path: str) -> dict | None:
-    """The hybrid-uav metadata in a Parquet footer, or None when the file is missing or not ours."""
-    import pyarrow.parquet as pq
-
-    from logtools.dataset import METADATA_KEY
-    try:
-        md = pq.read_schema(path).metadata or {}
-        return json.loads(md[METADATA_KEY]) if METADATA_KEY in md else None
-    except (OSError, ValueError, KeyError):
-        return None
-    except Exception:               # pyarrow's own errors for a damaged footer
-        return None
-
-
 def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: float,
                mass_kg: float | None, reuse_only: bool = False) -> dict | None:
     """Ingest one log to ``out_path`` (unless an output for the same source, tool and options is there) and return
@@ -300,7 +282,7 @@ def ingest_job(path: str, label: str, out_path: str, output_rel: str, rate_hz: f
         row.update(status="error", error=e.problem if isinstance(e, LogError) else (e.strerror or str(e)))
         return {**row, "reused": False}
     row["sha256"] = sha
-    stored = _stored_meta(out_path) if os.path.exists(out_path) else None
+    stored = stored_metadata(out_path) if os.path.exists(out_path) else None
     if stored and stored.get("source_sha256") == sha and stored.get("tool_version") == TOOL_VERSION \
             and stored.get("tool_build") == tool_build() and stored.get("rate_hz") == float(rate_hz) \
             and stored.get("mass_kg") == mass_kg and isinstance(stored.get("fleet"), dict):

@@ -19,8 +19,6 @@ import argparse
 import os
 import sys
 
-import numpy as np
-
 from infra.cli import UsageParser, parse_args_or_exit
 from infra.errors import LogError
 
@@ -35,6 +33,8 @@ RUN = "log"
 
 
 def _load(dataset_path: str):
+    import numpy as np
+
     from logtools.dataset import COLUMNS, read_parquet
 
     if not os.path.isfile(dataset_path):
