@@ -14,14 +14,23 @@ EKF, attitude; with :mod:`~logtools.channels.ardupilot_fields` for the unit meta
 :mod:`logtools.dataset` (resampling to the grid, the Parquet file).
 """
 
-from logtools.channels.ardupilot import extract_dataflash
-from logtools.channels.ardupilot_power import (MONITOR_FUEL_FLOW, MONITOR_FUEL_LEVEL_ANALOG, MONITOR_FUEL_LEVEL_PWM,
-                                               MONITOR_GENERATOR_ELEC, MONITOR_GENERATOR_FUEL)
 from logtools.channels.extraction import Extraction, Series, unreset_counter, wrap_pi
-from logtools.channels.mavlink import extract_tlog
-from logtools.channels.px4 import extract_ulog
 
-__all__ = ["Extraction", "Series", "extract_dataflash", "extract_tlog", "extract_ulog", "unreset_counter",
-           "wrap_pi", "MONITOR_FUEL_FLOW", "MONITOR_FUEL_LEVEL_PWM", "MONITOR_FUEL_LEVEL_ANALOG",
-           "MONITOR_GENERATOR_ELEC", "MONITOR_GENERATOR_FUEL"]
+# Each vendor's module is imported when first asked for (PEP 562), so reading a .bin never loads the tlog and ULog
+# channels: the command line's start-up is part of what a user waits for on a small log.
+_LAZY = {"extract_dataflash": "logtools.channels.ardupilot", "extract_tlog": "logtools.channels.mavlink",
+         "extract_ulog": "logtools.channels.px4",
+         **dict.fromkeys(("MONITOR_FUEL_FLOW", "MONITOR_FUEL_LEVEL_PWM", "MONITOR_FUEL_LEVEL_ANALOG",
+                          "MONITOR_GENERATOR_ELEC", "MONITOR_GENERATOR_FUEL"), "logtools.channels.ardupilot_power")}
 
+__all__ = ["Extraction", "Series", "unreset_counter", "wrap_pi", *_LAZY]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'logtools.channels' has no attribute {name!r}")
