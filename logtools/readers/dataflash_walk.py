@@ -106,13 +106,21 @@ def _parse_format(type_id: int, name: bytes, length: int, fmt: bytes, cols: byte
 _FMT_SELF = MessageFormat(FMT_ID, "FMT", FMT_LEN, FMT_FORMAT, FMT_COLUMNS)
 
 
+# The FMT of FMT as the DataFlash library of the ArduCopter 3.1 era wrote it: the same 89-byte "BBnNZ" layout, with
+# four column names for its five fields (the last, Columns, unnamed; pymavlink's text-log reader knows this variant).
+_FMT_COLUMNS_OLD = FMT_COLUMNS[:4]
+
+
 def _is_fmt_self(f: MessageFormat) -> bool:
     """Logs begin with an FMT describing FMT itself; any other layout for id 128 is refused.
 
     A log that redefined FMT would change how every later FMT is read. No firmware does it, so rather than follow a
-    corrupt byte into reinterpreting the whole log, such a record is treated as a rejected FMT.
+    corrupt byte into reinterpreting the whole log, such a record is treated as a rejected FMT. The older FMT of FMT
+    (same layout, the Columns field unnamed) is a valid record and describes the same layout: later FMT records are
+    read with the full one.
     """
-    return (f.name, f.length, f.format, f.columns) == ("FMT", FMT_LEN, FMT_FORMAT, FMT_COLUMNS)
+    return ((f.name, f.length, f.format) == ("FMT", FMT_LEN, FMT_FORMAT)
+            and f.columns in (FMT_COLUMNS, _FMT_COLUMNS_OLD))
 
 
 _FMT_BODY = np.dtype([("type", "u1"), ("length", "u1"), ("name", "V4"), ("format", "V16"), ("columns", "V64")])
@@ -161,8 +169,8 @@ def _fmt_definitions(buf: np.ndarray, fpos: np.ndarray) -> tuple[list[MessageFor
             b = body[i]
             f = _parse_format(int(b["type"]), bytes(b["name"]), int(b["length"]), bytes(b["format"]),
                               bytes(b["columns"]))
-            if f is not None and f.type_id == FMT_ID and not _is_fmt_self(f):
-                f = None
+            if f is not None and f.type_id == FMT_ID:
+                f = _FMT_SELF if _is_fmt_self(f) else None
             cache[key] = f
         defs.append(cache[key])
     return defs, body["type"].astype(np.int64)
