@@ -16,10 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from infra.dataflash import FORMAT_CHARS, STRING_FORMATS
+from infra.dataflash import FMT_ID, FORMAT_CHARS, STRING_FORMATS
 from infra.errors import LogError
 from logtools.readers.dataflash_walk import MessageFormat, Walk, walk_sequential, walk_vectorised
 from logtools.readers.mapped import MappedFile
+
+# A step back of the boot clock larger than this, in the most frequent timed message, is a new boot session rather
+# than jitter (s). Records of one type are written in time order; a reboot restarts the clock near zero.
+BOOT_BACKSTEP_S = 1.0
 
 
 def _decode_text(raw: bytes) -> str:
@@ -123,6 +127,49 @@ class _LazyColumns(Mapping):
         return len(self._names)
 
 
+@dataclass(frozen=True)
+class Session:
+    """One boot session of a DataFlash file: a contiguous run of its records (one flight log, when several logs were
+    concatenated into one file).
+
+    ``index`` counts from 1; ``records`` is the half-open range of record numbers in file order, ``start_offset`` and
+    ``end_offset`` the byte range; ``start_s``/``end_s`` the boot clock of the session's most frequent timed message
+    (None when it has none); ``cause``: ``"start of file"``, ``"new header"`` (an FMT record describing FMT after
+    data records, as every log begins) or ``"time went back"`` (the boot clock stepped back by more than
+    :data:`BOOT_BACKSTEP_S`).
+    """
+
+    index: int
+    records: tuple[int, int]
+    start_offset: int
+    end_offset: int
+    start_s: float | None
+    end_s: float | None
+    cause: str
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.start_s is None else float(self.end_s - self.start_s)
+
+
+def _time_field(f: MessageFormat) -> tuple[str, float] | None:
+    """The boot-clock field of a layout and its scale to seconds: TimeUS, else TimeMS (as the channels read it)."""
+    names = [f.field_name(i) for i in range(len(f.format))]
+    for name, scale, chars in (("TimeUS", 1e-6, "QqIi"), ("TimeMS", 1e-3, "IiQq")):
+        if name in names and f.format[names.index(name)] in chars:
+            return name, scale
+    return None
+
+
+def _gather_field(buf: np.ndarray, f: MessageFormat, offs: np.ndarray, name: str) -> np.ndarray:
+    """One numeric field of the records at ``offs``, copying only its bytes (not whole records)."""
+    dt = f.dtype.fields[name]
+    width = dt[0].itemsize
+    view = np.lib.stride_tricks.as_strided(buf, shape=(buf.shape[0] - width + 1, width), strides=(1, 1),
+                                           writeable=False)
+    return view[offs + dt[1]].reshape(-1).view(dt[0].newbyteorder("<")).astype(np.float64)
+
+
 @dataclass
 class MessageTable:
     """All records of one message name with one layout: columns as numpy arrays in file order.
@@ -154,6 +201,9 @@ class DataFlashLog(MappedFile):
         super().__init__(path)
         self.vectorised = vectorised
         self._walk: Walk | None = None
+        self._file_walk: Walk | None = None   # the whole file's, when one session is selected
+        self._sessions: list[Session] | None = None
+        self.session: int | None = None      # the selected session (1-based), None: every record of the file
 
     # -- life cycle --------------------------------------------------------------------------------------------
     def open(self) -> "DataFlashLog":
@@ -165,6 +215,7 @@ class DataFlashLog(MappedFile):
             self.close()
             raise LogError(self.path, "not an ArduPilot DataFlash log (no FMT records found)")
         self._walk = walk
+        self._file_walk = walk
         return self
 
     def __enter__(self) -> "DataFlashLog":
@@ -177,13 +228,109 @@ class DataFlashLog(MappedFile):
 
     @property
     def skipped_bytes(self) -> int:
-        """Bytes between records that were not part of any record (stray bytes, junk, a dropped tail)."""
-        return self._walk.skipped_bytes + (self.size_bytes - self._walk.end_offset)
+        """Bytes between records that were not part of any record (stray bytes, junk, a dropped tail), in the
+        whole file."""
+        return self._file_walk.skipped_bytes + (self.size_bytes - self._file_walk.end_offset)
 
     @property
     def truncated(self) -> bool:
-        """True when the last record was cut by the end of the file and dropped."""
-        return self._walk.truncated_tail
+        """True when the last record of the file was cut by the end of the file and dropped."""
+        return self._file_walk.truncated_tail
+
+    # -- boot sessions -----------------------------------------------------------------------------------------
+    def sessions(self) -> list[Session]:
+        """The boot sessions of the whole file, in file order (one for a plain log).
+
+        A session begins at the start of the file, at an FMT record describing FMT that follows data records (a new
+        log's header: concatenated downloads), or where the boot clock of the session's most frequent timed message
+        steps back by more than :data:`BOOT_BACKSTEP_S` (a new boot whose header was lost). Each session's records
+        are decoded with the FMT layouts in force where they are, i.e. their own log's.
+        """
+        if self._sessions is None:
+            self._sessions = self._find_sessions()
+        return self._sessions
+
+    def _timed(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Record numbers and boot times (s) of the most frequent timed message among records ``a:b``."""
+        w = self._file_walk
+        fi = w.fmt_index[a:b]
+        cnt = np.bincount(fi, minlength=len(w.formats))
+        per_name: dict[str, list[int]] = {}
+        for i in np.flatnonzero(cnt):
+            f = w.formats[int(i)]
+            if int(i) != 0 and _time_field(f) is not None:
+                per_name.setdefault(f.name, []).append(int(i))
+        if not per_name:
+            return None
+        name = max(per_name, key=lambda k: (sum(int(cnt[i]) for i in per_name[k]), k))
+        fis = per_name[name]
+        rec = np.flatnonzero(fi == fis[0]) if len(fis) == 1 else np.flatnonzero(np.isin(fi, fis))
+        times = np.empty(rec.size)
+        for i in fis:
+            f = w.formats[i]
+            sel = fi[rec] == i
+            field, scale = _time_field(f)
+            times[sel] = _gather_field(self._buf, f, w.offsets[a + rec[sel]], field) * scale
+        return rec + a, times
+
+    def _find_sessions(self) -> list[Session]:
+        w = self._file_walk
+        offs, fi = w.offsets, w.fmt_index
+        n = int(offs.size)
+        fmt_rec = np.flatnonzero(fi == 0)
+        fmt_self = fmt_rec[self._buf[offs[fmt_rec] + 3] == FMT_ID] if fmt_rec.size else fmt_rec
+        cuts, causes = [0], ["start of file"]
+        if fmt_self.size > 1:
+            data_before = np.cumsum(fi != 0)  # data (non-FMT) records up to and including each
+            for i in fmt_self.tolist():
+                a = cuts[-1]
+                if i > a and data_before[i - 1] - (data_before[a - 1] if a > 0 else 0) > 0:
+                    cuts.append(i)
+                    causes.append("new header")
+        bounds = list(zip(cuts, cuts[1:] + [n], causes))
+        pieces = []
+        for a, b, cause in bounds:
+            timed = self._timed(a, b)
+            if timed is not None:
+                rec, t = timed
+                for k in np.flatnonzero(np.diff(t) < -BOOT_BACKSTEP_S).tolist():
+                    cut = int(rec[k]) + 1
+                    pieces.append((a, cut, cause, None))
+                    a, cause = cut, "time went back"
+            pieces.append((a, b, cause, None))
+        out = []
+        for k, (a, b, cause, _) in enumerate(pieces):
+            timed = self._timed(a, b) if len(pieces) > 1 else timed
+            t0 = t1 = None
+            if timed is not None and timed[1].size:
+                t0, t1 = float(np.min(timed[1])), float(np.max(timed[1]))
+            end = int(offs[b]) if b < n else int(w.end_offset)
+            out.append(Session(k + 1, (a, b), int(offs[a]) if a < n else end, end, t0, t1, cause))
+        return out
+
+    def longest_session(self) -> int:
+        """The index (1-based) of the longest session by boot-clock span (the first of equals)."""
+        ss = self.sessions()
+        return max(ss, key=lambda s: (s.duration_s, -s.index)).index
+
+    def select_session(self, index: int | None) -> "DataFlashLog":
+        """Restrict every read, count and unit lookup to session ``index`` (1-based; None: the whole file again).
+        IndexError when there is no such session."""
+        if index is None:
+            walk = self._file_walk
+        else:
+            ss = self.sessions()
+            if not 1 <= index <= len(ss):
+                raise IndexError(index)
+            a, b = ss[index - 1].records
+            w = self._file_walk
+            walk = w if (a, b) == (0, int(w.offsets.size)) else Walk(w.offsets[a:b], w.fmt_index[a:b], w.formats,
+                                                                      w.skipped_bytes, w.truncated_tail, w.end_offset)
+        self._walk = walk
+        self.session = index
+        self.__dict__.pop("_offs_cache", None)
+        self.__dict__.pop("_used", None)
+        return self
 
     def formats_by_name(self) -> dict[str, list[MessageFormat]]:
         """Every layout used by at least one record, per message name, in order of first use."""
@@ -282,6 +429,10 @@ class DataFlashLog(MappedFile):
         if t is None or "FmtType" not in t.columns:
             return out
         by_id: dict[int, MessageFormat] = {}
+        if self.session is not None:  # a session's own layouts first: another log in the file may reuse its ids
+            for i in self._used_formats():
+                f = self._walk.formats[int(i)]
+                by_id.setdefault(f.type_id, f)
         for f in self._walk.formats:
             by_id.setdefault(f.type_id, f)
         for ftype, uids, mids in zip(t.columns["FmtType"], t.columns.get("UnitIds", []),
