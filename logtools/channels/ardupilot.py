@@ -12,6 +12,8 @@ import numpy as np
 from logtools.channels.ardupilot_fields import DEG, ArduPilotFields
 from logtools.channels.ardupilot_power import extract_batteries, extract_generators
 from logtools.channels.extraction import Extraction, wrap_pi
+from logtools.channels.position import (Origin, Track, first_fix, project_ned, put_position_and_velocity,
+                                        valid_latlon, velocity_from_course)
 
 
 def _params(log) -> dict[str, float]:
@@ -72,6 +74,90 @@ def _primary_ekf(f: ArduPilotFields, params) -> tuple[object, np.ndarray | None,
     return None
 
 
+def gps_time_s(f: ArduPilotFields, t) -> np.ndarray:
+    """Seconds since boot of GPS records. Logs up to ArduCopter 3.3 have no TimeUS in GPS: their ``TimeMS`` is the
+    GPS time of week and ``T`` the autopilot's milliseconds since boot (``log_GPS.gps_week_ms`` and ``apm_time`` in
+    that era's libraries/DataFlash/DataFlash.h)."""
+    if "TimeUS" not in t.columns and "T" in t.columns:
+        return t.columns["T"].astype(np.float64) * 1e-3
+    return f.time_s(t)
+
+
+def _dataflash_origin(f: ArduPilotFields) -> Origin | None:
+    """The EKF origin (ORGN type 0), else home (ORGN type 1; AP_AHRS LogOriginType), in degrees and metres AMSL."""
+    t = f.table("ORGN")
+    if t is None or len(t) == 0 or not {"Type", "Lat", "Lng", "Alt"} <= set(t.columns):
+        return None
+    lat, lon = f.value(t, "Lat", "deglatitude"), f.value(t, "Lng", "deglongitude")
+    alt = f.value(t, "Alt", "m")
+    ok = valid_latlon(lat, lon)
+    for kind, is_origin in ((0, True), (1, False)):
+        rows = np.flatnonzero(ok & (t.columns["Type"] == kind))
+        if rows.size:
+            i = int(rows[0] if is_origin else rows[-1])  # the origin is set once; home may be moved
+            return Origin(float(lat[i]), float(lon[i]), float(alt[i]), f"ORGN type {kind}", is_origin)
+    return None
+
+
+def position_tracks(f: ArduPilotFields, ekf) -> tuple:
+    """The position and velocity sources of a DataFlash log, best first, for
+    :func:`~logtools.channels.position.put_position_and_velocity`: the EKF core's local position, the AHRS position
+    (POS) and the GPS fix (instance 0) projected about the EKF origin / home / first fix, the GPS velocity."""
+    ekf_pos = ekf_vel = None
+    if ekf is not None:
+        t, mask, src = ekf
+        sel = (lambda a: a[mask]) if mask is not None else (lambda a: a)
+        ts = sel(f.time_s(t))
+        if {"PN", "PE", "PD"} <= set(t.columns):
+            ekf_pos = Track.of(ts, [sel(f.value(t, k, "m")) for k in ("PN", "PE", "PD")],
+                               [f"{src}.{k}" for k in ("PN", "PE", "PD")])
+        if {"VN", "VE", "VD"} <= set(t.columns):
+            ekf_vel = Track.of(ts, [sel(f.value(t, k, "m/s")) for k in ("VN", "VE", "VD")],
+                               [f"{src}.{k}" for k in ("VN", "VE", "VD")])
+    origin = _dataflash_origin(f)
+    geo = []
+    gps_vel = None
+    gps = f.table("GPS")
+    gps_fix = None
+    if gps is not None and len(gps) and {"Lat", "Lng", "Alt"} <= set(gps.columns):
+        rows = np.ones(len(gps), bool)
+        for inst in ("I", "Instance"):
+            if inst in gps.columns:
+                rows &= gps.columns[inst] == 0
+        if "Status" in gps.columns:
+            rows &= gps.columns["Status"] >= 3  # AP_GPS::GPS_Status: 3 = 3D fix and better
+        lat, lon = f.value(gps, "Lat", "deglatitude"), f.value(gps, "Lng", "deglongitude")
+        alt = f.value(gps, "Alt", "m")
+        rows &= valid_latlon(lat, lon)
+        ts = gps_time_s(f, gps)
+        gps_fix = (ts[rows], lat[rows], lon[rows], alt[rows])
+        if rows.any() and {"Spd", "GCrs", "VZ"} <= set(gps.columns):
+            vel = velocity_from_course(f.value(gps, "Spd", "m/s")[rows], f.value(gps, "GCrs", "degheading")[rows],
+                                       f.value(gps, "VZ", "m/s")[rows])
+            gps_vel = Track.of(ts[rows], vel, ("GPS.Spd×cos(GCrs)", "GPS.Spd×sin(GCrs)", "GPS.VZ"))
+    pos = f.table("POS")
+    pos_fix = None
+    if pos is not None and len(pos) and {"Lat", "Lng", "Alt"} <= set(pos.columns):
+        lat, lon = f.value(pos, "Lat", "deglatitude"), f.value(pos, "Lng", "deglongitude")
+        alt = f.value(pos, "Alt", "m")
+        ok = valid_latlon(lat, lon)
+        pos_fix = (f.time_s(pos)[ok], lat[ok], lon[ok], alt[ok])
+    if origin is None:
+        for name, fix in (("GPS", gps_fix), ("POS", pos_fix)):
+            if fix is not None and fix[0].size:
+                origin = first_fix(fix[1], fix[2], fix[3], np.ones(fix[0].size, bool), name)
+                break
+    if origin is not None:
+        about = "the EKF origin" if origin.is_ekf_origin else origin.source
+        for name, fix in (("POS", pos_fix), ("GPS", gps_fix)):
+            if fix is not None and fix[0].size:
+                n, e, d = project_ned(fix[1], fix[2], fix[3], origin)
+                geo.append(Track.of(fix[0], (n, e, d), (f"{name}.Lat projected north of {about}",
+                                                        f"{name}.Lng projected east of {about}",
+                                                        f"{name}.Alt below {about}"), origin))
+    return ekf_pos, geo, ekf_vel, [gps_vel]
+
+
 def extract_dataflash(log) -> Extraction:
     """Canonical channels of an ArduPilot DataFlash log (an opened :class:`~logtools.readers.dataflash.DataFlashLog`)."""
     params = _params(log)
@@ -82,18 +168,12 @@ def extract_dataflash(log) -> Extraction:
         ex.notes["frame"] = frame
     f = ArduPilotFields(log, ex)
 
-    # Position and velocity: the primary EKF core.
+    # Position and velocity: the primary EKF core, else POS or GPS projected into its frame.
     ekf = _primary_ekf(f, params)
-    if ekf is not None:
-        t, mask, src = ekf
-        sel = (lambda a: a[mask]) if mask is not None else (lambda a: a)
-        ts = sel(f.time_s(t))
-        for col, fld, unit in (("x_m", "PN", "m"), ("y_m", "PE", "m"), ("z_m", "PD", "m"),
-                               ("vx_m_s", "VN", "m/s"), ("vy_m_s", "VE", "m/s"), ("vz_m_s", "VD", "m/s")):
-            if fld in t.columns:
-                ex.put(col, ts, sel(f.value(t, fld, unit)), f"{src}.{fld}")
-    else:
-        ex.warnings.append("no EKF position/velocity (XKF1/NKF1/EKF1) in the log")
+    put_position_and_velocity(ex, *position_tracks(f, ekf))
+    if ekf is None:
+        ex.warnings.append("no EKF position/velocity (XKF1/NKF1/EKF1) in the log"
+                           + ("; position from the GPS/POS fixes instead" if "x_m" in ex.series else ""))
 
     # Attitude: ATT is what the attitude controller used (primary AHRS); degrees in every era once scaled.
     att = f.table("ATT")

@@ -19,13 +19,16 @@ class Series:
     """One channel as logged: sample times (s since boot) and values (canonical SI unit).
 
     ``rule`` tells the resampler how to fill the grid: ``linear`` interpolation, ``hold`` (last value, for counters
-    and states) or ``angle`` (linear on the unwrapped angle, wrapped back to (-pi, pi]).
+    and states) or ``angle`` (linear on the unwrapped angle, wrapped back to (-pi, pi]). ``spans``: for a channel
+    merged from more than one source (position and velocity, :mod:`~logtools.channels.position`), which source fed
+    which stretch, as ``{"start_s", "end_s", "source"}`` (first and last sample of each run); None for one source.
     """
 
     time_s: np.ndarray
     values: np.ndarray
     source: str
     rule: str = "linear"
+    spans: list[dict] | None = None
 
 
 @dataclass
@@ -43,18 +46,22 @@ class Extraction:
     params: dict[str, float] = field(default_factory=dict)
     notes: dict[str, str] = field(default_factory=dict)
 
-    def put(self, column: str, time_s, values, source: str, rule: str = "linear") -> None:
+    def put(self, column: str, time_s, values, source: str, rule: str = "linear",
+            spans: list[dict] | None = None) -> None:
+        """Record a channel. A channel with no finite value (a message that only ever says "no monitor" in its
+        sentinels, a field the firmware leaves NaN) is not recorded: it is no channel of the log, neither for
+        ``info`` nor as a source of ``ingest``."""
         t = np.asarray(time_s, np.float64)
         v = np.asarray(values, np.float64)
         ok = np.isfinite(t)
         if not ok.all():  # keep the time array shared between channels of one message where possible
             t, v = t[ok], v[ok]
-        if t.size == 0:
+        if t.size == 0 or not np.isfinite(v).any():
             return
         if np.any(np.diff(t) < 0):
             order = np.argsort(t, kind="stable")
             t, v = t[order], v[order]
-        self.series[column] = Series(t, v, source, rule)
+        self.series[column] = Series(t, v, source, rule, spans)
 
 
 def wrap_pi(angle_rad):

@@ -9,10 +9,31 @@ import numpy as np
 from logtools.channels.ardupilot_fields import battery_param_prefix
 from logtools.channels.ardupilot_power import NOT_ELECTRICAL_MONITORS
 from logtools.channels.extraction import MAV_TYPE_NAMES, Extraction, unreset_counter
+from logtools.channels.position import (Origin, Track, first_fix, project_ned, put_position_and_velocity,
+                                        valid_latlon)
 
 
 _AUTOPILOTS = {3: "ArduPilot", 12: "PX4", 0: "generic"}
 _UINT16_MAX = 65535
+
+# MAVLink's FIRMWARE_VERSION_TYPE (common.xml): the low byte of AUTOPILOT_VERSION.flight_sw_version.
+_FIRMWARE_TYPES = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: "official"}
+
+
+def firmware_from_version(flight_sw_version: int, flight_custom_version, vendor: str = "ArduPilot") -> str:
+    """The firmware line of an AUTOPILOT_VERSION message, e.g. 'ArduPilot V3.10.0-dev (f2b4e06)'.
+
+    ``flight_sw_version`` packs major, minor and patch into its three high bytes and the release type into the low
+    one (ArduPilot's GCS_MAVLINK::send_autopilot_version; the type is MAVLink's FIRMWARE_VERSION_TYPE); ArduPilot
+    copies the first 8 characters of its git hash into ``flight_custom_version``, NUL-padded.
+    """
+    v = int(flight_sw_version)
+    major, minor, patch, kind = (v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF
+    kind_name = _FIRMWARE_TYPES.get(kind, f"type {kind}")
+    text = f"{vendor} V{major}.{minor}.{patch}" + ("" if kind_name == "official" else f"-{kind_name}")
+    raw = bytes(int(b) for b in np.asarray(flight_custom_version).reshape(-1)).split(b"\0", 1)[0]
+    githash = raw.decode("ascii", "replace").strip()
+    return text + (f" ({githash})" if githash else "")
 
 
 def _vehicle_system(tlog):
@@ -98,6 +119,12 @@ def extract_tlog(tlog) -> Extraction:
             return t.timestamp_us[m] * 1e-6 - t.timestamp_us[0] * 1e-6
         return clock.boot_s(t.timestamp_us[m], t.columns["time_boot_ms"][m] if "time_boot_ms" in t.columns else None)
 
+    t, m = table("AUTOPILOT_VERSION")
+    if t is not None:
+        i = int(np.flatnonzero(m)[-1])  # the last one the vehicle sent
+        ex.firmware = firmware_from_version(t.columns["flight_sw_version"][i], t.columns["flight_custom_version"][i],
+                                            vendor if vendor != "unknown" else "autopilot")
+
     params = {}
     t, m = table("PARAM_VALUE")
     if t is not None:
@@ -105,14 +132,7 @@ def extract_tlog(tlog) -> Extraction:
             params[str(pid)] = float(val)
     ex.params = params
 
-    t, m = table("LOCAL_POSITION_NED")
-    if t is not None:
-        ts = boot_time(t, m)
-        for col, fld in (("x_m", "x"), ("y_m", "y"), ("z_m", "z"), ("vx_m_s", "vx"), ("vy_m_s", "vy"),
-                         ("vz_m_s", "vz")):
-            ex.put(col, ts, t.columns[fld][m], f"LOCAL_POSITION_NED.{fld}")
-    else:
-        ex.warnings.append("no LOCAL_POSITION_NED messages")
+    _position(ex, table, boot_time)
     t, m = table("ATTITUDE")
     if t is not None:
         ts = boot_time(t, m)
@@ -185,3 +205,60 @@ def extract_tlog(tlog) -> Extraction:
         ex.put("fuel_consumed_l_total", ts, unreset_counter(t.columns["fuel_consumed"][m] / 1000.0),
                "EFI_STATUS.fuel_consumed", "hold")
     return ex
+
+
+def _position(ex: Extraction, table, boot_time) -> None:
+    """x/y/z and vx/vy/vz: LOCAL_POSITION_NED where the tlog has it, else GLOBAL_POSITION_INT projected into the
+    EKF's frame (:mod:`~logtools.channels.position`) about GPS_GLOBAL_ORIGIN, else HOME_POSITION, else the first
+    valid fix."""
+    ekf_pos = ekf_vel = None
+    t, m = table("LOCAL_POSITION_NED")
+    if t is not None:
+        ts = boot_time(t, m)
+        c = {f: t.columns[f][m].astype(np.float64) for f in ("x", "y", "z", "vx", "vy", "vz")}
+        ekf_pos = Track.of(ts, (c["x"], c["y"], c["z"]), ("LOCAL_POSITION_NED.x", "LOCAL_POSITION_NED.y",
+                                                       "LOCAL_POSITION_NED.z"))
+        ekf_vel = Track.of(ts, (c["vx"], c["vy"], c["vz"]), ("LOCAL_POSITION_NED.vx", "LOCAL_POSITION_NED.vy",
+                                                          "LOCAL_POSITION_NED.vz"))
+    geo_pos = geo_vel = None
+    t, m = table("GLOBAL_POSITION_INT")
+    if t is not None:
+        ts = boot_time(t, m)
+        lat = t.columns["lat"][m] * 1e-7  # degE7 (common.xml)
+        lon = t.columns["lon"][m] * 1e-7
+        alt = t.columns["alt"][m] * 1e-3  # mm above mean sea level
+        ok = valid_latlon(lat, lon) & np.isfinite(ts)
+        origin = _tlog_origin(table) or first_fix(lat, lon, alt, ok, "GLOBAL_POSITION_INT")
+        if origin is not None and ok.any():
+            n, e, d = project_ned(lat[ok], lon[ok], alt[ok], origin)
+            about = "the EKF origin" if origin.is_ekf_origin else origin.source
+            geo_pos = Track.of(ts[ok], (n, e, d), (f"GLOBAL_POSITION_INT.lat projected north of {about}",
+                                                f"GLOBAL_POSITION_INT.lon projected east of {about}",
+                                                f"GLOBAL_POSITION_INT.alt below {about}"), origin)
+        # cm/s, NED (common.xml); the vehicle sends them with its position, whether or not it has a fix.
+        vel = [t.columns[f][m].astype(np.float64) * 0.01 for f in ("vx", "vy", "vz")]
+        geo_vel = Track.of(ts, vel, ("GLOBAL_POSITION_INT.vx", "GLOBAL_POSITION_INT.vy",
+                                         "GLOBAL_POSITION_INT.vz"))
+        if not ok.any():
+            geo_vel = None
+    if ekf_pos is None and geo_pos is None:
+        ex.warnings.append("no LOCAL_POSITION_NED and no valid GLOBAL_POSITION_INT: no position")
+        return
+    put_position_and_velocity(ex, ekf_pos, [geo_pos], ekf_vel, [geo_vel])
+
+
+def _tlog_origin(table) -> Origin | None:
+    """The EKF origin (GPS_GLOBAL_ORIGIN), else home (HOME_POSITION): the last the vehicle sent, in degrees and m."""
+    for name, is_origin in (("GPS_GLOBAL_ORIGIN", True), ("HOME_POSITION", False)):
+        t, m = table(name)
+        if t is None:
+            continue
+        rows = np.flatnonzero(m)
+        lat = t.columns["latitude"][rows] * 1e-7
+        lon = t.columns["longitude"][rows] * 1e-7
+        ok = valid_latlon(lat, lon)
+        if ok.any():
+            i = int(rows[np.flatnonzero(ok)[-1]])
+            return Origin(float(t.columns["latitude"][i]) * 1e-7, float(t.columns["longitude"][i]) * 1e-7,
+                          float(t.columns["altitude"][i]) * 1e-3, name, is_origin)
+    return None
