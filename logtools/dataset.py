@@ -230,12 +230,15 @@ def build_columns(ex: Extraction, rate_hz: float, mass_kg: float | None = None) 
     cols: dict[str, np.ndarray] = {"time_s": grid}
     sources: dict[str, str] = {}
     gaps: dict[str, list] = {}
+    source_spans: dict[str, list] = {}
     plans: dict = {}
     for name, s in ex.series.items():
         rule = "mean" if name in INTERVAL_MEAN_COLUMNS and s.rule == "linear" else None
         vals, g = resample(s, grid, _plan_cache=plans, rule=rule)
         cols[name] = vals
         sources[name] = s.source
+        if s.spans:  # merged from several sources: which fed which stretch (channels.position)
+            source_spans[name] = s.spans
         if g:
             gaps[name] = g
     warnings = list(ex.warnings)
@@ -253,6 +256,7 @@ def build_columns(ex: Extraction, rate_hz: float, mass_kg: float | None = None) 
         "rate_hz": rate_hz,
         "columns": COLUMNS,
         "sources": sources,
+        "source_spans": source_spans,
         "unit_overrides": ex.unit_overrides,
         "gaps": gaps,
         "message_counts": ex.message_counts,
