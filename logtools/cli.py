@@ -40,6 +40,9 @@ def _parser() -> UsageParser:
     ing.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="grid rate (default 10 Hz)")
     ing.add_argument("--mass-kg", type=float, default=None,
                      help="vehicle mass, to reconstruct the force inputs fx_n/fy_n from attitude")
+    ing.add_argument("--session", default=None, metavar="N|all",
+                     help="one log holding several boot sessions (concatenated logs): write session N (from 1), or "
+                          "all of them, session k to OUT.sk.parquet (default: the longest, with a warning)")
     ing.add_argument("-q", "--quiet", action="store_true", help="no summary on stdout, no progress on stderr")
     _force_option(ing, "dataset")
     _cluster_options(ing)
@@ -149,8 +152,13 @@ def _ingest(args) -> int:
         raise LogError(None, f"--rate must be a positive number of Hz, got {args.rate}")
     if args.mass_kg is not None and not (args.mass_kg > 0 and math.isfinite(args.mass_kg)):
         raise LogError(None, f"--mass-kg must be a positive mass, got {args.mass_kg}")
+    session = _session_arg(args.session)
     if _many(args.logs, args.out):
         from logtools.fleet import FLEET_TABLE, ingest_fleet
+
+        if session is not None:
+            raise LogError(None, "--session takes one log and an output file (a folder run writes the longest "
+                                 "session of each log)")
 
         rows, counts = ingest_fleet(args.logs, args.out, args.rate, args.mass_kg, workers=args.workers,
                                     scheduler=args.scheduler, quiet=args.quiet, dashboard=args.dask_dashboard,
@@ -161,13 +169,44 @@ def _ingest(args) -> int:
     from logtools.dataset import is_our_dataset
     # before any work, so it is the only line
     _check_output_file(args.out, args.logs[0], "input log", is_our_dataset, args.force)
-    cols, meta = ingest_columns(args.logs[0], args.rate, args.mass_kg)
-    for w in meta["warnings"]:
-        sys.stderr.write(f"logtools: {args.logs[0]}: warning: {w}\n")
-    _written(lambda: write_parquet(cols, meta, args.out), args.out)
-    if not args.quiet:
-        print(_summary(args.logs[0], args.out, meta, len(cols["time_s"])))
+    if session == "all":
+        from logtools.pipeline import ingest_sessions
+
+        runs = ingest_sessions(args.logs[0], args.rate, args.mass_kg)
+        outs = [session_output(args.out, k) for k, _, _ in runs]
+        for out in outs:  # every output checked before the first is written
+            _check_output_file(out, args.logs[0], "input log", is_our_dataset, args.force)
+        jobs = [(out, cols, meta) for out, (_, cols, meta) in zip(outs, runs)]
+    else:
+        cols, meta = ingest_columns(args.logs[0], args.rate, args.mass_kg, session=session)
+        jobs = [(args.out, cols, meta)]
+    for out, _, meta in jobs:
+        for w in meta["warnings"]:
+            sys.stderr.write(f"logtools: {args.logs[0]}{'' if len(jobs) == 1 else ' -> ' + out}: warning: {w}\n")
+    for out, cols, meta in jobs:
+        _written(lambda: write_parquet(cols, meta, out), out)
+        if not args.quiet:
+            print(_summary(args.logs[0], out, meta, len(cols["time_s"])))
     return 0
+
+
+def _session_arg(text: str | None) -> int | str | None:
+    """``--session``: None, ``"all"`` or a session number from 1; LogError for anything else."""
+    if text is None or text == "all":
+        return text
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise LogError(None, f"--session must be a session number (1, 2, ...) or all, got {text!r}")
+    return k
+
+
+def session_output(out: str, k: int) -> str:
+    """Where ``--session all`` writes session ``k`` of ``-o OUT.parquet``: ``OUT.sk.parquet`` beside it."""
+    stem, ext = os.path.splitext(out)
+    return f"{stem}.s{k}{ext or '.parquet'}"
 
 
 def _identify(args) -> int:
@@ -242,6 +281,13 @@ def _info(args) -> int:
         print(f"  time {d['start_s']:.3f} .. {d['end_s']:.3f} s since boot ({d['duration_s']:.1f} s)")
     for k, v in sorted(d["notes"].items()):
         print(f"  {k}: {v}")
+    if len(d["sessions"]) > 1:
+        print(f"  boot sessions ({len(d['sessions'])}; the rest of this listing is session {d['notes']['session']}'s):")
+        for s in d["sessions"]:
+            span = (f"{s['start_s']:.3f} .. {s['end_s']:.3f} s ({s['duration_s']:.1f} s)" if s["start_s"] is not None
+                    else "no timed records")
+            print(f"    {s['index']}: {span}, bytes {s['start_offset']}..{s['end_offset']}, firmware {s['firmware']}"
+                  f" ({s['cause']})")
     print("  canonical channels:")
     for col, src in d["channels"].items():
         print(f"    {col:<22} <- {src}")
