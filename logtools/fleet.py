@@ -37,7 +37,19 @@ from infra.files import cannot_write_in, file_id, file_ids, remove_stale_tempora
 from infra.provenance import tool_build as _provenance_build
 from logtools.dataset import is_our_dataset, stored_metadata
 
-LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
+PLAIN_LOG_SUFFIXES = (".bin", ".tlog", ".ulg")
+#: What the readers decompress (logtools.readers.source), as a folder run finds it: ``a.bin.gz``, ``a.tlog.zst`` ...
+COMPRESSED_SUFFIXES = (".gz", ".xz", ".zst", ".bz2", ".zip")
+LOG_SUFFIXES = PLAIN_LOG_SUFFIXES + tuple(p + c for p in PLAIN_LOG_SUFFIXES for c in COMPRESSED_SUFFIXES)
+
+
+def stem(name: str) -> str:
+    """A file name without its log suffix and compression suffix: ``a.bin.gz`` and ``a.bin`` are both ``a``, so
+    their outputs would meet and keep their own suffixes (:func:`output_names`)."""
+    root, ext = os.path.splitext(name)
+    if ext.lower() in COMPRESSED_SUFFIXES and os.path.splitext(root)[1].lower() in PLAIN_LOG_SUFFIXES:
+        root = os.path.splitext(root)[0]
+    return root
 FLEET_TABLE = "fleet.parquet"
 IDENTIFY_TABLE = "identify.parquet"
 
@@ -116,7 +128,7 @@ def output_names(inputs: list[tuple[str, str, str]], suffix: str, log_suffixes=L
                 entries = []
             for f in entries:
                 if f.lower().endswith(log_suffixes) and not f.startswith("."):
-                    st = os.path.splitext(f)[0]
+                    st = stem(f)
                     count[st] = count.get(st, 0) + 1
             folders[folder] = count
         return folders[folder]
@@ -124,8 +136,9 @@ def output_names(inputs: list[tuple[str, str, str]], suffix: str, log_suffixes=L
     names: dict[str, str] = {}
     for label, path, name in inputs:
         base = os.path.basename(path)
-        crowded = stems_in(os.path.dirname(path)).get(os.path.splitext(base)[0], 0) > 1
-        names[label] = (name if crowded else os.path.splitext(name)[0]) + suffix
+        crowded = stems_in(os.path.dirname(path)).get(stem(base), 0) > 1
+        names[label] = (name if crowded else os.path.join(os.path.dirname(name), stem(os.path.basename(name)))) \
+            + suffix
     if len(names) != len(inputs):
         dup = sorted({lab for lab, _, _ in inputs if [x for x, _, _ in inputs].count(lab) > 1})
         raise LogError(dup[0], "given twice")

@@ -164,6 +164,34 @@ def test_a_log_compressed_in_pieces_reads_whole(tmp_path):
         assert meta["compression"] == kind
 
 
+def test_a_folder_run_finds_compressed_logs_and_names_them_by_their_log(tmp_path, capsys):
+    """Folder mode picks up ``.bin.gz``, ``.tlog.xz``, ``.ulg.zst`` ... beside the plain logs; a compressed log's
+    output drops both suffixes (``a.bin.gz`` -> ``a.parquet``), unless the plain log of the same stem is beside it,
+    when each keeps its own (``c.bin.parquet``, ``c.bin.zst.parquet``); every dataset equals the plain log's."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    a = compressed(logs, "spark404_log.bin", "gzip", as_name="a.bin.gz")
+    b = compressed(logs, "uavlogviewer_vtol.tlog", "xz", as_name="b.tlog.xz")
+    u = compressed(logs, "pyulog_sample_appended_multiple.ulg", "zstd", as_name="u.ulg.zst")
+    (logs / "c.bin").write_bytes(small_log("spark404_log.bin").read_bytes())
+    cz = compressed(logs, "spark404_log.bin", "zstd", as_name="c.bin.zst")
+    (logs / "notes.gz").write_bytes(gzip.compress(b"not a log, and not named as one"))  # no log suffix: not an input
+    out = tmp_path / "out"
+    res = cli(capsys, "ingest", logs, "-o", out, "-q")
+    assert res.returncode == 0, res.stderr
+    expect = {"a.parquet": ("spark404_log.bin", a), "b.parquet": ("uavlogviewer_vtol.tlog", b),
+              "u.parquet": ("pyulog_sample_appended_multiple.ulg", u),
+              "c.bin.parquet": ("spark404_log.bin", logs / "c.bin"), "c.bin.zst.parquet": ("spark404_log.bin", cz)}
+    assert sorted(f for f in os.listdir(out) if f != "fleet.parquet") == sorted(expect)
+    for name, (plain, given) in expect.items():
+        frame, meta = read_parquet(str(out / name))
+        pd.testing.assert_frame_equal(frame, pipeline.ingest(small_log(plain)), check_exact=True)
+        assert meta["source_file"] == given.name
+    table = pd.read_parquet(out / "fleet.parquet")
+    assert sorted(table["file"]) == sorted(["a.bin.gz", "b.tlog.xz", "u.ulg.zst", "c.bin", "c.bin.zst"])
+    assert (table["status"] == "ok").all()
+
+
 def test_compression_is_recognised_by_content_not_by_name(tmp_path):
     """A .bin that is really gzip is read (and said to be gzip); a .gz that is really a plain log is read as plain."""
     fake = compressed(tmp_path, "spark404_log.bin", "gzip", as_name="spark404_log.bin")
