@@ -112,3 +112,14 @@ def sandwich(J, r, lag):
     # Small-sample correction n/(n-k).
     n, k = J.shape
     return cov * n / max(n - k, 1)
+
+
+def force_source(df, mass_known_kg):
+    """(reconstructed, mass M): whether fx_n/fy_n came from attitude with an assumed mass, and that mass."""
+    if mass_known_kg is not None:
+        return True, float(mass_known_kg)
+    meta = getattr(df, "attrs", {}).get("hybrid_uav", {}) if hasattr(df, "attrs") else {}
+    src = str((meta.get("sources") or {}).get("fx_n", ""))
+    if "thrust from attitude" in src and meta.get("mass_kg"):
+        return True, float(meta["mass_kg"])
+    return False, None

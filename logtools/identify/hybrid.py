@@ -42,8 +42,8 @@ import math
 import numpy as np
 
 from infra.errors import LogError
-from logtools.identify.common import (FIELD, MIN_SAMPLES, UNITS, VALIDATION_FRAC, noise_var, replace_params,
-                                     rows_of, sandwich, select_columns, validate_held_back)
+from logtools.identify.common import (FIELD, MIN_SAMPLES, UNITS, VALIDATION_FRAC, force_source, noise_var,
+                                     replace_params, rows_of, sandwich, select_columns, validate_held_back)
 from logtools.identify.lateral import fit_velocity_rows
 
 LONG_LOG_S = 3600.0     # 1/T_f is identified only on logs longer than this (CAM §2.4)
@@ -95,17 +95,6 @@ def _prepare(df, segment):
         if np.std(arr[c]) < 1e-3:
             raise LogError(None, f"{c} is constant: the drag is not excited, nothing to identify from")
     return arr, (float(arr["time_s"][0]), float(arr["time_s"][-1])), (b - a) < ok.sum(), has_flow
-
-
-def _force_source(df, mass_known_kg):
-    """(reconstructed, mass M): whether fx_n/fy_n came from attitude with an assumed mass, and that mass."""
-    if mass_known_kg is not None:
-        return True, float(mass_known_kg)
-    meta = getattr(df, "attrs", {}).get("hybrid_uav", {}) if hasattr(df, "attrs") else {}
-    src = str((meta.get("sources") or {}).get("fx_n", ""))
-    if "thrust from attitude" in src and meta.get("mass_kg"):
-        return True, float(meta["mass_kg"])
-    return False, None
 
 
 def _generator_cross_check(d, has_flow, rho_f, dt, gamma, gamma_sd, notes) -> dict:
@@ -253,7 +242,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
     dt = float(np.median(np.diff(t)))
     duration = float(t[-1] - t[0])
     notes = []
-    reconstructed, M = _force_source(df, mass_known_kg)
+    reconstructed, M = force_source(df, mass_known_kg)
 
     # Fuel mass along the log (kg): the level when there is one, else the integral of the flow (relative to 0).
     if "fuel_l" in d:
