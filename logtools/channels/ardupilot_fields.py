@@ -45,7 +45,7 @@ FIELDS_USED = {
     "NKF1": _TIME + ("PN", "PE", "PD", "VN", "VE", "VD", "Roll", "Pitch", "Yaw"),
     "EKF1": _TIME + ("PN", "PE", "PD", "VN", "VE", "VD", "Roll", "Pitch", "Yaw"),
     "ATT": _TIME + ("Roll", "Pitch", "Yaw"),
-    "BAT": _TIME + ("Inst", "Instance", "Volt", "Curr", "CurrTot", "RemPct"),
+    "BAT": _TIME + ("Inst", "Instance", "Volt", "Curr", "CurrTot", "RemPct", "H"),  # H: the monitor healthy
     "CURR": _TIME + ("Volt", "Curr", "CurrTot"),
 }
 
