@@ -231,10 +231,19 @@ def _identify(args) -> int:
     _written(lambda: write_json(result, args.out), args.out)
     for k, v in result["params"].items():
         if v.get("value") is None:
-            print(f"  {k:<8} not identifiable (fixed to {v.get('fixed_to')} {v.get('unit', '')})")
+            why = f"fixed to {v.get('fixed_to')} {v.get('unit', '')}" if v.get("fixed_to") is not None \
+                else v.get("reason", "")
+            print(f"  {k:<8} not identifiable ({why.split(':')[0].strip()})")
         else:
             std = v.get("std")
             print(f"  {k:<8} {v['value']:.6g} ± {std if std is None else f'{std:.2g}'} {v.get('unit', '')}")
+    for k, v in result.get("load_params", {}).items():          # a log without fuel: the load model
+        std = v.get("std")
+        tag = "" if v.get("identifiable") else " (not identifiable: fixed)"
+        print(f"  load {k:<16} {v['value']:.6g} ± {std if std is None else f'{std:.2g}'} {v.get('unit', '')}{tag}")
+    val = result.get("validation", {}).get("load", {}) if "load_params" in result else {}
+    if "rmse_w" in val:
+        print(f"  load held back {val['held_back_s']:.0f} s: RMSE {val['rmse_w']:.1f} W, R² {val['r2']:.3f}")
     return 0
 
 
