@@ -154,6 +154,9 @@ def _ingest(args) -> int:
         raise LogError(None, f"--mass-kg must be a positive mass, got {args.mass_kg}")
     session = _session_arg(args.session)
     if _many(args.logs, args.out):
+        if "-" in args.logs:  # refused before any work: a folder run names its outputs after its inputs
+            raise LogError("-", "standard input is read only as the one input of a single-file ingest "
+                                "(logtools ingest - -o OUT.parquet)")
         from logtools.fleet import FLEET_TABLE, ingest_fleet
 
         if session is not None:

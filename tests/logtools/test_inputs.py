@@ -192,6 +192,14 @@ def test_a_folder_run_finds_compressed_logs_and_names_them_by_their_log(tmp_path
     assert (table["status"] == "ok").all()
 
 
+def test_standard_input_among_several_inputs_is_refused_before_any_work(tmp_path):
+    out = tmp_path / "out"
+    with open(small_log("spark404_log.bin"), "rb") as stdin:
+        res = run("ingest", "-", small_log("beast_sample.bin"), "-o", out, stdin=stdin)
+    assert_refused(res, "-", "standard input", "single-file")
+    assert not out.exists(), "nothing written, not even the other input's dataset"
+
+
 def test_compression_is_recognised_by_content_not_by_name(tmp_path):
     """A .bin that is really gzip is read (and said to be gzip); a .gz that is really a plain log is read as plain."""
     fake = compressed(tmp_path, "spark404_log.bin", "gzip", as_name="spark404_log.bin")
