@@ -52,24 +52,88 @@ def _monitor_type(params, inst) -> int | None:
     return None if v is None else int(v)
 
 
+# GEN_TYPE of the Loweheiser driver (AP_Generator.h: GEN_TYPE 4 = Loweheiser).
+GEN_TYPE_LOWEHEISER = 4
+
+
+class _Rows:
+    """One BAT instance's records, every value NaN where ArduPilot logged the monitor unhealthy.
+
+    ``Log_Write_BAT`` (AP_BattMonitor_Logging.cpp) writes each monitor's state with ``H`` = ``_state.healthy`` and
+    ``RemPct`` = 255 when it has no remaining-capacity estimate; a monitor the firmware cannot read (in SITL: the fuel
+    level monitors 12 and 24, "FuelLevelPWM: Failed to attach interrupt") is logged with H = 0 and placeholder
+    numbers (Volt 1 or 0, CurrTot 0). Those are not readings: they come out as NaN."""
+
+    def __init__(self, f: ArduPilotFields, t, mask):
+        self.f, self.t = f, t
+        self.sel = (lambda a: a[mask]) if mask is not None else (lambda a: a)
+        self.time_s = self.sel(f.time_s(t))
+        self.healthy = self.sel(t.columns["H"] != 0) if "H" in t.columns else np.ones(self.time_s.shape, bool)
+
+    def has(self, fld: str) -> bool:
+        return fld in self.t.columns
+
+    def raw(self, fld: str) -> np.ndarray:
+        """The field as stored (no unit scaling), NaN where unhealthy."""
+        return np.where(self.healthy, self.sel(self.t.columns[fld].astype(np.float64)), np.nan)
+
+    def value(self, fld: str, unit: str, legacy=None) -> np.ndarray:
+        return np.where(self.healthy, self.sel(self.f.value(self.t, fld, unit, legacy)), np.nan)
+
+    def rem_frac(self) -> np.ndarray:
+        pct = self.raw("RemPct")
+        return np.where(pct == 255, np.nan, pct) / 100.0  # 255: (uint8)-1, "no estimate"
+
+
+def _fuel_monitor_counts_ml(tot: np.ndarray, rem_frac: np.ndarray, cap: float | None, gen_type) -> bool:
+    """Whether a Generator-Fuel monitor's CurrTot is millilitres used out of a ``BATTn_CAPACITY`` mL tank (True) or
+    percent of the tank used (False).
+
+    Both occur in ArduCopter 4.7 (2598e9d4), seen in its SITL logs: with the IE fuel cell (which reports a fuel
+    fraction) CurrTot = 100·(1 − fraction) and RemPct = 100 − CurrTot whatever BATTn_CAPACITY holds (the driver
+    forces the capacity to 100 in memory; AP_BattMonitor_Generator.cpp); with the Loweheiser (which reports no fuel
+    fraction, only consumption: ``_consumed_mah = accumulated_consumed_fuel_litres * 1000`` in
+    AP_Generator_Loweheiser.cpp) CurrTot is the mL burnt and RemPct = floor(100·(1 − CurrTot/BATTn_CAPACITY)). The
+    log tells which: RemPct agrees with one capacity or the other. Where it cannot (nothing burnt yet, or the
+    capacity is 100), the generator type decides."""
+    if not cap or cap == 100:
+        return False
+    ok = np.isfinite(tot) & np.isfinite(rem_frac)
+    if ok.any():
+        # RemPct is an integer percent, truncated: within 1 percentage point below the exact value.
+        fits_ml = np.all(np.abs(rem_frac[ok] - (1.0 - tot[ok] / cap)) <= 0.0101)
+        fits_pct = np.all(np.abs(rem_frac[ok] - (1.0 - tot[ok] / 100.0)) <= 0.0101)
+        if fits_ml != fits_pct:
+            return bool(fits_ml)
+    return gen_type == GEN_TYPE_LOWEHEISER
+
+
 def extract_batteries(f: ArduPilotFields, ex: Extraction, params) -> None:
     insts = bat_instances(f)
+    gen_type = params.get("GEN_TYPE")
+    gen_type = None if gen_type is None else int(gen_type)
     roles = {}
+    rows = {}
     for inst in sorted(insts):
         mt = _monitor_type(params, inst)
         roles[inst] = mt
+        rows[inst] = r = _Rows(f, *insts[inst])
         ex.notes[f"battery_instance_{inst}"] = (f"{battery_param_prefix(inst)}MONITOR={mt} "
                                                 f"({MONITOR_NAMES.get(mt, 'unknown') if mt is not None else 'not logged'})")
+        if r.time_s.size and not r.healthy.any():
+            ex.notes[f"battery_instance_{inst}"] += ": never healthy in the log (BAT.H = 0), its values are NaN"
+            ex.warnings.append(f"battery monitor {inst} ({battery_param_prefix(inst)}MONITOR={mt}) is logged "
+                               "unhealthy throughout (BAT.H = 0): ArduPilot could not read it, its channels are NaN")
     flight = [i for i in sorted(insts) if roles[i] is None or roles[i] not in NOT_ELECTRICAL_MONITORS]
     if flight:
         inst = flight[0]
         t, mask = insts[inst]
-        sel = (lambda a: a[mask]) if mask is not None else (lambda a: a)
+        r = rows[inst]
         label = f"{t.name}[{inst}]" if mask is not None else t.name
-        ts = sel(f.time_s(t))
+        ts = r.time_s
         legacy = {"h": 0.01, "H": 0.01}  # ≤3.3 CURR stores centivolts / centiamps as int16
-        v = sel(f.value(t, "Volt", "V", legacy)) if "Volt" in t.columns else None
-        i = sel(f.value(t, "Curr", "A", legacy)) if "Curr" in t.columns else None
+        v = r.value("Volt", "V", legacy) if r.has("Volt") else None
+        i = r.value("Curr", "A", legacy) if r.has("Curr") else None
         if v is not None:
             ex.put("batt_voltage_v", ts, v, f"{label}.Volt")
         if i is not None:
@@ -77,10 +141,10 @@ def extract_batteries(f: ArduPilotFields, ex: Extraction, params) -> None:
         if v is not None and i is not None:
             ex.put("batt_power_w", ts, v * i, f"{label}.Volt*Curr")
         cap_mah = params.get(battery_param_prefix(inst) + "CAPACITY")
-        if "RemPct" in t.columns:
-            ex.put("batt_soc", ts, sel(t.columns["RemPct"].astype(float)) / 100.0, f"{label}.RemPct")
-        elif "CurrTot" in t.columns and cap_mah:
-            used_mah = sel(t.columns["CurrTot"].astype(float))  # mAh in every era (FMTU: Ah with mult 1e-3)
+        if r.has("RemPct"):
+            ex.put("batt_soc", ts, r.rem_frac(), f"{label}.RemPct")
+        elif r.has("CurrTot") and cap_mah:
+            used_mah = r.raw("CurrTot")  # mAh in every era (FMTU: Ah with mult 1e-3)
             ex.put("batt_soc", ts, 1.0 - used_mah / cap_mah,
                    f"{label}.CurrTot / {battery_param_prefix(inst)}CAPACITY")
     for inst in sorted(insts):
@@ -88,20 +152,27 @@ def extract_batteries(f: ArduPilotFields, ex: Extraction, params) -> None:
         if mt not in NOT_ELECTRICAL_MONITORS:
             continue
         t, mask = insts[inst]
-        sel = (lambda a: a[mask]) if mask is not None else (lambda a: a)
+        r = rows[inst]
         label = f"{t.name}[{inst}]"
-        ts = sel(f.time_s(t))
+        ts = r.time_s
         prefix = battery_param_prefix(inst)
         cap_ml = params.get(prefix + "CAPACITY")
-        raw_curr = sel(t.columns["Curr"].astype(float)) if "Curr" in t.columns else None
-        raw_tot = sel(t.columns["CurrTot"].astype(float)) if "CurrTot" in t.columns else None  # "mAh" as logged
+        raw_curr = r.raw("Curr") if r.has("Curr") else None
+        raw_tot = r.raw("CurrTot") if r.has("CurrTot") else None  # "mAh" as logged
         if mt == MONITOR_GENERATOR_ELEC:
-            if "Volt" in t.columns:
-                ex.put("gen_voltage_v", ts, sel(f.value(t, "Volt", "V")), f"{label}.Volt")
+            if gen_type == GEN_TYPE_LOWEHEISER:
+                # AP_Generator_Loweheiser hands this monitor the unit's own battery (``_current =
+                # packet.curr_batt``) and the fuel it burnt as "mAh" (``_consumed_mah``): the generator's output is
+                # LOEG.CG, read with LOEG (extract_generators).
+                ex.notes[f"battery_instance_{inst}"] += ("; Loweheiser: Curr is the unit's battery current and "
+                                                         "CurrTot the fuel burnt in mL, generator channels from LOEG")
+                continue
+            if r.has("Volt"):
+                ex.put("gen_voltage_v", ts, r.value("Volt", "V"), f"{label}.Volt")
             if raw_curr is not None:
                 ex.put("gen_current_a", ts, raw_curr, f"{label}.Curr")
-                if "Volt" in t.columns:
-                    ex.put("gen_power_w", ts, sel(f.value(t, "Volt", "V")) * raw_curr, f"{label}.Volt*Curr")
+                if r.has("Volt"):
+                    ex.put("gen_power_w", ts, r.value("Volt", "V") * raw_curr, f"{label}.Volt*Curr")
         elif mt == MONITOR_FUEL_FLOW:
             ex.unit_overrides.append(f"{label}.Curr: logged as 'A', read as 'l/h' ({prefix}MONITOR=11 FuelFlow)")
             ex.unit_overrides.append(f"{label}.CurrTot: logged as 'mAh', read as 'ml' ({prefix}MONITOR=11)")
@@ -114,16 +185,24 @@ def extract_batteries(f: ArduPilotFields, ex: Extraction, params) -> None:
                 ex.notes["tank_l_source"] = f"{prefix}CAPACITY"
         elif mt in (MONITOR_FUEL_LEVEL_PWM, MONITOR_FUEL_LEVEL_ANALOG):
             ex.unit_overrides.append(f"{label}.CurrTot: logged as 'mAh', read as 'ml used' ({prefix}MONITOR={mt})")
-            if raw_tot is not None and cap_ml:
+            if raw_tot is not None and cap_ml and np.isfinite(raw_tot).any():
                 ex.put("fuel_l", ts, (cap_ml - raw_tot) / 1000.0, f"{label}.CurrTot, {prefix}CAPACITY")
                 ex.notes["tank_l"] = repr(cap_ml / 1000.0)
                 ex.notes["tank_l_source"] = f"{prefix}CAPACITY"
-            elif "RemPct" in t.columns:
-                ex.put("fuel_frac", ts, sel(t.columns["RemPct"].astype(float)) / 100.0, f"{label}.RemPct")
-        elif mt == MONITOR_GENERATOR_FUEL:
-            # Capacity is forced to 100 and CurrTot is "% of tank used" (LOGS.md §B.2).
-            ex.unit_overrides.append(f"{label}.CurrTot: logged as 'mAh', read as '% of tank used' ({prefix}MONITOR=18)")
-            if raw_tot is not None:
+            elif r.has("RemPct"):
+                ex.put("fuel_frac", ts, r.rem_frac(), f"{label}.RemPct")
+        elif mt == MONITOR_GENERATOR_FUEL and raw_tot is not None:
+            rem = r.rem_frac() if r.has("RemPct") else np.full(ts.shape, np.nan)
+            if _fuel_monitor_counts_ml(raw_tot, rem, cap_ml, gen_type):
+                ex.unit_overrides.append(f"{label}.CurrTot: logged as 'mAh', read as 'ml used' ({prefix}MONITOR=18, "
+                                         f"RemPct against {prefix}CAPACITY in ml)")
+                ex.put("fuel_consumed_l_total", ts, raw_tot / 1000.0, f"{label}.CurrTot", "hold")
+                ex.put("fuel_l", ts, (cap_ml - raw_tot) / 1000.0, f"{prefix}CAPACITY minus {label}.CurrTot", "hold")
+                ex.notes["tank_l"] = repr(cap_ml / 1000.0)
+                ex.notes["tank_l_source"] = f"{prefix}CAPACITY"
+            else:
+                ex.unit_overrides.append(f"{label}.CurrTot: logged as 'mAh', read as '% of tank used' "
+                                         f"({prefix}MONITOR=18)")
                 ex.put("fuel_frac", ts, 1.0 - raw_tot / 100.0, f"{label}.CurrTot")
 
 
@@ -160,6 +239,8 @@ def extract_generators(f: ArduPilotFields, ex: Extraction) -> None:
         if "FF" in t.columns and "fuel_flow_l_h" not in ex.series:
             ex.put("fuel_flow_l_h", ts, f.value(t, "FF", "l/h"), "LOEG.FF")
         if "FC" in t.columns and "fuel_consumed_l_total" not in ex.series:
+            # Litres (LOEG's unit 'l'; LOWEHEISER_GOV_EFI.efi_fuel_consumed). The SITL unit sends NaN here: then the
+            # fuel monitor's CurrTot (the driver's integral of FF) or EFI.CFV supply the consumption.
             ex.put("fuel_consumed_l_total", ts, f.value(t, "FC", "l"), "LOEG.FC", "hold")
     # EFI (any ECU): engine speed, fuel rate, consumed fuel (resets when the engine stops).
     t = f.table("EFI")

@@ -44,20 +44,22 @@ SMALL_LOG = {"LOG_BITMASK": 4 | 512, "LOG_FILE_RATEMAX": 10, "EK3_IMU_MASK": 1, 
 # (north m/s, east m/s, simulated seconds): several speeds and headings, with stops, 56 s in all.
 PATTERN = [(3, 0, 7), (0, 0, 2), (0, 5, 6), (0, 0, 2), (-6, 0, 5), (0, 0, 2), (0, -4, 7), (0, 0, 2),
            (3, 3, 6), (0, 0, 2), (-4, -2, 6), (0, 0, 2), (2, -5, 5), (0, 0, 2)]
+# The other fixtures show their devices, not the lateral model: a short hop at half the log rate (4 MB in all).
+SHORT = [(3, 0, 5), (0, 0, 2), (0, -4, 5), (0, 0, 2)]
 
 FIXTURES = {
     # Loweheiser generator + its EFI; BATT2 = generator electrical (17), BATT3 = generator fuel (18, 10000 mL tank).
     "loweheiser": dict(parm="hybrid_loweheiser.parm", serial={5: "sim:loweheiser"}, generator=True, warmup_s=5,
-                       fly=True, extra={}),
-    # RichenPower + MegaSquirt EFI; BATT2 = generator electrical (17), BATT3 = EFI (27). ~60 s warm-up.
+                       fly=PATTERN, extra={}),
+    # RichenPower + MegaSquirt EFI; BATT2 = generator electrical (17), BATT3 = EFI (27). ~60 s warm-up (arming waits).
     "richenpower": dict(parm="hybrid_richen_megasquirt.parm", serial={5: "sim:richenpower", 6: "sim:megasquirt"},
-                        generator=True, warmup_s=75, fly=True, extra={}),
+                        generator=True, warmup_s=5, fly=SHORT, extra={"LOG_FILE_RATEMAX": 5}),
     # Intelligent Energy 2.4 kW fuel cell (protocol V2) + Hirth EFI.
     "ie24": dict(parm="hybrid_ie24_hirth.parm", serial={5: "sim:ie24", 6: "sim:hirth"}, generator=False,
-                 warmup_s=0, fly=True, extra={}),
+                 warmup_s=0, fly=SHORT, extra={"LOG_FILE_RATEMAX": 5}),
     # Fuel-level monitors (PWM 12 and analog 24) with their tanks: ground only (reported missing in SITL).
-    "fuel_level": dict(parm=None, serial={}, generator=False, warmup_s=0, fly=False,
-                       extra={"BATT2_MONITOR": 12, "BATT2_CAPACITY": 5000, "BATT2_LOW_VOLT": 0,
+    "fuel_level": dict(parm=None, serial={}, generator=False, warmup_s=0, fly=None,
+                       extra={"LOG_FILE_RATEMAX": 5, "BATT2_MONITOR": 12, "BATT2_CAPACITY": 5000, "BATT2_LOW_VOLT": 0,
                               "BATT3_MONITOR": 24, "BATT3_CAPACITY": 8000, "BATT3_LOW_VOLT": 0}),
 }
 
@@ -159,11 +161,11 @@ def fly(name: str, spec: dict, binary: str, params_dir: str, speedup: float) -> 
             gcs.interval(msg_id, hz)                                          # SYS_STATUS, GENERATOR_STATUS, BAT
         if spec["generator"]:
             gcs.command(218, 85, 2)  # MAV_CMD_DO_AUX_FUNCTION: generator, switch high (run); warms up meanwhile
-        gcs.wait(lambda: any("is using GPS" in s for s in gcs.texts), 90, "the EKF to use GPS")
-        gcs.sleep(max(5.0, spec["warmup_s"]))
         if not spec["fly"]:
-            gcs.sleep(40.0)
+            gcs.sleep(30.0)  # on the ground: the monitors' records from boot on
         else:
+            gcs.wait(lambda: any("is using GPS" in s for s in gcs.texts), 90, "the EKF to use GPS")
+            gcs.sleep(max(5.0, spec["warmup_s"]))
             gcs.set_mode("GUIDED")
             gcs.sleep(1.0)
             t_arm = gcs.sim_s
@@ -175,7 +177,7 @@ def fly(name: str, spec: dict, binary: str, params_dir: str, speedup: float) -> 
             gcs.command(22, 0, 0, 0, 0, 0, 0, 10)  # MAV_CMD_NAV_TAKEOFF to 10 m
             gcs.wait(lambda: gcs.rel_alt_m > 9.3, 30, "the take-off")
             gcs.sleep(2.0)
-            for vn, ve, dur in PATTERN:
+            for vn, ve, dur in spec["fly"]:
                 t0 = gcs.sim_s
                 while gcs.sim_s - t0 < dur:
                     gcs.velocity(vn, ve)
