@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
                         ".toml file; several, comma-separated, sweep them (a params column in the CSV)")
     e.add_argument("--model", default=None,
                    help="params.json from `logtools identify --model hybrid`: the lateral laws are designed on it "
-                        "(the plant stays --params)")
+                        "(the plant stays --params); one from a log without fuel also carries a load model, which "
+                        "the dispatch policies' load forecast then comes from")
     e.add_argument("--soc0", type=float, default=0.8, help="initial SOC for every policy (default 0.8)")
     g = e.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None,
@@ -113,7 +114,8 @@ def evaluate_cmd(args) -> int:
                 ev.check_feasible(params, get_mission(m, 0))
             except ev.EvaluationError as exc:
                 raise UsageError(f"--params {spec}: {exc}") from None
-        sets.append((spec, params, design))
+        # a model with an identified load model (a log without fuel): the dispatch plans on it
+        sets.append((spec, params, design, "identified" if ev.has_load_model(model) else "plant"))
     out = pathlib.Path(args.output)
     if not out.parent.exists():
         raise UsageError(f"-o {out}: directory {out.parent} does not exist")
@@ -130,7 +132,7 @@ def evaluate_cmd(args) -> int:
     except ev.EvaluationError as exc:
         raise UsageError(f"--params {args.params}: {exc}") from None
     md = ""
-    for spec, params, _ in sets:
+    for spec, params, *_ in sets:
         rs = [r for r in rows if r["params"] == spec]
         md += ("\n" if md else "") + _markdown(args, missions, spec, params, rs)
     plots_dir = out.with_name(out.stem + "_plots")
@@ -139,7 +141,7 @@ def evaluate_cmd(args) -> int:
         tmp_dir = pathlib.Path(tempfile.mkdtemp(prefix=f".{plots_dir.name}.", dir=out.parent))
         res.shareable(tmp_dir)
         from companion import lateral
-        for spec, params, _ in sets:
+        for spec, params, *_ in sets:
             where = tmp_dir / _safe(spec) if sweep else tmp_dir
             where.mkdir(exist_ok=True)
             groups: dict = {}

@@ -33,7 +33,8 @@ from sitl.model.params import HybridParams, WindParams
 from sitl.model.rotor import hover_electrical_power_w
 from sitl.plant import Command, Plant
 
-__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "evaluate_sets", "ROW_FIELDS", "check_feasible", "EvaluationError"]
+__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "evaluate_sets", "ROW_FIELDS", "check_feasible", "EvaluationError",
+           "design_params_from_identified", "has_load_model", "forecast_from_load_model"]
 
 CONTROL_DT_S = 0.1
 PLAN_DT_S = 1.0
@@ -197,11 +198,23 @@ def _lateral(name: str):
 
 
 def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], params: HybridParams,
-                   soc0: float = 0.8, traces: bool = False, design_params: HybridParams | None = None) -> list[dict]:
-    """All ``policies`` on one (mission, seed); returns CSV rows (and traces under key ``_trace`` if asked)."""
+                   soc0: float = 0.8, traces: bool = False, design_params: HybridParams | None = None,
+                   plan_load: str = "plant") -> list[dict]:
+    """All ``policies`` on one (mission, seed); returns CSV rows (and traces under key ``_trace`` if asked).
+
+    ``plan_load``: what the policies' mission-plan load forecast comes from: ``"plant"`` (the plant flown in the
+    mean wind, :func:`forecast_load`) or ``"identified"`` (the identified load model in ``design_params``,
+    :func:`forecast_from_load_model`). The clairvoyant bound always plans on the plant's real load."""
     mission = ms.get_mission(mission_name, seed)
     check_feasible(params, mission)
-    forecast = forecast_load(mission, params, soc0)
+    if plan_load == "identified":
+        if design_params is None:
+            raise EvaluationError("plan_load 'identified' needs the identified model (design_params)")
+        forecast = forecast_from_load_model(mission, design_params)
+    elif plan_load == "plant":
+        forecast = forecast_load(mission, params, soc0)
+    else:
+        raise EvaluationError(f"plan_load must be 'plant' or 'identified', got {plan_load!r}")
     flights: dict[str, Flight] = {}
     ref = fly(mission, params, dp.GenOnly(), soc0, forecast)
     flights["gen-only"] = ref
@@ -300,17 +313,19 @@ def code_digest() -> str:
 
 
 def group_key(mission: str, seed: int, policies, params: HybridParams, soc0: float, traces: bool,
-              design_params: HybridParams | None) -> str:
+              design_params: HybridParams | None, plan_load: str = "plant") -> str:
     """What a group's rows are a function of, as a digest (dataclass reprs hold every field)."""
     import hashlib
-    text = repr((mission, seed, tuple(policies), params, float(soc0), bool(traces), design_params, code_digest()))
+    text = repr((mission, seed, tuple(policies), params, float(soc0), bool(traces), design_params, code_digest())
+                + ((plan_load,) if plan_load != "plant" else ()))
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
 def evaluate_sets(sets, missions, policies, seeds: int, soc0: float = 0.8, workers: int | None = None,
                   traces: bool = False, progress=None, scheduler: str | None = None,
                   cache_dir: str | None = None) -> list[dict]:
-    """Every (parameter set, mission, seed) group; ``sets`` is a list of ``(name, params, design_params)``.
+    """Every (parameter set, mission, seed) group; ``sets`` is a list of ``(name, params, design_params)`` or
+    ``(name, params, design_params, plan_load)`` (:func:`evaluate_group`).
 
     Groups run in this process with ``workers=1`` (and one set, one group per worker otherwise), else as one Dask job
     each on a local cluster of ``workers`` processes (default: the CPU count) or on the cluster at ``scheduler``
@@ -324,10 +339,10 @@ def evaluate_sets(sets, missions, policies, seeds: int, soc0: float = 0.8, worke
     from infra.cluster import Cluster, JobFailure
 
     jobs, names = [], {}
-    for name, params, design in sets:
+    for name, params, design, *plan in sets:
         for m in missions:
             for s in range(seeds):
-                args = (m, s, tuple(policies), params, soc0, traces, design)
+                args = (m, s, tuple(policies), params, soc0, traces, design, *plan)
                 key = f"{name or 'params'}-{m}-seed{s}"
                 jobs.append((key, args))
                 names[key] = name
@@ -421,40 +436,79 @@ def thesis_markdown(params: HybridParams, rows: list[dict], mission_name: str = 
     return "\n".join(out) + "\n"
 
 
-_MODEL_KEYS = ("dry_mass_kg", "b_x_n_s_m", "b_y_n_s_m", "cda_x_m2", "cda_y_m2", "blend_lo_m_s", "blend_hi_m_s",
-               "alpha_kg_j", "beta_kg_j", "gamma_kg_j")
+_MODEL_KEYS = ("dry_mass_kg", "b_x_n_s_m", "b_y_n_s_m", "cda_x_m2", "cda_y_m2", "blend_lo_m_s", "blend_hi_m_s")
+_FUEL_KEYS = ("alpha_kg_j", "beta_kg_j", "gamma_kg_j")
+#: The load equation's airframe fields (sitl.model.rotor.load_power_w) a params.json's ``load_model_params`` sets,
+#: with the range each must be in.
+_LOAD_KEYS = (("figure_of_merit", lambda v: 0.0 < v <= 1.0, "in (0, 1]"),
+              ("eta_motor_esc", lambda v: 0.0 < v <= 1.0, "in (0, 1]"),
+              ("avionics_power_w", lambda v: v >= 0.0, "≥ 0"),
+              ("rotor_area_total_m2", lambda v: v > 0.0, "> 0"),
+              ("induced_kappa", lambda v: v >= 1.0, "≥ 1 (momentum theory is the ideal)"),
+              ("tip_speed_m_s", lambda v: v > 0.0, "> 0"),
+              ("mass_kg", lambda v: 0.1 <= v <= 500.0, "in [0.1, 500] kg"))
+
+
+def _number(table: dict, k: str, where: str, name: str) -> float:
+    v = table.get(k)
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        raise EvaluationError(f"{where}: {name}.{k} must be a finite number, got {v!r}")
+    return float(v)
 
 
 def design_params_from_identified(model: dict, params: HybridParams, where: str = "params.json") -> HybridParams:
     """The plant parameters with the airframe the lateral laws design on replaced by an identified model
     (``logtools identify --model hybrid`` output: its ``hybrid_model_params``). Inconsistent content raises
-    :class:`EvaluationError` naming the field and the constraint it breaks."""
+    :class:`EvaluationError` naming the field and the constraint it breaks.
+
+    A log without fuel (``"fuel_identified": false``) gives null fuel coefficients (α, β, γ must then all be null)
+    and a ``load_model_params`` table (required then): the identified load equation's fields (figure of merit,
+    η, P_aux, rotor area, κ, tip speed) replace the airframe's too, so :func:`forecast_from_load_model` plans the
+    dispatch on it. Use :func:`has_load_model` to tell."""
     if not isinstance(model, dict) or model.get("model") != "hybrid":
         raise EvaluationError(f"{where}: not a hybrid-model identification (\"model\" must be \"hybrid\"; the "
                               f"thesis model's printed equations cannot be linearised for the corrected laws)")
     hmp = model.get("hybrid_model_params")
     if not isinstance(hmp, dict):
         raise EvaluationError(f"{where}: no \"hybrid_model_params\" table")
-    vals = {}
-    for k in _MODEL_KEYS:
-        v = hmp.get(k)
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-            raise EvaluationError(f"{where}: hybrid_model_params.{k} must be a finite number, got {v!r}")
-        vals[k] = float(v)
+    fuel = model.get("fuel_identified", True)
+    if not isinstance(fuel, bool):
+        raise EvaluationError(f"{where}: fuel_identified must be true or false, got {fuel!r}")
+    vals = {k: _number(hmp, k, where, "hybrid_model_params") for k in _MODEL_KEYS}
+    for k in _FUEL_KEYS:
+        if fuel:
+            vals[k] = _number(hmp, k, where, "hybrid_model_params")
+        elif hmp.get(k) is not None:
+            raise EvaluationError(f"{where}: hybrid_model_params.{k} is {hmp.get(k)!r} but fuel_identified is "
+                                  f"false (a model without fuel has no fuel coefficients: null)")
     rules = [("dry_mass_kg", 0.5 <= vals["dry_mass_kg"] <= 500.0, "in [0.5, 500] kg"),
              ("b_x_n_s_m", vals["b_x_n_s_m"] > 0.0, "> 0 (drag must damp)"),
              ("b_y_n_s_m", vals["b_y_n_s_m"] > 0.0, "> 0 (drag must damp)"),
              ("cda_x_m2", vals["cda_x_m2"] >= 0.0, "≥ 0"), ("cda_y_m2", vals["cda_y_m2"] >= 0.0, "≥ 0"),
-             ("blend_hi_m_s", vals["blend_hi_m_s"] > vals["blend_lo_m_s"] >= 0.0, "> blend_lo_m_s ≥ 0"),
-             ("gamma_kg_j", vals["gamma_kg_j"] > 0.0, "> 0 (a discharging battery must reduce fuel flow)"),
-             ("alpha_kg_j", vals["alpha_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)"),
-             ("beta_kg_j", vals["beta_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)")]
+             ("blend_hi_m_s", vals["blend_hi_m_s"] > vals["blend_lo_m_s"] >= 0.0, "> blend_lo_m_s ≥ 0")]
+    if fuel:
+        rules += [("gamma_kg_j", vals["gamma_kg_j"] > 0.0, "> 0 (a discharging battery must reduce fuel flow)"),
+                  ("alpha_kg_j", vals["alpha_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)"),
+                  ("beta_kg_j", vals["beta_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)")]
     for k, ok, what in rules:
         if not ok:
             raise EvaluationError(f"{where}: hybrid_model_params.{k} = {vals[k]:g} must be {what}")
+    lmp = model.get("load_model_params")
+    load = {}
+    if lmp is None and not fuel:
+        raise EvaluationError(f"{where}: no \"load_model_params\" table (a model without fuel carries its load "
+                              f"model there)")
+    if lmp is not None:
+        if not isinstance(lmp, dict):
+            raise EvaluationError(f"{where}: load_model_params must be a table, got {type(lmp).__name__}")
+        for k, ok, what in _LOAD_KEYS:
+            load[k] = _number(lmp, k, where, "load_model_params")
+            if not ok(load[k]):
+                raise EvaluationError(f"{where}: load_model_params.{k} = {load[k]:g} must be {what}")
     a = params.airframe
     fuel_kg = params.fuel.tank_l * params.fuel.density_kg_l
-    ident_mass = vals["dry_mass_kg"] + fuel_kg
+    # without fuel the identified mass is the whole vehicle's (fuel included, whatever it was)
+    ident_mass = vals["dry_mass_kg"] + (fuel_kg if fuel else 0.0)
     plant_mass = a.dry_mass_kg + a.payload_kg + fuel_kg
     if not 0.5 * plant_mass <= ident_mass <= 2.0 * plant_mass:
         raise EvaluationError(f"{where}: identified take-off mass {ident_mass:.1f} kg is not within a factor 2 of "
@@ -462,4 +516,40 @@ def design_params_from_identified(model: dict, params: HybridParams, where: str 
     air = dataclasses.replace(a, drag_b_x_n_s_m=vals["b_x_n_s_m"], drag_b_y_n_s_m=vals["b_y_n_s_m"],
                               drag_cda_x_m2=vals["cda_x_m2"], drag_cda_y_m2=vals["cda_y_m2"],
                               drag_blend_lo_m_s=vals["blend_lo_m_s"], drag_blend_hi_m_s=vals["blend_hi_m_s"])
+    if load:
+        air = dataclasses.replace(air, **{k: v for k, v in load.items() if k != "mass_kg"})
     return dataclasses.replace(params, airframe=air)
+
+
+def has_load_model(model: dict) -> bool:
+    """Whether a params.json carries an identified load model (``load_model_params``)."""
+    return isinstance(model, dict) and isinstance(model.get("load_model_params"), dict)
+
+
+def forecast_from_load_model(mission: ms.Mission, params: HybridParams, dt_s: float = PLAN_DT_S,
+                             response_s: float = 2.0) -> np.ndarray:
+    """The mission-plan load forecast, W per ``dt_s``, from the load equation (:func:`sitl.model.rotor.load_power_w`)
+    of ``params.airframe`` (an identified load model, :func:`design_params_from_identified`) along the mission
+    reference: its velocity, the mean wind, the take-off mass with a full tank (the payload dropped when the mission
+    drops it) and an acceleration that is the reference's smoothed over ``response_s`` (the position cascade does
+    not follow a step in the reference velocity at once)."""
+    from sitl.model.rotor import load_power_w
+
+    ap = params.airframe
+    fine = CONTROL_DT_S
+    n = int(round(mission.duration_s / fine))
+    vel = np.array([ms.reference(mission, k * fine)[1] for k in range(n)])
+    acc = np.gradient(vel, fine, axis=0)
+    k = max(1, int(round(response_s / fine)))
+    ker = np.ones(k) / k
+    acc = np.column_stack([np.convolve(acc[:, j], ker, mode="same") for j in range(3)])
+    wind = np.asarray(mission.wind.mean_ned_m_s, float)
+    m0 = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
+    release = ms.payload_release_time_s(mission)
+    load = np.empty(n)
+    for i in range(n):
+        m = m0 - (ap.payload_kg if release is not None and i * fine >= release else 0.0)
+        load[i] = load_power_w(m, vel[i] - wind, acc[i], ap)
+    per = max(1, int(round(dt_s / fine)))
+    n_out = int(math.ceil(n / per))
+    return np.array([load[j * per:(j + 1) * per].mean() for j in range(n_out)])
