@@ -24,6 +24,9 @@ from logtools.readers.mapped import MappedFile
 # A step back of the boot clock larger than this, in the most frequent timed message, is a new boot session rather
 # than jitter (s). Records of one type are written in time order; a reboot restarts the clock near zero.
 BOOT_BACKSTEP_S = 1.0
+# The clock is looked at on about this many records of that message first, then at full resolution where it stepped
+# back: the search costs about 4 ms on a 20 MB log whatever its length.
+CLOCK_SAMPLES = 1 << 14
 
 
 def _decode_text(raw: bytes) -> str:
@@ -250,8 +253,8 @@ class DataFlashLog(MappedFile):
             self._sessions = self._find_sessions()
         return self._sessions
 
-    def _timed(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray] | None:
-        """Record numbers and boot times (s) of the most frequent timed message among records ``a:b``."""
+    def _reference(self, a: int, b: int) -> np.ndarray | None:
+        """Record numbers of the most frequent timed message among records ``a:b`` (None: no timed message)."""
         w = self._file_walk
         fi = w.fmt_index[a:b]
         cnt = np.bincount(fi, minlength=len(w.formats))
@@ -265,13 +268,35 @@ class DataFlashLog(MappedFile):
         name = max(per_name, key=lambda k: (sum(int(cnt[i]) for i in per_name[k]), k))
         fis = per_name[name]
         rec = np.flatnonzero(fi == fis[0]) if len(fis) == 1 else np.flatnonzero(np.isin(fi, fis))
-        times = np.empty(rec.size)
-        for i in fis:
+        return rec + a
+
+    def _times(self, rec: np.ndarray) -> np.ndarray:
+        """Boot times (s) of the timed records ``rec`` (record numbers)."""
+        w = self._file_walk
+        fi = w.fmt_index[rec]
+        out = np.empty(rec.size)
+        for i in np.flatnonzero(np.bincount(fi)).tolist():
             f = w.formats[i]
-            sel = fi[rec] == i
+            sel = fi == i
             field, scale = _time_field(f)
-            times[sel] = _gather_field(self._buf, f, w.offsets[a + rec[sel]], field) * scale
-        return rec + a, times
+            out[sel] = _gather_field(self._buf, f, w.offsets[rec[sel]], field) * scale
+        return out
+
+    def _clock_steps_back(self, rec: np.ndarray) -> list[int]:
+        """Positions k in ``rec`` where the boot clock steps back by more than BOOT_BACKSTEP_S from rec[k-1] to
+        rec[k]. Looked for on every n-th record first (a reboot shows across any stride shorter than the new
+        session), then at full resolution between the two samples around each step."""
+        step = max(1, -(-rec.size // CLOCK_SAMPLES))
+        pick = np.arange(0, rec.size, step)
+        if rec.size and pick[-1] != rec.size - 1:
+            pick = np.r_[pick, rec.size - 1]
+        t = self._times(rec[pick])
+        out = []
+        for k in np.flatnonzero(np.diff(t) < -BOOT_BACKSTEP_S).tolist():
+            lo, hi = int(pick[k]), int(pick[k + 1])
+            tt = t[k:k + 2] if hi == lo + 1 else self._times(rec[lo:hi + 1])
+            out.extend(lo + 1 + j for j in np.flatnonzero(np.diff(tt) < -BOOT_BACKSTEP_S).tolist())
+        return out
 
     def _find_sessions(self) -> list[Session]:
         w = self._file_walk
@@ -287,23 +312,21 @@ class DataFlashLog(MappedFile):
                 if i > a and data_before[i - 1] - (data_before[a - 1] if a > 0 else 0) > 0:
                     cuts.append(i)
                     causes.append("new header")
-        bounds = list(zip(cuts, cuts[1:] + [n], causes))
         pieces = []
-        for a, b, cause in bounds:
-            timed = self._timed(a, b)
-            if timed is not None:
-                rec, t = timed
-                for k in np.flatnonzero(np.diff(t) < -BOOT_BACKSTEP_S).tolist():
-                    cut = int(rec[k]) + 1
-                    pieces.append((a, cut, cause, None))
+        for a, b, cause in zip(cuts, cuts[1:] + [n], causes):
+            rec = self._reference(a, b)
+            if rec is not None:
+                for k in self._clock_steps_back(rec):
+                    cut = int(rec[k - 1]) + 1  # just after the old clock's last record
+                    pieces.append((a, cut, cause))
                     a, cause = cut, "time went back"
-            pieces.append((a, b, cause, None))
+            pieces.append((a, b, cause))
         out = []
-        for k, (a, b, cause, _) in enumerate(pieces):
-            timed = self._timed(a, b) if len(pieces) > 1 else timed
+        for k, (a, b, cause) in enumerate(pieces):
+            rec = self._reference(a, b) if len(pieces) > 1 else rec
             t0 = t1 = None
-            if timed is not None and timed[1].size:
-                t0, t1 = float(np.min(timed[1])), float(np.max(timed[1]))
+            if rec is not None and rec.size:
+                t0, t1 = (float(v) for v in self._times(rec[[0, -1]]))  # one message's records: in time order
             end = int(offs[b]) if b < n else int(w.end_offset)
             out.append(Session(k + 1, (a, b), int(offs[a]) if a < n else end, end, t0, t1, cause))
         return out
@@ -429,12 +452,21 @@ class DataFlashLog(MappedFile):
         if t is None or "FmtType" not in t.columns:
             return out
         by_id: dict[int, MessageFormat] = {}
-        if self.session is not None:  # a session's own layouts first: another log in the file may reuse its ids
+        defined = None
+        if self.session is not None:
+            # A session's own layouts only (another log in the file may give its ids to other messages): those its
+            # records use, then those its FMT records define.
             for i in self._used_formats():
                 f = self._walk.formats[int(i)]
                 by_id.setdefault(f.type_id, f)
+            fmt = self.read("FMT")
+            c = fmt.columns if fmt is not None else {}
+            defined = {(int(t), n, int(ln), fm, tuple(cs.split(",")) if cs else ())
+                       for t, n, ln, fm, cs in zip(*(c.get(k, []) for k in ("Type", "Name", "Length", "Format",
+                                                                             "Columns")))}
         for f in self._walk.formats:
-            by_id.setdefault(f.type_id, f)
+            if defined is None or (f.type_id, f.name, f.length, f.format, f.columns) in defined:
+                by_id.setdefault(f.type_id, f)
         for ftype, uids, mids in zip(t.columns["FmtType"], t.columns.get("UnitIds", []),
                                      t.columns.get("MultIds", [])):
             f = by_id.get(int(ftype))
