@@ -15,7 +15,9 @@ import pytest
 
 import logtools
 from logtools.pipeline import extract
+from logtools.readers.dataflash import DataFlashLog
 from tests.logpaths import REPO
+from tests.logtools.test_dataflash_vs_pymavlink import assert_same_records
 from tests.pymavlink_ref import pymavlink_records
 
 FIXTURES = REPO / "tests" / "data" / "ardupilot"
@@ -115,6 +117,16 @@ def test_fixture_is_the_sitl_firmware_of_record(name):
     ex = channels(name)
     assert ex.firmware == "ArduCopter V4.7.0-dev (2598e9d4)"
     assert ex.vehicle == "ArduCopter"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_record_equals_pymavlink(name):
+    # The reader under the channels: every record of the firmware's own log, field for field, bit for bit (the
+    # SIGTERM that stopped the firmware cut the last record short: both readers drop it).
+    p = fixture(name)
+    with DataFlashLog(p) as log:
+        assert_same_records(p, pymavlink_records(p), log.records())
+        assert log.truncated
 
 
 # --- Loweheiser generator + EFI, BATT2 = Generator-Elec (17), BATT3 = Generator-Fuel (18, tank 10000 mL)
