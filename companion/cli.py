@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import pathlib
 import shutil
 import sys
-import tempfile
 
 from infra.cli import EXIT_USAGE, UsageError, UsageParser, load_params
 from infra.errors import LogError
+from infra.files import install, new_temp_dir
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,8 +137,7 @@ def evaluate_cmd(args) -> int:
     plots_dir = out.with_name(out.stem + "_plots")
     tmp_dir = None
     if not args.no_plots:
-        tmp_dir = pathlib.Path(tempfile.mkdtemp(prefix=f".{plots_dir.name}.", dir=out.parent))
-        res.shareable(tmp_dir)
+        tmp_dir = pathlib.Path(new_temp_dir(out.parent, prefix=f".{plots_dir.name}."))
         from companion import lateral
         for spec, params, *_ in sets:
             where = tmp_dir / _safe(spec) if sweep else tmp_dir
@@ -157,7 +155,7 @@ def evaluate_cmd(args) -> int:
     if tmp_dir is not None:
         if plots_dir.exists():
             shutil.rmtree(plots_dir)
-        os.replace(tmp_dir, plots_dir)
+        install(tmp_dir, plots_dir)
     if not args.quiet:
         sys.stdout.write(md)
     return 0

@@ -13,9 +13,9 @@ from collections import defaultdict
 import numpy as np
 
 from companion.evaluate import ROW_FIELDS
-from infra.files import replacing, shareable
+from infra.files import replacing
 
-__all__ = ["shareable", "write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
+__all__ = ["write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
            "lateral_energy_table", "fuel_per_km_markdown"]
 
 

@@ -42,12 +42,11 @@ import re
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
 
-from infra.files import shareable
+from infra.files import install, new_temp_file
 from sitl.model.state import PLANT
 
 TIMELINE = "flight_time"
@@ -247,8 +246,7 @@ class Dashboard:
         bp = build_blueprint(compare)
         if mode == "save":
             self.path = os.path.abspath(target)
-            fd, self._tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".rrd", dir=os.path.dirname(self.path))
-            os.close(fd)
+            self._tmp = new_temp_file(os.path.dirname(self.path), ".rrd")
             self.rec.save(self._tmp, default_blueprint=bp)
         elif mode == "connect":
             self.url = target
@@ -384,8 +382,7 @@ class Dashboard:
         self.rec.flush()
         self.rec.disconnect()  # drops the file sink: the footer is written and the file closed
         if self._tmp is not None:
-            shareable(self._tmp)
-            os.replace(self._tmp, self.path)
+            install(self._tmp, self.path)
             self._tmp = None
 
     def __enter__(self) -> Dashboard:

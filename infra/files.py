@@ -1,34 +1,98 @@
-"""Writing outputs safely: everything is written under a temporary name and renamed into place."""
+"""Writing outputs safely: everything is written under a temporary name and renamed into place, durably.
+
+Durable: the data is on disk before the new name points at it (the file is fsync'ed before the rename) and the
+rename itself is on disk when the writer returns (its folder is fsync'ed after), so a power cut right after a
+"written" output leaves the old output or the new one, never an empty file. Temporary files and folders are
+created with the modes a new file gets from the process's umask (the kernel applies it to ``os.open``/``os.mkdir``),
+so nothing here reads or changes the umask, which is process-wide and would race with threads writing in parallel.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import secrets
+import shutil
 import socket
-import tempfile
+
+_ATTEMPTS = 100
 
 
-def shareable(path) -> None:
-    """Give a temporary file or folder the mode the user's umask gives new ones, before it is renamed into place:
-    ``tempfile.mkstemp`` / ``mkdtemp`` make them private (0600 / 0700), and the outputs are the user's files."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, (0o777 if os.path.isdir(path) else 0o666) & ~umask)
+def _temp_name(folder, prefix: str | None, suffix: str) -> str:
+    return os.path.join(folder, f"{temp_prefix() if prefix is None else prefix}{secrets.token_hex(4)}{suffix}")
+
+
+def new_temp_file(folder, suffix: str = "", prefix: str | None = None) -> str:
+    """Create an empty file with a fresh temporary name (:func:`temp_prefix`) in ``folder`` and return its path; its
+    mode is what the umask makes of 0666, as for any new file of the user's."""
+    for _ in range(_ATTEMPTS):
+        path = _temp_name(folder, prefix, suffix)
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        return path
+    raise FileExistsError(f"no free temporary name in {folder}")
+
+
+def new_temp_dir(folder, prefix: str | None = None) -> str:
+    """Create an empty folder with a fresh temporary name in ``folder``; its mode is what the umask makes of 0777."""
+    for _ in range(_ATTEMPTS):
+        path = _temp_name(folder, prefix, "")
+        try:
+            os.mkdir(path, 0o777)
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"no free temporary name in {folder}")
+
+
+def sync_path(path) -> None:
+    """fsync a file, or a folder and everything below it (the files' data and the folders' entries)."""
+    if os.path.isdir(path):
+        for root, dirs, files in os.walk(path, topdown=False):
+            for f in files:
+                _fsync(os.path.join(root, f))
+            _fsync(root)
+    else:
+        _fsync(path)
+
+
+def _fsync(path) -> None:
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) if os.path.isdir(path) else os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def sync_folder_of(path) -> None:
+    """fsync the folder that holds ``path``, so that a rename or a new entry there is on disk."""
+    _fsync(os.path.dirname(os.path.abspath(path)) or ".")
+
+
+def install(tmp, path) -> None:
+    """Rename a finished temporary file or folder onto ``path``, durably: ``tmp`` fsync'ed first, the folder after.
+    A folder replaces only a missing ``path`` (or an empty folder); the caller moves an old one away first."""
+    sync_path(tmp)
+    os.replace(tmp, path)
+    sync_folder_of(path)
 
 
 @contextlib.contextmanager
 def replacing(path, suffix: str = ""):
     """``with replacing(out) as tmp: write(tmp)``: a temporary name beside ``path`` (:func:`temp_prefix`, with the
-    user's file mode) to write to, renamed onto ``path`` when the block ends; removed, with ``path`` untouched, when
-    the block raises (or is interrupted)."""
-    fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=suffix, dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    shareable(tmp)
+    user's file mode) to write to, installed onto ``path`` (:func:`install`: fsync, rename, fsync of the folder)
+    when the block ends; removed, with ``path`` untouched, when the block raises (or is interrupted)."""
+    tmp = new_temp_file(os.path.dirname(os.path.abspath(path)), suffix)
     try:
         yield tmp
-        os.replace(tmp, path)
+        install(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
+        if os.path.isdir(tmp) and not os.path.islink(tmp):
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif os.path.lexists(tmp):
             os.unlink(tmp)
         raise
 
@@ -70,10 +134,9 @@ def cannot_write_in(folder) -> str | None:
     system", ...), or None when it can: a temporary file (:func:`temp_prefix`) is created there and removed. This
     is what really fails, also for root, whom file modes do not stop."""
     try:
-        fd, tmp = tempfile.mkstemp(prefix=temp_prefix(), suffix=".probe", dir=folder)
+        tmp = new_temp_file(folder, ".probe")
     except OSError as e:
         return e.strerror or str(e)
-    os.close(fd)
     os.unlink(tmp)
     return None
 

@@ -10,13 +10,12 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import time
 
 import numpy as np
 
 from infra.errors import LogError
-from infra.files import shareable
+from infra.files import new_temp_dir, sync_folder_of, sync_path
 from logtools.report.figures import (TIME_FIGURES, fit_figure, has_data, params_figure, simulate_open_loop,
                                      time_figure, timescale_figure, trajectory_figure, volatility_figure)
 from logtools.report.page import figure_html, page_html, params_section, volatility_section
@@ -152,11 +151,13 @@ def _install(tmp, out_dir, parent):
     """Move the finished folder into place; an earlier report there is replaced only once the new one is whole."""
     old = None
     if os.path.exists(out_dir):
-        old = tempfile.mkdtemp(prefix=".old-report-", dir=parent)
+        old = new_temp_dir(parent, prefix=".old-report-")
         os.rmdir(old)
         os.rename(out_dir, old)
     try:
+        sync_path(tmp)  # the figures on disk before the name points at them
         os.rename(tmp, out_dir)
+        sync_folder_of(out_dir)
     except BaseException:
         if old is not None:
             os.rename(old, out_dir)
@@ -205,9 +206,7 @@ def render_report(dataset_path, params_path=None, out_dir=None, progress=True) -
 
     steps = 1 + len(TIME_FIGURES) + 1 + (3 if res is not None else 0) + 1
     bar = Progress(steps, label="report", enabled=progress)
-    tmp = tempfile.mkdtemp(prefix=".tmp-report-", dir=parent)
-    # mkdtemp makes the folder private (0700); a report is meant to be shared like any file the user writes.
-    shareable(tmp)
+    tmp = new_temp_dir(parent, prefix=".tmp-report-")  # the user's folder mode, as for any folder they make
     try:
         have = {}
         bar.step("trajectory")

@@ -35,6 +35,7 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 
 from infra.dataflash import FMT_ID, MULTS, UNITS
+from infra.files import sync_folder_of
 from sitl.flightlog.codec import Codec, encode_columns, pack_record, record_times
 from sitl.flightlog.layouts import LAYOUTS, Layout
 
@@ -152,6 +153,7 @@ class DataFlashWriter:
             self._file.close()
             self._file = None
             os.replace(self.temp_path, self.path)
+            sync_folder_of(self.path)  # the rename on disk too
             self.temp_path = None
         except BaseException:
             self.abort()
