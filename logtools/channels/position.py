@@ -142,6 +142,8 @@ def measure_offset(reference: Track, other: Track) -> tuple[np.ndarray, np.ndarr
     diffs = []
     for k in range(3):
         ok = np.isfinite(other.ned[k])
+        if not ok.any():
+            return np.full(3, np.nan), np.full(1, np.nan), 0
         diffs.append(reference.ned[k][sel] - np.interp(t[sel], other.time_s[ok], other.ned[k][ok]))
     diffs = np.stack(diffs)
     good = np.isfinite(diffs).all(axis=0)
@@ -267,7 +269,16 @@ def valid_latlon(lat_deg, lon_deg) -> np.ndarray:
 def put_position_and_velocity(ex: Extraction, ekf_pos: Track | None, geo_pos: list[Track | None],
                               ekf_vel: Track | None, geo_vel: list[Track | None]) -> None:
     """The whole job for one log: align the projected tracks, merge best-first, record sources and spans."""
-    geo_pos = [align(ex, ekf_pos, g, "position") if g is not None else None for g in geo_pos]
+    notes = []
+    aligned = []
+    for g in geo_pos:
+        if g is not None:
+            g = align(ex, ekf_pos, g, "position")
+            notes.append(f"{g.labels[0].split('.')[0]} {ex.notes.pop('position_alignment')}")
+        aligned.append(g)
+    geo_pos = aligned
+    if notes:
+        ex.notes["position_alignment"] = "; ".join(notes)
     put_merged(ex, _POS_COLUMNS, [ekf_pos, *geo_pos])
     put_merged(ex, _VEL_COLUMNS, [ekf_vel, *geo_vel])
     if ekf_pos is None and not any(g is not None for g in geo_pos):

@@ -16,7 +16,7 @@ from logtools.channels.ardupilot import position_tracks
 from logtools.channels.ardupilot_fields import ArduPilotFields
 from logtools.channels.extraction import Extraction
 from logtools.channels.position import Origin, Track, measure_offset, merge, project_ned
-from tests.logpaths import shared_log
+from tests.logpaths import REPO, shared_log
 
 # The comparison of projected GLOBAL_POSITION_INT with LOCAL_POSITION_NED (issue 13): horizontal, metres.
 HORIZONTAL_TOL_M = 2.0
@@ -205,6 +205,38 @@ def test_log171_gps_projected_against_ekf1():
     dv = np.hypot(*[gps_vel.ned[k][sel] - np.interp(gps_vel.time_s[sel], ekf_vel.time_s, ekf_vel.ned[k])
                     for k in range(2)])
     assert np.percentile(dv, 95) < 2.5
+
+
+@pytest.mark.parametrize("name", ["ie24.bin", "loweheiser.bin", "richenpower.bin"])
+def test_pos_about_the_logged_ekf_origin_is_xkf1(name):
+    """ArduCopter 4.7 SITL flights (tests/data/ardupilot/): POS (the AHRS position, latitude and longitude of the
+    EKF's own estimate) projected about ORGN's EKF origin is XKF1's local position, with no offset to apply."""
+    from logtools.readers.dataflash import DataFlashLog
+
+    path = REPO / "tests" / "data" / "ardupilot" / name
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    with DataFlashLog(str(path)) as log:
+        f = ArduPilotFields(log, Extraction("dataflash", "ArduPilot", None, None))
+        t = f.table("XKF1")
+        ekf_pos, geo, _, _ = position_tracks(f, (t, t.columns["C"] == 0, "XKF1[core 0]"))
+    pos = next(g for g in geo if g.labels[0].startswith("POS."))
+    assert pos.origin.is_ekf_origin and pos.origin.source == "ORGN type 0"
+    off, _, n = measure_offset(ekf_pos, pos)
+    assert n > 300
+    # 1e-7 degree is 1.1 cm north (less east): the median offset is below it, and every sample agrees to 5 cm
+    # (both fixes quantised, and XKF1 interpolated at POS's instants; measured 2.4 cm at worst).
+    assert np.hypot(off[0], off[1]) < 0.011
+    sel = (pos.time_s >= ekf_pos.time_s[0]) & (pos.time_s <= ekf_pos.time_s[-1])
+    h = np.hypot(*[pos.ned[k][sel] - np.interp(pos.time_s[sel], ekf_pos.time_s, ekf_pos.ned[k]) for k in range(2)])
+    assert h.max() < 0.05
+    # Down: POS.Alt against XKF1.PD about ORGN.Alt (centimetres): measured 3.9 cm at worst.
+    dz = pos.ned[2][sel] - np.interp(pos.time_s[sel], ekf_pos.time_s, ekf_pos.ned[2])
+    assert np.abs(dz).max() < 0.06
+    m = logtools.ingest(path).attrs["hybrid_uav"]
+    assert m["sources"]["x_m"] == "XKF1[core 0].PN"  # the EKF covers the whole flight: nothing else is used
+    assert "POS projected about the EKF origin" in m["notes"]["position_alignment"]
+    assert "not applied" in m["notes"]["position_alignment"]
 
 
 def test_merge_prefers_the_better_source_and_drops_stray_samples():
