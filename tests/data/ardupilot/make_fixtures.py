@@ -11,8 +11,9 @@ off in GUIDED to 10 m, flies a lateral pattern of velocity setpoints (several sp
 drag is identifiable from it), lands, and copies the DataFlash log here. The fuel-level fixture is ground only: the
 firmware reports monitors 12 and 24 missing in SITL, which sets off the battery failsafe and blocks arming.
 
-Every wait has a bound in simulated seconds and one in wall seconds; the firmware is stopped by its pid whatever
-happens. The fixtures are output of ArduPilot (GPL-3.0): see README.md here.
+Every wait has a bound in simulated seconds and one in wall seconds, each fixture a wall limit (WALL_LIMIT_S); the
+firmware is stopped by its process group whatever happens (SIGTERM too), and a failed run leaves its working folder
+for inspection. The fixtures are output of ArduPilot (GPL-3.0): see README.md here.
 """
 
 from __future__ import annotations
@@ -62,6 +63,17 @@ FIXTURES = {
                        extra={"LOG_FILE_RATEMAX": 5, "BATT2_MONITOR": 12, "BATT2_CAPACITY": 5000, "BATT2_LOW_VOLT": 0,
                               "BATT3_MONITOR": 24, "BATT3_CAPACITY": 8000, "BATT3_LOW_VOLT": 0}),
 }
+
+
+WALL_LIMIT_S = 600  # one fixture, in wall seconds, whatever happens (SIGALRM)
+
+
+class Stop(Exception):
+    """SIGTERM or the wall limit: unwinds through ``finally``, which stops the firmware."""
+
+
+def _stop(signum, frame):
+    raise Stop(f"signal {signum}")
 
 
 def log(msg: str) -> None:
@@ -145,13 +157,16 @@ def write_defaults(work: str, params_dir: str, spec: dict) -> str:
     return ",".join(files)
 
 
-def fly(name: str, spec: dict, binary: str, params_dir: str, speedup: float) -> str:
+def fly(name: str, spec: dict, binary: str, params_dir: str, speedup: float, out_dir: str = HERE) -> str:
     work = tempfile.mkdtemp(prefix=f"apfix_{name}_", dir="/tmp")
     cmd = [binary, "--model", "hexa", "--speedup", str(speedup), "-I0", "-w", "--home", HOME,
            "--defaults", write_defaults(work, params_dir, spec), "--serial0", f"udpclient:127.0.0.1:{PORT}"]
     for n, dev in spec["serial"].items():
         cmd += [f"--serial{n}", dev]
     log(f"{name}: {' '.join(cmd)}  (in {work})")
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGALRM, _stop)
+    signal.alarm(WALL_LIMIT_S)
     gcs = Gcs(speedup)
     out = open(os.path.join(work, "firmware.out"), "w")
     proc = subprocess.Popen(cmd, cwd=work, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
@@ -187,6 +202,7 @@ def fly(name: str, spec: dict, binary: str, params_dir: str, speedup: float) -> 
             gcs.wait(lambda: not gcs.armed, 60, "landing and disarm")
             gcs.sleep(1.0)
     finally:
+        signal.alarm(0)
         os.killpg(proc.pid, signal.SIGTERM)  # the firmware's own process group (start_new_session)
         try:
             proc.wait(timeout=10)
@@ -198,7 +214,7 @@ def fly(name: str, spec: dict, binary: str, params_dir: str, speedup: float) -> 
     logs = sorted(f for f in os.listdir(os.path.join(work, "logs")) if f.upper().endswith(".BIN"))
     if not logs:
         raise RuntimeError(f"no log written in {work}/logs")
-    dest = os.path.join(HERE, f"{name}.bin")
+    dest = os.path.join(out_dir, f"{name}.bin")
     shutil.copyfile(os.path.join(work, "logs", logs[-1]), dest)
     digest = hashlib.sha256(open(dest, "rb").read()).hexdigest()
     log(f"{name}: {dest} {os.path.getsize(dest)} bytes sha256 {digest}")
@@ -212,6 +228,7 @@ def main(argv=None) -> int:
     ap.add_argument("--params", help="its params folder (copter.parm, common.parm, hybrid_*.parm)")
     ap.add_argument("--only", default=",".join(FIXTURES))
     ap.add_argument("--speedup", type=float, default=5.0)
+    ap.add_argument("--out", default=HERE, help="folder for the logs (default: this one, over the fixtures)")
     ap.add_argument("--inside", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if not a.binary or not os.path.isfile(a.binary):
@@ -220,10 +237,14 @@ def main(argv=None) -> int:
     if not a.inside:
         # Re-run this script in a fresh network namespace: the firmware binds 0.0.0.0, there only loopback exists.
         args = [sys.executable, os.path.abspath(__file__), "--inside", "--binary", os.path.abspath(a.binary),
-                "--params", os.path.abspath(params), "--only", a.only, "--speedup", str(a.speedup)]
-        return subprocess.call(["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$0" "$@"', *args])
+                "--params", os.path.abspath(params), "--only", a.only, "--speedup", str(a.speedup),
+                "--out", os.path.abspath(a.out)]
+        # unshare and sh exec: the child's pid is the inner script's, which a SIGTERM here is passed on to.
+        child = subprocess.Popen(["unshare", "-n", "sh", "-c", 'ip link set lo up && exec "$0" "$@"', *args])
+        signal.signal(signal.SIGTERM, lambda signum, frame: child.terminate())
+        return child.wait()
     for name in a.only.split(","):
-        fly(name, FIXTURES[name], a.binary, params, a.speedup)
+        fly(name, FIXTURES[name], a.binary, params, a.speedup, a.out)
     return 0
 
 
