@@ -235,12 +235,10 @@ def _position(ex: Extraction, table, boot_time) -> None:
             geo_pos = Track.of(ts[ok], (n, e, d), (f"GLOBAL_POSITION_INT.lat projected north of {about}",
                                                 f"GLOBAL_POSITION_INT.lon projected east of {about}",
                                                 f"GLOBAL_POSITION_INT.alt below {about}"), origin)
-        # cm/s, NED (common.xml); the vehicle sends them with its position, whether or not it has a fix.
-        vel = [t.columns[f][m].astype(np.float64) * 0.01 for f in ("vx", "vy", "vz")]
-        geo_vel = Track.of(ts, vel, ("GLOBAL_POSITION_INT.vx", "GLOBAL_POSITION_INT.vy",
+        # cm/s, NED (common.xml); only with a position, as a message without one carries no estimate.
+        vel = [t.columns[f][m][ok].astype(np.float64) * 0.01 for f in ("vx", "vy", "vz")]
+        geo_vel = Track.of(ts[ok], vel, ("GLOBAL_POSITION_INT.vx", "GLOBAL_POSITION_INT.vy",
                                          "GLOBAL_POSITION_INT.vz"))
-        if not ok.any():
-            geo_vel = None
     if ekf_pos is None and geo_pos is None:
         ex.warnings.append("no LOCAL_POSITION_NED and no valid GLOBAL_POSITION_INT: no position")
         return
