@@ -243,8 +243,11 @@ def test_richenpower_channels_equal_rich_and_monitor_17():
                   "BAT[1].Volt*Curr", exact=False)
     # Boot: the monitor logs H=0 with Volt 0 before the generator answers; that is no reading, NaN.
     assert not healthy("richenpower", 1)[0] and b["Volt"][0] == 0.0
-    # The generator's output current is the monitor's: RICH.ocurr at the same instants (both 1 Hz updates).
-    assert b["Curr"][healthy("richenpower", 1)].max() > 20.0  # it carried the flight's load
+    # The monitor carries the generator's output (AP_Generator_RichenPower: RICH.ocurr), which follows the
+    # vehicle's load in the sim: every value RICH logged is one the monitor logged, and the flight's load shows.
+    ocurr = r["RICH"]["ocurr"]
+    assert np.isin(ocurr, b["Curr"]).all()
+    assert b["Curr"][healthy("richenpower", 1)].max() > 20.0
 
 
 def test_richenpower_efi_fuel_channels():
