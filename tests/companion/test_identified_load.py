@@ -182,3 +182,20 @@ def test_companion_run_accepts_the_fuelless_model(identified):
             "lqr-blind", "--params", path, "--duration", "1", "--connect-timeout", "1", timeout=120)
     assert r.returncode == 3, (r.returncode, r.stderr)
     assert json.loads(r.stdout)["lateral_design_source"] == str(path)
+
+
+def test_companion_evaluate_cli_flies_on_the_fuelless_model(identified, tmp_path):
+    """``companion evaluate --model params.json`` as a whole process: exit 0, and its mpc row is the flight planned
+    on the identified load model (the same fuel as evaluate_group(plan_load="identified"), to the CSV's 6 digits)."""
+    import csv
+
+    path, model = identified
+    out = tmp_path / "r.csv"
+    r = run("companion", "evaluate", "--missions", "M1", "--policies", "mpc", "--seeds", "1", "--model", path,
+            "--no-plots", "--no-cache", "--workers", "1", "-q", "-o", out)
+    assert r.returncode == 0, r.stderr
+    row = next(csv.DictReader(out.open()))
+    p = P.default()
+    d = ev.design_params_from_identified(model, p)
+    want = ev.evaluate_group("M1", 0, ("mpc",), p, 0.8, design_params=d, plan_load="identified")[0]
+    assert float(row["fuel_used_l"]) == pytest.approx(want["fuel_used_l"], rel=1e-5)
