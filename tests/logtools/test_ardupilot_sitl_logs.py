@@ -317,3 +317,49 @@ def test_missing_fuel_level_monitors_are_nan():
     assert df["batt_voltage_v"].notna().mean() > 0.99  # the flight battery (monitor 4) is read as ever
     info = logtools.info(fixture("fuel_level"))
     assert not any(c.startswith("fuel") for c in info["channels"])
+
+
+def test_a_monitor_unhealthy_for_a_while_is_nan_exactly_then(tmp_path):
+    """A fuel-level monitor (12) that drops out for 20 s in the middle of a log (written here, in the BAT layout the
+    firmware uses): its records with H = 0 are NaN, the others read as ever, and the dataset has a hole there."""
+    from sitl.flightlog.writer import DataFlashWriter
+
+    rng = np.random.default_rng(3)
+    t = 30.0 + np.arange(900) / 10.0  # 90 s at 10 Hz
+    us = (t * 1e6).astype(np.int64)
+    used_ml = 200.0 + np.cumsum(rng.uniform(0.0, 0.6, t.size))
+    ok = ~((t >= 60.0) & (t < 80.0))
+    n = t.size
+
+    def bat(inst, offset_us, volt, curr, tot, rem, h):
+        return {"TimeUS": us + offset_us, "Inst": inst, "Volt": volt, "VoltR": volt, "Curr": curr, "CurrTot": tot,
+                "EnrgTot": np.zeros(n), "Temp": 25.0, "Res": 0.0, "RemPct": rem, "H": h, "SH": 0}
+
+    p = tmp_path / "dropout.bin"
+    with DataFlashWriter(p) as w:
+        w.message("ArduCopter V4.7.0-dev (2598e9d4)", 1000)
+        for name, value in (("BATT_MONITOR", 4), ("BATT2_MONITOR", 12), ("BATT2_CAPACITY", 5000)):
+            w.param(name, value, default=0)
+        w.write_records_interleaved([
+            ("ATT", {"TimeUS": us + 5, "DesRoll": 0.0, "Roll": 0.0, "DesPitch": 0.0, "Pitch": 0.0, "DesYaw": 0.0,
+                     "Yaw": 0.0, "AEKF": 3}),
+            ("BAT", bat(0, 11, 16.0, 5.0, np.zeros(n), 90, 1)),
+            # Unhealthy: what the firmware logs for a monitor it cannot read (Volt 1, CurrTot 0, RemPct 255).
+            ("BAT", bat(1, 12, 1.0, 0.0, np.where(ok, used_ml, 0.0),
+                        np.where(ok, np.floor(100 * (1 - used_ml / 5000)), 255), ok.astype(int))),
+        ])
+    ex = extract(p)
+    ex = ex[0] if isinstance(ex, tuple) else ex
+    s = ex.series["fuel_l"]
+    np.testing.assert_array_equal(s.time_s, (us + 12) * 1e-6)
+    np.testing.assert_array_equal(np.isnan(s.values), ~ok)
+    stored = used_ml.astype(np.float32).astype(np.float64)  # CurrTot is a float32 field
+    np.testing.assert_allclose(s.values[ok], (5000.0 - stored[ok]) / 1000.0, rtol=1e-12)
+    df = logtools.ingest(p)
+    g = df["time_s"].to_numpy()
+    inside = (g > 61.0) & (g < 79.0)
+    outside = ((g > 31.0) & (g < 59.0)) | ((g > 81.0) & (g < 119.0))
+    assert df["fuel_l"][inside].isna().all()
+    assert df["fuel_l"][outside].notna().all()
+    # The 0 mL the monitor logs while unhealthy would read as a full tank: never seen.
+    assert df["fuel_l"].max() < 5.0 - 0.2
