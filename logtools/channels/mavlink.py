@@ -237,12 +237,43 @@ def _position(ex: Extraction, table, boot_time) -> None:
                                                 f"GLOBAL_POSITION_INT.alt below {about}"), origin)
         # cm/s, NED (common.xml); only with a position, as a message without one carries no estimate.
         vel = [t.columns[f][m][ok].astype(np.float64) * 0.01 for f in ("vx", "vy", "vz")]
+        vel[2] = _vz_down(ex, ts[ok], alt[ok], vel[2])
         geo_vel = Track.of(ts[ok], vel, ("GLOBAL_POSITION_INT.vx", "GLOBAL_POSITION_INT.vy",
                                          "GLOBAL_POSITION_INT.vz"))
     if ekf_pos is None and geo_pos is None:
         ex.warnings.append("no LOCAL_POSITION_NED and no valid GLOBAL_POSITION_INT: no position")
         return
     put_position_and_velocity(ex, ekf_pos, [geo_pos], ekf_vel, [geo_vel])
+
+
+#: The sign test of GLOBAL_POSITION_INT.vz (:func:`_vz_down`): climbs and descents faster than this (m/s, from the
+#: change of ``alt``) are compared, and the sign is decided only from at least this many of them.
+VZ_SIGN_MIN_RATE_M_S = 0.3
+VZ_SIGN_MIN_SAMPLES = 20
+
+
+def _vz_down(ex: Extraction, t_s, alt_m, vz) -> np.ndarray:
+    """GLOBAL_POSITION_INT.vz as down speed. common.xml says positive down, but ArduPilot sent it positive up for
+    years (``velocity_down() * -100`` and ``vel.z``, commented "+ve up", in the vehicles' GCS_Mavlink.cpp of the 3.x
+    era), and an old tlog rarely says which firmware wrote it. So the sign is read from the data: where the altitude
+    changes faster than :data:`VZ_SIGN_MIN_RATE_M_S`, vz must have the sign of minus its rate. When four in five such
+    samples disagree, vz is flipped and the correction recorded; when the data cannot tell, common.xml's sign stays."""
+    t_s, alt_m, vz = (np.asarray(a, np.float64) for a in (t_s, alt_m, vz))
+    if vz.size < 3:
+        return vz
+    h = t_s[2:] - t_s[:-2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        down = -(alt_m[2:] - alt_m[:-2]) / h
+    use = (h > 0.1) & (h < 3.0) & (np.abs(down) > VZ_SIGN_MIN_RATE_M_S) & (vz[1:-1] != 0)
+    if use.sum() < VZ_SIGN_MIN_SAMPLES:
+        return vz
+    agree = float(np.mean(np.sign(vz[1:-1][use]) == np.sign(down[use])))
+    if agree < 0.2:
+        ex.unit_overrides.append(f"GLOBAL_POSITION_INT.vz: sent positive up by this firmware (its sign disagrees "
+                                 f"with the change of alt in {100 * (1 - agree):.0f} % of {int(use.sum())} climbs and "
+                                 f"descents), read as positive down")
+        return -vz
+    return vz
 
 
 def _tlog_origin(table) -> Origin | None:

@@ -44,7 +44,7 @@ def _tlog_positions(path):
             if r.lat != 0 or r.lon != 0:
                 gp.append((session, r.time_boot_ms * 1e-3, r.lat * 1e-7, r.lon * 1e-7, r.alt * 1e-3))
         else:
-            lp.append((session, r.time_boot_ms * 1e-3, r.x, r.y, r.z))
+            lp.append((session, r.time_boot_ms * 1e-3, r.x, r.y, r.z, r.vx, r.vy, r.vz))
     m.close()
     return np.array(lp), np.array(gp)
 
@@ -171,6 +171,13 @@ def test_global_position_alone_after_local_is_removed(tmp_path):
     dy = kept[ok, 3] - np.interp(kept[ok, 1], t, y)
     h = np.hypot(dx - np.median(dx), dy - np.median(dy))
     assert ok.sum() > 500 and h.max() < HORIZONTAL_TOL_M  # measured 1.06 m (95th percentile 0.58 m)
+    # Velocity: GLOBAL_POSITION_INT's (cm/s) against LOCAL_POSITION_NED's. This firmware sends vz positive up,
+    # which the sign test finds (its correction is recorded); measured 95th percentiles 0.28, 0.20, 0.20 m/s and
+    # 0.59, 0.49, 0.71 m/s at worst (different instants, 3-5 Hz): 0.5 and 1 m/s.
+    assert any(o.startswith("GLOBAL_POSITION_INT.vz: sent positive up") for o in meta["unit_overrides"])
+    for k, col in ((5, "vx_m_s"), (6, "vy_m_s"), (7, "vz_m_s")):
+        dv = kept[ok, k] - np.interp(kept[ok, 1], t, df[col].to_numpy())
+        assert np.percentile(np.abs(dv), 95) < 0.5 and np.abs(dv).max() < 1.0, col
 
 
 def test_log171_gps_projected_against_ekf1():
@@ -237,6 +244,46 @@ def test_pos_about_the_logged_ekf_origin_is_xkf1(name):
     assert m["sources"]["x_m"] == "XKF1[core 0].PN"  # the EKF covers the whole flight: nothing else is used
     assert "POS projected about the EKF origin" in m["notes"]["position_alignment"]
     assert "not applied" in m["notes"]["position_alignment"]
+
+
+@pytest.mark.parametrize("positive_up", [False, True])
+def test_global_position_vz_sign_read_from_the_altitude(tmp_path, positive_up):
+    """A tlog written here: climb at 1 m/s, hover, descend. GLOBAL_POSITION_INT.vz as common.xml says (positive
+    down), or as ArduPilot 3.x sent it (positive up): the dataset's vz_m_s is down speed either way."""
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    class Out:
+        def __init__(self, f):
+            self.f, self.t_us = f, 1_700_000_000_000_000
+
+        def write(self, frame):
+            self.f.write(struct.pack(">Q", self.t_us) + bytes(frame))
+
+    p = tmp_path / "climb.tlog"
+    with open(p, "wb") as f:
+        out = Out(f)
+        veh = mavutil.mavlink.MAVLink(out, srcSystem=1, srcComponent=1)
+        for k in range(900):  # 90 s at 10 Hz
+            ts = k / 10
+            out.t_us = 1_700_000_000_000_000 + k * 100_000
+            climb = 1.0 if ts < 30 else (0.0 if ts < 60 else -1.0)  # m/s up
+            up_m = min(ts, 30.0) - max(ts - 60.0, 0.0)
+            if k % 10 == 0:
+                veh.heartbeat_send(2, 3, 0, 0, 4)
+            veh.attitude_send(10_000 + 100 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            vz_cm = int(round(100 * climb)) if positive_up else int(round(-100 * climb))
+            veh.global_position_int_send(10_000 + 100 * k, -353632000, 1491652000, int(round((584.0 + up_m) * 1000)),
+                                         int(round(up_m * 1000)), 0, 0, vz_cm, 0)
+    df = logtools.ingest(p)
+    m = df.attrs["hybrid_uav"]
+    t, vz, z = df["time_s"].to_numpy() - 10.0, df["vz_m_s"].to_numpy(), df["z_m"].to_numpy()
+    climbing, descending = (t > 1) & (t < 29), (t > 61) & (t < 89)
+    np.testing.assert_allclose(vz[climbing], -1.0, atol=1e-9)
+    np.testing.assert_allclose(vz[descending], 1.0, atol=1e-9)
+    np.testing.assert_allclose(z[climbing], -t[climbing], atol=1e-3)  # mm altitudes
+    flagged = any(o.startswith("GLOBAL_POSITION_INT.vz: sent positive up") for o in m["unit_overrides"])
+    assert flagged == positive_up
 
 
 def test_merge_prefers_the_better_source_and_drops_stray_samples():
