@@ -1,11 +1,14 @@
 """What every command line of the project shares: the usage error, a parser that reports one line instead of a
-usage dump, and the ``--params`` loader. The exit codes (DESIGN): 0 done, 2 bad input or usage (one line on stderr,
-no traceback), 3 link lost / failsafe, 1 a bug.
+usage dump, the ``--params`` loader and the stop signals. The exit codes (DESIGN): 0 done, 2 bad input or usage (one
+line on stderr, no traceback), 3 link lost / failsafe, 1 a bug, 128 + N stopped by signal N (130 SIGINT, 143
+SIGTERM, 129 SIGHUP).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 
 EXIT_DONE, EXIT_BUG, EXIT_USAGE, EXIT_FAILSAFE = 0, 1, 2, 3
@@ -27,6 +30,44 @@ class UsageParser(argparse.ArgumentParser):
 
     def error(self, message):
         raise UsageError(message, self.prog)
+
+
+class Stopped(BaseException):
+    """A stop signal, raised in the main thread where the program was (a BaseException, like KeyboardInterrupt, so
+    that only ``finally`` blocks and the command's own stop handling see it). The exit code is :attr:`exit_code`."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@contextlib.contextmanager
+def stop_signals(signals=STOP_SIGNALS):
+    """Inside the block, SIGINT, SIGTERM and SIGHUP (what Ctrl-C, ``timeout``, systemd and a closed terminal send)
+    raise :class:`Stopped` once; later ones are ignored, so the cleanup that follows the first runs to its end.
+    The previous handlers are back after the block. Main thread only (Python runs handlers there)."""
+    fired: list[int] = []
+
+    def handler(signum, frame):
+        if fired:
+            return
+        fired.append(signum)
+        raise Stopped(signum)
+
+    old = {sig: signal.signal(sig, handler) for sig in signals}
+    try:
+        yield
+    finally:
+        if not fired:
+            for sig, h in old.items():
+                signal.signal(sig, h)
 
 
 def parse_args_or_exit(parser: UsageParser, argv: list[str] | None = None) -> argparse.Namespace:

@@ -14,8 +14,10 @@ either as exactly 32 raw bytes or as 64 hex digits (surrounding whitespace/newli
 refused (ArduPilot takes it as "no signing"). The vehicle then signs everything it sends and drops, counting them,
 incoming packets that are unsigned or wrongly signed (RADIO_STATUS excepted, see
 :mod:`sitl.mavlink_vehicle.endpoint`). ``--log`` writes the flight's DataFlash log (:mod:`sitl.flightlog`).
-Exit codes as DESIGN.md: 0 done, 2 bad usage (one line on stderr), 3 lockstep companion lost (10 s of silence
-after it started the clock), 1 a bug.
+The log is written as the vehicle flies (handed to the system at least twice a second), so a killed vehicle leaves
+it up to the kill; SIGINT, SIGTERM and SIGHUP stop the vehicle cleanly with the log closed. Exit codes as DESIGN.md:
+0 done, 2 bad usage (one line on stderr), 3 lockstep companion lost (10 s of silence after it started the clock),
+128 + N stopped by signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP), 1 a bug.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import argparse
 import importlib
 import math
 import os
+import signal
 import sys
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -109,6 +112,7 @@ def _load_plant_class(spec: str):
 
 
 def run(args) -> int:
+    from infra.cli import Stopped, stop_signals
     from infra.mavlink.signing import load_signing_key
     from sitl.mavlink_vehicle import Clock, MavlinkVehicle, parse_out
     from infra.mavlink.mission import mission_items_from_waypoints
@@ -181,22 +185,22 @@ def run(args) -> int:
         vehicle.arm(True)
     clock = Clock(speed=None if args.lockstep else args.speed, lockstep=args.lockstep)
     endpoint = MavlinkVehicle(vehicle, outs, clock, signing_key=signing_key)
-    ok = False
+    stopped = None
     try:
-        endpoint.run(duration_s=duration, wall_timeout_s=args.wall_timeout)
-        ok = True
-    except KeyboardInterrupt:
-        ok = True
+        with stop_signals():
+            endpoint.run(duration_s=duration, wall_timeout_s=args.wall_timeout)
+    except Stopped as exc:  # SIGINT, SIGTERM, SIGHUP: a clean stop, the log closed whole up to here
+        stopped = exc.signum
     finally:
         endpoint.close()
         if log is not None:
-            if ok:
-                log.close()
-            else:
-                log.abort()
+            log.close()  # also after an error: the log is written as it flies and is kept up to the failure
     s = vehicle.state
     sys.stderr.write(f"sitl: {vehicle.steps} periods, t={s.time_s:.1f} s, mode {vehicle.mode}, "
-                     f"fuel used {s.fuel_used_l:.3f} l, rejected {dict(sorted(endpoint.counters.items()))}\n")
+                     f"fuel used {s.fuel_used_l:.3f} l, rejected {dict(sorted(endpoint.counters.items()))}"
+                     + (f", stopped by {signal.Signals(stopped).name}" if stopped else "") + "\n")
+    if stopped:
+        return 128 + stopped
     if endpoint.link_lost:
         sys.stderr.write("sitl: lockstep companion lost\n")
         return 3
@@ -215,7 +219,8 @@ def _open_log(path, vehicle, seed):
     if not os.path.isdir(folder):
         raise UsageError(f"--log {path}: no folder {folder}")
     try:
-        log = FlightLog(path, params=dict(vehicle.params), seed=seed).open(float(s.fuel_capacity_l), cap_ah)
+        log = FlightLog(path, params=dict(vehicle.params), seed=seed, live=True).open(float(s.fuel_capacity_l),
+                                                                                       cap_ah)
     except OSError as exc:
         raise UsageError(f"--log {path}: {exc.strerror}") from None
     return log.attach(vehicle)

@@ -19,11 +19,16 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
 import numpy as np
 
 from infra.mavlink.frames import EARTH_RADIUS_M, HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG
 from sitl.flightlog.writer import DataFlashWriter
+
+#: A live log is handed to the system at least this often, in seconds of flight and of wall time (issue 14: after
+#: SIGKILL the log on disk reaches to within a second of the kill).
+LIVE_FLUSH_S = 0.5
 
 NOISE = {"pos_m": 0.02, "vel_m_s": 0.02, "att_deg": 0.05, "volt_v": 0.02, "curr_a": 0.1, "flow_frac": 0.01}
 
@@ -45,11 +50,16 @@ class FlightLog:
     params : extra or overriding parameters for the PARM table.
     seed : noise seed; ``noise`` False writes the truth exactly (to the formats' resolution).
     flush_s : seconds of flight buffered between writes.
+    live : write the log at ``path`` while flying (:class:`~sitl.flightlog.writer.DataFlashWriter` ``live``), handed
+        to the system at least every :data:`LIVE_FLUSH_S` of flight and of wall time, so a killed vehicle leaves
+        its log up to then; the default is one complete file renamed into place on close.
     """
 
     def __init__(self, path: str | os.PathLike, params: dict | None = None, seed: int = 0, noise: bool = True,
-                 flush_s: float = 5.0):
+                 flush_s: float = 5.0, live: bool = False):
         self.path = os.fspath(path)
+        self.live = bool(live)
+        self._last_flush_wall = time.monotonic()
         self.params = dict(params or {})
         self.rng = np.random.default_rng(seed)
         self.noise = noise
@@ -61,7 +71,7 @@ class FlightLog:
         self._fuel_used0 = None
 
     def open(self, tank_l: float, batt_capacity_ah: float, time_us: int = 1000) -> "FlightLog":
-        self._w = DataFlashWriter(self.path).open()
+        self._w = DataFlashWriter(self.path, live=self.live).open()
         w = self._w
         w.message("ArduCopter V4.6.2 (hybrid-uav sitl)", time_us)
         w.message("Frame: HEXA/X", time_us + 1)
@@ -90,9 +100,11 @@ class FlightLog:
                            s.mass_kg, s.batt_voltage_v, s.batt_current_a, s.batt_consumed_ah, s.soc, s.bus_voltage_v,
                            s.gen_current_a, s.gen_power_w, s.engine_rpm, s.throttle_pct, s.fuel_flow_l_h,
                            s.fuel_used_l, s.batt_power_w, des_roll_rad, des_pitch_rad, des_alt_m))
-        if s.time_s - self._last_flush_s >= self.flush_s:
+        if s.time_s - self._last_flush_s >= (min(self.flush_s, LIVE_FLUSH_S) if self.live else self.flush_s):
             self._flush()
             self._last_flush_s = s.time_s
+        elif self.live and time.monotonic() - self._last_flush_wall >= LIVE_FLUSH_S:
+            self._flush()  # a slow run (lockstep waiting on its companion) is on disk once a wall second too
 
     def attach(self, vehicle) -> "FlightLog":
         """Log every control period of ``vehicle`` (a :class:`sitl.vehicle.Vehicle`): its mode and plant state."""
@@ -168,6 +180,9 @@ class FlightLog:
                                 "OilT": 0.0, "FP": 300.0, "FCR": fl / 0.06, "CFV": used * 1000.0,
                                 "TPS": np.clip(np.round(thr), 0, 100), "IDX": 0}))
         self._w.write_records_interleaved(batches)
+        if self.live:
+            self._w.flush()
+            self._last_flush_wall = time.monotonic()
 
     def close(self) -> None:
         if self._w is not None:

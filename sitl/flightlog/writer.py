@@ -53,6 +53,10 @@ class DataFlashWriter:
     ``path`` either does not exist or holds a complete log; :meth:`abort` removes the temporary file. As a context
     manager the writer opens on entry, closes on a normal exit and aborts when the block raises.
 
+    ``live=True`` writes at ``path`` itself from the start, as a flight controller writes its log while it flies:
+    what :meth:`flush` has handed to the system is in the file even if the process is killed, :meth:`close` makes it
+    durable, and :meth:`abort` closes the file and keeps what was written (a flight's log is never thrown away).
+
     Parameters
     ----------
     path : str or os.PathLike
@@ -65,6 +69,8 @@ class DataFlashWriter:
         dynamically, which gives logs whose ids differ from 4.6.2's, for testing that readers never rely on ids.
     buffer_bytes : int
         Size of the file buffer.
+    live : bool
+        Write at ``path`` as the records come (see above) instead of a temporary file renamed on close.
 
     Examples
     --------
@@ -74,8 +80,9 @@ class DataFlashWriter:
     """
 
     def __init__(self, path: str | os.PathLike, layouts: Mapping[str, Layout] = LAYOUTS, *,
-                 static_ids: bool = True, buffer_bytes: int = 1 << 20):
+                 static_ids: bool = True, buffer_bytes: int = 1 << 20, live: bool = False):
         self.path = os.fspath(path)
+        self.live = bool(live)
         table = dict(layouts)
         for meta in _META_NAMES:
             if meta in table and table[meta] != LAYOUTS[meta]:
@@ -120,6 +127,10 @@ class DataFlashWriter:
         if self._state != "new":
             raise ValueError(f"{self.path}: a writer is opened once (it is {self._state})")
         folder, base = os.path.split(os.path.abspath(self.path))
+        if self.live:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_BINARY", 0), 0o666)
+            self._open_file(fd, time_us)
+            return self
         for _ in range(100):
             tmp = os.path.join(folder, f".{base}.{secrets.token_hex(6)}.part")
             try:
@@ -130,6 +141,10 @@ class DataFlashWriter:
         else:  # pragma: no cover - 100 collisions of 48 random bits
             raise OSError(f"could not create a temporary file beside {self.path}")
         self.temp_path = tmp
+        self._open_file(fd, time_us)
+        return self
+
+    def _open_file(self, fd: int, time_us: int) -> None:
         self._file = os.fdopen(fd, "wb", buffering=self.buffer_bytes)
         self._state = "open"
         try:
@@ -137,10 +152,18 @@ class DataFlashWriter:
         except BaseException:
             self.abort()
             raise
-        return self
+
+    def flush(self) -> None:
+        """Hand everything written so far to the system (pending record buffers, then the file buffer): from here
+        on it survives the process being killed (not a power cut: :meth:`close` fsyncs)."""
+        if self._state != "open":
+            return
+        for buf in list(self._buffers):
+            buf.flush()
+        self._file.flush()
 
     def close(self) -> None:
-        """Flush pending buffers, make the data durable and move the log to ``path``."""
+        """Flush pending buffers, make the data durable and move the log to ``path`` (a live log is there already)."""
         if self._state != "open":
             if self._state in ("closed", "aborted"):
                 return
@@ -152,8 +175,9 @@ class DataFlashWriter:
             os.fsync(self._file.fileno())
             self._file.close()
             self._file = None
-            os.replace(self.temp_path, self.path)
-            sync_folder_of(self.path)  # the rename on disk too
+            if not self.live:
+                os.replace(self.temp_path, self.path)
+            sync_folder_of(self.path)  # the new name on disk too
             self.temp_path = None
         except BaseException:
             self.abort()
@@ -161,7 +185,8 @@ class DataFlashWriter:
         self._state = "closed"
 
     def abort(self) -> None:
-        """Drop everything written: close and delete the temporary file; ``path`` is left untouched."""
+        """Drop everything written: close and delete the temporary file; ``path`` is left untouched. A ``live``
+        writer keeps its file: whole records up to the failure (the record buffers not yet encoded are dropped)."""
         if self._file is not None:
             try:
                 self._file.close()
