@@ -24,15 +24,22 @@ def firmware_from_version(flight_sw_version: int, flight_custom_version, vendor:
     """The firmware line of an AUTOPILOT_VERSION message, e.g. 'ArduPilot V3.10.0-dev (f2b4e06)'.
 
     ``flight_sw_version`` packs major, minor and patch into its three high bytes and the release type into the low
-    one (ArduPilot's GCS_MAVLINK::send_autopilot_version; the type is MAVLink's FIRMWARE_VERSION_TYPE); ArduPilot
-    copies the first 8 characters of its git hash into ``flight_custom_version``, NUL-padded.
+    one (ArduPilot's GCS_MAVLINK::send_autopilot_version; the type is MAVLink's FIRMWARE_VERSION_TYPE). ArduPilot
+    copies the first 8 characters of its git hash into ``flight_custom_version``, NUL-padded text. PX4 puts binary
+    there instead (``src/modules/mavlink/mavlink_main.cpp``): the little-endian image of its binary git hash with the
+    low 3 bytes replaced by its vendor version, so bytes 3..7 read backwards are the hash's first 10 hex digits.
     """
     v = int(flight_sw_version)
     major, minor, patch, kind = (v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF
     kind_name = _FIRMWARE_TYPES.get(kind, f"type {kind}")
     text = f"{vendor} V{major}.{minor}.{patch}" + ("" if kind_name == "official" else f"-{kind_name}")
-    raw = bytes(int(b) for b in np.asarray(flight_custom_version).reshape(-1)).split(b"\0", 1)[0]
-    githash = raw.decode("ascii", "replace").strip()
+    raw = bytes(int(b) & 0xFF for b in np.asarray(flight_custom_version).reshape(-1))
+    if vendor == "PX4":
+        githash = raw[3:8][::-1].hex() if any(raw[3:8]) else ""
+    else:
+        chars = raw.split(b"\0", 1)[0]
+        printable = all(0x21 <= c < 0x7F for c in chars)
+        githash = chars.decode("ascii") if printable else raw.hex()
     return text + (f" ({githash})" if githash else "")
 
 

@@ -155,3 +155,20 @@ def test_firmware_from_autopilot_version_written_here(tmp_path, version, custom)
     msg = m.recv_match(type="AUTOPILOT_VERSION")
     m.close()
     assert info(p)["firmware"] == _expected_firmware(msg)
+
+
+def test_px4_firmware_hash_is_binary(tmp_path):
+    """PX4 sends its git hash as binary (the little-endian image of the hash, low 3 bytes its vendor version):
+    'PX4 V1.15.0 (30e763b1a2)' from hash 30e763b1a2..., not text."""
+    p = tmp_path / "px4.tlog"
+    mav, out, veh = _vehicle(p)
+    veh.heartbeat_send(2, 12, 0, 0, 4)  # QUADROTOR, PX4
+    veh.attitude_send(1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    githash = 0x30E763B1A2C4D5E6
+    custom = bytearray(((githash & 0xFFFFFFFFFF000000)).to_bytes(8, "little"))
+    custom[0:3] = bytes([1, 2, 3])  # the vendor version PX4 writes over the low bytes
+    veh.autopilot_version_send(0, (1 << 24) | (15 << 16) | (0 << 8) | 255, 0, 0, 0, list(custom), [0] * 8, [0] * 8,
+                               0, 0, 0)
+    veh.attitude_send(1200, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    out.close()
+    assert info(p)["firmware"] == "PX4 V1.15.0 (30e763b1a2)"
