@@ -239,9 +239,16 @@ def _position(ex: Extraction, table, boot_time) -> None:
         if origin is not None and ok.any():
             n, e, d = project_ned(lat[ok], lon[ok], alt[ok], origin)
             about = "the EKF origin" if origin.is_ekf_origin else origin.source
+            down_label = f"GLOBAL_POSITION_INT.alt below {about}"
+            if not origin.is_ekf_origin:
+                # About home or a first fix, down is minus the height above home: ArduPilot's alt is home's altitude
+                # plus relative_alt, and home's altitude is zero until home is set (the swift tlog's alt jumps by
+                # 587 m mid-session), while relative_alt runs on.
+                d = -t.columns["relative_alt"][m][ok] * 1e-3
+                down_label = "minus GLOBAL_POSITION_INT.relative_alt"
             geo_pos = Track.of(ts[ok], (n, e, d), (f"GLOBAL_POSITION_INT.lat projected north of {about}",
                                                 f"GLOBAL_POSITION_INT.lon projected east of {about}",
-                                                f"GLOBAL_POSITION_INT.alt below {about}"), origin)
+                                                down_label), origin)
         # cm/s, NED (common.xml); only with a position, as a message without one carries no estimate.
         vel = [t.columns[f][m][ok].astype(np.float64) * 0.01 for f in ("vx", "vy", "vz")]
         vel[2] = _vz_down(ex, ts[ok], alt[ok], vel[2])

@@ -28,6 +28,8 @@ of type 1), else about the first valid fix. About the origin no offset is applie
 track and the EKF's where both exist is measured and reported (``notes["position_alignment"]``). About home or the
 first fix, the projected track is shifted by that measured offset (the median over the samples where both exist),
 which puts it in the EKF's frame; with no overlap it stays relative to its reference, and a warning says so.
+(A tlog's down about home or a first fix is minus GLOBAL_POSITION_INT.relative_alt, not the altitude difference:
+see :mod:`~logtools.channels.mavlink`.)
 """
 
 from __future__ import annotations

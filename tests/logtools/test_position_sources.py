@@ -139,6 +139,9 @@ def test_swift_tlog_position_from_both_sources():
             seams += 1
             assert np.max(step[ok] - 0.1 * np.nanmax(v[seg])) < HORIZONTAL_TOL_M
     assert seams >= 10
+    # Down has no jump either (alt's 587 m step when home is set is not used about a first fix; measured 2.6 m
+    # between grid points at worst, where relative_alt meets LOCAL_POSITION_NED.z).
+    assert np.nanmax(np.abs(np.diff(df["z_m"].to_numpy()))) < 3.5
 
 
 def test_global_position_alone_after_local_is_removed(tmp_path):
@@ -175,6 +178,11 @@ def test_global_position_alone_after_local_is_removed(tmp_path):
     # which the sign test finds (its correction is recorded); measured 95th percentiles 0.28, 0.20, 0.20 m/s and
     # 0.59, 0.49, 0.71 m/s at worst (different instants, 3-5 Hz): 0.5 and 1 m/s.
     assert any(o.startswith("GLOBAL_POSITION_INT.vz: sent positive up") for o in meta["unit_overrides"])
+    # Down from relative_alt (alt jumps by the home altitude, 587 m, when home is set at 89 s): against
+    # LOCAL_POSITION_NED.z after one shift, measured 2.93 m at worst, 1.05 m at the 95th percentile.
+    assert meta["sources"]["z_m"] == "minus GLOBAL_POSITION_INT.relative_alt"
+    dz = kept[ok, 4] - np.interp(kept[ok, 1], t, df["z_m"].to_numpy())
+    assert np.abs(dz - np.median(dz)).max() < 3.5
     for k, col in ((5, "vx_m_s"), (6, "vy_m_s"), (7, "vz_m_s")):
         dv = kept[ok, k] - np.interp(kept[ok, 1], t, df[col].to_numpy())
         assert np.percentile(np.abs(dv), 95) < 0.5 and np.abs(dv).max() < 1.0, col
