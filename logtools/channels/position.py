@@ -127,10 +127,13 @@ def runs(t: np.ndarray, limit: float | None = None) -> list[tuple[float, float]]
 
 
 def _inside(t: np.ndarray, spans: list[tuple[float, float]]) -> np.ndarray:
-    out = np.zeros(t.shape, bool)
-    for a, b in spans:
-        out |= (t >= a) & (t <= b)
-    return out
+    """Which of the times ``t`` fall in one of the closed intervals ``spans`` (in any order, overlapping or not)."""
+    if not spans:
+        return np.zeros(np.shape(t), bool)
+    iv = np.array(sorted(spans), np.float64)
+    ends = np.maximum.accumulate(iv[:, 1])  # with overlaps: the furthest end reached by any interval so far
+    k = np.searchsorted(iv[:, 0], t, side="right") - 1
+    return (k >= 0) & (t <= ends[np.clip(k, 0, None)])
 
 
 def measure_offset(reference: Track, other: Track) -> tuple[np.ndarray, np.ndarray, int]:
