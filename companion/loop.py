@@ -92,7 +92,7 @@ from companion.limits import NonFiniteSetpoint, SetpointLimits
 from companion.link import Link, LinkError
 from companion.mission_plan import VEHICLE_MISSION, MissionError, mission_from_items
 from companion.summary import FlightStats, download_failure_summary, flight_summary
-from infra.cli import EXIT_DONE, EXIT_FAILSAFE
+from infra.cli import EXIT_DONE, EXIT_FAILSAFE, Stopped
 from infra.mavlink.commands import CMD_DO_SET_MODE, COPTER_MODES
 
 __all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "known_policies", "fetch_vehicle_mission"]
@@ -609,7 +609,9 @@ def fly_link(link: Link, cfg: RunConfig, dashboard=None, on_start=None) -> Fligh
 
     The link's :class:`~companion.link.SetpointLimits` are replaced by the vehicle's (plant tilt, the mission's
     speed limit, the battery window of ``cfg.params``). Exit code 0 when the reference time has been flown, 3 on a
-    failsafe (``FlightResult.reason`` says which). KeyboardInterrupt is a failsafe too. ``on_start()`` is called
+    failsafe (``FlightResult.reason`` says which). KeyboardInterrupt is a failsafe too; a stop signal
+    (:class:`infra.cli.Stopped`, under :func:`infra.cli.stop_signals`) ends the flight the same way with its own
+    exit code, 128 + the signal's number. ``on_start()`` is called
     once the vehicle is armed in GUIDED and the first setpoint is about to go.
 
     ``cfg.mission == "vehicle"``: the mission is downloaded first (:func:`fetch_vehicle_mission`); no answer is exit
@@ -640,6 +642,8 @@ def fly_link(link: Link, cfg: RunConfig, dashboard=None, on_start=None) -> Fligh
         code, f.reason = EXIT_FAILSAFE, f"non-finite setpoint ({exc})"
     except KeyboardInterrupt:
         code, f.reason = EXIT_FAILSAFE, "interrupted"
+    except Stopped as exc:       # SIGINT, SIGTERM, SIGHUP under infra.cli.stop_signals: the same hand-back
+        code, f.reason = exc.exit_code, f"stopped by {exc}"
     except BaseException:
         f.failsafe()               # a bug: leave the vehicle holding on the passive bus, then let it surface
         raise

@@ -26,7 +26,8 @@ inconsistent params.json is exit 2 naming the field; one with ``--lateral vehicl
 
 The summary JSON (``--summary``, also printed on stdout) is written on exit 0 and on exit 3 (what was flown until the
 failsafe). Exit codes as DESIGN.md: 0 done, 2 bad input (one line on stderr, nothing written), 3 link lost or
-failsafe, 1 a bug.
+failsafe, 128 + N stopped by signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP: the battery handed back to passive,
+LOITER asked, the summary and the recording written), 1 a bug.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ import math
 import pathlib
 import sys
 
-from infra.cli import EXIT_DONE, EXIT_USAGE, UsageError, UsageParser, load_params
+from infra.cli import EXIT_DONE, EXIT_USAGE, Stopped, UsageError, UsageParser, load_params, stop_signals
 
 __all__ = ["add_run_parser", "run_cmd"]
 
@@ -207,8 +208,7 @@ def run_cmd(args) -> int:
         sys.stderr.write(f"companion run: {exc}\n")
         return EXIT_USAGE
     from companion.link import Link
-    from companion.loop import RunConfig, fly_link
-    from companion.summary import write_summary
+    from companion.loop import RunConfig
 
     def cfg(policy: str, label: str | None = None) -> RunConfig:
         return RunConfig(policy=policy, lateral=None if args.lateral == "vehicle" else args.lateral,
@@ -218,61 +218,78 @@ def run_cmd(args) -> int:
                          design_params=args.design_params, design_source=args.design_source)
 
     link = Link(args.connect, signing_key=key, battery_transport=args.battery_transport)
+    with stop_signals() as guard:   # the cleanup inside: a signal then does not cut the recording short
+        try:
+            code = _fly_all(args, link, dash, cfg)
+            guard.hold()
+            return guard.exit_code or code  # a signal while the summary was written still ends the run so
+        except Stopped as exc:      # before or between flights (a flight itself ends with its summary)
+            sys.stderr.write(f"companion run: stopped by {exc}\n")
+            return exc.exit_code
+        finally:
+            guard.hold()
+            link.close()
+            if dash is not None:
+                try:
+                    dash.close()
+                except Exception as exc:  # noqa: BLE001 - a viewer gone away must not turn a flight into a crash
+                    sys.stderr.write(f"companion run: dashboard close failed: {exc}\n")
+
+
+def _fly_all(args, link, dash, cfg) -> int:
+    """The flight (and the ``--compare`` flight) on an opened-to-be link; the summary written; the exit code."""
+    from companion.loop import fly_link
+    from companion.summary import write_summary
+
     try:
+        link.open()
+    except OSError as exc:
+        sys.stderr.write(f"companion run: cannot open {args.connect}: {exc.strerror or exc}\n")
+        return EXIT_USAGE
+
+    def started(policy):
+        def say():
+            design = f"; lateral law designed on {args.design_source}" if args.design_source else ""
+            sys.stderr.write(f"companion run: flying {policy} on {args.mission}{design}\n")
+            sys.stderr.flush()
+        return say
+
+    from companion.mission_plan import MissionError
+
+    def fly(policy, label):
         try:
-            link.open()
-        except OSError as exc:
-            sys.stderr.write(f"companion run: cannot open {args.connect}: {exc.strerror or exc}\n")
-            return EXIT_USAGE
+            return fly_link(link, cfg(policy, label=label), dash, on_start=started(policy))
+        except MissionError as exc:
+            raise UsageError(f"--mission {args.mission}: {exc}") from None
 
-        def started(policy):
-            def say():
-                design = f"; lateral law designed on {args.design_source}" if args.design_source else ""
-                sys.stderr.write(f"companion run: flying {policy} on {args.mission}{design}\n")
-                sys.stderr.flush()
-            return say
-
-        from companion.mission_plan import MissionError
-
-        def fly(policy, label):
-            try:
-                return fly_link(link, cfg(policy, label=label), dash, on_start=started(policy))
-            except MissionError as exc:
-                raise UsageError(f"--mission {args.mission}: {exc}") from None
-
-        # dashboard run names: the flight "policy", the --compare flight "baseline" (overlaid in every panel)
+    # dashboard run names: the flight "policy", the --compare flight "baseline" (overlaid in every panel)
+    try:
+        res = fly(args.policy, "policy")
+    except UsageError as exc:
+        sys.stderr.write(f"companion run: {exc}\n")
+        return EXIT_USAGE
+    summary = res.summary
+    code = res.exit_code
+    if code == EXIT_DONE and args.compare:
+        link.forget_vehicle()
+        sys.stderr.write(f"companion run: {args.policy} done; waiting for a new vehicle for --compare "
+                         f"{args.compare}\n")
         try:
-            res = fly(args.policy, "policy")
+            cmp = fly(args.compare, "baseline")
         except UsageError as exc:
             sys.stderr.write(f"companion run: {exc}\n")
             return EXIT_USAGE
-        summary = res.summary
-        code = res.exit_code
-        if code == EXIT_DONE and args.compare:
-            link.forget_vehicle()
-            sys.stderr.write(f"companion run: {args.policy} done; waiting for a new vehicle for --compare "
-                             f"{args.compare}\n")
-            try:
-                cmp = fly(args.compare, "baseline")
-            except UsageError as exc:
-                sys.stderr.write(f"companion run: {exc}\n")
-                return EXIT_USAGE
-            summary = dict(summary, compare=cmp.summary)
-            a, b = summary.get("fuel_used_corrected_l"), cmp.summary.get("fuel_used_corrected_l")
-            summary["saving_vs_passive_pct"] = 100.0 * (b - a) / b if a is not None and b else None
-            code = cmp.exit_code
-            res = cmp
-        if code != EXIT_DONE:
-            sys.stderr.write(f"companion run: failsafe: {res.reason}\n")
-        write_summary(args.summary, summary)
-        return code
-    finally:
-        link.close()
-        if dash is not None:
-            try:
-                dash.close()
-            except Exception as exc:  # noqa: BLE001 - a viewer gone away must not turn a flight into a crash
-                sys.stderr.write(f"companion run: dashboard close failed: {exc}\n")
+        summary = dict(summary, compare=cmp.summary)
+        a, b = summary.get("fuel_used_corrected_l"), cmp.summary.get("fuel_used_corrected_l")
+        summary["saving_vs_passive_pct"] = 100.0 * (b - a) / b if a is not None and b else None
+        code = cmp.exit_code
+        res = cmp
+    if code > 128:
+        sys.stderr.write(f"companion run: {res.reason}: battery back to passive, LOITER asked\n")
+    elif code != EXIT_DONE:
+        sys.stderr.write(f"companion run: failsafe: {res.reason}\n")
+    write_summary(args.summary, summary)
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -48,26 +48,44 @@ class Stopped(BaseException):
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
+class StopGuard:
+    """What :func:`stop_signals` yields: :attr:`signum`, the first stop signal received (None so far), and
+    :meth:`hold`, after which signals are only noted, never raised (call it before the cleanup)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.holding = False
+
+    def hold(self) -> None:
+        self.holding = True
+
+    @property
+    def exit_code(self) -> int | None:
+        return None if self.signum is None else 128 + self.signum
+
+
 @contextlib.contextmanager
 def stop_signals(signals=STOP_SIGNALS):
     """Inside the block, SIGINT, SIGTERM and SIGHUP (what Ctrl-C, ``timeout``, systemd and a closed terminal send)
-    raise :class:`Stopped` once; later ones are ignored, so the cleanup that follows the first runs to its end.
-    The previous handlers are back after the block. Main thread only (Python runs handlers there)."""
-    fired: list[int] = []
+    raise :class:`Stopped` once; later ones (and any after :meth:`StopGuard.hold`) are only noted, so the cleanup
+    runs to its end: put the cleanup inside the block, after ``guard.hold()``. The previous handlers are back after
+    the block. Main thread only (Python runs handlers there)."""
+    guard = StopGuard()
 
     def handler(signum, frame):
-        if fired:
-            return
-        fired.append(signum)
-        raise Stopped(signum)
+        first = guard.signum is None
+        if first:
+            guard.signum = signum
+        if first and not guard.holding:
+            guard.holding = True
+            raise Stopped(signum)
 
     old = {sig: signal.signal(sig, handler) for sig in signals}
     try:
-        yield
+        yield guard
     finally:
-        if not fired:
-            for sig, h in old.items():
-                signal.signal(sig, h)
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def parse_args_or_exit(parser: UsageParser, argv: list[str] | None = None) -> argparse.Namespace:

@@ -186,15 +186,17 @@ def run(args) -> int:
     clock = Clock(speed=None if args.lockstep else args.speed, lockstep=args.lockstep)
     endpoint = MavlinkVehicle(vehicle, outs, clock, signing_key=signing_key)
     stopped = None
-    try:
-        with stop_signals():
+    with stop_signals() as guard:  # the cleanup inside: a signal then does not cut the log short
+        try:
             endpoint.run(duration_s=duration, wall_timeout_s=args.wall_timeout)
-    except Stopped as exc:  # SIGINT, SIGTERM, SIGHUP: a clean stop, the log closed whole up to here
-        stopped = exc.signum
-    finally:
-        endpoint.close()
-        if log is not None:
-            log.close()  # also after an error: the log is written as it flies and is kept up to the failure
+        except Stopped as exc:  # SIGINT, SIGTERM, SIGHUP: a clean stop, the log closed whole up to here
+            stopped = exc.signum
+        finally:
+            guard.hold()
+            endpoint.close()
+            if log is not None:
+                log.close()  # also after an error: the log is written as it flies and is kept up to the failure
+    stopped = stopped or guard.signum
     s = vehicle.state
     sys.stderr.write(f"sitl: {vehicle.steps} periods, t={s.time_s:.1f} s, mode {vehicle.mode}, "
                      f"fuel used {s.fuel_used_l:.3f} l, rejected {dict(sorted(endpoint.counters.items()))}"
