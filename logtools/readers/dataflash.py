@@ -27,6 +27,10 @@ BOOT_BACKSTEP_S = 1.0
 # The clock is looked at on about this many records of that message first, then at full resolution where it stepped
 # back: the search costs about 4 ms on a 20 MB log whatever its length.
 CLOCK_SAMPLES = 1 << 14
+# Columns that say which instance a record is of (EKF core, battery, sensor): such a message runs one clock per
+# instance and a writer may well put one instance's records after another's, so it is the clock reference only
+# when nothing else is timed.
+INSTANCE_COLUMNS = frozenset({"C", "I", "Inst", "Instance", "Core"})
 
 
 def _decode_text(raw: bytes) -> str:
@@ -246,7 +250,8 @@ class DataFlashLog(MappedFile):
 
         A session begins at the start of the file, at an FMT record describing FMT that follows data records (a new
         log's header: concatenated downloads), or where the boot clock of the session's most frequent timed message
-        steps back by more than :data:`BOOT_BACKSTEP_S` (a new boot whose header was lost). Each session's records
+        (without an instance column, :data:`INSTANCE_COLUMNS`) steps back by more than :data:`BOOT_BACKSTEP_S` (a
+        new boot whose header was lost). Each session's records
         are decoded with the FMT layouts in force where they are, i.e. their own log's.
         """
         if self._sessions is None:
@@ -254,18 +259,22 @@ class DataFlashLog(MappedFile):
         return self._sessions
 
     def _reference(self, a: int, b: int) -> np.ndarray | None:
-        """Record numbers of the most frequent timed message among records ``a:b`` (None: no timed message)."""
+        """Record numbers of the most frequent timed message among records ``a:b``, one without an instance column
+        if there is one (None: no timed message)."""
         w = self._file_walk
         fi = w.fmt_index[a:b]
         cnt = np.bincount(fi, minlength=len(w.formats))
         per_name: dict[str, list[int]] = {}
+        single: set[str] = set()
         for i in np.flatnonzero(cnt):
             f = w.formats[int(i)]
             if int(i) != 0 and _time_field(f) is not None:
                 per_name.setdefault(f.name, []).append(int(i))
+                if not INSTANCE_COLUMNS.intersection(f.columns):
+                    single.add(f.name)
         if not per_name:
             return None
-        name = max(per_name, key=lambda k: (sum(int(cnt[i]) for i in per_name[k]), k))
+        name = max(single or per_name, key=lambda k: (sum(int(cnt[i]) for i in per_name[k]), k))
         fis = per_name[name]
         rec = np.flatnonzero(fi == fis[0]) if len(fis) == 1 else np.flatnonzero(np.isin(fi, fis))
         return rec + a

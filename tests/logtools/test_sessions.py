@@ -251,6 +251,22 @@ def test_a_second_log_without_its_header_is_found_by_its_clock_going_back(tmp_pa
         assert ss[0].start_s == ss[1].start_s and ss[0].end_s == ss[1].end_s
 
 
+def test_a_log_written_one_instance_after_another_is_one_session(tmp_path):
+    # Our hybrid writer puts all of XKF1 core 0, then all of core 1 (and BAT instance by instance): the clock of a
+    # message with an instance column goes back between instances without any reboot.
+    from tests.logtools import hybrid_logs
+
+    p = tmp_path / "loeg.bin"
+    hybrid_logs.write_loweheiser(p)
+    with DataFlashLog(p) as log:
+        xkf1 = log.read("XKF1")
+        t = xkf1.columns["TimeUS"].astype(float) * 1e-6
+        assert np.min(np.diff(t)) < -dataflash.BOOT_BACKSTEP_S  # the trap is there
+        assert len(log.sessions()) == 1
+    _, meta = ingest_columns(p)
+    assert meta["notes"]["sessions"] == "1"
+
+
 def test_ulog_with_itself_is_reported_and_each_copy_reads_as_the_log_alone(tmp_path):
     a = small_log("pyulog_sample_appended_multiple.ulg")
     twice = cat(tmp_path / "twice.ulg", a, a)
