@@ -242,6 +242,9 @@ def _identify(args) -> int:
             print(f"  {k:<8} {v['value']:.6g} ± {std if std is None else f'{std:.2g}'} {v.get('unit', '')}")
     for k, v in result.get("load_params", {}).items():          # a log without fuel: the load model
         std = v.get("std")
+        if v.get("value") is None:
+            print(f"  load {k:<16} not identifiable ({v.get('reason', '')})")
+            continue
         tag = "" if v.get("identifiable") else " (not identifiable: fixed)"
         print(f"  load {k:<16} {v['value']:.6g} ± {std if std is None else f'{std:.2g}'} {v.get('unit', '')}{tag}")
     val = result.get("validation", {}).get("load", {}) if "load_params" in result else {}
