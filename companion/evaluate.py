@@ -462,9 +462,9 @@ def design_params_from_identified(model: dict, params: HybridParams, where: str 
     :class:`EvaluationError` naming the field and the constraint it breaks.
 
     A log without fuel (``"fuel_identified": false``) gives null fuel coefficients (α, β, γ must then all be null)
-    and a ``load_model_params`` table (required then): the identified load equation's fields (figure of merit,
-    η, P_aux, rotor area, κ, tip speed) replace the airframe's too, so :func:`forecast_from_load_model` plans the
-    dispatch on it. Use :func:`has_load_model` to tell."""
+    and ``load_model_params`` (required then; null when the log had no power channel): the identified load
+    equation's fields (figure of merit, η, P_aux, rotor area, κ, tip speed) replace the airframe's too, so
+    :func:`forecast_from_load_model` plans the dispatch on it. Use :func:`has_load_model` to tell."""
     if not isinstance(model, dict) or model.get("model") != "hybrid":
         raise EvaluationError(f"{where}: not a hybrid-model identification (\"model\" must be \"hybrid\"; the "
                               f"thesis model's printed equations cannot be linearised for the corrected laws)")
@@ -495,9 +495,9 @@ def design_params_from_identified(model: dict, params: HybridParams, where: str 
             raise EvaluationError(f"{where}: hybrid_model_params.{k} = {vals[k]:g} must be {what}")
     lmp = model.get("load_model_params")
     load = {}
-    if lmp is None and not fuel:
-        raise EvaluationError(f"{where}: no \"load_model_params\" table (a model without fuel carries its load "
-                              f"model there)")
+    if "load_model_params" not in model and not fuel:
+        raise EvaluationError(f"{where}: no \"load_model_params\" (a model without fuel carries its load model "
+                              f"there, or null when the log had none)")
     if lmp is not None:
         if not isinstance(lmp, dict):
             raise EvaluationError(f"{where}: load_model_params must be a table, got {type(lmp).__name__}")

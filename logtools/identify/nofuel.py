@@ -8,7 +8,9 @@ What such a log supports, each with its uncertainty, a cross-check and a held-ba
   fitted apart agree on b (within 3 combined sigma). Validation: fitted on the first 80 %, the model simulated
   open loop over the rest (:func:`logtools.identify.common.validate_held_back`);
 * the **electrical load model** (:mod:`logtools.identify.load`: the load equation of :func:`sitl.model.rotor.load_power_w`
-  fitted to the logged bus power; RMSE in W and R² on the held-back part).
+  fitted to the logged bus power; RMSE in W and R² on the held-back part). A log without a usable power channel (no
+  battery monitor; a generator but no load channel) or whose power the fit cannot follow gets the lateral model
+  alone: the load parameters are then listed as not identifiable with the reason, ``load_model_params`` is null.
 
 The fuel row's parameters (θ0, θ1, α, β, γ, 1/T_f) are listed as not identifiable (no fuel channel). The output has
 the hybrid model's structure (``params``, ``hybrid_model_params`` with the fuel fields null) plus ``load_params`` and
@@ -48,15 +50,16 @@ def has_fuel(df) -> bool:
     return any(c in df.columns and np.isfinite(df[c].to_numpy(float)).mean() > 0.5 for c in FUEL_COLUMNS)
 
 
-def _power_column(df) -> str:
+def _power_column(df) -> tuple[str | None, str | None]:
+    """(the column the load model is fitted to, or None and why not)."""
     for c in ("load_power_w", "batt_power_w"):
         if c in df.columns and np.isfinite(df[c].to_numpy(float)).mean() > 0.5:
             if c == "batt_power_w" and "gen_power_w" in df.columns \
                     and np.isfinite(df["gen_power_w"].to_numpy(float)).mean() > 0.1:
-                raise LogError(None, "the log has a generator but no load_power_w: the battery power is not the "
-                                     "load, the load model cannot be fitted")
-            return c
-    raise LogError(None, "dataset lacks the columns load_power_w or batt_power_w (no battery monitor): no load model")
+                return None, ("the log has a generator but no load_power_w: the battery power is not the load, "
+                              "so there is nothing to fit the load model to")
+            return c, None
+    return None, "no load_power_w or batt_power_w (no battery monitor): nothing to fit the load model to"
 
 
 def _longest_run(t, ok):
@@ -75,8 +78,8 @@ def _longest_run(t, ok):
 
 
 def _prepare(df, segment):
-    pcol = _power_column(df)
-    cols = list(NEEDED) + [pcol]
+    pcol, no_load = _power_column(df)
+    cols = list(NEEDED) + ([pcol] if pcol else [])
     arr, ok, d = select_columns(df, segment, cols)
     if "z_m" in d.columns:
         z = d["z_m"].to_numpy(np.float64)
@@ -84,7 +87,7 @@ def _prepare(df, segment):
     if "roll_rad" in d.columns and "pitch_rad" in d.columns:
         tilt = np.cos(d["roll_rad"].to_numpy(float)) * np.cos(d["pitch_rad"].to_numpy(float))
         ok &= np.isfinite(tilt) & (tilt > math.cos(MAX_TILT_RAD))
-    if ok.any():
+    if ok.any() and pcol:
         # Motors idle (on the ground with a drifting height, disarmed): far below any flying power. The plant's
         # shaft power never falls below 0.4 x hover (LIMITS); a third of the median is well below that.
         ok &= arr[pcol] > IDLE_POWER_FRAC * float(np.median(arr[pcol][ok]))
@@ -95,13 +98,13 @@ def _prepare(df, segment):
     if b - a < MIN_SAMPLES:
         raise LogError(None, f"no gap-free stretch of {MIN_SAMPLES} samples (longest is {b - a})")
     arr = {c: v[a:b] for c, v in arr.items()}
-    for c in ("fx_n", "fy_n", pcol):
+    for c in ("fx_n", "fy_n") + ((pcol,) if pcol else ()):
         if np.std(arr[c]) < 1e-6 * max(1.0, np.abs(arr[c]).mean()):
             raise LogError(None, f"input {c} is constant: not persistently exciting, nothing to identify from")
     for c in ("vx_m_s", "vy_m_s"):
         if np.std(arr[c]) < 1e-3:
             raise LogError(None, f"{c} is constant: the drag is not excited, nothing to identify from")
-    return arr, pcol, (float(arr["time_s"][0]), float(arr["time_s"][-1])), (b - a) < ok.sum()
+    return arr, pcol, no_load, (float(arr["time_s"][0]), float(arr["time_s"][-1])), (b - a) < ok.sum()
 
 
 def _lateral(hybrid, base, d, mass, m_dry):
@@ -143,7 +146,7 @@ def identify_without_fuel(df, segment=None, mass_known_kg: float | None = None,
     """
     from sitl.model import hybrid
 
-    d, pcol, span, trimmed = _prepare(df, segment)
+    d, pcol, no_load, span, trimmed = _prepare(df, segment)
     t = d["time_s"]
     n = t.size
     dt = float(np.median(np.diff(t)))
@@ -218,32 +221,41 @@ def identify_without_fuel(df, segment=None, mass_known_kg: float | None = None,
     air0 = ld.airframe_for(mass, drag_b_x_n_s_m=float(p_lat.b_x_n_s_m), drag_b_y_n_s_m=float(p_lat.b_y_n_s_m),
                            drag_cda_x_m2=float(p_lat.cda_x_m2), drag_cda_y_m2=float(p_lat.cda_y_m2))
     vel = np.column_stack([d["vx_m_s"], d["vy_m_s"], d["vz_m_s"]])
-    try:
-        lres = ld.identify_load(t, d[pcol], mass, vel, (p_lat.wind_x_m_s, p_lat.wind_y_m_s), dt, air0)
-    except ValueError as e:
-        raise LogError(None, f"load model: {e}") from None
-    notes.append(f"load model fitted to {pcol}; rotor disk area {air0.rotor_area_total_m2:.3f} m² (the plant's "
-                 f"disk loading at {mass:g} kg, not identified: FM absorbs it), κ {air0.induced_kappa}, tip speed "
-                 f"{air0.tip_speed_m_s} m/s fixed")
-    cross.update({"load_" + k: v for k, v in lres["cross_check"].items()})
-    validation["load"] = lres["validation"]
+    lres = None
+    if pcol is not None:
+        try:
+            lres = ld.identify_load(t, d[pcol], mass, vel, (p_lat.wind_x_m_s, p_lat.wind_y_m_s), dt, air0)
+        except ValueError as e:
+            no_load = f"the load fit failed on {pcol}: {e}"
+    if lres is not None:
+        notes.append(f"load model fitted to {pcol}; rotor disk area {air0.rotor_area_total_m2:.3f} m² (the plant's "
+                     f"disk loading at {mass:g} kg, not identified: FM absorbs it), κ {air0.induced_kappa}, tip "
+                     f"speed {air0.tip_speed_m_s} m/s fixed")
+        cross.update({"load_" + k: v for k, v in lres["cross_check"].items()})
+        validation["load"] = lres["validation"]
+        air = lres["air"]
+        load_fields = ("rotor_area_total_m2", "figure_of_merit", "eta_motor_esc", "avionics_power_w",
+                       "induced_kappa", "tip_speed_m_s", "shaft_power_floor_frac", "air_density_kg_m3",
+                       "drag_b_x_n_s_m", "drag_b_y_n_s_m", "drag_b_z_n_s_m", "drag_cda_x_m2", "drag_cda_y_m2",
+                       "drag_blend_lo_m_s", "drag_blend_hi_m_s")
+        lmp = {k: float(getattr(air, k)) for k in load_fields}
+        lmp["mass_kg"] = mass
+        load_params = lres["params"]
+    else:
+        notes.append(f"no load model: {no_load}")
+        validation["load"] = {"skipped": no_load}
+        lmp = None
+        load_params = {k: {"value": None, "std": None, "unit": ld.LOAD_UNITS[k], "identifiable": False,
+                           "reason": no_load} for k in ld.LOAD_PARAMS + ("hover_power_w",)}
     if trimmed:
         notes.append("the log has gaps, ground time or tilts beyond 45°: only its longest gap-free airborne "
                      "stretch was used")
     notes.append("no fuel channel: the fuel parameters are not identifiable; companion flies the lateral law on the "
-                 "identified drag and plans the dispatch on the identified load model")
-
-    air = lres["air"]
+                 "identified drag" + (" and plans the dispatch on the identified load model" if lmp else ""))
     hmp = dataclasses.asdict(p_lat)
     for k in ("theta0_kg_s", "theta1_kg_j", "alpha_kg_j", "beta_kg_j", "gamma_kg_j", "inv_t_f_1_s",
               "hover_coeff_w_kg15"):
         hmp[k] = None
-    load_fields = ("rotor_area_total_m2", "figure_of_merit", "eta_motor_esc", "avionics_power_w", "induced_kappa",
-                   "tip_speed_m_s", "shaft_power_floor_frac", "air_density_kg_m3", "drag_b_x_n_s_m",
-                   "drag_b_y_n_s_m", "drag_b_z_n_s_m", "drag_cda_x_m2", "drag_cda_y_m2", "drag_blend_lo_m_s",
-                   "drag_blend_hi_m_s")
-    lmp = {k: float(getattr(air, k)) for k in load_fields}
-    lmp["mass_kg"] = mass
     order = LATERAL_PARAMS + FUEL_PARAMS
     identifiable = [k for k in order if params[k]["identifiable"]]
     out = {
@@ -254,7 +266,7 @@ def identify_without_fuel(df, segment=None, mass_known_kg: float | None = None,
         "params": {k: params[k] for k in order},
         "identifiable": identifiable,
         "not_identifiable": [k for k in order if k not in identifiable],
-        "load_params": lres["params"],
+        "load_params": load_params,
         "load_model_params": lmp,
         "load_power_source": pcol,
         "hybrid_model_params": hmp,
@@ -264,7 +276,7 @@ def identify_without_fuel(df, segment=None, mass_known_kg: float | None = None,
         "trimmed_to_longest_gap_free_stretch": bool(trimmed),
         "cross_check": cross,
         "validation": validation,
-        "fit": {"velocity": vs["fit"], "load": lres["fit"]},
+        "fit": {"velocity": vs["fit"], "load": lres["fit"] if lres else None},
         "method": "velocity: integral equation error (trapezoid windows) + Gauss-Newton through sitl.model.hybrid.f; "
                   "load: Gauss-Newton through sitl.model.rotor.load_power_w; std: Newey-West sandwich. Cross-check: "
                   "the two halves fitted apart; validation: fitted on the first 80 %, scored on the rest",

@@ -199,3 +199,15 @@ def test_companion_evaluate_cli_flies_on_the_fuelless_model(identified, tmp_path
     d = ev.design_params_from_identified(model, p)
     want = ev.evaluate_group("M1", 0, ("mpc",), p, 0.8, design_params=d, plan_load="identified")[0]
     assert float(row["fuel_used_l"]) == pytest.approx(want["fuel_used_l"], rel=1e-5)
+
+
+def test_fuelless_model_without_a_load_model_designs_the_lateral_law_only(identified):
+    """A log without a power channel gives ``"load_model_params": null``: accepted, the drag is set and the
+    airframe's rotor-power fields stay the plant's (nothing to plan the dispatch on but the plant's forecast)."""
+    _, model = identified
+    lateral_only = dict(model, load_model_params=None)
+    p = P.default()
+    d = ev.design_params_from_identified(lateral_only, p)
+    assert not ev.has_load_model(lateral_only)
+    assert d.airframe.drag_b_x_n_s_m == model["hybrid_model_params"]["b_x_n_s_m"]
+    assert d.airframe.figure_of_merit == p.airframe.figure_of_merit

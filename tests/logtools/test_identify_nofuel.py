@@ -173,22 +173,71 @@ def test_load_model_is_the_plant_equation():
     assert up > 0.9 * m * 9.80665 * 1.0 / a.eta_motor_esc
 
 
-def test_no_power_channel_is_a_clean_error():
-    """A dataset with position and forces but no battery monitor: LogError naming the missing columns."""
+def _lateral_only_dataset(seed=0, n=3000, m=2.0, b=(0.5, 0.8)):
+    """m v̇ = F − b v simulated at 100 Hz and sampled at 10 Hz (5 min), the force a smooth random sequence, the
+    velocity with 0.02 m/s of white noise: a log with position, velocity and forces but no power channel."""
     import pandas as pd
 
+    rng = np.random.default_rng(seed)
+    h, per = 0.01, 10
+    steps = n * per
+    F = np.zeros((steps, 2))
+    for k in range(1, steps):                       # AR(1), ~2 s correlation, ~3 N
+        F[k] = 0.995 * F[k - 1] + rng.normal(0, 0.3, 2)
+    v = np.zeros((steps, 2))
+    x = np.zeros((steps, 2))
+    for k in range(1, steps):
+        v[k] = v[k - 1] + h * (F[k - 1] - np.array(b) * v[k - 1]) / m
+        x[k] = x[k - 1] + h * v[k - 1]
+    s = slice(0, steps, per)
+    t = np.arange(n) * h * per
+    noise = rng.normal(0, 0.02, (n, 2))
+    return pd.DataFrame({"time_s": t, "x_m": x[s, 0], "y_m": x[s, 1], "z_m": np.full(n, -10.0),
+                         "vx_m_s": v[s, 0] + noise[:, 0], "vy_m_s": v[s, 1] + noise[:, 1], "vz_m_s": np.zeros(n),
+                         "fx_n": F[s, 0], "fy_n": F[s, 1]})
+
+
+def test_no_power_channel_gives_the_lateral_model_alone():
+    """Without a battery monitor the lateral model is still identified (b recovered within 5 %: the 10 Hz sampling
+    of a force that changes within a sample and the velocity noise), and the load model is listed as not
+    identifiable with the reason; with a generator but no load channel likewise (the battery is not the load)."""
     from logtools.identify import identify
 
-    n = 600
-    t = np.arange(n) * 0.1
-    rng = np.random.default_rng(0)
-    df = pd.DataFrame({"time_s": t, "x_m": np.cumsum(rng.normal(0, 0.1, n)), "y_m": np.cumsum(rng.normal(0, 0.1, n)),
-                       "z_m": np.full(n, -10.0), "vx_m_s": rng.normal(0, 1, n), "vy_m_s": rng.normal(0, 1, n),
-                       "vz_m_s": np.zeros(n), "fx_n": rng.normal(0, 5, n), "fy_n": rng.normal(0, 5, n)})
-    with pytest.raises(LogError, match="load_power_w or batt_power_w"):
+    df = _lateral_only_dataset()
+    r = identify(df, mass_known_kg=2.0)
+    assert r["fuel_identified"] is False and r["load_model_params"] is None
+    for k, truth in (("b_x", 0.5), ("b_y", 0.8)):
+        v = r["params"][k]
+        assert abs(v["value"] - truth) < 0.05 * truth, v
+    for v in r["load_params"].values():
+        assert v["identifiable"] is False and "no battery monitor" in v["reason"]
+    assert "skipped" in r["validation"]["load"]
+    rng = np.random.default_rng(1)
+    df["batt_power_w"] = 100.0 + rng.normal(0, 5, len(df))
+    df["gen_power_w"] = 300.0 + rng.normal(0, 5, len(df))
+    r = identify(df, mass_known_kg=2.0)
+    assert r["load_model_params"] is None
+    assert all("generator but no load_power_w" in v["reason"] for v in r["load_params"].values())
+
+
+def test_too_little_flight_is_a_clean_error():
+    """On the ground all the time (height under 1 m): LogError, as with fuel."""
+    from logtools.identify import identify
+
+    df = _lateral_only_dataset(n=600)
+    df["z_m"] = -0.5
+    with pytest.raises(LogError, match="too few complete airborne samples"):
         identify(df, mass_known_kg=2.0)
-    # a generator on the bus without a load channel: the battery is not the load, said so
-    df["batt_power_w"] = 100.0 + rng.normal(0, 5, n)
-    df["gen_power_w"] = 300.0 + rng.normal(0, 5, n)
-    with pytest.raises(LogError, match="generator but no load_power_w"):
-        identify(df, mass_known_kg=2.0)
+
+
+def test_cli_on_a_lateral_only_dataset_exits_0(tmp_path):
+    """The whole command on a dataset written in the canonical format: exit 0, the load model reported as not
+    identifiable in the output and on stdout."""
+    from logtools.dataset import write_parquet
+
+    ds = tmp_path / "lat.parquet"
+    write_parquet(_lateral_only_dataset(), {"mass_kg": 2.0, "sources": {
+        "fx_n": "thrust from attitude, m = 2 kg", "fy_n": "thrust from attitude, m = 2 kg"}}, str(ds))
+    res, stdout = _identify(ds, tmp_path)
+    assert res["params"]["m_dry"]["fixed_to"] == 2.0 and res["load_model_params"] is None
+    assert "load hover_power_w    not identifiable (no load_power_w" in stdout
