@@ -336,3 +336,19 @@ def test_cli_info_lists_the_sessions(tmp_path):
     d = json.loads(run("info", both, "--json").stdout)
     assert len(d["sessions"]) == 2 and d["notes"]["session"] == "2"
     assert d["sessions"][1]["duration_s"] == pytest.approx(700.64, abs=0.01)  # beast's IMU span
+
+
+def test_cli_session_on_a_ulog_holding_two_logs(tmp_path):
+    a, b = small_log("pyulog_sample_appended_multiple.ulg"), small_log("pyulog_sample_px4_events.ulg")
+    both = cat(tmp_path / "both.ulg", a, b)
+    res = run("ingest", both, "-o", tmp_path / "first.parquet", "--session", "1", "-q")
+    assert res.returncode == 0, res.stderr
+    df, meta = read_parquet(str(tmp_path / "first.parquet"))
+    cols, _ = ingest_columns(a)
+    assert np.array_equal(df["roll_rad"].to_numpy(), cols["roll_rad"], equal_nan=True)
+    assert meta["notes"]["session"] == "1" and meta["notes"]["sessions"] == "2"
+    # The default is the longer flight (31 s against 10 s on their clocks), the second.
+    res = run("ingest", both, "-o", tmp_path / "d.parquet", "-q")
+    assert res.returncode == 0 and "the dataset holds session 2" in res.stderr and "the longest" in res.stderr
+    res = run("ingest", both, "-o", tmp_path / "x.parquet", "--session", "3")
+    assert res.returncode == 2 and "no boot session 3" in res.stderr and not (tmp_path / "x.parquet").exists()
