@@ -93,7 +93,7 @@ from companion.link import Link, LinkError
 from companion.mission_plan import VEHICLE_MISSION, MissionError, mission_from_items
 from companion.summary import FlightStats, download_failure_summary, flight_summary
 from infra.cli import EXIT_DONE, EXIT_FAILSAFE, Stopped
-from infra.mavlink.commands import CMD_DO_SET_MODE, COPTER_MODES
+from infra.mavlink.commands import CMD_DO_SET_MODE, COPTER_MODES, LOCKSTEP_IGNORED_TEXT, LOCKSTEP_WAITING_TEXT
 
 __all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "known_policies", "fetch_vehicle_mission"]
 
@@ -212,6 +212,7 @@ class _Flight:
         self.estimate = None           # the last companion.estimator.Estimate
         self._est_t = math.nan         # vehicle time of the last LOCAL_POSITION_NED the estimator took
         self._est_vd = math.nan
+        self._texts_seen = 0           # STATUSTEXTs looked at for a lockstep mismatch
 
     # -------------------------------------------------------------------------------------------------- setup
     def setup(self) -> None:
@@ -229,14 +230,27 @@ class _Flight:
         if cfg.lockstep:
             for name in STREAMS:      # a snapshot now: in lockstep nothing is due until the clock moves
                 link.request_message(name)
-        if not link.wait_for(lambda: all(k in link.tel.last_seen for k in ("LOCAL_POSITION_NED", "BATTERY_STATUS0",
-                                                                            "GENERATOR_STATUS", "EFI_STATUS")), 5.0):
+        def have_all():
+            return all(k in link.tel.last_seen for k in ("LOCAL_POSITION_NED", "BATTERY_STATUS0", "GENERATOR_STATUS",
+                                                          "EFI_STATUS"))
+
+        waits = (lambda: not cfg.lockstep and _said(link, LOCKSTEP_WAITING_TEXT))
+        if not link.wait_for(lambda: have_all() or waits(), 5.0) or not have_all():
+            if waits():               # nobody ticks its clock: the real cause, named
+                raise _Failsafe("the vehicle waits for lockstep ticks: add --lockstep")
             raise _Failsafe("the vehicle sent no LOCAL_POSITION_NED/BATTERY_STATUS/GENERATOR_STATUS/EFI_STATUS")
         tel = link.tel
+        t_still = tel.time_boot_s
         # the pack's own 1 % SOC once, then coulomb counting from here (see the module docstring)
         self.soc_initial = self.soc_start = self.soc = tel.batt_remaining
         self.consumed0 = tel.batt_consumed_ah
         self._make_policy()           # the forecast flight takes a second or two: before the vehicle is armed
+        if cfg.lockstep:
+            link.poll(0.05)
+            if tel.time_boot_s > t_still + 1e-6:  # a lockstep vehicle's clock stands still until it is ticked
+                link.send_tick()      # ignored there, and it makes the vehicle name the mismatch on its side too
+                raise _Failsafe("the vehicle runs on its own clock, not in lockstep: drop --lockstep (or start the "
+                                "vehicle with --lockstep)")
         # the harness's cascade speed limit, in WPNAV_SPEED's cm/s (clamped to the parameter's range)
         if not link.set_param("WPNAV_SPEED", float(min(max(round(self.speed_limit * 100.0), 20), 2000))):
             link.count("param_refused")
@@ -452,6 +466,11 @@ class _Flight:
         deadline = start + self.cfg.lockstep_wait_s
         lpn_at = None
         while True:
+            if tel.counts.get("STATUSTEXT", 0) != self._texts_seen:  # a vehicle on its own clock says so
+                self._texts_seen = tel.counts.get("STATUSTEXT", 0)
+                if _said(link, LOCKSTEP_IGNORED_TEXT):
+                    raise _Failsafe("the vehicle runs on its own clock, not in lockstep: drop --lockstep (or start "
+                                    "the vehicle with --lockstep)")
             now = time.monotonic()
             if tel.time_boot_s > t_prev + 1e-6:
                 if lpn_at is None:
@@ -602,6 +621,11 @@ class _Flight:
 
 class _Failsafe(Exception):
     pass
+
+
+def _said(link: Link, text: str) -> bool:
+    """Whether the vehicle sent a STATUSTEXT starting with ``text`` (of the last ones the link keeps)."""
+    return any(t.startswith(text) for _, t in link.statustext)
 
 
 def fly_link(link: Link, cfg: RunConfig, dashboard=None, on_start=None) -> FlightResult:

@@ -185,6 +185,7 @@ def run(args) -> int:
         vehicle.arm(True)
     clock = Clock(speed=None if args.lockstep else args.speed, lockstep=args.lockstep)
     endpoint = MavlinkVehicle(vehicle, outs, clock, signing_key=signing_key)
+    endpoint.on_notice = lambda text: (sys.stderr.write(f"sitl: {text}\n"), sys.stderr.flush())
     stopped = None
     with stop_signals() as guard:  # the cleanup inside: a signal then does not cut the log short
         try:

@@ -39,3 +39,11 @@ MISSION_TYPE_MISSION = 0
 #: ArduCopter custom_mode numbers (ArduCopter/mode.h) of the modes our vehicle flies.
 COPTER_MODES = {"STABILIZE": 0, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
 MODE_NAMES = {v: k for k, v in COPTER_MODES.items()}
+
+
+# Our lockstep protocol's two STATUSTEXTs (each within MAVLink's 50 characters), so that each end of a mismatched
+# link can name the mismatch: a lockstep vehicle says the first each wall second until its clock is first ticked; a
+# vehicle on its own clock says the second when a lockstep tick (a SET_POSITION_TARGET_LOCAL_NED that ignores
+# everything) reaches it.
+LOCKSTEP_WAITING_TEXT = "Lockstep: waiting for clock ticks"
+LOCKSTEP_IGNORED_TEXT = "Lockstep ticks ignored: not in lockstep"

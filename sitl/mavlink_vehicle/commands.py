@@ -16,7 +16,7 @@ import numpy as np
 from infra.mavlink import dialect
 from infra.mavlink.commands import (ARM_FORCE_MAGIC, CMD_COMPONENT_ARM_DISARM, CMD_DO_CHANGE_SPEED,
                                     CMD_DO_ENGINE_CONTROL, CMD_DO_GRIPPER, CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE,
-                                    CMD_LOWEHEISER_SET_STATE, CMD_MISSION_START, CMD_NAV_LAND,
+                                    CMD_LOWEHEISER_SET_STATE, CMD_MISSION_START, CMD_NAV_LAND, LOCKSTEP_IGNORED_TEXT,
                                     CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                     CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, MODE_NAMES, RESULT_ACCEPTED,
                                     RESULT_DENIED, RESULT_FAILED, RESULT_UNSUPPORTED)
@@ -184,7 +184,11 @@ class CommandHandler:
         mask = msg.type_mask
         if mask & (MASK_POS | MASK_VEL | MASK_ACC | MASK_YAW | MASK_YAW_RATE) == \
                 (MASK_POS | MASK_VEL | MASK_ACC | MASK_YAW | MASK_YAW_RATE):
-            return  # a pure clock tick
+            if not self.ep.clock.lockstep:  # a pure clock tick, for a clock this vehicle does not have
+                self.ep.count("lockstep_tick_ignored")
+                self.ep.notice("a companion sends lockstep clock ticks, but this vehicle runs on its own clock: "
+                               "start it with --lockstep (or the companion without)", LOCKSTEP_IGNORED_TEXT)
+            return
         groups = {}
         for key, bits, vals, limit in (("pos", MASK_POS, (msg.x, msg.y, msg.z), MAX_ABS_POS_M),
                                        ("vel", MASK_VEL, (msg.vx, msg.vy, msg.vz), MAX_ABS_VEL_M_S),

@@ -42,6 +42,7 @@ import time
 from dataclasses import dataclass
 
 from infra.mavlink import dialect
+from infra.mavlink.commands import LOCKSTEP_WAITING_TEXT
 from infra.mavlink.frames import HOME
 from infra.mavlink.signing import (UNSIGNED_ACCEPTED_IDS, check_signing_key, enable_signing, has_signature,
                                    signature_matches, signing_timestamp_now)
@@ -133,6 +134,9 @@ class MavlinkVehicle:
         #: lockstep only: wall seconds without any message from the companion, once it has started the clock,
         #: after which :meth:`run` gives up and sets ``link_lost`` (the CLI exits 3)
         self.link_timeout_s: float | None = 10.0
+        #: one-line notices for the operator (the CLI prints them on stderr), each said once; see :meth:`notice`
+        self.notices: list[str] = []
+        self.on_notice = None
         self.link_lost = False
         self._last_rx_wall = -math.inf
 
@@ -188,6 +192,15 @@ class MavlinkVehicle:
     def count(self, what: str) -> None:
         self.counters[what] = self.counters.get(what, 0) + 1
 
+    def notice(self, text: str, statustext: str) -> None:
+        """Tell the operator once (``on_notice(text)``, the CLI's stderr line), and the GCS (``statustext``)."""
+        if text in self.notices:
+            return
+        self.notices.append(text)
+        if self.on_notice is not None:
+            self.on_notice(text)
+        self.statustext(statustext[:50], 4)
+
     # ---------------------------------------------------------------------------------------------- sending
     def send(self, msg, link: _Link | None = None) -> None:
         buf = msg.pack(self.enc)
@@ -239,6 +252,9 @@ class MavlinkVehicle:
         if now - self._last_hb_wall >= 1.0:
             self._last_hb_wall = now
             self.send_named("HEARTBEAT")
+            if self.clock.lockstep and self._ticks == 0:
+                # what a companion without --lockstep needs to be told: nothing moves until it ticks the clock
+                self.statustext(LOCKSTEP_WAITING_TEXT, 6)
 
     def _report_events(self) -> None:
         v = self.vehicle

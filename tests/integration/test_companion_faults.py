@@ -367,3 +367,34 @@ def test_setpoints_are_clamped_and_nan_is_never_sent():
         assert (link.sent_setpoints, link.sent_battery) == n
     finally:
         link.close()
+
+
+# ----------------------------------------------------------------------------------- lockstep on one end only
+def test_a_companion_without_lockstep_against_a_lockstep_vehicle_names_the_cause(tmp_path, procs):
+    """The vehicle waits for clock ticks nobody sends: the companion says so in one line (exit 3), within its
+    5 s set-up wait; it used to blame a missing LOCAL_POSITION_NED."""
+    port = free_port()
+    procs.append(Proc(vehicle(port, 30.0, "--lockstep", wall_timeout=30), "vehicle"))
+    c = Proc(companion(port, "passive", 10.0, tmp_path / "s.json"), "companion")
+    procs.append(c)
+    assert c.wait(timeout=40) == 3, c.stderr
+    lines = [ln for ln in c.err_lines if "failsafe" in ln]
+    assert lines == ["companion run: failsafe: the vehicle waits for lockstep ticks: add --lockstep\n"], c.stderr
+    assert "Traceback" not in c.stderr
+
+
+def test_a_lockstep_companion_against_a_vehicle_on_its_own_clock_is_told_by_both(tmp_path, procs):
+    """Ticks reach a vehicle that runs in real time: the vehicle prints one line naming it (and says so over the
+    link), and the companion fails safe naming it too."""
+    port = free_port()
+    v = Proc(vehicle(port, 30.0, "--speed", "1", wall_timeout=30), "vehicle")
+    procs.append(v)
+    c = Proc(companion(port, "passive", 10.0, tmp_path / "s.json", "--lockstep"), "companion")
+    procs.append(c)
+    assert c.wait(timeout=40) == 3, c.stderr
+    lines = [ln for ln in c.err_lines if "failsafe" in ln]
+    assert lines == ["companion run: failsafe: the vehicle runs on its own clock, not in lockstep: drop --lockstep "
+                     "(or start the vehicle with --lockstep)\n"], c.stderr
+    assert v.wait_line("this vehicle runs on its own clock: start it with --lockstep", timeout=5), v.stderr
+    said = [ln for ln in v.err_lines if "lockstep clock ticks" in ln]
+    assert len(said) == 1, v.stderr                       # once, however many ticks came
