@@ -51,9 +51,10 @@ reference is built from (the rules are that module's). A vehicle without a missi
 express) raises :class:`companion.mission_plan.MissionError` (``companion run``: exit 2); a download the vehicle
 does not answer is a failsafe (exit 3, a short summary).
 
-Identified design model (``RunConfig.design_params``): the lateral laws are designed on it (their ``reset``), while
-the limits, the dispatch policy, the estimator and the accounting stay on ``RunConfig.params``; the summary's
-``lateral_design_model`` says which ("identified" / "plant", None without a lateral law).
+Identified design model (``RunConfig.design_params``): the lateral laws are designed on it (their ``reset``), and with
+``plan_load="identified"`` the dispatch's mission-plan load forecast comes from its load model, while the limits, the
+policy's own physics, the estimator and the accounting stay on ``RunConfig.params``; the summary's
+``lateral_design_model`` ("identified" / "plant", None without a lateral law) and ``dispatch_plan_load`` say which.
 
 Failsafes (exit code 3): no new LOCAL_POSITION_NED for ``stale_periods`` periods (lockstep: ``lockstep_wait_s`` of
 wall time after a tick), no HEARTBEAT for ``heartbeat_timeout_s`` (both judged only once this process has listened
@@ -156,6 +157,8 @@ class RunConfig:
     #                                            "filtered" (both from the estimator) or "raw" telemetry
     design_params: object | None = None
     design_source: str | None = None
+    plan_load: str = "plant"             # "identified": the dispatch's load forecast from design_params' load
+    #                                      model (companion.evaluate.forecast_from_load_model), as evaluate does
 
 
 @dataclass
@@ -300,10 +303,15 @@ class _Flight:
         cfg, p = self.cfg, self.params
         soc0 = self.soc_start
         downloaded = self.mission.name == VEHICLE_MISSION
-        key = (self.mission.name, self.mission.seed, self.mission.waypoints if downloaded else None, p, round(soc0, 6))
+        identified = cfg.plan_load == "identified"
+        if identified and cfg.design_params is None:
+            raise ValueError("plan_load 'identified' needs the identified model (design_params)")
+        key = (self.mission.name, self.mission.seed, self.mission.waypoints if downloaded else None, p, round(soc0, 6),
+               cfg.design_params if identified else None)
         plan = _PLANS.get(key)
         if plan is None:
-            forecast = ev.forecast_load(self.mission, p, soc0)
+            forecast = (ev.forecast_from_load_model(self.mission, cfg.design_params) if identified
+                        else ev.forecast_load(self.mission, p, soc0))
             try:
                 lp = opt.optimal_dispatch_lp(forecast, PLAN_DT_S, p, soc0)
                 try:

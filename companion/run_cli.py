@@ -20,9 +20,12 @@ mission"), one that does not answer the download exit 3.
 ``--params`` may be given twice: the plant (a preset name or a .toml file; default ``default``) and an identified
 model, the ``params.json`` of ``logtools identify --model hybrid`` (recognised by its .json suffix or a leading
 ``{``). The lateral laws (lqr-*) are then designed on the identified model (its drag, through
-:func:`companion.evaluate.design_params_from_identified`) while the limits, the dispatch policy and the estimator
-use the plant; the summary's ``lateral_design_model`` is ``"identified"`` (``lateral_design_source`` the file). An
-inconsistent params.json is exit 2 naming the field; one with ``--lateral vehicle`` (no law to design) too.
+:func:`companion.evaluate.design_params_from_identified`), and when it carries a load model (``logtools identify``
+on a log without fuel) the dispatch plans on that load (:func:`companion.evaluate.forecast_from_load_model`), while
+the limits, the policy's physics and the estimator use the plant; the summary's ``lateral_design_model`` is
+``"identified"`` (``lateral_design_source`` the file) and ``dispatch_plan_load`` says what the dispatch planned on.
+An inconsistent params.json is exit 2 naming the field; one with neither a load model nor a lateral law to design
+(``--lateral vehicle``) too.
 
 The summary JSON (``--summary``, also printed on stdout) is written on exit 0 and on exit 3 (what was flown until the
 failsafe). Exit codes as DESIGN.md: 0 done, 2 bad input (one line on stderr, nothing written), 3 link lost or
@@ -113,7 +116,7 @@ def _load_design(spec: str, params):
     except json.JSONDecodeError as exc:
         raise UsageError(f"--params {spec}: not JSON ({exc})") from None
     try:
-        return ev.design_params_from_identified(model, params, spec)
+        return ev.design_params_from_identified(model, params, spec), ev.has_load_model(model)
     except ev.EvaluationError as exc:
         raise UsageError(f"--params {exc}") from None
 
@@ -159,12 +162,14 @@ def _validate(args):
             raise UsageError(f"--mission: {exc}") from None
     plant_spec, ident_spec = _split_params(args.params)
     params = load_params(plant_spec)
-    design = None
+    design, args.plan_load = None, "plant"
     if ident_spec is not None:
-        if args.lateral == "vehicle" and args.policy not in ("lqr-blind", "lqr-aware"):
-            raise UsageError(f"--params {ident_spec}: an identified model is for the lqr-* lateral laws, "
-                                f"and --lateral vehicle flies none")
-        design = _load_design(ident_spec, params)
+        design, has_load = _load_design(ident_spec, params)
+        if has_load:
+            args.plan_load = "identified"  # the dispatch plans on its load model, as companion evaluate --model does
+        elif args.lateral == "vehicle" and args.policy not in ("lqr-blind", "lqr-aware"):
+            raise UsageError(f"--params {ident_spec}: a model without a load model is for the lqr-* lateral laws, "
+                             f"and --lateral vehicle flies none")
     args.design_params, args.design_source = design, ident_spec
     key = None
     if args.signing_key is not None:
@@ -215,7 +220,8 @@ def run_cmd(args) -> int:
                          params=params, mission=args.mission, seed=args.seed, rate_hz=args.rate,
                          lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
                          connect_timeout_s=args.connect_timeout, stale_periods=args.stale_periods, label=label,
-                         design_params=args.design_params, design_source=args.design_source)
+                         design_params=args.design_params, design_source=args.design_source,
+                         plan_load=args.plan_load)
 
     link = Link(args.connect, signing_key=key, battery_transport=args.battery_transport)
     with stop_signals() as guard:   # the cleanup inside: a signal then does not cut the recording short

@@ -18,7 +18,8 @@ seconds flown per wall second of the loop, set-up excluded), policy, lateral, mi
 lockstep, duration_s, flown_s, steps, link_counters (stale/duplicate packets dropped, ...), estimator_outliers
 (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step time), estimator (its
 other counters), lateral_state, lateral_design_model ("identified" / "plant", None without a lateral law),
-lateral_design_source, mission_source, mission_duration_s, setpoints_sent and battery_setpoints_sent. A value that is
+lateral_design_source, dispatch_plan_load ("plant" / "identified": what the dispatch's load forecast came from),
+mission_source, mission_duration_s, setpoints_sent and battery_setpoints_sent. A value that is
 not finite is None (JSON has no NaN).
 """
 
@@ -123,6 +124,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                lateral_design_model=(("identified" if cfg.design_params is not None else "plant")
                                      if lateral_law_flown else None),
                lateral_design_source=cfg.design_source,
+               dispatch_plan_load=cfg.plan_load,
                mission_source="vehicle" if mission.name == VEHICLE_MISSION else "named",
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,

@@ -211,3 +211,31 @@ def test_fuelless_model_without_a_load_model_designs_the_lateral_law_only(identi
     assert not ev.has_load_model(lateral_only)
     assert d.airframe.drag_b_x_n_s_m == model["hybrid_model_params"]["b_x_n_s_m"]
     assert d.airframe.figure_of_merit == p.airframe.figure_of_merit
+
+
+def test_companion_run_plans_its_dispatch_on_the_identified_load(identified, tmp_path):
+    """``companion run --params params.json`` (with a load model) against a lockstep vehicle: the flight's dispatch
+    is planned on the identified load (``dispatch_plan_load``), which moves the plan's energy price against the same
+    flight planned on the plant's forecast; both fly their 5 s to exit 0."""
+    path, _ = identified
+    got = {}
+    for label, extra in (("identified", ["--params", str(path)]), ("plant", [])):
+        port = free_port()
+        v = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mission", "M1", "--lockstep", "--armed-guided",
+                              "--out", f"udp:127.0.0.1:{port}", "--duration", "30", "--wall-timeout", "60"],
+                             cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            summary = tmp_path / f"{label}.json"
+            r = run("companion", "run", "--connect", f"udpin:127.0.0.1:{port}", "--policy", "ecms", "--mission", "M1",
+                    "--lockstep", "--duration", "5", "--connect-timeout", "20", "--summary", summary, *extra,
+                    timeout=120)
+            assert r.returncode == 0, r.stderr
+            got[label] = json.loads(summary.read_text())
+        finally:
+            v.terminate()
+            v.wait(20)
+    assert got["identified"]["dispatch_plan_load"] == "identified" and got["plant"]["dispatch_plan_load"] == "plant"
+    assert got["identified"]["lateral_design_source"] == str(path)
+    # the identified load forecast differs from the plant's by about 1 % on M1 (test above), so the plan's price
+    # of battery energy moves; equal prices would mean the forecast never reached the policy
+    assert got["identified"]["lambda"] != pytest.approx(got["plant"]["lambda"], rel=1e-6)
