@@ -33,6 +33,8 @@ UNIT_OVERRIDES: dict[tuple[str, str], tuple[str, float]] = {
     ("IEFC", "Tank"): ("fraction", 1.0),  # 0..1 despite the % label
     ("IE24", "FUEL"): ("fraction", 1.0),  # 0..1; the logged multiplier 1e2 would make it percent
     ("POS", "Lng"): ("deglongitude", 1.0),  # 3.6-era logs reuse 'U' (us) for longitude; 'L' carries its own scale
+    ("GPS", "Lng"): ("deglongitude", 1.0),  # the same 3.6-era label, on GPS and ORGN too
+    ("ORGN", "Lng"): ("deglongitude", 1.0),
 }
 # Format characters that carry their own scaling (c C e E L): the reader has applied it, and FMTU never adds one.
 _SCALED_FORMATS = frozenset(c for c, spec in FORMAT_CHARS.items() if spec.scale != 1.0)
