@@ -258,6 +258,8 @@ class Link:
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.count("bad_data")
+                if "signature" in str(getattr(msg, "reason", "")):
+                    self.count("bad_signature")   # unsigned, wrongly signed or replayed: dropped, counted
                 continue
             if msg.get_srcSystem() != self.target_system:
                 self.count("other_system")
