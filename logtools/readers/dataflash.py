@@ -25,8 +25,8 @@ from logtools.readers.mapped import MappedFile
 # than jitter (s). Records of one type are written in time order; a reboot restarts the clock near zero.
 BOOT_BACKSTEP_S = 1.0
 # The clock is looked at on about this many records of that message first, then at full resolution where it stepped
-# back: the search costs about 4 ms on a 20 MB log whatever its length.
-CLOCK_SAMPLES = 1 << 14
+# back (each sample costs a page of the file read again, which the walk has let go).
+CLOCK_SAMPLES = 1 << 12
 # Columns that say which instance a record is of (EKF core, battery, sensor): such a message runs one clock per
 # instance and a writer may well put one instance's records after another's, so it is the clock reference only
 # when nothing else is timed.
@@ -263,7 +263,10 @@ class DataFlashLog(MappedFile):
         if there is one (None: no timed message)."""
         w = self._file_walk
         fi = w.fmt_index[a:b]
-        cnt = np.bincount(fi, minlength=len(w.formats))
+        if (a, b) == (0, int(fi.size)) and self._walk is w:  # the whole file: the counts the decoder uses too
+            cnt = self._format_counts()
+        else:
+            cnt = np.bincount(fi, minlength=len(w.formats))
         per_name: dict[str, list[int]] = {}
         single: set[str] = set()
         for i in np.flatnonzero(cnt):
@@ -360,8 +363,8 @@ class DataFlashLog(MappedFile):
                                                                       w.skipped_bytes, w.truncated_tail, w.end_offset)
         self._walk = walk
         self.session = index
-        self.__dict__.pop("_offs_cache", None)
-        self.__dict__.pop("_used", None)
+        for k in ("_offs_cache", "_used", "_fcounts"):
+            self.__dict__.pop(k, None)
         return self
 
     def formats_by_name(self) -> dict[str, list[MessageFormat]]:
@@ -392,9 +395,15 @@ class DataFlashLog(MappedFile):
             cache[fi] = self._walk.offsets[self._walk.fmt_index == fi]
         return cache[fi]
 
+    def _format_counts(self) -> np.ndarray:
+        """Records per layout (index into the walk's formats) of the records read."""
+        if "_fcounts" not in self.__dict__:
+            self._fcounts = np.bincount(self._walk.fmt_index, minlength=len(self._walk.formats))
+        return self._fcounts
+
     def _used_formats(self) -> np.ndarray:
         if "_used" not in self.__dict__:
-            self._used = np.flatnonzero(np.bincount(self._walk.fmt_index, minlength=len(self._walk.formats)))
+            self._used = np.flatnonzero(self._format_counts())
         return self._used
 
     def _tables_for(self, name: str, fields=None) -> list[MessageTable]:
