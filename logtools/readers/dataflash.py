@@ -263,7 +263,7 @@ class DataFlashLog(MappedFile):
         if there is one (None: no timed message)."""
         w = self._file_walk
         fi = w.fmt_index[a:b]
-        if (a, b) == (0, int(fi.size)) and self._walk is w:  # the whole file: the counts the decoder uses too
+        if a == 0 and b == int(w.fmt_index.size) and self._walk is w:  # the whole file: the decoder's counts
             cnt = self._format_counts()
         else:
             cnt = np.bincount(fi, minlength=len(w.formats))
