@@ -9,7 +9,10 @@ What this module adds on top of ``client.submit``:
 - a bounded window of jobs in flight (one per worker thread), so 100 000 jobs never sit in the scheduler at once and
   the client holds only the small result of each finished job;
 - one retry per job, for an exception raised by the job or a worker that died under it (``KilledWorker``); the second
-  failure is reported, the other jobs go on. On the local cluster a worker runs one job at a time and the scheduler
+  failure is reported, the other jobs go on. The retry of a job whose worker died waits until the scheduler's set
+  of workers has been still for :data:`SETTLE_S` and one of them is idle, and goes to that one: when several workers
+  die at nearly the same time, a retry is never handed to a worker that is already dying (it would die with it and
+  fail a good job). On the local cluster a worker runs one job at a time and the scheduler
   holds no second one (see :data:`WINDOW_PER_THREAD`; ``allowed-failures`` 0), so a worker that dies takes only the job that
   killed it. An external scheduler keeps its own settings (its default retries a killed job three times first);
 - local workers end with this process, even when it is killed (``PR_SET_PDEATHSIG``).
@@ -36,6 +39,15 @@ WINDOW_PER_THREAD = 1
 
 #: Seconds to wait for an external scheduler and its first worker.
 CONNECT_TIMEOUT_S = 10.0
+
+#: A killed job's retry waits until the scheduler's worker set has not changed for this long (every death near the
+#: first one is known by then: a local worker's death is seen within milliseconds, its nanny restarts it in ~1 s) ...
+SETTLE_S = 0.5
+#: ... and gives up, reporting the job failed, when no worker is idle for this long.
+NO_WORKER_TIMEOUT_S = 120.0
+#: A local worker whose nanny has not brought it back within this long is replaced (Dask's nanny sometimes gives up
+#: restarting a worker killed in the same instant as another: measured 1 round in ~15 here).
+REVIVE_AFTER_S = 3.0
 
 
 @dataclass
@@ -148,6 +160,36 @@ class Cluster:
                     pass
         self.client = self._cluster = None
 
+    def revive_local_workers(self) -> int:
+        """On the local cluster, replace the workers that are gone and were not restarted (their nanny has no live
+        process); returns how many were replaced. An external scheduler's workers are its own business (0)."""
+        cl = self._cluster
+        if cl is None:
+            return 0
+        dead = [name for name, w in list(cl.workers.items())
+                if getattr(w, "process", None) is None or not w.process.is_alive()]
+        for name in dead:
+            cl.worker_spec.pop(name, None)
+        if dead:
+            cl.scale(self.workers)        # new names: the dead ones are closed, fresh ones started
+        return len(dead)
+
+    def _whole(self) -> None:
+        """The local cluster at its size before a run: workers still restarting get :data:`REVIVE_AFTER_S`, then
+        those whose nanny gave up are replaced (and waited for, briefly: a run also goes on with fewer)."""
+        if self._cluster is None or len(self.client.nthreads()) >= self.workers:
+            return
+        try:
+            self.client.wait_for_workers(self.workers, timeout=REVIVE_AFTER_S)
+            return
+        except Exception:               # TimeoutError / WorkerStartTimeoutError, by distributed version
+            pass
+        if self.revive_local_workers():
+            try:
+                self.client.wait_for_workers(self.workers, timeout=CONNECT_TIMEOUT_S)
+            except Exception:
+                pass
+
     # ------------------------------------------------------------------ running
     def map(self, fn: Callable, items: Iterable[tuple[str, tuple]], on_result: Callable[[str, Any], None],
             retries: int = 1) -> RunStats:
@@ -159,17 +201,54 @@ class Cluster:
         from distributed import as_completed
 
         t0 = time.perf_counter()
+        self._whole()
         stats = RunStats(workers=len(self.client.nthreads()))
         pending = iter(items)
         args_of: dict[str, tuple] = {}
         attempts: dict[str, int] = {}
         ac = as_completed()
 
-        def submit(key: str, args: tuple) -> None:
+        def submit(key: str, args: tuple, worker: str | None = None) -> None:
             n = attempts.get(key, 0) + 1
             attempts[key] = n
             args_of[key] = args
-            ac.add(self.client.submit(fn, *args, key=f"{key}#{n}", pure=False, retries=0))
+            where = {} if worker is None else {"workers": [worker], "allow_other_workers": True}
+            ac.add(self.client.submit(fn, *args, key=f"{key}#{n}", pure=False, retries=0, **where))
+
+        held: list[str] = []           # killed jobs waiting for a settled cluster with an idle worker
+        settle = {"workers": frozenset(self.client.nthreads()), "since": time.monotonic(), "held_since": None}
+
+        def fail(key: str, error: str) -> None:
+            stats.failed += 1
+            args_of.pop(key, None)
+            failure = JobFailure(key, error, attempts[key])
+            stats.failures.append(failure)
+            on_result(key, failure)
+
+        def release_held() -> None:
+            now = time.monotonic()
+            workers = frozenset(self.client.nthreads())
+            if workers != settle["workers"]:
+                settle["workers"], settle["since"] = workers, now
+            if self._cluster is not None and len(workers) < self.workers and \
+                    now - settle["since"] >= REVIVE_AFTER_S and now - settle.get("revived", 0.0) >= REVIVE_AFTER_S:
+                settle["revived"] = now
+                self.revive_local_workers()
+            if workers and now - settle["since"] >= SETTLE_S:
+                busy = self.client.processing()
+                for w in sorted(workers):
+                    if not held:
+                        break
+                    if not busy.get(w):
+                        stats.retried += 1
+                        key = held.pop(0)
+                        submit(key, args_of[key], w)
+            if held and now - settle["held_since"] > NO_WORKER_TIMEOUT_S:
+                while held:
+                    fail(held.pop(0), f"its worker process died and no worker was free to retry it on within "
+                                      f"{NO_WORKER_TIMEOUT_S:g} s")
+            if not held:
+                settle["held_since"] = None
 
         def top_up() -> None:
             # the window follows the workers alive now: while a dead one restarts, the others are not doubled up
@@ -184,29 +263,37 @@ class Cluster:
                 submit(key, args)
 
         top_up()
-        while not ac.is_empty():
-            fut = next(ac)
-            key = fut.key.rsplit("#", 1)[0]
-            if fut.status == "finished":
-                result = fut.result()
-                stats.done += 1
-                args_of.pop(key, None)
-                on_result(key, result)
+        while not ac.is_empty() or held:
+            if held:                   # poll: the held retries are released between results
+                release_held()
+                batch = ac.next_batch(block=False) if not ac.is_empty() else []
+                if not batch:
+                    time.sleep(0.02)
+                    continue
             else:
-                try:
-                    exc = fut.exception()
-                except Exception as e:          # the future itself could not be read back
-                    exc = e
-                if attempts[key] <= retries:
-                    stats.retried += 1
-                    submit(key, args_of[key])
-                else:
-                    stats.failed += 1
+                batch = [next(ac)]
+            for fut in batch:
+                key = fut.key.rsplit("#", 1)[0]
+                if fut.status == "finished":
+                    result = fut.result()
+                    stats.done += 1
                     args_of.pop(key, None)
-                    failure = JobFailure(key, describe_job_failure(exc), attempts[key])
-                    stats.failures.append(failure)
-                    on_result(key, failure)
-            fut.release()
+                    on_result(key, result)
+                else:
+                    try:
+                        exc = fut.exception()
+                    except Exception as e:          # the future itself could not be read back
+                        exc = e
+                    if attempts[key] > retries:
+                        fail(key, describe_job_failure(exc))
+                    elif type(exc).__name__ == "KilledWorker":
+                        held.append(key)            # retried once the cluster has settled (see SETTLE_S)
+                        if settle["held_since"] is None:
+                            settle["held_since"] = time.monotonic()
+                    else:
+                        stats.retried += 1
+                        submit(key, args_of[key])
+                fut.release()
             top_up()
         stats.wall_s = time.perf_counter() - t0
         return stats

@@ -81,6 +81,10 @@ def _prepare(df, segment):
     pcol, no_load = _power_column(df)
     cols = list(NEEDED) + ([pcol] if pcol else [])
     arr, ok, d = select_columns(df, segment, cols)
+    empty = [c for c in cols if not np.isfinite(arr[c]).any()]
+    if empty:  # name what is missing rather than count the samples it leaves
+        hint = " (the force inputs: ingest the log with --mass-kg)" if {"fx_n", "fy_n"} & set(empty) else ""
+        raise LogError(None, "dataset has no data in the columns " + ", ".join(empty) + hint)
     if "z_m" in d.columns:
         z = d["z_m"].to_numpy(np.float64)
         ok &= np.isfinite(z) & (-z > AIRBORNE_M)

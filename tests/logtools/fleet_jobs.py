@@ -34,3 +34,15 @@ def busy(key: str, seconds: float) -> tuple[int, float, float]:
 def die_or_busy(key: str, *args):
     """``die_always`` for the key "always", else ``busy``."""
     return die_always(key) if key == "always" else busy(key, *args)
+
+
+def hold_first_time(marker_dir: str, key: str) -> tuple[str, int]:
+    """The first run for ``key`` writes this worker's pid to a marker and holds the worker (up to 60 s, for a test
+    to kill it); a later run returns ``(key, pid)`` at once."""
+    marker = os.path.join(marker_dir, key)
+    if not os.path.exists(marker):
+        with open(marker + ".tmp", "w") as f:
+            f.write(str(os.getpid()))
+        os.replace(marker + ".tmp", marker)
+        time.sleep(60.0)
+    return key, os.getpid()

@@ -229,8 +229,7 @@ def test_worker_deaths_are_retried_once_and_one_job_runs_per_worker(tmp_path):
 
     got = {}
     with Cluster(workers=2) as c:
-        # one at a time: two workers dying in the same instant can hand a retry to the second before the
-        # scheduler knows it is dead (that retry is then lost too: a known limit, README "Fleets")
+        # one at a time here; two workers dying at once: test_two_workers_killed_in_the_same_instant_lose_no_job
         for k in range(2):
             stats = c.map(fleet_jobs.die_once, [(f"once{k}", (str(tmp_path), f"once{k}"))], got.__setitem__)
             assert stats.done == 1 and stats.retried == 1 and got[f"once{k}"] == f"once{k}"
@@ -250,6 +249,45 @@ def test_worker_deaths_are_retried_once_and_one_job_runs_per_worker(tmp_path):
         got.clear()
         stats = c.map(fleet_jobs.raise_always, [("r", ("r",))], got.__setitem__)
         assert got["r"].error == "RuntimeError: reader bug on r" and stats.retried == 1
+
+
+#: Two deaths this close: the first job's retry reaches the scheduler while the second worker, still taken for alive
+#: (and busy), is the only one there, so the retry is queued on it and dies with it.
+GAP_S = 0.1
+
+
+def test_two_workers_killed_in_the_same_instant_lose_no_job(tmp_path):
+    """Both workers SIGKILLed back to back while each holds a job: the retries wait until the scheduler has live
+    workers again (the nanny restarts them), so neither retry goes to a worker that is already dead, and both jobs
+    are done (issue 14, item 5). Repeated 3 times: the race this closes was one in a few."""
+    import threading
+
+    from infra.cluster import Cluster
+    from tests.logtools import fleet_jobs
+
+    with Cluster(workers=2) as c:
+        for rep in range(3):
+            d = tmp_path / f"rep{rep}"
+            d.mkdir()
+            keys = [f"a{rep}", f"b{rep}"]
+
+            def kill_both():
+                deadline = time.monotonic() + 60
+                while time.monotonic() < deadline and not all((d / k).exists() for k in keys):
+                    time.sleep(0.01)
+                pids = [int((d / k).read_text()) for k in keys]
+                os.kill(pids[0], signal.SIGKILL)
+                time.sleep(GAP_S)                         # what "the same instant" is to a power cut or an OOM kill
+                os.kill(pids[1], signal.SIGKILL)
+
+            killer = threading.Thread(target=kill_both, daemon=True)
+            killer.start()
+            got = {}
+            stats = c.map(fleet_jobs.hold_first_time, [(k, (str(d), k)) for k in keys], got.__setitem__)
+            killer.join(10)
+            assert stats.workers == 2, "each round starts with the cluster whole (Cluster.map revives it)"
+            assert stats.failed == 0 and stats.done == 2 and stats.retried == 2, (rep, got)
+            assert sorted(got) == keys and all(got[k][0] == k for k in keys)
 
 
 def test_bad_options_and_empty_folders(tmp_path, capsys):
@@ -371,7 +409,9 @@ def test_identify_a_folder_same_bytes_in_process_and_on_2_workers_and_resumable(
     for f in ref:
         assert filecmp.cmp(tmp_path / "inproc" / f, tmp_path / "w2" / f, shallow=False), f
     rows = {r["file"]: r for r in _table(tmp_path / "w2" / fleet.IDENTIFY_TABLE)}
-    assert rows["px4.parquet"]["status"] == "error" and "lacks the columns" in rows["px4.parquet"]["error"]
+    px4 = rows["px4.parquet"]              # no mass given at ingest: no force inputs, named as such
+    assert px4["status"] == "error" and "no data in the columns fx_n, fy_n" in px4["error"] \
+        and "--mass-kg" in px4["error"], px4["error"]
     assert rows["broken.parquet"]["status"] == "error" and "not a Parquet dataset" in rows["broken.parquet"]["error"]
     for f in ("f3.parquet", "vehicle_a/f1.parquet", "vehicle_a/f2.parquet"):
         r = rows[f]
