@@ -17,7 +17,9 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
-TYPES = ["XKF1", "NKF1", "EKF1", "ATT", "BAT", "CURR", "GEN", "RICH", "LOEG", "EFI", "IEFC", "IE24", "PARM", "MSG"]
+#: What the canonical dataset reads (logtools.channels): EKF, attitude, the position fallbacks, power, generators.
+TYPES = ["XKF1", "NKF1", "EKF1", "ATT", "POS", "GPS", "ORGN", "BAT", "CURR", "GEN", "RICH", "LOEG", "EFI", "IEFC",
+         "IE24", "PARM", "MSG"]
 
 
 def anchor_pymavlink(path: str) -> int:

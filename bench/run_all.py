@@ -18,7 +18,7 @@ import pathlib
 import re
 import sys
 
-BENCHES = ["bench.bench_ingest", "bench.bench_tlog", "bench.bench_memory", "bench.bench_dataflash_writer",
+BENCHES = ["bench.bench_ingest", "bench.bench_startup", "bench.bench_tlog", "bench.bench_memory", "bench.bench_dataflash_writer",
            "bench.bench_sitl", "bench.bench_identify", "bench.bench_dispatch",
            "bench.bench_companion_loop", "bench.bench_fleet"]
 DOC = pathlib.Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
