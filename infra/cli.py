@@ -71,6 +71,11 @@ def stop_signals(signals=STOP_SIGNALS):
     runs to its end: put the cleanup inside the block, after ``guard.hold()``. The previous handlers are back after
     the block. Main thread only (Python runs handlers there)."""
     guard = StopGuard()
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield guard                     # signals reach the main thread only: nothing to install here
+        return
 
     def handler(signum, frame):
         first = guard.signum is None

@@ -16,7 +16,8 @@ file that logtools did not write (unless ``--force``), several inputs to a file 
 written are refused before any work, with one line and exit 2.
 
 Exit codes (DESIGN.md): 0 done; 2 bad input or usage, with one line on stderr naming the file and the problem and no
-partial output (a folder run: 2 when any input was bad or failed); 130 interrupted; 1 a bug.
+partial output (a folder run: 2 when any input was bad or failed); 128 + N stopped by signal N (130 Ctrl-C, 143
+SIGTERM, 129 SIGHUP: the output in progress is removed, the workers closed, what is done stays); 1 a bug.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import math
 import os
 import sys
 
-from infra.cli import UsageParser, parse_args_or_exit
+from infra.cli import Stopped, UsageParser, parse_args_or_exit, stop_signals
 from infra.errors import LogError
 
 
@@ -319,24 +320,28 @@ def _info(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args_or_exit(_parser(), argv)  # a usage error: one line and exit 2, like every other bad input
-    try:
-        if args.command == "ingest":
-            return _ingest(args)
-        if args.command == "info":
-            return _info(args)
-        if args.command == "identify":
-            return _identify(args)
-        if args.command == "report":
-            return _report(args)
-        if args.command == "view":
-            from logtools.view import view_cmd
-            return view_cmd(args)
-    except LogError as e:
-        sys.stderr.write(f"logtools: {e.line()}\n")
-        return 2
-    except KeyboardInterrupt:
-        sys.stderr.write("logtools: interrupted\n")
-        return 130
+    with stop_signals():
+        try:
+            if args.command == "ingest":
+                return _ingest(args)
+            if args.command == "info":
+                return _info(args)
+            if args.command == "identify":
+                return _identify(args)
+            if args.command == "report":
+                return _report(args)
+            if args.command == "view":
+                from logtools.view import view_cmd
+                return view_cmd(args)
+        except LogError as e:
+            sys.stderr.write(f"logtools: {e.line()}\n")
+            return 2
+        except KeyboardInterrupt:
+            sys.stderr.write("logtools: interrupted\n")
+            return 130
+        except Stopped as exc:       # SIGTERM, SIGHUP (and SIGINT): outputs in progress removed, workers closed
+            sys.stderr.write(f"logtools: stopped by {exc}\n")
+            return exc.exit_code
     return 1
 
 

@@ -196,6 +196,51 @@ def test_a_killed_run_leaves_no_half_written_file_and_no_worker(tmp_path):
         assert filecmp.cmp(out / f, clean / f, shallow=False), f
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_a_stop_signal_ends_a_folder_run_cleanly(tmp_path, sig):
+    """SIGTERM/SIGHUP to ``logtools ingest --workers 2`` mid-run (issue 14): one line, exit 128 + N, no worker left,
+    every output present complete (equal to a clean run's), and the next run finishes the job."""
+    import psutil
+
+    src = tmp_path / "logs"
+    src.mkdir()
+    for k in range(30):
+        shutil.copy(small_log("spark404_log.bin"), src / f"{k:08d}.BIN")
+    clean = tmp_path / "clean"
+    assert main(["ingest", str(src), "-o", str(clean), "-q"]) == 0
+    out = tmp_path / "out"
+    proc = subprocess.Popen([PY, "-m", "logtools.cli", "ingest", str(src), "-o", str(out), "--workers", "2", "-q"],
+                            cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if out.exists() and len([f for f in os.listdir(out) if f.endswith(".parquet")
+                                     and not f.startswith(".")]) >= 3:
+                break
+            time.sleep(0.01)
+        else:
+            pytest.fail("no output within 60 s")
+        children = psutil.Process(proc.pid).children(recursive=True)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 128 + sig, err
+    assert err.strip().splitlines()[-1] == f"logtools: stopped by {signal.Signals(sig).name}", err
+    assert "Traceback" not in err
+    gone, alive = psutil.wait_procs(children, timeout=10)
+    for c in alive:
+        c.kill()
+    assert not alive, "workers left running"
+    for f in [f for f in os.listdir(out) if f.endswith(".parquet") and not f.startswith(".")]:
+        assert filecmp.cmp(out / f, clean / f, shallow=False), f
+    assert main(["ingest", str(src), "-o", str(out), "-q"]) == 0
+    assert _outputs(out) == _outputs(clean)
+
+
 def test_a_reader_bug_is_retried_once_then_reported_and_the_rest_goes_on(logs, tmp_path, monkeypatch, capsys):
     import logtools.pipeline
 
