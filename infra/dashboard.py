@@ -22,8 +22,8 @@ written on :meth:`Dashboard.close`.
 
 Modes
 -----
-``"save"``: ``target`` is an ``.rrd`` path; data goes to a temporary file beside it, renamed to ``target`` on
-:meth:`~Dashboard.close` (so a reader never sees a half-written recording). ``"connect"``: ``target`` is a
+``"save"``: ``target`` is an ``.rrd`` path, written as the data comes (like a flight log: a killed process leaves
+its recording up to the last fraction of a second), closed with its footer and fsync'ed by :meth:`~Dashboard.close`. ``"connect"``: ``target`` is a
 ``rerun+http://HOST:PORT/proxy`` URL of a running viewer or ``rerun --serve-web`` server. ``"spawn"``: starts the
 native viewer listening on 127.0.0.1 only (a free port) and streams to it, if a display is present (``DISPLAY`` or
 ``WAYLAND_DISPLAY``); without a display it falls back to ``"save"``: to ``target`` if one is given (an ``.rrd``
@@ -46,7 +46,7 @@ import time
 
 import numpy as np
 
-from infra.files import install, new_temp_file
+from infra.files import sync_folder_of, sync_path
 from sitl.model.state import PLANT
 
 TIMELINE = "flight_time"
@@ -215,7 +215,6 @@ class Dashboard:
         self.path: str | None = None  # the .rrd written (save, or spawn without a display)
         self.url: str | None = None  # the gRPC URL streamed to (connect, spawn)
         self.viewer_pid: int | None = None  # the native viewer spawned (left running on close)
-        self._tmp: str | None = None
         self._closed = False
         self._styled: set[str] = set()
         self._tracks: dict[str, list[np.ndarray]] = {}
@@ -246,8 +245,10 @@ class Dashboard:
         bp = build_blueprint(compare)
         if mode == "save":
             self.path = os.path.abspath(target)
-            self._tmp = new_temp_file(os.path.dirname(self.path), ".rrd")
-            self.rec.save(self._tmp, default_blueprint=bp)
+            # at its own name from the start, as a flight log: Rerun's file sink writes each batch (every
+            # RERUN_FLUSH_TICK_SECS, 0.2 s by default) as it comes, so a killed process leaves its recording up to
+            # then (it reads back with RrdReader.stream, without the footer close() writes)
+            self.rec.save(self.path, default_blueprint=bp)
         elif mode == "connect":
             self.url = target
             self.rec.connect_grpc(target, default_blueprint=bp)
@@ -368,7 +369,7 @@ class Dashboard:
 
     # -- end -------------------------------------------------------------------------------------------------------
     def close(self) -> None:
-        """Write the flown tracks, flush, and (save) rename the recording to its final name. Idempotent."""
+        """Write the flown tracks, flush, and (save) close the recording durably (footer, fsync). Idempotent."""
         if self.rec is None or self._closed:
             self._closed = True
             return
@@ -381,9 +382,9 @@ class Dashboard:
                                                                      radii=[rr.Radius.ui_points(1.0)]), static=True)
         self.rec.flush()
         self.rec.disconnect()  # drops the file sink: the footer is written and the file closed
-        if self._tmp is not None:
-            install(self._tmp, self.path)
-            self._tmp = None
+        if self.path is not None and os.path.exists(self.path):
+            sync_path(self.path)
+            sync_folder_of(self.path)
 
     def __enter__(self) -> Dashboard:
         return self

@@ -79,3 +79,24 @@ def test_a_signal_mid_flight_hands_back_and_writes_everything(tmp_path, procs, m
     while (m := log.recv_match(type="MODE")) is not None:
         modes.append(m.ModeNum)
     assert modes and modes[-1] in (COPTER_MODES["GUIDED"], COPTER_MODES["LOITER"]), modes
+
+
+def test_a_killed_companion_leaves_its_recording_up_to_the_kill(tmp_path, procs):
+    """SIGKILL to a real-time `companion run --rerun-save F.rrd` mid-flight: F.rrd is there and reads back (without
+    the footer a clean close writes) with the steps flown until about a second before the kill."""
+    from tests.integration.flights import companion
+
+    port = free_port()
+    procs.append(Proc(vehicle(port, 60.0, "--speed", "1", wall_timeout=60), "vehicle"))
+    rrd = tmp_path / "flight.rrd"
+    c = Proc(companion(port, "decentralized", 60.0, tmp_path / "s.json", "--rerun-save", str(rrd)), "companion")
+    procs.append(c)
+    assert c.wait_line("flying decentralized", timeout=40), c.stderr
+    import time
+    time.sleep(3.0)                                   # about 30 steps at 10 Hz
+    os.kill(c.p.pid, signal.SIGKILL)
+    c.wait(timeout=10)
+    assert rrd.exists()
+    _, _, chunks, _ = read_rrd(rrd)
+    t, soc = scalars(chunks, "/battery/soc/policy")
+    assert soc.size >= 15, soc.size                   # 3 s flown, less Rerun's batching and a second of slack
