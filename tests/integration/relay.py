@@ -141,3 +141,51 @@ class LossyRelay:
                 self._flush(time.monotonic())
         except BaseException as exc:  # noqa: BLE001 - reported by stop()
             self.error = exc
+
+
+class Router:
+    """A radio's traffic merged, as mavlink-router or MAVProxy merge it: whatever reaches :attr:`port` (the vehicle,
+    and a third party at ``forger_addr``) goes to the companion from one address; the companion's traffic goes to the
+    vehicle only. ``inspect("up", data)`` sees what the companion sends."""
+
+    def __init__(self, companion_port: int, forger_addr, inspect=None):
+        self.out = ("127.0.0.1", companion_port)
+        self.forger_addr = forger_addr
+        self.radio = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # what vehicle and forger send to
+        self.radio.bind(("127.0.0.1", 0))
+        self.port = self.radio.getsockname()[1]
+        self.ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # what the companion sees
+        self.ground.bind(("127.0.0.1", 0))
+        self.vehicle = None
+        self.forwarded_forged = 0
+        self.inspect = inspect
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        end = time.monotonic() + 90.0
+        while not self._stop.is_set() and time.monotonic() < end:
+            ready, _, _ = select.select([self.radio, self.ground], [], [], 0.05)
+            for s in ready:
+                data, addr = s.recvfrom(65535)
+                if s is self.radio:
+                    if addr == self.forger_addr:
+                        self.forwarded_forged += 1
+                    else:
+                        self.vehicle = addr
+                    self.ground.sendto(data, self.out)
+                else:
+                    if self.inspect is not None:
+                        self.inspect("up", data)
+                    if self.vehicle is not None:
+                        self.radio.sendto(data, self.vehicle)
+
+    def __enter__(self):
+        self._t.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._t.join(5)
+        self.radio.close()
+        self.ground.close()

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import select
 import socket
 import threading
 import time
@@ -19,6 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from infra.mavlink import dialect  # noqa: E402
 from infra.mavlink.signing import enable_signing, signing_timestamp_now  # noqa: E402
 from tests.integration.flights import Proc, companion, vehicle  # noqa: E402
+from tests.integration.relay import Router  # noqa: E402
 from tests.net import free_port  # noqa: E402
 
 KEY = bytes(range(1, 33))
@@ -26,48 +26,6 @@ WRONG = bytes(range(7, 39))
 FUTURE = 10 * 365 * 24 * 3600 * 100_000   # ten years ahead, in signing units (10 us)
 FORGED_MAX = 5000                        # bounded: at most this many forged frames, at most FORGE_S of them
 FORGE_S = 4.0
-
-
-class Router:
-    """Vehicle and forger in, one address out to the companion; the companion's traffic goes to the vehicle only."""
-
-    def __init__(self, companion_port: int, forger_addr):
-        self.out = ("127.0.0.1", companion_port)
-        self.forger_addr = forger_addr
-        self.radio = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)   # what vehicle and forger send to
-        self.radio.bind(("127.0.0.1", 0))
-        self.port = self.radio.getsockname()[1]
-        self.ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # what the companion sees
-        self.ground.bind(("127.0.0.1", 0))
-        self.vehicle = None
-        self.forwarded_forged = 0
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self):
-        end = time.monotonic() + 90.0
-        while not self._stop.is_set() and time.monotonic() < end:
-            ready, _, _ = select.select([self.radio, self.ground], [], [], 0.05)
-            for s in ready:
-                data, addr = s.recvfrom(65535)
-                if s is self.radio:
-                    if addr == self.forger_addr:
-                        self.forwarded_forged += 1
-                    else:
-                        self.vehicle = addr
-                    self.ground.sendto(data, self.out)
-                elif self.vehicle is not None:
-                    self.radio.sendto(data, self.vehicle)
-
-    def __enter__(self):
-        self._t.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._t.join(5)
-        self.radio.close()
-        self.ground.close()
 
 
 def _forge(sock, router_port, start: threading.Event, sent: list):
