@@ -46,7 +46,7 @@ def _forge(sock, router_port, start: threading.Event, sent: list):
     sent.append(n)
 
 
-def test_a_forger_mid_flight_is_dropped_and_the_flight_completes(tmp_path, procs):
+def test_a_forger_mid_flight_is_dropped_and_m1_is_flown_to_its_end(tmp_path, procs):
     keyf = tmp_path / "k.key"
     keyf.write_bytes(KEY)
     cport = free_port()
@@ -56,10 +56,10 @@ def test_a_forger_mid_flight_is_dropped_and_the_flight_completes(tmp_path, procs
     try:
         with Router(cport, forger.getsockname()) as router:
             summary = tmp_path / "s.json"
-            c = Proc(companion(cport, "decentralized", 200.0, summary, "--lockstep", "--signing-key", str(keyf)),
+            c = Proc(companion(cport, "decentralized", 600.0, summary, "--lockstep", "--signing-key", str(keyf)),
                      "companion")
             procs.append(c)
-            procs.append(Proc(vehicle(router.port, 300.0, "--lockstep", "--signing-key", str(keyf),
+            procs.append(Proc(vehicle(router.port, 700.0, "--lockstep", "--signing-key", str(keyf),
                                       wall_timeout=60), "vehicle"))
             t = threading.Thread(target=_forge, args=(forger, router.port, start, sent), daemon=True)
             t.start()
@@ -71,7 +71,7 @@ def test_a_forger_mid_flight_is_dropped_and_the_flight_completes(tmp_path, procs
         forger.close()
     assert rc == 0, c.stderr
     s = json.loads(summary.read_text())
-    assert s["steps"] == 2000 and s["exit_code"] == 0
+    assert s["steps"] == 6000 and s["exit_code"] == 0      # the whole of M1 (600 s at 10 Hz)
     forged = router.forwarded_forged
     assert sent and forged > 200, (sent, forged)
     # every forged frame that reached the companion while it listened is counted as dropped for its signature
