@@ -21,7 +21,7 @@ import pathlib
 import shutil
 import sys
 
-from infra.cli import EXIT_USAGE, UsageError, UsageParser, load_params
+from infra.cli import EXIT_USAGE, Stopped, UsageError, UsageParser, load_params, stop_signals
 from infra.errors import LogError
 from infra.files import install, new_temp_dir
 
@@ -182,20 +182,24 @@ def _markdown(args, missions, spec, params, rows) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    try:
-        args = build_parser().parse_args(argv)
-        if args.command == "evaluate":
-            return evaluate_cmd(args)
-        if args.command == "run":
-            from companion.run_cli import run_cmd
-            return run_cmd(args)
-        raise UsageError("expected a subcommand: evaluate or run")
-    except UsageError as exc:
-        sys.stderr.write(f"companion: {exc}\n")
-        return EXIT_USAGE
-    except LogError as exc:                     # e.g. --scheduler unreachable
-        sys.stderr.write(f"companion: {exc.line()}\n")
-        return EXIT_USAGE
+    with stop_signals():                        # `run` installs its own (the flight's hand-back) inside
+        try:
+            args = build_parser().parse_args(argv)
+            if args.command == "evaluate":
+                return evaluate_cmd(args)
+            if args.command == "run":
+                from companion.run_cli import run_cmd
+                return run_cmd(args)
+            raise UsageError("expected a subcommand: evaluate or run")
+        except UsageError as exc:
+            sys.stderr.write(f"companion: {exc}\n")
+            return EXIT_USAGE
+        except LogError as exc:                 # e.g. --scheduler unreachable
+            sys.stderr.write(f"companion: {exc.line()}\n")
+            return EXIT_USAGE
+        except Stopped as exc:                  # evaluate: the workers closed, no partial output
+            sys.stderr.write(f"companion: stopped by {exc}\n")
+            return exc.exit_code
 
 
 if __name__ == "__main__":

@@ -313,14 +313,15 @@ def test_outputs_get_the_users_umask_not_private_modes(tmp_path):
 
 
 def test_killed_evaluate_leaves_no_workers_behind(tmp_path):
-    """SIGTERM to `companion evaluate` (2 worker processes): its workers end with it, within 10 s."""
+    """SIGTERM to `companion evaluate` (2 worker processes): its workers end with it, within 10 s; it says so in one
+    line and exits 143."""
     import signal
     import time
     import psutil
     out = tmp_path / "r.csv"
     proc = subprocess.Popen([sys.executable, "-m", "companion.cli", "evaluate", "--missions", "M3", "--seeds", "2",
                              "--workers", "2", "-q", "-o", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.PIPE, text=True)
     try:
         parent = psutil.Process(proc.pid)
         deadline = time.monotonic() + 60.0
@@ -331,9 +332,10 @@ def test_killed_evaluate_leaves_no_workers_behind(tmp_path):
         assert len(kids) >= 2, "the pool never started"
         time.sleep(1.0)
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=10)
+        _, err = proc.communicate(timeout=10)
         gone, alive = psutil.wait_procs(kids, timeout=10)
         assert not alive, f"workers left running: {[k.pid for k in alive]}"
+        assert proc.returncode == 143 and err.strip().splitlines()[-1] == "companion: stopped by SIGTERM", err
     finally:
         if proc.poll() is None:
             proc.kill()
