@@ -25,6 +25,17 @@ def noise_var(y: np.ndarray) -> float:
     return float(np.var(d2) / 6.0) if d2.size > 3 else 0.0
 
 
+def dataset_digest(columns: dict) -> str:
+    """sha256 of the arrays a fit used, by column name in sorted order (the ``dataset_sha256`` of params.json)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for c in sorted(columns):
+        h.update(c.encode())
+        h.update(np.ascontiguousarray(columns[c]).tobytes())
+    return h.hexdigest()
+
+
 def select_columns(df, segment, cols, missing=()):
     """The rows of ``segment`` (t0, t1 in s) as float arrays of ``cols``, their all-finite mask, and the frame.
 

@@ -36,14 +36,14 @@ m(t) = m_dry + m_f(t). Drag coefficients are then in units of that mass: b is ri
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 
 import numpy as np
 
 from infra.errors import LogError
-from logtools.identify.common import (FIELD, MIN_SAMPLES, UNITS, VALIDATION_FRAC, force_source, noise_var,
-                                     replace_params, rows_of, sandwich, select_columns, validate_held_back)
+from logtools.identify.common import (FIELD, MIN_SAMPLES, UNITS, VALIDATION_FRAC, dataset_digest, force_source,
+                                     noise_var, replace_params, rows_of, sandwich, select_columns,
+                                     validate_held_back)
 from logtools.identify.lateral import fit_velocity_rows
 
 LONG_LOG_S = 3600.0     # 1/T_f is identified only on logs longer than this (CAM §2.4)
@@ -429,9 +429,5 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
         seg = df[(df["time_s"] >= span[0]) & (df["time_s"] <= span[1])]
         out["timescale"] = timescale_analysis(seg, {"m": mass, "b_x": params["b_x"]["value"],
                                                     "b_y": params["b_y"]["value"]})
-    h = hashlib.sha256()
-    for c in sorted(d):
-        h.update(c.encode())
-        h.update(np.ascontiguousarray(d[c]).tobytes())
-    out["dataset_sha256"] = h.hexdigest()
+    out["dataset_sha256"] = dataset_digest(d)
     return out

@@ -25,15 +25,14 @@ present; the longest gap-free stretch of those.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 
 import numpy as np
 
 from infra.errors import LogError
 from logtools.identify import load as ld
-from logtools.identify.common import (MIN_SAMPLES, UNITS, VALIDATION_FRAC, force_source, select_columns,
-                                      validate_held_back)
+from logtools.identify.common import (MIN_SAMPLES, UNITS, VALIDATION_FRAC, dataset_digest, force_source,
+                                      select_columns, validate_held_back)
 from logtools.identify.lateral import fit_velocity_rows
 
 AIRBORNE_M = 1.0
@@ -285,9 +284,5 @@ def identify_without_fuel(df, segment=None, mass_known_kg: float | None = None,
                   "load: Gauss-Newton through sitl.model.rotor.load_power_w; std: Newey-West sandwich. Cross-check: "
                   "the two halves fitted apart; validation: fitted on the first 80 %, scored on the rest",
     }
-    h = hashlib.sha256()
-    for c in sorted(d):
-        h.update(c.encode())
-        h.update(np.ascontiguousarray(d[c]).tobytes())
-    out["dataset_sha256"] = h.hexdigest()
+    out["dataset_sha256"] = dataset_digest(d)
     return out

@@ -148,6 +148,16 @@ def test_a_rerun_keeps_what_is_done_and_redoes_what_changed(logs, tmp_path, caps
     assert {r["rate_hz"] for r in _table(out / "fleet.parquet")} == {5.0}
 
 
+def _wait_for_outputs(out, n: int, timeout_s: float = 60.0) -> None:
+    """Until ``n`` datasets stand under their own names in ``out`` (a run in progress); fail after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if out.exists() and len([f for f in os.listdir(out) if f.endswith(".parquet") and not f.startswith(".")]) >= n:
+            return
+        time.sleep(0.01)
+    pytest.fail(f"no {n} outputs within {timeout_s:g} s")
+
+
 def test_a_killed_run_leaves_no_half_written_file_and_no_worker(tmp_path):
     """SIGKILL to ``logtools ingest --workers 2`` while it works through 40 logs: every output present is complete
     (it equals a clean run's file), no worker outlives it, and the next run removes its temporaries, does the rest
@@ -166,14 +176,7 @@ def test_a_killed_run_leaves_no_half_written_file_and_no_worker(tmp_path):
                             cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     children = []
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:           # kill once the first outputs are in place
-            if out.exists() and len([f for f in os.listdir(out) if f.endswith(".parquet")
-                                     and not f.startswith(".")]) >= 3:
-                break
-            time.sleep(0.01)
-        else:
-            pytest.fail("no output within 60 s")
+        _wait_for_outputs(out, 3)                    # kill once the first outputs are in place
         children = psutil.Process(proc.pid).children(recursive=True)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
@@ -213,14 +216,7 @@ def test_a_stop_signal_ends_a_folder_run_cleanly(tmp_path, sig):
                             cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if out.exists() and len([f for f in os.listdir(out) if f.endswith(".parquet")
-                                     and not f.startswith(".")]) >= 3:
-                break
-            time.sleep(0.01)
-        else:
-            pytest.fail("no output within 60 s")
+        _wait_for_outputs(out, 3)
         children = psutil.Process(proc.pid).children(recursive=True)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=30)

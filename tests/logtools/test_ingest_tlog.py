@@ -13,12 +13,17 @@ from tests.logtools.resample_oracle import cell_means
 
 
 class TlogFile:
-    def __init__(self, path):
+    """pymavlink's encoder writing into a tlog: each frame after its 8-byte big-endian receive time in µs."""
+
+    def __init__(self, path, t_us: int = 0):
         self.f = open(path, "wb")
-        self.t_us = 0
+        self.t_us = t_us
 
     def write(self, frame):
         self.f.write(struct.pack(">Q", self.t_us) + bytes(frame))
+
+    def close(self):
+        self.f.close()
 
 
 def write_hybrid_tlog(path, reboot_at_s=None):

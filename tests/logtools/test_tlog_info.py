@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import os
-import struct
 
 import numpy as np
 import pytest
 
 import logtools
 from logtools.pipeline import info
+from tests.logtools.test_ingest_tlog import TlogFile
 from tests.logpaths import LARGE_BIN, LARGE_TLOG, LARGE_ULOG, SMALL_BIN, SMALL_TLOG, SMALL_ULOG, any_log, shared_log
 
 BATTERY = ("batt_voltage_v", "batt_current_a", "batt_power_w", "batt_soc")
@@ -18,25 +18,11 @@ BATTERY = ("batt_voltage_v", "batt_current_a", "batt_power_w", "batt_soc")
 DERIVED = {"fuel_used_l", "fuel_l", "fuel_frac", "load_power_w", "batt_power_w", "fx_n", "fy_n"}
 
 
-class _Tlog:
-    """pymavlink's encoder writing into a tlog: each frame after its 8-byte big-endian receive time in µs."""
-
-    def __init__(self, path):
-        self.f = open(path, "wb")
-        self.t_us = 1_700_000_000_000_000
-
-    def write(self, frame):
-        self.f.write(struct.pack(">Q", self.t_us) + bytes(frame))
-
-    def close(self):
-        self.f.close()
-
-
 def _vehicle(path):
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
-    out = _Tlog(path)
+    out = TlogFile(path, t_us=1_700_000_000_000_000)
     return mavutil.mavlink, out, mavutil.mavlink.MAVLink(out, srcSystem=1, srcComponent=1)
 
 
