@@ -241,6 +241,11 @@ class _Flight:
         if not link.wait_for(lambda: have_all() or waits(), 5.0) or not have_all():
             if waits():               # nobody ticks its clock: the real cause, named
                 raise _Failsafe("the vehicle waits for lockstep ticks: add --lockstep")
+            if cfg.lockstep:          # a lockstep vehicle's ATTITUDE stands still untouched; a free-running one's not
+                before = link.tel.attitude_time_s
+                link.poll(0.3)
+                if link.tel.attitude_time_s > before:
+                    raise _Failsafe(OWN_CLOCK)
             raise _Failsafe("the vehicle sent no LOCAL_POSITION_NED/BATTERY_STATUS/GENERATOR_STATUS/EFI_STATUS")
         tel = link.tel
         t_still = tel.time_boot_s
@@ -252,8 +257,7 @@ class _Flight:
             link.poll(0.05)
             if tel.time_boot_s > t_still + 1e-6:  # a lockstep vehicle's clock stands still until it is ticked
                 link.send_tick()      # ignored there, and it makes the vehicle name the mismatch on its side too
-                raise _Failsafe("the vehicle runs on its own clock, not in lockstep: drop --lockstep (or start the "
-                                "vehicle with --lockstep)")
+                raise _Failsafe(OWN_CLOCK)
         # the harness's cascade speed limit, in WPNAV_SPEED's cm/s (clamped to the parameter's range)
         if not link.set_param("WPNAV_SPEED", float(min(max(round(self.speed_limit * 100.0), 20), 2000))):
             link.count("param_refused")
@@ -477,8 +481,7 @@ class _Flight:
             if tel.counts.get("STATUSTEXT", 0) != self._texts_seen:  # a vehicle on its own clock says so
                 self._texts_seen = tel.counts.get("STATUSTEXT", 0)
                 if _said(link, LOCKSTEP_IGNORED_TEXT):
-                    raise _Failsafe("the vehicle runs on its own clock, not in lockstep: drop --lockstep (or start "
-                                    "the vehicle with --lockstep)")
+                    raise _Failsafe(OWN_CLOCK)
             now = time.monotonic()
             if tel.time_boot_s > t_prev + 1e-6:
                 if lpn_at is None:
@@ -631,6 +634,10 @@ class _Failsafe(Exception):
     pass
 
 
+#: A --lockstep companion on a vehicle that runs on its own clock (seen in the set-up, or said by the vehicle).
+OWN_CLOCK = "the vehicle runs on its own clock, not in lockstep: drop --lockstep (or start the vehicle with --lockstep)"
+
+
 def _said(link: Link, text: str) -> bool:
     """Whether the vehicle sent a STATUSTEXT starting with ``text`` (of the last ones the link keeps)."""
     return any(t.startswith(text) for _, t in link.statustext)
@@ -675,7 +682,9 @@ def fly_link(link: Link, cfg: RunConfig, dashboard=None, on_start=None) -> Fligh
     except KeyboardInterrupt:
         code, f.reason = EXIT_FAILSAFE, "interrupted"
     except Stopped as exc:       # SIGINT, SIGTERM, SIGHUP under infra.cli.stop_signals: the same hand-back
-        code, f.reason = exc.exit_code, f"stopped by {exc}"
+        code = exc.exit_code
+        f.reason = f"stopped by {exc}: " + ("battery back to passive, LOITER asked" if f.took_over
+                                             else "the vehicle was not taken over, left as it was")
     except BaseException:
         f.failsafe()               # a bug: leave the vehicle holding on the passive bus, then let it surface
         raise

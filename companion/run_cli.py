@@ -291,7 +291,7 @@ def _fly_all(args, link, dash, cfg) -> int:
         code = cmp.exit_code
         res = cmp
     if code > 128:
-        sys.stderr.write(f"companion run: {res.reason}: battery back to passive, LOITER asked\n")
+        sys.stderr.write(f"companion run: {res.reason}\n")
     elif code != EXIT_DONE:
         sys.stderr.write(f"companion run: failsafe: {res.reason}\n")
     write_summary(args.summary, summary)

@@ -60,7 +60,8 @@ def test_a_signal_mid_flight_hands_back_and_writes_everything(tmp_path, procs, m
     assert signal.getsignal(sig) is before, "the companion's handlers are gone once it returns"
     assert rc == 128 + sig
     s = json.loads(summary.read_text())
-    assert s["exit_code"] == 128 + sig and s["reason"] == f"stopped by {signal.Signals(sig).name}"
+    assert s["exit_code"] == 128 + sig
+    assert s["reason"] == f"stopped by {signal.Signals(sig).name}: battery back to passive, LOITER asked"
     assert STEPS_BEFORE_SIGNAL - 1 <= s["steps"] <= STEPS_BEFORE_SIGNAL
     # the hand-back: the last battery setpoint is "passive" (NaN on the wire), then LOITER is asked, once
     assert len(sent) == STEPS_BEFORE_SIGNAL + 1 and math.isnan(sent[-1]) and all(map(math.isfinite, sent[:-1]))
