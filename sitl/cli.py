@@ -116,7 +116,8 @@ def run(args) -> int:
     from infra.mavlink.signing import load_signing_key
     from sitl.mavlink_vehicle import Clock, MavlinkVehicle, parse_out
     from infra.mavlink.mission import mission_items_from_waypoints
-    from sitl.vehicle import PARAMS, Vehicle
+    from sitl.vehicle import Vehicle
+    from sitl.vehicle_params import PARAMS
 
     if not (args.rate > 0 and math.isfinite(args.rate)) or args.rate > 400:
         raise UsageError(f"--rate must be in (0, 400] Hz, got {args.rate}")

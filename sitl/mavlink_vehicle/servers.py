@@ -18,7 +18,7 @@ from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, F
                                   GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES, global_to_ned, ned_to_global)
 from infra.mavlink.mission import MAX_MISSION_ITEMS, MissionItem
 from sitl.mavlink_vehicle.fields import int32, text_field
-from sitl.vehicle import PARAMS
+from sitl.vehicle_params import PARAMS
 
 UPLOAD_RETRY_S = 1.0      # silence after which the item is asked for again
 UPLOAD_MAX_RETRIES = 5
