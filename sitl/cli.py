@@ -1,4 +1,5 @@
-"""``sitl`` command line: ``sitl run`` serves the simulated hybrid multirotor over MAVLink.
+"""``sitl`` command line: ``sitl run`` serves the simulated hybrid multirotor over MAVLink; ``sitl ardupilot``
+starts real ArduCopter SITL (ArduPilot's firmware, built by the user) the same way.
 
     sitl run [--mission M1..M5] [--out udp:HOST:PORT ...] [--lockstep | --speed N|max] [--duration S]
              [--log OUT.bin] [--seed N] [--params FILE] [--rate HZ] [--auto | --armed-guided] [--signing-key FILE]
@@ -18,6 +19,17 @@ The log is written as the vehicle flies (handed to the system at least twice a s
 it up to the kill; SIGINT, SIGTERM and SIGHUP stop the vehicle cleanly with the log closed. Exit codes as DESIGN.md:
 0 done, 2 bad usage (one line on stderr), 3 lockstep companion lost (10 s of silence after it started the clock),
 128 + N stopped by signal N (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP), 1 a bug.
+
+    sitl ardupilot [--bin PATH] [--generator loweheiser|richenpower|none] [--mission M1..M5] --out udp:HOST:PORT
+                   [--speedup N] [--duration S] [--workdir DIR] [--params FILE.parm ...] [--instance N] [--seed N]
+
+runs ArduCopter SITL (``--bin`` or ``$ARDUPILOT_SITL``) as our hexa with the generator's parameters, the battery
+setpoint's Lua script and the mission uploaded, its MAVLink bridged to each ``--out`` (SERIAL0, SERIAL1, SERIAL2) on
+127.0.0.1, in a network namespace of its own where the machine allows one (:mod:`sitl.ardupilot`). It runs for
+``--duration`` simulated seconds (``S / speedup`` of wall time: the firmware keeps its speed-up when the machine
+keeps up) or until SIGINT/SIGTERM/SIGHUP, then stops the firmware and prints where ArduPilot's DataFlash log is
+(the working folder is kept). Exit codes: 0 done, 2 bad usage or an unusable binary (one line), 3 the firmware
+stopped on its own, 128 + N stopped by signal N.
 """
 
 from __future__ import annotations
@@ -28,6 +40,7 @@ import math
 import os
 import signal
 import sys
+import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -77,6 +90,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing: 32 raw bytes or 64 hex digits; sign all output, drop unsigned input")
     r.add_argument("--wall-timeout", type=float, help=argparse.SUPPRESS)
     r.add_argument("--plant", default="sitl.plant:Plant", help=argparse.SUPPRESS)  # MODULE:CLASS, for tests
+    a = sub.add_parser("ardupilot", help="start real ArduCopter SITL (ArduPilot's firmware) as our hybrid hexa")
+    a.add_argument("--bin", metavar="PATH", help="the ArduCopter SITL binary (default: $ARDUPILOT_SITL)")
+    a.add_argument("--generator", default="loweheiser", choices=("loweheiser", "richenpower", "none"),
+                   help="the simulated hybrid device (default loweheiser)")
+    a.add_argument("--mission", help="mission name (M1..M5) to upload before any client talks")
+    a.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="where its MAVLink goes (SERIAL0, then SERIAL1, SERIAL2; repeatable; default "
+                        "udp:127.0.0.1:14550)")
+    a.add_argument("--speedup", type=_speed, default=1.0, metavar="N", help="ArduPilot's --speedup (default 1)")
+    a.add_argument("--duration", type=float, help="simulated seconds to run (default: until stopped)")
+    a.add_argument("--workdir", metavar="DIR", help="its working folder (new or empty; default a new temp folder)")
+    a.add_argument("--params", metavar="FILE.parm", action="append", default=[],
+                   help="more ArduPilot parameter files, loaded after ours (repeatable)")
+    a.add_argument("--instance", type=int, default=0, metavar="N", help="ArduPilot's -I N; SYSID_THISMAV N+1")
+    a.add_argument("--seed", type=int, default=0, help="the mission's wind seed")
     return p
 
 
@@ -211,6 +239,54 @@ def run(args) -> int:
     return 0
 
 
+def ardupilot(args) -> int:
+    from infra.cli import Stopped, stop_signals
+    from sitl.ardupilot import ArduPilotError, ArduPilotSITL
+
+    if args.speedup is None:
+        raise UsageError("--speedup must be a number")
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UsageError(f"--duration must be > 0, got {args.duration}")
+    try:
+        sim = ArduPilotSITL(args.bin or None, out=args.out or ["udp:127.0.0.1:14550"], generator=args.generator,
+                            mission=args.mission, seed=args.seed, speedup=args.speedup, workdir=args.workdir,
+                            params_files=args.params, instance=args.instance)
+    except ArduPilotError as exc:
+        raise UsageError(str(exc)) from None
+    say = lambda text: (sys.stderr.write(f"sitl: {text}\n"), sys.stderr.flush())  # noqa: E731
+    stopped = None
+    code = 0
+    with stop_signals() as guard:
+        try:
+            try:
+                sim.start()
+            except ArduPilotError as exc:
+                raise UsageError(str(exc)) from None
+            for w in sim.warnings:
+                say(f"warning: {w}")
+            where = "its own network namespace" if sim.isolated else "this machine's network"
+            say(f"ArduCopter SITL {sim.binary} running in {sim.workdir} ({where}), "
+                f"MAVLink to {', '.join(args.out or ['udp:127.0.0.1:14550'])}"
+                + (f", mission {args.mission} uploaded" if args.mission else ""))
+            end = None if args.duration is None else time.monotonic() + args.duration / args.speedup
+            while sim.running() and (end is None or time.monotonic() < end):
+                time.sleep(0.1)
+            if not sim.running():
+                say(f"the firmware stopped on its own (exit code {sim.proc.returncode}; see "
+                    f"{sim.workdir / 'arducopter.out'})")
+                code = 3
+        except Stopped as exc:
+            stopped = exc.signum
+        finally:
+            guard.hold()
+            log = sim.stop()
+    stopped = stopped or guard.signum
+    say(f"ArduPilot's log: {log}" if log is not None else f"no DataFlash log in {sim.workdir / 'logs'}")
+    if stopped:
+        return 128 + stopped
+    return code
+
+
 def _open_log(path, vehicle, seed):
     if not path:
         return None
@@ -234,8 +310,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = build_parser().parse_args(argv)
+        if args.command == "ardupilot":
+            return ardupilot(args)
         if args.command != "run":
-            raise UsageError("expected a subcommand: run")
+            raise UsageError("expected a subcommand: run or ardupilot")
         return run(args)
     except UsageError as exc:
         sys.stderr.write(f"sitl: {exc}\n")

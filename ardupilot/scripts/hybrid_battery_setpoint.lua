@@ -40,7 +40,10 @@ local PWM_PASS = bind(6, "PWM_PASS", 1000)   -- the converter's passive / off in
 local TIMEOUT = bind(7, "TIMEOUT", 1000)     -- ms without a setpoint before going passive
 local SRV_FN = bind(8, "SRV_FN", 94)         -- SERVOn_FUNCTION to drive (94..109 = Script1..16)
 local SRC_SYS = bind(9, "SRC_SYS", 0)        -- accept setpoints only from this system id (0: any)
-local SYSID = Parameter("SYSID_THISMAV")
+-- the vehicle's own system id: MAV_SYSID since ArduPilot 4.7, SYSID_THISMAV before
+local function own_sysid()
+  return param:get("MAV_SYSID") or param:get("SYSID_THISMAV") or 1
+end
 
 mavlink:init(2, 10)
 mavlink:register_rx_msgid(MSGID_SETPOINT)
@@ -82,7 +85,7 @@ local function parse(msg)
   end
   if msgid == MSGID_SETPOINT then
     local power_w, target_system, target_component = string.unpack("<fBB", payload)
-    if target_system ~= SYSID:get() or (target_component ~= 0 and target_component ~= 1) then
+    if target_system ~= own_sysid() or (target_component ~= 0 and target_component ~= 1) then
       return false
     end
     if is_nan(power_w) then

@@ -1,6 +1,7 @@
 """Missions as both ends of a link hold them: :class:`MissionItem` (NED about home, what the autopilot flies),
 :class:`MissionWireItem` (what MISSION_ITEM_INT carries, scalings undone), and :func:`mission_items_from_waypoints`
-(a ``sitl.model.missions`` waypoint list as the items a ground station would upload).
+(a ``sitl.model.missions`` waypoint list as the items a ground station would upload), and :func:`wire_items` (those
+items in the wire form ArduPilot stores and a download returns).
 """
 
 from __future__ import annotations
@@ -8,8 +9,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from infra.mavlink.commands import CMD_DO_GRIPPER, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT
-from infra.mavlink.frames import LOCAL_FRAMES
+from infra.mavlink.commands import CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT
+from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_MISSION, LOCAL_FRAMES,
+                                  ned_to_global)
 
 MAX_MISSION_ITEMS = 700   # what our vehicle stores (ArduCopter's limit depends on its storage; 700 on SITL)
 
@@ -93,3 +95,38 @@ def mission_items_from_waypoints(waypoints, altitude_m: float | None = None,
             items.append(MissionItem(CMD_DO_GRIPPER, hold_s=0.0))
             items.append(dataclasses.replace(wp))
     return items
+
+
+def wire_items(items, home, home_down_m: float = 0.0) -> list[MissionWireItem]:
+    """:class:`MissionItem` s (seq 0 = home) in the wire form ArduPilot stores them: seq 0 home in MAV_FRAME_GLOBAL
+    (``home`` = lat deg, lon deg, alt m MSL), NAV items in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT about home, a
+    DO_CHANGE_SPEED before each waypoint whose leg speed changes, DO_GRIPPER as a release. ``home_down_m``: home's
+    own down coordinate in the items' NED frame (the altitudes on the wire are above home)."""
+    out: list[MissionWireItem] = []
+    lat0, lon0, alt0 = (float(x) for x in home)
+    speed = None
+
+    def add(frame, cmd, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0.0, y=0.0, z=0.0):
+        out.append(MissionWireItem(len(out), frame, cmd, float(p1), float(p2), float(p3), float(p4), float(x),
+                                   float(y), float(z)))
+
+    for k, it in enumerate(items):
+        if k == 0:
+            add(FRAME_GLOBAL, it.command, x=lat0, y=lon0, z=alt0)
+        elif it.command == CMD_DO_GRIPPER:
+            add(FRAME_MISSION, it.command, p1=1.0, p2=it.hold_s)
+        elif it.command == CMD_DO_CHANGE_SPEED:
+            add(FRAME_MISSION, it.command, p1=1.0, p2=it.speed_m_s or -1.0, p3=-1.0)
+            speed = it.speed_m_s
+        elif it.command == CMD_NAV_TAKEOFF:
+            add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, z=home_down_m - it.down_m)
+        else:
+            if it.speed_m_s is not None and it.speed_m_s != speed:
+                add(FRAME_MISSION, CMD_DO_CHANGE_SPEED, p1=1.0, p2=it.speed_m_s, p3=-1.0)
+                speed = it.speed_m_s
+            if not it.relative:
+                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, z=home_down_m - it.down_m)
+            else:
+                lat, lon, _ = ned_to_global(it.north_m, it.east_m, it.down_m, (lat0, lon0, alt0))
+                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, x=lat, y=lon, z=home_down_m - it.down_m)
+    return out

@@ -23,8 +23,8 @@ SCRIPT = REPO / "ardupilot" / "scripts" / "hybrid_battery_setpoint.lua"
 class FakeArduPilot:
     """The scripting API calls the script makes, recorded; ``step(ms)`` runs the scheduler for that long."""
 
-    def __init__(self, sysid: int = 1):
-        self.params = {"SYSID_THISMAV": float(sysid)}
+    def __init__(self, sysid: int = 1, sysid_name: str = "MAV_SYSID"):
+        self.params = {sysid_name: float(sysid)}
         self.prefix: dict[int, str] = {}
         self.rx: list[bytes] = []
         self.registered: set[int] = set()
@@ -44,6 +44,9 @@ class FakeArduPilot:
             def add_param(self, key, idx, name, default):
                 api.params.setdefault(api.prefix[int(key)] + name.decode(), float(default))
                 return True
+
+            def get(self, name):          # nil (None) for a name the firmware does not have
+                return api.params.get(name.decode())
 
         class Mavlink:
             def init(self, n_ids, depth):
@@ -151,8 +154,9 @@ def test_the_named_value_transport_stock_firmware_carries(mav):
     assert ap.out == 1000
 
 
-def test_setpoints_for_another_vehicle_or_from_another_system_are_ignored(mav):
-    ap = FakeArduPilot(sysid=1)
+@pytest.mark.parametrize("sysid_name", ["MAV_SYSID", "SYSID_THISMAV"])   # ArduPilot 4.7's name, and the older one
+def test_setpoints_for_another_vehicle_or_from_another_system_are_ignored(mav, sysid_name):
+    ap = FakeArduPilot(sysid=1, sysid_name=sysid_name)
     ap.rx.append(dialect_frame(mav, 500.0))
     ap.step(40)
     ap.rx.append(dialect_frame(mav, -1500.0, target=(2, 1)))   # addressed to system 2
@@ -163,6 +167,14 @@ def test_setpoints_for_another_vehicle_or_from_another_system_are_ignored(mav):
     ap.rx.append(dialect_frame(mav, -1500.0))                  # ours comes from 255
     ap.step(40)
     assert ap.out == 1600
+    ap.params[sysid_name] = 2.0                                # this vehicle is now system 2: ours to 1 ignored
+    ap.params["HBS_SRC_SYS"] = 0.0
+    ap.rx.append(dialect_frame(mav, 0.0))
+    ap.step(40)
+    assert ap.out == 1600
+    ap.rx.append(dialect_frame(mav, 0.0, target=(2, 1)))
+    ap.step(40)
+    assert ap.out == 1500
 
 
 def test_silence_disarming_and_disable_make_it_passive(mav):

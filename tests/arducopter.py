@@ -1,0 +1,27 @@
+"""Where the tests find real ArduCopter SITL: ``$ARDUPILOT_SITL``, else ``../shared/ardupilot/arducopter`` beside the
+repository (what CI has). Without one the test skips with the reason; in CI (``CI`` set) it fails instead, since
+there the binary must be there and the ArduCopter checks must never be skipped."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import pytest
+
+from tests.logpaths import REPO
+
+SHARED_BINARY = REPO.parent / "shared" / "ardupilot" / "arducopter"
+
+
+def arducopter_binary() -> pathlib.Path:
+    """The ArduCopter SITL binary, or skip (fail in CI) saying why there is none."""
+    env = os.environ.get("ARDUPILOT_SITL")
+    p = pathlib.Path(env) if env else SHARED_BINARY
+    if p.is_file() and os.access(p, os.X_OK):
+        return p
+    why = (f"no ArduCopter SITL binary at {p} (set ARDUPILOT_SITL to one built with ArduPilot's instructions: "
+           f"./waf configure --board sitl && ./waf copter)")
+    if os.environ.get("CI"):
+        pytest.fail(f"CI must run the ArduCopter checks: {why}")
+    pytest.skip(why)
