@@ -20,6 +20,7 @@ NAV_COMMANDS = frozenset({CMD_NAV_WAYPOINT, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER
 CMD_DO_SET_MODE = 176
 CMD_DO_CHANGE_SPEED = 178
 CMD_DO_GRIPPER = 211             # param2 0 = release (the payload drop)
+CMD_DO_AUX_FUNCTION = 218        # param1 an RC aux function, param2 its switch position (0 low, 1 middle, 2 high)
 CMD_DO_ENGINE_CONTROL = 223
 CMD_DO_SET_MISSION_CURRENT = 224
 CMD_MISSION_START = 300
@@ -29,6 +30,11 @@ CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 CMD_LOWEHEISER_SET_STATE = 10151
 ARM_FORCE_MAGIC = 21196          # param2 of COMPONENT_ARM_DISARM that skips the pre-arm checks
+#: ArduPilot's aux function "generator" (RC_Channel::AUX_FUNC::GENERATOR) and its positions: stop, idle, run
+AUX_GENERATOR = 85
+AUX_GENERATOR_POSITIONS = {"stop": 0, "idle": 1, "run": 2}
+#: SYS_STATUS onboard_control_sensors_* bit of the pre-arm checks (MAV_SYS_STATUS_PREARM_CHECK)
+SENSOR_PREARM_CHECK = 0x10000000
 
 # MAV_RESULT
 RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = 0, 1, 2, 3, 4
