@@ -39,6 +39,7 @@ class Client:
         self.texts: list[str] = []        # every STATUSTEXT, in order
         self.counts: dict[str, int] = {}  # messages received per type from the autopilot (reset by the checks)
         self.battery_ids: set[int] = set()
+        self.battery_volts: dict[int, list[float]] = {}   # BATTERY_STATUS id: total voltages seen, V
         self._last_hb = 0.0
 
     def close(self) -> None:
@@ -71,6 +72,8 @@ class Client:
             self.texts.append(m.text)
         elif t == "BATTERY_STATUS":
             self.battery_ids.add(m.id)
+            cells = [v for v in m.voltages if v != 65535]   # 65535: a cell not reported
+            self.battery_volts.setdefault(m.id, []).append(sum(cells) / 1000.0)
         return m
 
     def drain(self, wall_s: float = 0.3) -> None:
