@@ -18,17 +18,23 @@ NAV_COMMANDS = frozenset({CMD_NAV_WAYPOINT, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER
                           CMD_NAV_LAND, CMD_NAV_TAKEOFF})
 # MAV_CMD: actions
 CMD_DO_SET_MODE = 176
+CMD_DO_SET_HOME = 179           # param1 1 = here, else lat / lon / alt in params 5..7 (x, y, z)
+CMD_DO_REPOSITION = 192         # "fly here" (COMMAND_INT): param2 bit 0 = switch to GUIDED
 CMD_DO_CHANGE_SPEED = 178
 CMD_DO_GRIPPER = 211             # param2 0 = release (the payload drop)
 CMD_DO_AUX_FUNCTION = 218        # param1 an RC aux function, param2 its switch position (0 low, 1 middle, 2 high)
 CMD_DO_ENGINE_CONTROL = 223
 CMD_DO_SET_MISSION_CURRENT = 224
 CMD_MISSION_START = 300
+CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246   # param1 1 = reboot the autopilot
 CMD_COMPONENT_ARM_DISARM = 400
+CMD_GET_HOME_POSITION = 410
+CMD_GET_MESSAGE_INTERVAL = 510  # answered with MESSAGE_INTERVAL
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 CMD_LOWEHEISER_SET_STATE = 10151
+REPOSITION_FLAG_CHANGE_MODE = 1  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 ARM_FORCE_MAGIC = 21196          # param2 of COMPONENT_ARM_DISARM that skips the pre-arm checks
 #: ArduPilot's aux function "generator" (RC_Channel::AUX_FUNC::GENERATOR) and its positions: stop, idle, run
 AUX_GENERATOR = 85
