@@ -43,3 +43,37 @@ def global_to_ned(lat_deg: float, lon_deg: float, home=HOME):
     north = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
     east = math.radians(lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
     return north, east
+
+
+# ArduPilot's own flat-earth arithmetic (libraries/AP_Common/Location.cpp: get_distance_NE, offset,
+# longitude_scale; libraries/AP_Math/definitions.h: LOCATION_SCALING_FACTOR), which the EKF uses between its
+# origin and a latitude / longitude and which the firmware uses for every "fly to this lat/lon". A sphere of radius
+# 6 378 100 m; east scaled by the cosine of the mean latitude of the two points (never below 0.01).
+#: Metres per 1e-7 degree of latitude (ArduPilot's LOCATION_SCALING_FACTOR).
+LATLON_E7_TO_M = 0.011131884502145034
+#: The smallest longitude scale (ArduPilot's longitude_scale clamps the cosine here, so the poles stay finite).
+MIN_LONGITUDE_SCALE = 0.01
+
+
+def ne_from_latlon(lat_deg, lon_deg, origin_lat_deg: float, origin_lon_deg: float):
+    """North, east (m) of ``lat_deg, lon_deg`` from the origin, as ArduPilot's ``Location::get_distance_NE``
+    (longitude differences wrapped to ±180°). Scalars or NumPy arrays."""
+    import numpy as np
+
+    lat = np.asarray(lat_deg, np.float64)
+    dlon = (np.asarray(lon_deg, np.float64) - origin_lon_deg + 180.0) % 360.0 - 180.0
+    scale = np.maximum(np.cos(np.deg2rad(0.5 * (lat + origin_lat_deg))), MIN_LONGITUDE_SCALE)
+    north = (lat - origin_lat_deg) * 1e7 * LATLON_E7_TO_M
+    east = dlon * 1e7 * LATLON_E7_TO_M * scale
+    if north.ndim == 0:
+        return float(north), float(east)
+    return north, east
+
+
+def latlon_from_ne(north_m: float, east_m: float, origin_lat_deg: float, origin_lon_deg: float):
+    """The latitude and longitude (deg) ``north_m, east_m`` from the origin, as ArduPilot's ``Location::offset``
+    (the inverse of :func:`ne_from_latlon`: east scaled at the mean latitude). Scalars."""
+    dlat = north_m / LATLON_E7_TO_M * 1e-7
+    scale = max(math.cos(math.radians(origin_lat_deg + 0.5 * dlat)), MIN_LONGITUDE_SCALE)
+    lon = origin_lon_deg + east_m / LATLON_E7_TO_M * 1e-7 / scale
+    return origin_lat_deg + dlat, (lon + 180.0) % 360.0 - 180.0
