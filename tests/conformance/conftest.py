@@ -21,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from tests.conformance.client import MAV, Client, Timeout  # noqa: E402
 from tests.conformance.differences import DELIBERATE  # noqa: E402
+from tests.arducopter import arducopter_binary  # noqa: E402
 from tests.logpaths import REPO  # noqa: E402
 from tests.net import free_port  # noqa: E402
 
@@ -45,19 +46,6 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xfail(strict=True, reason=reason))
 
 
-def arducopter_binary() -> pathlib.Path:
-    try:
-        from tests.arducopter import arducopter_binary as find
-    except ImportError:   # until the lead's helper lands: the same rule, written here
-        p = pathlib.Path(os.environ.get("ARDUPILOT_SITL", REPO.parent / "shared" / "ardupilot" / "arducopter"))
-        if not (p.is_file() and os.access(p, os.X_OK)):
-            if os.environ.get("CI"):
-                pytest.fail(f"no ArduCopter SITL binary at {p} (CI must run the conformance suite)")
-            pytest.skip(f"no ArduCopter SITL binary at {p} (set ARDUPILOT_SITL to one)")
-        return p
-    return find()
-
-
 class Subject:
     """A started vehicle and the client connected to it."""
 
@@ -78,13 +66,10 @@ class Subject:
     def start(self) -> None:
         self.client = Client(self.port, SPEEDUP)
         if self.kind == "arducopter":
-            if os.environ.get("CONFORMANCE_AP_FALLBACK"):
-                from tests.conformance.ap_fallback import ArduPilotSITL
-            else:
-                from sitl.ardupilot import ArduPilotSITL
+            from sitl.ardupilot import ArduPilotSITL
+            # its own network namespace, MAVLink bridged to our UDP port on 127.0.0.1 (sitl/ardupilot.py)
             self.sim = ArduPilotSITL(arducopter_binary(), out=f"udp:127.0.0.1:{self.port}", generator="loweheiser",
-                                     speedup=SPEEDUP, workdir=str(self.work / "ardupilot"))
-            (self.work / "ardupilot").mkdir(exist_ok=True)
+                                     speedup=SPEEDUP, workdir=self.work / "ardupilot")
             self.sim.start()
         else:
             self.log_path = self.work / "ours.bin"
