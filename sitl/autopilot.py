@@ -13,13 +13,20 @@ Mode behaviour (ArduCopter names):
   SET_POSITION_TARGET_LOCAL_NED carries them. A velocity or acceleration target older than ``guided_timeout_s``
   is dropped and the vehicle holds where it is (ArduCopter's GUID_TIMEOUT). A takeoff in GUIDED climbs to the
   takeoff altitude above the take-off point and then holds.
-* LOITER, BRAKE: hold the position captured on entry (no pilot input in simulation).
+* LOITER, BRAKE, POSHOLD: hold the position captured on entry (no pilot input in simulation).
+* ALT_HOLD: the altitude captured on entry, level attitude (centred sticks): the vehicle drifts with the wind.
 * AUTO: fly the mission items in order: NAV_TAKEOFF, NAV_WAYPOINT (hold time in param 1, at the current speed),
   NAV_LOITER_TIME, DO_CHANGE_SPEED, NAV_LAND, NAV_RETURN_TO_LAUNCH; unknown items are skipped. At the end of the
   mission hold at the last position.
 * RTL: climb to ``rtl_alt_m`` (or stay higher), fly home, descend, land.
 * LAND: hold horizontal position and descend at WPNAV_SPEED_DN down to ``land_alt_low_m``, then at LAND_SPEED;
   on touch-down the vehicle is reported landed (the vehicle disarms).
+
+Heading (ArduCopter's AutoYaw, ArduCopter/autoyaw.cpp): WP_YAW_BEHAVIOR picks it for AUTO waypoints, GUIDED and
+RTL (default 2: face the next waypoint, i.e. the direction of the velocity target as AC_PosControl takes it, except
+in RTL, which holds); take-off, landing, LOITER, POSHOLD, ALT_HOLD hold it; a GUIDED target's yaw is a fixed heading
+and its yaw rate a rate. The yaw command moves within ATC_SLEW_YAW (60 deg/s) and ATC_ACCEL_Y_MAX (270 deg/s^2);
+the plant follows it through its own yaw lag (the plant takes a yaw angle, not a rate).
 
 Everything here is arithmetic on the state it is given; :meth:`Autopilot.step` has no I/O and no clock of its own.
 The few memories a cascade needs (velocity integrator, shaped velocity target, last acceleration output) live in the
@@ -69,6 +76,10 @@ class AutopilotParams:
     rtl_alt_m: float = 15.0           # RTL_ALT 1500 cm
     guided_timeout_s: float = 3.0     # GUID_TIMEOUT 3 s
     takeoff_alt_m: float = 10.0       # default when NAV_TAKEOFF gives none (PILOT_TKOFF_ALT is 0 in 4.6)
+    wp_yaw_behavior: int = 2          # WP_YAW_BEHAVIOR 2: face the next waypoint except in RTL
+    slew_yaw_rad_s: float = math.radians(60.0)     # ATC_SLEW_YAW 6000 cdeg/s (AC_AttitudeControl.h default)
+    accel_yaw_rad_s2: float = math.radians(270.0)  # ATC_ACCEL_Y_MAX 27000 cdeg/s^2
+    yaw_p: float = 4.5                # ATC_ANG_YAW_P, the heading error to yaw rate gain
 
 
 @dataclass
@@ -112,6 +123,13 @@ class ModeState:
     governor_rpm: float | None = None
     release_payload: bool = False
     events: list[tuple[str, object]] = field(default_factory=list)
+    # heading, as ArduCopter's AutoYaw: "hold", "next_wp" (face the path: the horizontal direction of the velocity
+    # target), "look_ahead" (the ground course), "fixed" (yaw_goal_rad), "rate" (yaw_rate_cmd_rad_s); None: the
+    # mode's default, chosen on its first step
+    yaw_mode: str | None = None
+    yaw_goal_rad: float | None = None
+    yaw_rate_cmd_rad_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0     # the shaped rate of yaw_target_rad
 
 
 def sqrt_controller(error: float, p: float, accel_max: float) -> float:
@@ -209,16 +227,18 @@ class Autopilot:
         Returns a ``command_type`` (the plant's Command): the acceleration and yaw from the cascade, the
         powertrain settings (battery setpoint, engine, governor, payload) copied from ``ms``.
         """
-        acc, yaw = self._accel(state, ms, dt_s)
+        acc = self._accel(state, ms, dt_s)
+        yaw = self._heading(state, ms, dt_s)
         return self.command_type(accel_ned_m_s2=acc, yaw_rad=float(yaw),
                                  batt_power_setpoint_w=ms.batt_power_setpoint_w, engine=ms.engine,
                                  governor_rpm=ms.governor_rpm, release_payload=ms.release_payload)
 
-    def _accel(self, state, ms: ModeState, dt_s: float):
+    def _accel(self, state, ms: ModeState, dt_s: float) -> np.ndarray:
         if not ms.armed:
             self.reset()
             ms.hold_ned_m = None
-            return IDLE_ACCEL.copy(), ms.yaw_target_rad
+            self._ground_heading(state, ms)
+            return IDLE_ACCEL.copy()
         pos = state.pos_ned_m
         if ms.hold_ned_m is None:
             ms.hold_ned_m = np.array(pos, float)
@@ -228,19 +248,96 @@ class Autopilot:
         elif mode == "AUTO":
             acc = self._auto(state, ms, dt_s)
         elif mode == "RTL":
+            ms.yaw_mode = self.default_yaw_mode(rtl=True)
             acc = self._rtl(state, ms, dt_s)
         elif mode == "LAND":
+            ms.yaw_mode = "hold"
             acc = self._land(state, ms, dt_s, ms.hold_ned_m[:2])
-        elif mode in ("LOITER", "BRAKE") or not state.on_ground:
+        elif mode == "ALT_HOLD":
+            ms.yaw_mode = "hold"
+            acc = self._alt_hold(state, ms, dt_s)
+        elif mode in ("LOITER", "BRAKE", "POSHOLD") or not state.on_ground:
+            ms.yaw_mode = "hold"
             acc = self.position_control(state, ms.hold_ned_m, dt_s=dt_s)
         else:  # STABILIZE on the ground with no pilot: motors at idle
+            ms.yaw_mode = "hold"
             acc = np.zeros(3)
         if state.on_ground and acc[2] >= -0.05:
             # on the ground and not climbing: spin at idle (zero thrust), as ArduCopter's landed state does, and
             # start the next climb from hover-thrust acceleration through the jerk limit
             self.reset()
-            return IDLE_ACCEL.copy(), ms.yaw_target_rad
-        return acc, ms.yaw_target_rad
+            self._ground_heading(state, ms)
+            return IDLE_ACCEL.copy()
+        return acc
+
+    # ------------------------------------------------------------------------------------------------------- heading
+    def default_yaw_mode(self, rtl: bool = False) -> str:
+        """The heading mode WP_YAW_BEHAVIOR gives a waypoint-like flight (ArduCopter autoyaw.cpp default_mode):
+        0 hold, 1 face the next waypoint, 2 the same except in RTL (hold), 3 look ahead along the ground course."""
+        b = int(self.params.wp_yaw_behavior)
+        if b == 0 or (b == 2 and rtl):
+            return "hold"
+        return "look_ahead" if b == 3 else "next_wp"
+
+    @staticmethod
+    def _ground_heading(state, ms: ModeState) -> None:
+        # disarmed or landed: the heading target is where the vehicle points (ArduCopter resets its yaw target on
+        # the ground), so a take-off starts without a yaw step
+        ms.yaw_target_rad = float(state.yaw_rad)
+        ms.yaw_rate_rad_s = 0.0
+
+    def _heading(self, state, ms: ModeState, dt_s: float) -> float:
+        """The yaw command: the heading target of ``ms.yaw_mode``, reached through ArduCopter's yaw shaping (a
+        square-root controller on the heading error with ATC_ANG_YAW_P, the rate within ATC_SLEW_YAW and its
+        change within ATC_ACCEL_Y_MAX). The plant follows the command through its own yaw lag."""
+        p = self.params
+        if not ms.armed or dt_s <= 0.0:
+            return ms.yaw_target_rad
+        mode = ms.yaw_mode or "hold"
+        if mode == "rate":
+            want = ms.yaw_rate_cmd_rad_s
+        else:
+            goal = ms.yaw_target_rad
+            if mode == "fixed" and ms.yaw_goal_rad is not None:
+                goal = ms.yaw_goal_rad
+            elif mode == "next_wp":
+                # AC_PosControl::calculate_yaw_and_rate_yaw: the path's direction once the velocity target exceeds
+                # 5 % of the horizontal speed limit; slower than that the last direction is kept
+                v = self._vel_shaped
+                if v is not None and math.hypot(v[0], v[1]) > 0.05 * p.speed_xy_m_s:
+                    ms.yaw_goal_rad = math.atan2(v[1], v[0])
+                if ms.yaw_goal_rad is not None:
+                    goal = ms.yaw_goal_rad
+            elif mode == "look_ahead":
+                v = state.vel_ned_m_s
+                if math.hypot(v[0], v[1]) > 1.0:  # YAW_LOOK_AHEAD_MIN_SPEED 100 cm/s (autoyaw.cpp)
+                    ms.yaw_goal_rad = math.atan2(v[1], v[0])
+                if ms.yaw_goal_rad is not None:
+                    goal = ms.yaw_goal_rad
+            err = math.remainder(goal - ms.yaw_target_rad, 2 * math.pi)
+            want = sqrt_controller(err, p.yaw_p, p.accel_yaw_rad_s2)
+            want = max(-p.slew_yaw_rad_s, min(p.slew_yaw_rad_s, want))
+            if abs(want * dt_s) > abs(err):  # never step past the goal within one period
+                want = err / dt_s
+        step = p.accel_yaw_rad_s2 * dt_s
+        ms.yaw_rate_rad_s += max(-step, min(step, want - ms.yaw_rate_rad_s))
+        if mode != "rate" and abs(ms.yaw_rate_rad_s * dt_s) > abs(err):
+            ms.yaw_rate_rad_s = err / dt_s
+        ms.yaw_target_rad = math.remainder(ms.yaw_target_rad + ms.yaw_rate_rad_s * dt_s, 2 * math.pi)
+        return ms.yaw_target_rad
+
+    def _alt_hold(self, state, ms: ModeState, dt_s: float) -> np.ndarray:
+        """ALT_HOLD with centred sticks: the altitude captured on entry held, the lean angles level (zero
+        horizontal acceleration command), so the vehicle drifts with the wind as ArduCopter's does."""
+        p = self.params
+        v_z = sqrt_controller(float(ms.hold_ned_m[2] - state.pos_ned_m[2]), p.pos_z_p, p.accel_z_m_s2)
+        v = np.array([state.vel_ned_m_s[0], state.vel_ned_m_s[1], v_z])
+        a = self.velocity_control(state, v, dt_s)
+        a[:2] = 0.0
+        self._acc_out[:2] = 0.0
+        self._i_xy[:] = 0.0
+        self._vel_shaped = None
+        return a
 
     def _hold_here(self, state, ms: ModeState) -> None:
         ms.hold_ned_m = np.array(state.pos_ned_m, float)
@@ -248,6 +345,7 @@ class Autopilot:
     def _guided(self, state, ms: ModeState, dt_s: float) -> np.ndarray:
         p = self.params
         if ms.takeoff_down_m is not None:
+            ms.yaw_mode = "hold"  # a GUIDED takeoff holds the heading (ArduCopter's takeoff holds auto yaw)
             goal = np.array([ms.hold_ned_m[0], ms.hold_ned_m[1], ms.takeoff_down_m])
             if abs(state.pos_ned_m[2] - ms.takeoff_down_m) < 0.2:
                 ms.events.append(("takeoff_done", -ms.takeoff_down_m))
@@ -255,12 +353,18 @@ class Autopilot:
                 ms.takeoff_down_m = None
             return self.position_control(state, goal, dt_s=dt_s)
         t = ms.target
+        if ms.yaw_mode is None or (ms.yaw_mode == "hold" and t is None):
+            ms.yaw_mode = self.default_yaw_mode()  # ModeGuided::init: auto yaw to its default
         if t is None:
             return self.position_control(state, ms.hold_ned_m, dt_s=dt_s)
+        # ModeGuided::set_yaw_state: a yaw given is a fixed heading reached at ATC_SLEW_YAW, a yaw rate given is
+        # followed, neither: the default (WP_YAW_BEHAVIOR: face the destination / the direction of travel)
         if t.yaw_rad is not None:
-            ms.yaw_target_rad = t.yaw_rad
+            ms.yaw_mode, ms.yaw_goal_rad = "fixed", math.remainder(t.yaw_rad, 2 * math.pi)
         elif t.yaw_rate_rad_s is not None:
-            ms.yaw_target_rad = math.remainder(ms.yaw_target_rad + t.yaw_rate_rad_s * dt_s, 2 * math.pi)
+            ms.yaw_mode, ms.yaw_rate_cmd_rad_s = "rate", t.yaw_rate_rad_s
+        elif ms.yaw_mode in ("fixed", "rate", "hold"):
+            ms.yaw_mode, ms.yaw_goal_rad = self.default_yaw_mode(), None
         stale = state.time_s - t.time_s > p.guided_timeout_s
         if t.pos_ned_m is not None:  # a position target stays valid (ArduCopter times out only vel/accel)
             ff = None if (t.vel_ned_m_s is None or stale) else t.vel_ned_m_s
@@ -268,6 +372,7 @@ class Autopilot:
         if stale:
             ms.events.append(("timeout", None))
             ms.target = None
+            ms.yaw_rate_cmd_rad_s = 0.0  # as ArduCopter's guided timeout: a yaw rate stops with the velocity
             self._hold_here(state, ms)
             return self.position_control(state, ms.hold_ned_m, dt_s=dt_s)
         if t.vel_ned_m_s is not None:
@@ -318,30 +423,14 @@ class Autopilot:
         if ms.mission_index < 1:
             ms.mission_index = 1
             ms.item_started = False
-            ms.events.append(("current", 1))
-        for _ in range(len(ms.mission) + 1):  # skip DO items and unknown items in one step
-            if ms.mission_done or ms.mission_index >= len(ms.mission):
-                if not ms.mission_done and ms.mission:
-                    ms.mission_done = True
-                    ms.events.append(("mission_done", len(ms.mission) - 1))
-                    self._hold_here(state, ms)
-                return self.position_control(state, ms.hold_ned_m, dt_s=dt_s)
-            item = ms.mission[ms.mission_index]
-            if item.command == CMD_DO_GRIPPER:
-                if item.hold_s == 0.0:  # param2 = 0: release
-                    ms.release_payload = True
-                self._next_item(ms, reached=False)
-                continue
-            if item.command == CMD_DO_CHANGE_SPEED:
-                if item.speed_m_s is not None and item.speed_m_s > 0:
-                    ms.speed_m_s = min(item.speed_m_s, 30.0)  # as ArduCopter, mission speeds may exceed WPNAV_SPEED
-                self._next_item(ms, reached=False)
-                continue
-            if item.command not in NAV_COMMANDS:
-                self._next_item(ms, reached=False)
-                continue
-            break
+        self._run_do_items(ms)
+        if ms.mission_done or ms.mission_index >= len(ms.mission):
+            return self.position_control(state, ms.hold_ned_m, dt_s=dt_s)
+        item = ms.mission[ms.mission_index]
         if not ms.item_started:
+            # the current item is always a navigation command: the DO items before it ran on the way here
+            # (AP_Mission::advance_current_nav_cmd), so MISSION_CURRENT never names a DO item
+            ms.events.append(("current", ms.mission_index))
             ms.item_started = True
             ms.hold_until_s = None
             ms.phase = ""
@@ -351,6 +440,12 @@ class Autopilot:
                     not item.relative:
                 ms.hold_ned_m = np.array(state.pos_ned_m, float)
         speed = ms.speed_m_s
+        # heading per command, as ArduCopter's mode_auto.cpp: take-off and landing hold it, RTL takes
+        # WP_YAW_BEHAVIOR's RTL choice, waypoints and loiters its default (face the next waypoint)
+        if item.command in (CMD_NAV_TAKEOFF, CMD_NAV_LAND):
+            ms.yaw_mode = "hold"
+        else:
+            ms.yaw_mode = self.default_yaw_mode(rtl=item.command == CMD_NAV_RETURN_TO_LAUNCH)
         if item.command == CMD_NAV_RETURN_TO_LAUNCH:
             return self._rtl(state, ms, dt_s)
         if item.command == CMD_NAV_LAND:
@@ -429,5 +524,23 @@ class Autopilot:
         ms.item_started = False
         ms.hold_until_s = None
         ms.phase = ""
-        if ms.mission_index < len(ms.mission):
-            ms.events.append(("current", ms.mission_index))
+        Autopilot._run_do_items(ms)
+
+    @staticmethod
+    def _run_do_items(ms: ModeState) -> None:
+        """Run the DO items (and skip unknown ones) from the current index up to the next NAV item, at once, as
+        AP_Mission::advance_current_nav_cmd does: the current seq only ever names a NAV item. Past the last item
+        the mission is complete and its last NAV item stays current."""
+        while ms.mission_index < len(ms.mission) and ms.mission[ms.mission_index].command not in NAV_COMMANDS:
+            item = ms.mission[ms.mission_index]
+            if item.command == CMD_DO_GRIPPER and item.hold_s == 0.0:  # param2 = 0: release
+                ms.release_payload = True
+            elif item.command == CMD_DO_CHANGE_SPEED and item.speed_m_s is not None and item.speed_m_s > 0:
+                ms.speed_m_s = min(item.speed_m_s, 30.0)  # as ArduCopter, mission speeds may exceed WPNAV_SPEED
+            ms.events.append(("do", ms.mission_index))
+            ms.mission_index += 1
+        if ms.mission_index >= len(ms.mission) and ms.mission and not ms.mission_done:
+            ms.mission_done = True
+            navs = [k for k in range(1, len(ms.mission)) if ms.mission[k].command in NAV_COMMANDS]
+            ms.mission_index = navs[-1] if navs else len(ms.mission) - 1
+            ms.events.append(("mission_done", ms.mission_index))

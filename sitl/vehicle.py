@@ -19,12 +19,46 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from infra.mavlink.commands import COPTER_MODES, MODE_NAMES
+from infra.mavlink.commands import (CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_TAKEOFF, COPTER_MODES,
+                                   NAV_COMMANDS)
 from infra.mavlink.mission import MissionItem
 from sitl.autopilot import Autopilot, AutopilotParams, GuidedTarget, ModeState
 from sitl.vehicle_params import PARAMS
 
-ARMABLE_MODES = {"STABILIZE", "GUIDED", "LOITER", "AUTO"}
+#: The flight modes this vehicle flies, by ArduCopter's numbers (Mode::Number in ArduCopter/mode.h): the MAVLink
+#: layer's table plus ALT_HOLD and POSHOLD.
+VEHICLE_MODES: dict[str, int] = {**COPTER_MODES, "ALT_HOLD": 2, "POSHOLD": 16}
+VEHICLE_MODE_NAMES: dict[int, str] = {v: k for k, v in VEHICLE_MODES.items()}
+
+#: Modes ArduCopter arms in (each mode's allows_arming, ArduCopter/mode*.h and mode_auto.cpp): AUTO only with
+#: AUTO_OPTIONS bit 0 ("allow arming"); RTL, LAND and BRAKE never.
+ARMABLE_MODES = {"STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "POSHOLD"}
+
+#: Parameters the vehicle reads when its table has them, else these defaults (ArduCopter's), with the
+#: AutopilotParams field and scale each sets.
+OPTIONAL_PARAMS: dict[str, tuple[float, str | None, float]] = {
+    "WP_YAW_BEHAVIOR": (2, "wp_yaw_behavior", 1.0),
+    "ATC_SLEW_YAW": (6000, "slew_yaw_rad_s", math.radians(0.01)),        # cdeg/s
+    "ATC_ACCEL_Y_MAX": (27000, "accel_yaw_rad_s2", math.radians(0.01)),  # cdeg/s^2
+    "AUTO_OPTIONS": (0, None, 1.0),
+}
+
+
+def stored_mission(items: Sequence[MissionItem]) -> list[MissionItem]:
+    """The mission as ArduPilot stores it, so that our index is the wire's seq: a DO_CHANGE_SPEED before each item
+    whose own speed changes the speed in force (the rule of ``infra.mavlink.mission.wire_items``), each waypoint
+    keeping its speed. A mission uploaded over MAVLink already has its DO_CHANGE_SPEED items and stays as it is."""
+    out: list[MissionItem] = []
+    speed = None
+    for k, it in enumerate(items):
+        if k and it.command == CMD_DO_CHANGE_SPEED:
+            speed = it.speed_m_s
+        elif k and it.command not in (CMD_DO_GRIPPER, CMD_NAV_TAKEOFF) and it.speed_m_s is not None \
+                and it.speed_m_s != speed:
+            out.append(MissionItem(CMD_DO_CHANGE_SPEED, speed_m_s=it.speed_m_s))
+            speed = it.speed_m_s
+        out.append(it)
+    return out
 
 
 @dataclass(frozen=True)
@@ -68,6 +102,9 @@ class Vehicle:
             command_type = getattr(sys.modules.get(type(plant).__module__), "Command", None)
         self.params: dict[str, float] = {k: float(v.default) for k, v in PARAMS.items()}
         for k, v in (params or {}).items():
+            if k in OPTIONAL_PARAMS and k not in PARAMS:
+                self.params[k] = float(v)
+                continue
             if k not in PARAMS:
                 raise KeyError(f"unknown parameter {k}")
             self.params[k] = float(v)
@@ -75,7 +112,7 @@ class Vehicle:
         self.ms = ModeState()
         self.ms.home_ned_m = np.array(plant.state.pos_ned_m, float)
         if mission is not None:
-            self.ms.mission = list(mission)
+            self.ms.mission = stored_mission(mission)
         self.steps = 0
         self._carry_s = 0.0
         self.last_command = None
@@ -83,6 +120,10 @@ class Vehicle:
         self.events: list[tuple[str, object]] = []  # mission/landing events, drained by the endpoint
         self.on_step: list[Callable[[Vehicle], None]] = []
         self.counters: dict[str, int] = {}
+        # what the flight log records apart from the state: ("arm", armed, forced, method), ("event", LogEvent id),
+        # ("cmd", seq), ("mission", None) when the whole mission changed; drained by sitl.flightlog
+        self.journal: list[tuple] = []
+        self.auto_armed = False
 
     # --------------------------------------------------------------------------------------------------- state
     @property
@@ -100,7 +141,7 @@ class Vehicle:
 
     @property
     def mode_number(self) -> int:
-        return COPTER_MODES[self.ms.mode]
+        return VEHICLE_MODES[self.ms.mode]
 
     @property
     def armed(self) -> bool:
@@ -118,8 +159,17 @@ class Vehicle:
         self.messages.append((severity, text))
 
     # -------------------------------------------------------------------------------------------------- params
+    def param(self, name: str) -> float:
+        """A parameter's value; the optional ones (:data:`OPTIONAL_PARAMS`) at ArduCopter's default when unset."""
+        if name in self.params:
+            return self.params[name]
+        return float(OPTIONAL_PARAMS[name][0])
+
     def _autopilot_params(self) -> AutopilotParams:
         kw = {s.field: self.params[n] * s.scale for n, s in PARAMS.items() if s.field}
+        for n, (_, fld, scale) in OPTIONAL_PARAMS.items():
+            if fld and fld not in kw:
+                kw[fld] = self.param(n) * scale
         if kw["takeoff_alt_m"] <= 0:
             kw["takeoff_alt_m"] = self.params["MIS_TAKEOFF_ALT"]
         return AutopilotParams(**kw)
@@ -127,27 +177,36 @@ class Vehicle:
     def set_param(self, name: str, value: float) -> Result:
         """Set a parameter; out-of-range or non-finite values are refused (the old value stays)."""
         spec = PARAMS.get(name)
+        if spec is None and name in OPTIONAL_PARAMS:
+            if not _finite(value):
+                self.count("param_rejected")
+                return Result("denied", f"{name} {value} not finite")
+            self.params[name] = float(value)
+            self.autopilot.params = self._autopilot_params()
+            return ACCEPTED
         if spec is None:
             return Result("failed", f"unknown parameter {name}")
         if not _finite(value) or not spec.low <= value <= spec.high:
             self.count("param_rejected")
             return Result("denied", f"{name} {value} outside [{spec.low}, {spec.high}]")
         self.params[name] = float(value)
-        if spec.field or name == "MIS_TAKEOFF_ALT":
-            self.autopilot.params = self._autopilot_params()
+        self.autopilot.params = self._autopilot_params()
         return ACCEPTED
 
     # --------------------------------------------------------------------------------------------------- modes
     def set_mode(self, mode: str | int) -> Result:
         """Switch flight mode (name or ArduCopter number)."""
-        name = MODE_NAMES.get(mode) if isinstance(mode, int) else str(mode).upper()
-        if name not in COPTER_MODES:
+        name = VEHICLE_MODE_NAMES.get(mode) if isinstance(mode, int) else str(mode).upper()
+        if name not in VEHICLE_MODES:
             return Result("failed", f"unknown mode {mode}")
         ms = self.ms
         if name == "AUTO" and len(ms.mission) < 2:
             return Result("failed", "AUTO needs a mission")
         if name == ms.mode and name != "AUTO":
             return ACCEPTED
+        if name == "AUTO" and ms.armed and self.plant.state.on_ground and not self._starts_with_takeoff():
+            # ModeAuto::init: armed on the ground, the mission must begin with a take-off
+            return Result("failed", "Auto: Missing Takeoff Cmd")
         here = np.array(self.plant.state.pos_ned_m, float)
         ms.mode = name
         ms.hold_ned_m = here
@@ -155,6 +214,7 @@ class Vehicle:
         ms.takeoff_down_m = None
         ms.phase = ""
         ms.landing = False
+        ms.yaw_mode, ms.yaw_goal_rad, ms.yaw_rate_cmd_rad_s = None, None, 0.0
         if name == "AUTO":
             if ms.mission_done or ms.mission_index >= len(ms.mission):
                 ms.mission_index = 0
@@ -163,15 +223,30 @@ class Vehicle:
         self.autopilot._vel_shaped = None
         self.say(f"Mode {name}")
         self.events.append(("mode", name))
+        if name == "AUTO" and ms.armed:
+            self._set_auto_armed()  # AUTO armed: the mission starts, as MISSION_START starts it in ArduCopter
         return ACCEPTED
+
+    def _starts_with_takeoff(self) -> bool:
+        for it in self.ms.mission[max(self.ms.mission_index, 1):]:
+            if it.command in NAV_COMMANDS:
+                return it.command == CMD_NAV_TAKEOFF
+        return False
+
+    def _set_auto_armed(self) -> None:
+        if not self.auto_armed:
+            self.auto_armed = True
+            self.journal.append(("event", 15))  # LogEvent::AUTO_ARMED
 
     def arm(self, arm: bool = True, force: bool = False) -> Result:
         ms = self.ms
         if arm:
             if ms.armed:
                 return ACCEPTED
-            if ms.mode not in ARMABLE_MODES and not force:
-                return Result("failed", f"Arm: mode {ms.mode} not armable")
+            auto_ok = ms.mode == "AUTO" and int(self.param("AUTO_OPTIONS")) & 1
+            if ms.mode not in ARMABLE_MODES and not auto_ok and not force:
+                # AP_Arming_Copter::arm_checks, as the firmware says it ("Arm: " + the mode's name)
+                return Result("failed", f"Arm: {ms.mode} mode not armable")
             ms.armed = True
             ms.hold_ned_m = np.array(self.plant.state.pos_ned_m, float)
             ms.yaw_target_rad = float(self.plant.state.yaw_rad)
@@ -179,18 +254,26 @@ class Vehicle:
                 ms.home_ned_m = np.array(self.plant.state.pos_ned_m, float)
             self.autopilot.reset()
             self.say("Arming motors")
+            self.journal.append(("arm", True, bool(force), 1))  # AP_Arming::Method::MAVLINK
+            self.journal.append(("event", 10))                 # LogEvent::ARMED
+            if ms.mode == "AUTO":
+                self._set_auto_armed()
             return ACCEPTED
         if not ms.armed:
             return ACCEPTED
         if not self.plant.state.on_ground and not force:
             return Result("failed", "Disarm: vehicle is flying")
-        self._disarm()
+        self._disarm(method=1)
         return ACCEPTED
 
-    def _disarm(self) -> None:
+    def _disarm(self, method: int = 13) -> None:
+        """Disarm; ``method`` is AP_Arming::Method as the ARM record logs it (1 MAVLink, 13 landed)."""
         self.ms.armed = False
         self.ms.takeoff_down_m = None
+        self.auto_armed = False
         self.say("Disarming motors")
+        self.journal.append(("arm", False, False, method))
+        self.journal.append(("event", 11))  # LogEvent::DISARMED
 
     def takeoff(self, alt_m: float | None = None) -> Result:
         """GUIDED takeoff to ``alt_m`` above the current point (NaN/None: the default takeoff altitude)."""
@@ -208,6 +291,7 @@ class Vehicle:
         ms.hold_ned_m = np.array(self.plant.state.pos_ned_m, float)
         ms.takeoff_down_m = float(self.plant.state.pos_ned_m[2] - alt_m)
         ms.target = None
+        self._set_auto_armed()  # Mode::do_user_takeoff sets auto_armed
         return ACCEPTED
 
     def land(self) -> Result:
@@ -241,7 +325,8 @@ class Vehicle:
     # ------------------------------------------------------------------------------------------------- mission
     def set_mission(self, items: Sequence[MissionItem]) -> None:
         ms = self.ms
-        ms.mission = list(items)
+        ms.mission = stored_mission(items)
+        self.journal.append(("mission", None))
         ms.mission_index = 0
         ms.mission_done = False
         ms.item_started = False
@@ -287,12 +372,19 @@ class Vehicle:
     def step(self):
         """Advance exactly one control period; return the new plant state."""
         ms = self.ms
+        was_on_ground = bool(self.plant.state.on_ground)
         cmd = self.autopilot.step(self.plant.state, ms, self.period_s)
         self.last_command = cmd
         state = self.plant.step(cmd, self.period_s)
         self.steps += 1
+        if ms.armed and was_on_ground and not state.on_ground:
+            self.journal.append(("event", 28))  # LogEvent::NOT_LANDED
         for ev in ms.events:
+            if ev[0] in ("current", "do"):
+                self.journal.append(("cmd", int(ev[1])))  # AP_Mission logs each command as it starts
             if ev[0] == "landed":
+                self.journal.append(("event", 17))  # LAND_COMPLETE_MAYBE
+                self.journal.append(("event", 18))  # LAND_COMPLETE
                 self._disarm()
                 self.say("Landed")
             elif ev[0] == "takeoff_done":

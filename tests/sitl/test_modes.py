@@ -91,7 +91,8 @@ def test_auto_flies_m4_and_drops_the_payload_mid_hold():
     m = get_mission("M4", 0)
     v = Vehicle(Plant(wind=m.wind),
                 mission=mission_items_from_waypoints(m.waypoints, m.altitude_m, m.payload_drop))
-    assert v.set_mode("AUTO").ok and v.arm().ok
+    # ArduCopter's way: arm where arming is allowed (AUTO refuses it by default), then AUTO starts the mission
+    assert v.arm().ok and v.set_mode("AUTO").ok
     released_at, done_at = None, None
     while v.time_s < m.duration_s and done_at is None:
         v.step()
