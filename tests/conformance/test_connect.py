@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import pytest
 
@@ -209,6 +210,35 @@ def test_request_message(vehicle):
                                                                                                     abs=200)
 
 
+def test_get_home_position(vehicle):
+    """MAV_CMD_GET_HOME_POSITION (the older way to ask for home, still sent by some ground stations): ACCEPTED and
+    a HOME_POSITION follows (once home is set: with the first 3D fix)."""
+    vehicle.ready()
+    c = vehicle.client
+    c.drain(0.05)
+    ack = c.command(MAV.MAV_CMD_GET_HOME_POSITION)
+    assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"GET_HOME_POSITION: result {ack.result}"
+    c.wait_msg("HOME_POSITION", 3.0)
+
+
+def test_do_set_home(vehicle):
+    """COMMAND_INT MAV_CMD_DO_SET_HOME (param1 0: at the given point) 30 m north of home: ACCEPTED and
+    HOME_POSITION moves there (within 0.5 m: the 1e-7 deg wire resolution is 1 cm); set back the same way."""
+    vehicle.ready()
+    c = vehicle.client
+    lat0, lon0 = c.home()
+    alt0 = c.last["HOME_POSITION"].altitude / 1000.0
+    for lat in (lat0 + math.degrees(30.0 / 6378137.0), lat0):
+        ack = c.command_int(MAV.MAV_CMD_DO_SET_HOME, MAV.MAV_FRAME_GLOBAL, (0,), round(lat * 1e7), round(lon0 * 1e7),
+                            alt0)
+        assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"DO_SET_HOME: result {ack.result}"
+        c.command(MAV.MAV_CMD_REQUEST_MESSAGE, MAV.MAVLINK_MSG_ID_HOME_POSITION)
+        h = c.wait_msg("HOME_POSITION", 3.0, lambda h: abs(h.latitude / 1e7 - lat) * 111e3 < 0.5,
+                       "HOME_POSITION at the new home")
+        assert abs(h.longitude / 1e7 - lon0) * 111e3 * math.cos(math.radians(lat0)) < 0.5
+    c.last.pop("HOME_POSITION", None)
+
+
 def test_battery_ids(vehicle):
     """BATTERY_STATUS: id 0 is the flight pack (a voltage of a lithium pack, > 10 V, and a remaining %), and
     SYS_STATUS's voltage_battery is that same pack; every id is a configured monitor (counted from BATTn_MONITOR)."""
@@ -273,3 +303,31 @@ def test_mission_current_total(vehicle):
     mc = c.wait_msg("MISSION_CURRENT", 3.0)
     assert mc.total == n - 1, f"MISSION_CURRENT.total {mc.total} for {n} items (home included)"
     assert 0 <= mc.seq < n
+
+
+def test_reboot(vehicle):
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 1, reboot the autopilot), disarmed: ACCEPTED, then the vehicle
+    comes back: heartbeats again with its clock restarted (time_boot_ms below what it was). Last in the module:
+    the vehicle starts over."""
+    c = vehicle.client
+    before = c.sim_s
+    ack = c.command(MAV.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)
+    assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"reboot: result {ack.result}"
+    # the clock restarts and ArduCopter's streams with it: ask for SYSTEM_TIME every wall second until a message
+    # shows a restarted clock (wall-bounded: the simulated clock is what is being waited for)
+    end = time.monotonic() + 40.0
+    restarted = None
+    last_ask = 0.0
+    while restarted is None and time.monotonic() < end:
+        if time.monotonic() - last_ask > 1.0:
+            c.m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, MAV.MAVLINK_MSG_ID_SYSTEM_TIME,
+                                      5e5, 0, 0, 0, 0, 0)
+            last_ask = time.monotonic()
+        m = c.recv(0.05)
+        tb = getattr(m, "time_boot_ms", None)
+        if tb is not None and tb / 1000.0 < before - 1.0:
+            restarted = m
+    assert restarted is not None, "no message with a restarted clock within 40 wall s of the reboot"
+    c.sim_s = restarted.time_boot_ms / 1000.0
+    vehicle.streams_on = False
+    c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10.0, "a heartbeat after the reboot")

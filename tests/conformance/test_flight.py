@@ -146,6 +146,21 @@ def test_goto_mission_item_guided(vehicle):
     fly_until_there(c, lat, lon)
 
 
+def test_goto_mission_item_float_guided(vehicle):
+    """The same in the float MISSION_ITEM, frame GLOBAL_RELATIVE_ALT, current=2: exactly what MAVProxy's
+    `guided LAT LON ALT` sends (MAVProxy/modules/mavproxy_mode.py, cmd_guided), 40 m west: MISSION_ACK ACCEPTED
+    and the vehicle gets there."""
+    vehicle.airborne()
+    c = vehicle.client
+    lat, lon = offset(c, 0.0, -40.0)
+    c.drain(0.05)
+    c.m.mav.mission_item_send(1, 1, 0, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV.MAV_CMD_NAV_WAYPOINT, 2, 0,
+                              0, 0, 0, 0, lat, lon, 12.0, MAV.MAV_MISSION_TYPE_MISSION)
+    ack = c.wait_msg("MISSION_ACK", 3.0)
+    assert ack.type == MAV.MAV_MISSION_ACCEPTED, f"MISSION_ACK type {ack.type}"
+    fly_until_there(c, lat, lon)
+
+
 def test_goto_position_target_global_int(vehicle):
     """SET_POSITION_TARGET_GLOBAL_INT, position only (type_mask 0x0DF8), 40 m south: the vehicle gets there."""
     vehicle.airborne()
