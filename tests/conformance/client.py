@@ -91,13 +91,16 @@ class Client:
     def wait(self, cond, sim_s: float, what: str, wall_s: float | None = None):
         """Receive until ``cond(msg)`` holds for a message (returned); Timeout after ``sim_s`` simulated seconds
         or the wall bound, whichever comes first."""
-        t0 = self.sim_s
+        t0 = self.sim_s or None      # None: the vehicle's clock not seen yet (it may read 50 s when it is)
         end = time.monotonic() + (wall_s if wall_s is not None else self.wall_bound(sim_s))
         while True:
             m = self.recv(0.05)
             if m is not None and cond(m):
                 return m
-            if self.sim_s - t0 > sim_s or time.monotonic() > end:
+            if t0 is None:
+                t0 = self.sim_s or None
+            if (t0 is not None and self.sim_s - t0 > sim_s) or time.monotonic() > end:
+                t0 = t0 or self.sim_s
                 raise Timeout(f"timed out after {self.sim_s - t0:.1f} simulated s waiting for {what}")
 
     def wait_msg(self, mtype: str, sim_s: float = 5.0, cond=lambda m: True, what: str | None = None):
@@ -105,12 +108,15 @@ class Client:
 
     def sleep(self, sim_s: float) -> None:
         """Let ``sim_s`` simulated seconds pass (receiving and heartbeating meanwhile)."""
-        t0 = self.sim_s
+        t0 = self.sim_s or None
         end = time.monotonic() + self.wall_bound(sim_s)
-        while self.sim_s - t0 < sim_s:
+        while t0 is None or self.sim_s - t0 < sim_s:
             self.recv(0.05)
+            if t0 is None:
+                t0 = self.sim_s or None
             if time.monotonic() > end:
-                raise Timeout(f"the vehicle's clock stalled ({self.sim_s - t0:.1f} of {sim_s} simulated s)")
+                raise Timeout(f"the vehicle's clock stalled ({self.sim_s - (t0 or self.sim_s):.1f} of {sim_s} "
+                              "simulated s)")
 
     def listen(self, sim_s: float) -> dict[str, int]:
         """Count what arrives during ``sim_s`` simulated seconds, by type."""

@@ -49,8 +49,9 @@ def pytest_collection_modifyitems(config, items):
 class Subject:
     """A started vehicle and the client connected to it."""
 
-    def __init__(self, kind: str, workdir: pathlib.Path):
+    def __init__(self, kind: str, workdir: pathlib.Path, mission: str | None = None):
         self.kind = kind
+        self.mission = mission
         self.work = workdir
         self.port = free_port()
         self.client: Client | None = None
@@ -69,14 +70,14 @@ class Subject:
             from sitl.ardupilot import ArduPilotSITL
             # its own network namespace, MAVLink bridged to our UDP port on 127.0.0.1 (sitl/ardupilot.py)
             self.sim = ArduPilotSITL(arducopter_binary(), out=f"udp:127.0.0.1:{self.port}", generator="loweheiser",
-                                     speedup=SPEEDUP, workdir=self.work / "ardupilot")
+                                     mission=self.mission, speedup=SPEEDUP, workdir=self.work / "ardupilot")
             self.sim.start()
         else:
             self.log_path = self.work / "ours.bin"
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "sitl.cli", "run", "--out", f"udp:127.0.0.1:{self.port}", "--speed",
                  str(SPEEDUP), "--duration", "5000", "--wall-timeout", str(OURS_WALL_LIMIT_S), "--log",
-                 str(self.log_path)], cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL,
+                 str(self.log_path), *(["--mission", self.mission] if self.mission else [])], cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL,
                 stderr=open(self.work / "ours.err", "w"))
         self.client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 30.0,
                          "the first HEARTBEAT", wall_s=30.0)
@@ -125,6 +126,7 @@ class Subject:
         MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 2, MAV.MAVLINK_MSG_ID_VFR_HUD: 4, MAV.MAVLINK_MSG_ID_MISSION_CURRENT: 2,
         MAV.MAVLINK_MSG_ID_HOME_POSITION: 1, MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2,
         MAV.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: 4, MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 2,
+        MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 2,
     }
 
     def streams(self) -> None:
@@ -207,8 +209,9 @@ class Subject:
 
 @pytest.fixture(scope="module", params=VEHICLES)
 def vehicle(request):
+    """The started vehicle (a module's ``MISSION = "M1"`` preloads that mission on both)."""
     work = pathlib.Path(tempfile.mkdtemp(prefix=f"conformance-{request.param}-"))
-    s = Subject(request.param, work)
+    s = Subject(request.param, work, getattr(request.module, "MISSION", None))
     try:
         s.start()
         yield s

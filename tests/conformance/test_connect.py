@@ -13,6 +13,8 @@ import pytest
 from tests.conformance.client import MAV, MODES
 from tests.conformance import wire
 
+MISSION = "M1"   # preloaded on both vehicles (conftest.vehicle)
+
 def test_default_streams(vehicle):
     """Unasked, the autopilot (1/1) heartbeats; ArduCopter sends nothing else until streams are asked for
     (../shared/ardupilot/README.md), so a client must ask: what else comes unasked is not checked."""
@@ -273,6 +275,19 @@ def test_generator_and_efi_status(vehicle):
     assert g.bus_voltage > 10.0
 
 
+def test_mission_current_total(vehicle):
+    """MISSION_CURRENT.total is the number of items a client downloads less home (item 0): ArduPilot sends
+    ``num_commands() - 1`` (libraries/GCS_MAVLink/GCS_Common.cpp, send_mission_current), as the message's
+    definition asks; seq is a valid index. On mission M1 as preloaded (ArduCopter: uploaded by sitl.ardupilot;
+    ours: ``--mission M1``): hundreds of items with speed changes."""
+    c = vehicle.client
+    n = len(wire.download(c))
+    assert c.interval(MAV.MAVLINK_MSG_ID_MISSION_CURRENT, 2).result == MAV.MAV_RESULT_ACCEPTED
+    mc = c.wait_msg("MISSION_CURRENT", 3.0)
+    assert mc.total == n - 1, f"MISSION_CURRENT.total {mc.total} for {n} items (home included)"
+    assert 0 <= mc.seq < n
+
+
 RELATIVE_FRAMES = (MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
@@ -291,18 +306,6 @@ def test_mission_upload_download(vehicle):
         assert b.frame in RELATIVE_FRAMES, f"item {b.seq} frame {b.frame}"
         assert b.x * 1e7 == pytest.approx(a["x"], abs=1) and b.y * 1e7 == pytest.approx(a["y"], abs=1)
         assert b.z == pytest.approx(a["z"], abs=0.01)
-
-
-def test_mission_current_total(vehicle):
-    """MISSION_CURRENT.total is the number of items a client downloads less home (item 0): ArduPilot sends
-    ``num_commands() - 1`` (libraries/GCS_MAVLink/GCS_Common.cpp, send_mission_current), as the message's
-    definition asks; seq is a valid index."""
-    c = vehicle.client
-    n = len(wire.download(c))
-    assert c.interval(MAV.MAVLINK_MSG_ID_MISSION_CURRENT, 2).result == MAV.MAV_RESULT_ACCEPTED
-    mc = c.wait_msg("MISSION_CURRENT", 3.0)
-    assert mc.total == n - 1, f"MISSION_CURRENT.total {mc.total} for {n} items (home included)"
-    assert 0 <= mc.seq < n
 
 
 def test_reboot(vehicle):

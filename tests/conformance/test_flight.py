@@ -84,6 +84,19 @@ def test_arming_refused_in_auto(vehicle):
     assert c.last["GLOBAL_POSITION_INT"].relative_alt / 1000.0 < 1.0
 
 
+def test_arming_refused_in_rtl_and_land(vehicle):
+    """Arming in RTL or LAND on the ground is refused too (neither mode allows arming in ArduCopter), the vehicle
+    staying disarmed."""
+    c = vehicle.client
+    for name in ("RTL", "LAND"):
+        assert c.set_mode(name) == MAV.MAV_RESULT_ACCEPTED
+        c.wait_mode(name)
+        ack = c.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack.result != MAV.MAV_RESULT_ACCEPTED, f"armed in {name} on the ground"
+        c.sleep(1.0)
+        assert not c.armed()
+
+
 def test_arm_and_takeoff(vehicle):
     """GUIDED, arm (ACCEPTED, the armed flag in HEARTBEAT), NAV_TAKEOFF 10 m: climbs to 10 m (±0.7 m, the
     position controller's settling band) and holds there, in GUIDED, within 1.5 m horizontally of the lift-off."""
@@ -130,6 +143,34 @@ def test_goto_do_reposition(vehicle):
     assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: result {ack.result}"
     fly_until_there(c, lat, lon)
     assert c.mode() == MODES["GUIDED"]
+
+
+def test_nav_controller_output_guided(vehicle):
+    """NAV_CONTROLLER_OUTPUT while flying to a DO_REPOSITION target 50 m east: wp_dist is the distance to the
+    target (within 3 m: the message and the position are sampled up to 0.25 s apart at up to 10 m/s) and
+    target_bearing its bearing (within 10 deg), on every sample more than 10 m out."""
+    vehicle.airborne()
+    c = vehicle.client
+    lat, lon = offset(c, 0.0, 50.0)
+    ack = c.command_int(MAV.MAV_CMD_DO_REPOSITION, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                        (-1, MAV.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan),
+                        round(lat * 1e7), round(lon * 1e7), 12.0)
+    assert ack.result == MAV.MAV_RESULT_ACCEPTED
+    samples = []
+
+    def cond(m):
+        if m.get_type() == "NAV_CONTROLLER_OUTPUT" and "GLOBAL_POSITION_INT" in c.last:
+            gp = c.last["GLOBAL_POSITION_INT"]
+            d = c.distance_to(lat, lon)
+            if d > 10.0:
+                samples.append((m.wp_dist, d, m.target_bearing,
+                                wire.bearing_deg(gp.lat / 1e7, gp.lon / 1e7, lat, lon)))
+        return m.get_type() == "GLOBAL_POSITION_INT" and c.distance_to(lat, lon) < ARRIVE_M
+    c.wait(cond, 40.0, "arrival at the DO_REPOSITION target")
+    assert len(samples) >= 5
+    for wp_dist, d, tb, b in samples:
+        assert abs(wp_dist - d) < 3.0, f"wp_dist {wp_dist} m at {d:.1f} m from the target"
+        assert wire.angle_diff_deg(tb, b) < 10.0, f"target_bearing {tb} deg, bearing {b:.0f} deg"
 
 
 def test_goto_mission_item_guided(vehicle):
@@ -230,6 +271,28 @@ def test_velocity_setpoint(vehicle):
     assert samples
     for vx, vy in samples:
         assert vx == pytest.approx(3.0, abs=0.3) and vy == pytest.approx(0.0, abs=0.3)
+
+
+def test_hud_and_outputs_in_flight(vehicle):
+    """Flying at 3 m/s north (velocity setpoints): VFR_HUD's groundspeed is that speed (±0.4 m/s), its heading
+    the yaw of ATTITUDE (±3 deg, integer degrees), its alt the altitude above sea level of GLOBAL_POSITION_INT
+    (±1 m) and its throttle 1..99 %; SERVO_OUTPUT_RAW drives six motors between idle and full (1000..2000 us, above
+    1100 us: airborne)."""
+    vehicle.airborne()
+    c = vehicle.client
+    t0 = c.sim_s
+    while c.sim_s - t0 < 5.0:
+        send_velocity(c, 3.0, 0.0)
+        c.sleep(0.25)
+    hud = c.wait_msg("VFR_HUD", 2.0)
+    att, gp = c.last["ATTITUDE"], c.last["GLOBAL_POSITION_INT"]
+    assert hud.groundspeed == pytest.approx(3.0, abs=0.4)
+    assert wire.angle_diff_deg(hud.heading, math.degrees(att.yaw) % 360.0) <= 3.0
+    assert hud.alt == pytest.approx(gp.alt / 1000.0, abs=1.0)
+    assert 1 <= hud.throttle <= 99
+    so = c.wait_msg("SERVO_OUTPUT_RAW", 2.0)
+    motors = [getattr(so, f"servo{i}_raw") for i in range(1, 7)]
+    assert all(1100 < m < 2000 for m in motors), motors
 
 
 def test_guided_timeout(vehicle):
