@@ -80,10 +80,10 @@ def test_max_speed_sends_each_stream_at_its_rate_in_simulated_time():
     for frame in sent.frames:
         t = parser.decode(bytearray(frame)).get_type()
         n[t] = n.get(t, 0) + 1
-    # due at t = 0 and then every interval up to 10 s inclusive; BATTERY_STATUS is two messages (battery, fuel)
+    # due at t = 0 and then every interval up to 10 s inclusive; BATTERY_STATUS is three (battery, generator, fuel)
     for name, interval_s in DEFAULT_INTERVALS_S.items():
         if name == "HEARTBEAT":
             continue   # plus one per wall second while the clock stands still (none here, but not promised)
-        want = (round(10.0 / interval_s) + 1) * (2 if name == "BATTERY_STATUS" else 1)
+        want = (round(10.0 / interval_s) + 1) * (3 if name == "BATTERY_STATUS" else 1)
         assert n.get(name, 0) == want, (name, n)
     assert n["HEARTBEAT"] >= 11 and len(sent.frames) == ep.sent == sum(n.values())

@@ -109,7 +109,7 @@ def test_heartbeat_and_streams_look_like_arducopter():
         want = {"SYS_STATUS", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
                 "HOME_POSITION", "EXTENDED_SYS_STATE", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS"}
         batt_ids = set()
-        while time.monotonic() < end and not (want <= set(seen) and batt_ids == {0, 1}):
+        while time.monotonic() < end and not (want <= set(seen) and batt_ids == {0, 1, 2}):
             m = sim.gcs.recv_match(blocking=True, timeout=0.2)
             if m is None:
                 continue
@@ -117,7 +117,7 @@ def test_heartbeat_and_streams_look_like_arducopter():
             if m.get_type() == "BATTERY_STATUS":
                 batt_ids.add(m.id)
         assert want <= set(seen), want - set(seen)
-        assert batt_ids == {0, 1}
+        assert batt_ids == {0, 1, 2}   # the log's BAT instances: flight pack, generator, fuel
         ss = seen["SYS_STATUS"]
         bits = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK | mavutil.mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
         assert ss.onboard_control_sensors_health & bits == bits
