@@ -48,7 +48,8 @@ from infra.mavlink.signing import (UNSIGNED_ACCEPTED_IDS, check_signing_key, ena
                                    signature_matches, signing_timestamp_now)
 from sitl.mavlink_vehicle.commands import CommandHandler
 from sitl.mavlink_vehicle.servers import MissionServer, ParamServer
-from sitl.mavlink_vehicle.streams import DATA_STREAMS, DEFAULT_INTERVALS_S, LOCKSTEP_EVERY_PERIOD, MessageBuilder
+from sitl.mavlink_vehicle.streams import (BATTERY_IDS, DATA_STREAMS, DEFAULT_INTERVALS_S, LOCKSTEP_EVERY_PERIOD,
+                                         OFF_UNTIL_ASKED, MessageBuilder)
 from sitl.vehicle import Vehicle
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -115,8 +116,11 @@ class MavlinkVehicle:
         self.mod = None       # the dialect module, once open
         self.enc = None       # the encoder (this vehicle's ids and signing), once open
         self.counters: dict[str, int] = {}
-        self.intervals_s = dict(DEFAULT_INTERVALS_S)
+        self.intervals_s = self.default_intervals()
         self._due: dict[str, float] = {}
+        #: set by a PREFLIGHT_REBOOT_SHUTDOWN the handler accepted: :meth:`reboot` once its ack is sent
+        self.reboot_after_ack = False
+        self.reboots = 0
         self._last_hb_wall = -math.inf
         self.builder: MessageBuilder | None = None   # once open
         self.command_handler = CommandHandler(self)
@@ -154,9 +158,7 @@ class MavlinkVehicle:
             # table of streams: what we send is never timestamped behind what we have accepted.
             self.signing = enable_signing(self.enc, self.signing_key, link_id=0,
                                           accept_unsigned_ids=UNSIGNED_ACCEPTED_IDS)
-        if self.clock.lockstep:
-            for name in LOCKSTEP_EVERY_PERIOD:
-                self.intervals_s[name] = min(self.intervals_s[name], self.vehicle.period_s)
+        self.intervals_s = self.default_intervals()
         for host, port in self._outs:
             mav = self.mod.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
             mav.robust_parsing = True
@@ -171,6 +173,38 @@ class MavlinkVehicle:
             link.sock = s
             self.links.append(link)
         return self
+
+    def default_intervals(self) -> dict[str, float | None]:
+        """The stream intervals at boot: :data:`~sitl.mavlink_vehicle.streams.DEFAULT_INTERVALS_S`, the ones off
+        until asked, and in lockstep :data:`~sitl.mavlink_vehicle.streams.LOCKSTEP_EVERY_PERIOD` every period."""
+        out: dict[str, float | None] = dict(DEFAULT_INTERVALS_S)
+        out.update({name: None for name in OFF_UNTIL_ASKED})
+        if self.clock.lockstep:
+            for name in LOCKSTEP_EVERY_PERIOD:
+                out[name] = min(out[name], self.vehicle.period_s)
+        return out
+
+    def reboot(self) -> None:
+        """What MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN does (accepted only disarmed): the autopilot restarts, the
+        aircraft does not. The boot clock (every ``time_boot_ms``) starts again from 0, which a client sees as a
+        reboot; the streams go back to their boot intervals and the mode to STABILIZE, an upload in progress is
+        dropped; parameters and the mission stay, as ArduPilot keeps them in its storage. The plant goes on where
+        it is (position, fuel, charge: a reboot refills nothing), and so does the flight log, one file (ArduPilot
+        would start a new one). ArduCopter is silent for a second or two while it boots; this vehicle is not."""
+        self.reboot_after_ack = False
+        self.reboots += 1
+        v = self.vehicle
+        self.builder.boot_s = v.time_s
+        self.intervals_s = self.default_intervals()
+        self._due = {}
+        self.mission_server.upload = None
+        v.set_mode("STABILIZE")
+        v.say("ArduCopter V4.6.2 (hybrid-uav sitl)", 6)
+        v.say("Frame: HEXA/X", 6)
+        self._report_events()
+        self.send_named("HEARTBEAT")
+        self.send_named("GPS_GLOBAL_ORIGIN")
+        self.send_named("HOME_POSITION")
 
     def close(self) -> None:
         for link in self.links:
@@ -214,8 +248,8 @@ class MavlinkVehicle:
 
     def send_named(self, name: str, link: _Link | None = None) -> bool:
         if name == "BATTERY_STATUS":
-            self.send(self.builder.build(name, 0), link)
-            self.send(self.builder.build(name, 1), link)
+            for instance in BATTERY_IDS:
+                self.send(self.builder.build(name, instance), link)
             return True
         msg = self.builder.build(name)
         if msg is None:
@@ -380,7 +414,7 @@ class MavlinkVehicle:
 
     def _on_timesync(self, link, msg) -> None:
         if msg.tc1 == 0:
-            self.send(self.enc.timesync_encode(int(self.vehicle.time_s * 1e9), msg.ts1), link)
+            self.send(self.enc.timesync_encode(int(self.builder.boot_time_s() * 1e9), msg.ts1), link)
 
     def _on_request_data_stream(self, link, msg) -> None:
         if not self.for_us(msg):
@@ -426,6 +460,7 @@ class MavlinkVehicle:
         start_steps = v.steps
         wall0 = time.monotonic()
         self._send_due()
+        self.send_named("GPS_GLOBAL_ORIGIN")   # ArduPilot sends it once the EKF has its origin (ours: at once)
         steps0 = v.steps
 
         def done() -> bool:

@@ -15,61 +15,98 @@ import time
 from infra.mavlink.commands import (CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_LAND, CMD_NAV_LOITER_TIME,
                                     CMD_NAV_LOITER_UNLIM, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT)
 from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED, FRAME_MISSION,
-                                  GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES, global_to_ned, ned_to_global)
+                                  GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES, latlon_from_ne, ne_from_latlon)
 from infra.mavlink.mission import MAX_MISSION_ITEMS, MissionItem
 from sitl.mavlink_vehicle.fields import int32, text_field
-from sitl.vehicle_params import PARAMS
+from sitl.vehicle_params import INT_RANGES, PARAMS, plant_params
 
 UPLOAD_RETRY_S = 1.0      # silence after which the item is asked for again
 UPLOAD_MAX_RETRIES = 5
 
 
 class ParamServer:
-    """The vehicle's parameters (:data:`sitl.vehicle.PARAMS`) over the parameter protocol of ``endpoint``."""
+    """The vehicle's parameters (:data:`sitl.vehicle_params.PARAMS`, then the plant's
+    :func:`~sitl.vehicle_params.plant_params`) over the parameter protocol of ``endpoint``.
+
+    Each PARAM_VALUE carries its ArduPilot wire type (``param_type``), its value as a float as ArduPilot sends it
+    (an integer parameter's value, not its bytes), the count of every parameter and its index in that one order, so
+    a download by index and one by name agree. A PARAM_SET of an integer parameter is rounded as ``AP_Param``
+    rounds it (towards zero after adding 0.01 away from zero: 2.999 is 3, 2.7 is 2); the echo carries the value now
+    in force (the old one if refused, and always for the plant's read-only ones).
+    """
 
     def __init__(self, endpoint):
         self.ep = endpoint
+        self._plant = None
 
     def handlers(self) -> dict:
         """Message type -> ``handler(link, msg)``."""
         return {"PARAM_REQUEST_LIST": self._on_param_request_list, "PARAM_REQUEST_READ": self._on_param_request_read,
                 "PARAM_SET": self._on_param_set}
 
-    def _param_value(self, name: str, link) -> None:
-        names = list(PARAMS)
-        self.ep.send(self.ep.enc.param_value_encode(name.encode("ascii"), float(self.ep.vehicle.params[name]),
-                                                    self.ep.mod.MAV_PARAM_TYPE_REAL32, len(names),
+    def plant_values(self) -> dict[str, tuple[float, str]]:
+        """The plant's read-only parameters, ``{name: (value, wire type)}`` (from its tank and flight pack)."""
+        if self._plant is None:
+            plant = self.ep.vehicle.plant
+            battery = getattr(getattr(plant, "params", None), "battery", None)
+            cap_ah = float(getattr(battery, "capacity_ah", None) or getattr(plant, "capacity_ah", 5.0))
+            tank_l = float(getattr(self.ep.vehicle.state, "fuel_capacity_l", 0.0) or 0.0)
+            self._plant = plant_params(tank_l, cap_ah)
+        return self._plant
+
+    def names(self) -> list[str]:
+        """Every parameter in index order."""
+        return list(PARAMS) + [n for n in self.plant_values() if n not in PARAMS]
+
+    def value_and_type(self, name: str) -> tuple[float, str]:
+        if name in PARAMS:
+            return float(self.ep.vehicle.params[name]), PARAMS[name].wire_type
+        return self.plant_values()[name]
+
+    def _param_value(self, name: str, link, names: list[str] | None = None) -> None:
+        names = names or self.names()
+        value, wire_type = self.value_and_type(name)
+        self.ep.send(self.ep.enc.param_value_encode(name.encode("ascii"), value,
+                                                    getattr(self.ep.mod, f"MAV_PARAM_TYPE_{wire_type}"), len(names),
                                                     names.index(name)), link)
 
     def _on_param_request_list(self, link, msg) -> None:
         if not self.ep.for_us(msg):
             return
-        for name in PARAMS:
-            self._param_value(name, link)
+        names = self.names()
+        for name in names:
+            self._param_value(name, link, names)
 
     def _on_param_request_read(self, link, msg) -> None:
         if not self.ep.for_us(msg):
             return
-        names = list(PARAMS)
+        names = self.names()
         name = text_field(msg.param_id)
         if msg.param_index >= 0:
             if msg.param_index >= len(names):
                 self.ep.count("param_unknown")
                 return
             name = names[msg.param_index]
-        if name not in PARAMS:
+        if name not in names:
             self.ep.count("param_unknown")
             return
-        self._param_value(name, link)
+        self._param_value(name, link, names)
 
     def _on_param_set(self, link, msg) -> None:
         if not self.ep.for_us(msg):
             return
         name = text_field(msg.param_id)
         if name not in PARAMS:
-            self.ep.count("param_unknown")
+            if name in self.plant_values():
+                self.ep.vehicle.say(f"{name} is the plant's: read-only"[:50], 4)
+                self._param_value(name, link)
+            else:
+                self.ep.count("param_unknown")
             return
-        r = self.ep.vehicle.set_param(name, float(msg.param_value))
+        value = float(msg.param_value)
+        if PARAMS[name].wire_type in INT_RANGES and math.isfinite(value):
+            value = float(math.trunc(value + math.copysign(0.01, value)))
+        r = self.ep.vehicle.set_param(name, value)
         if not r.ok:
             self.ep.vehicle.say(r.reason[:50], 4)
         self._param_value(name, link)  # the echo carries the value now in force (old value if refused)
@@ -147,6 +184,14 @@ class MissionServer:
     def _on_mission_item_int(self, link, msg, scale: float = 1e-7) -> None:
         if not self.ep.for_us(msg):
             return
+        if msg.current in (2, 3) and getattr(msg, "mission_type", 0) == 0:
+            # GCS_MAVLINK::handle_mission_item: current 2 is a "guided mode" waypoint (MAVProxy's guided LAT LON
+            # ALT), not part of the mission: ACCEPTED if flown to, ERROR if not (not GUIDED, not a waypoint, a bad
+            # position, disarmed); current 3 an altitude change ArduCopter acknowledges and does nothing with
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+            ok = msg.current == 3 or self.ep.command_handler.guided_waypoint(msg)
+            self._mission_ack(link, *src, self.ep.mod.MAV_MISSION_ACCEPTED if ok else self.ep.mod.MAV_MISSION_ERROR)
+            return
         up = self.upload
         if up is None or getattr(msg, "mission_type", 0) != 0:
             self.ep.count("mission_unexpected")
@@ -198,7 +243,7 @@ class MissionServer:
             if x == 0 and y == 0:  # ArduPilot: no position = here
                 n = e = math.nan
             else:
-                n, e = global_to_ned(x, y, self.ep.home)
+                n, e = ne_from_latlon(x, y, self.ep.home[0], self.ep.home[1])
             d = -(z - self.ep.home[2]) if frame in GLOBAL_MSL_FRAMES else home_down - z
         else:
             raise ValueError(f"frame {frame}")
@@ -244,7 +289,7 @@ class MissionServer:
             if not it.relative:
                 add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, z=home_down - it.down_m)
                 continue
-            lat, lon, _ = ned_to_global(it.north_m, it.east_m, it.down_m, self.ep.home)
+            lat, lon = latlon_from_ne(it.north_m, it.east_m, self.ep.home[0], self.ep.home[1])
             add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, x=lat, y=lon, z=home_down - it.down_m)
         return raw
 
