@@ -61,7 +61,8 @@ def docstrings() -> dict[str, str]:
         for node in tree.body:
             if isinstance(node, ast.FunctionDef) and node.name.startswith("test_"):
                 doc = " ".join((ast.get_docstring(node) or "").split())
-                out[node.name[5:]] = doc.split(": ")[0].split(". ")[0].rstrip(".")
+                first = doc.split(". ")[0].rstrip(".")
+                out[node.name[5:]] = first if len(first) <= 170 else first[:167].rsplit(" ", 1)[0] + " ..."
     return out
 
 

@@ -16,11 +16,15 @@ from tests.conformance import wire
 MISSION = "M1"   # preloaded on both vehicles (conftest.vehicle)
 
 def test_default_streams(vehicle):
-    """Unasked, the autopilot (1/1) heartbeats; ArduCopter sends nothing else until streams are asked for
-    (../shared/ardupilot/README.md), so a client must ask: what else comes unasked is not checked."""
+    """Unasked, the autopilot (1/1) heartbeats at 1 Hz of its own time (6 ±1 in 6 simulated s, counted with only
+    SYSTEM_TIME asked for, to read that time). ArduCopter streams nothing else until asked
+    (../shared/ardupilot/README.md), so a client must ask for what it reads; what else comes unasked is not
+    checked (ours streams its telemetry from the start, which a client that asks does not notice)."""
     c = vehicle.client
-    hb = c.wait_msg("HEARTBEAT", 5.0, lambda h: h.get_srcComponent() == 1)
-    assert hb is not None
+    assert c.interval(MAV.MAVLINK_MSG_ID_SYSTEM_TIME, 2).result == MAV.MAV_RESULT_ACCEPTED
+    c.wait_msg("SYSTEM_TIME", 3.0)
+    n = c.listen(6.0)
+    assert n.get("HEARTBEAT", 0) == pytest.approx(6, abs=1)
 
 
 def test_heartbeat_identity(vehicle):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import re
 import subprocess
 import sys
@@ -51,6 +52,9 @@ def assert_faces_target(log, what):
     cruise = [err for d, v, err in log[25:] if d > 12.0 and v > 3.0]
     assert len(cruise) >= 10, f"{what}: only {len(cruise)} cruise samples"
     ok = sum(err < 25.0 for err in cruise) / len(cruise)
+    if os.environ.get("CONFORMANCE_VERBOSE"):
+        print(f"\n  {what}: {len(cruise)} cruise samples, {100 * ok:.0f} % within 25 deg, median "
+              f"{sorted(cruise)[len(cruise) // 2]:.1f} deg, max {max(cruise):.1f} deg")
     assert ok >= 0.9, f"{what}: yaw off the bearing to the target on {100 * (1 - ok):.0f} % of the cruise " \
                       f"(median error {sorted(cruise)[len(cruise) // 2]:.0f} deg)"
 
@@ -423,7 +427,8 @@ def test_log_flight_time(vehicle, flight_log):
 
 
 def test_log_params_on_link(vehicle, flight_log):
-    """Every parameter the log's PARM records name is in the list the link gives (same name, same value)."""
+    """Every parameter the log's PARM records name is in the list the link gives (values may differ: a firmware
+    logs a parameter again when it changes, e.g. learnt offsets)."""
     _, recs, params, _ = flight_log
     missing = sorted({p.Name for p in recs["PARM"]} - set(params))
     assert not missing, f"{len(missing)} PARM names not on the link, e.g. {missing[:5]}"
