@@ -470,6 +470,13 @@ def logtools_constants() -> str:
                       _table(["rule", "value", "set in"], rows)])
 
 
+@producer("conformance")
+def conformance() -> str:
+    """docs/conformance.md's table: the conformance suite run against ArduCopter SITL and `sitl run` (a minute)."""
+    from tests.conformance.table import block
+    return block()
+
+
 TESTED_WITH = ("numpy", "scipy", "pandas", "pyarrow", "pymavlink", "pyulog", "mavsdk", "filterpy", "control",
                "rerun-sdk", "dask", "distributed", "tqdm", "zstandard", "matplotlib", "pytest", "hypothesis", "lupa")
 
