@@ -120,8 +120,9 @@ class Vehicle:
         self.events: list[tuple[str, object]] = []  # mission/landing events, drained by the endpoint
         self.on_step: list[Callable[[Vehicle], None]] = []
         self.counters: dict[str, int] = {}
-        # what the flight log records apart from the state: ("arm", armed, forced, method), ("event", LogEvent id),
-        # ("cmd", seq), ("mission", None) when the whole mission changed; drained by sitl.flightlog
+        # what the flight log records apart from the state, each entry (time_s, kind, ...): ("arm", armed, forced,
+        # method, mode number), ("event", LogEvent id), ("mode", number), ("cmd", seq), ("mission", None) when the whole mission
+        # changed, ("param", name, value); drained by sitl.flightlog
         self.journal: list[tuple] = []
         self.auto_armed = False
 
@@ -158,6 +159,9 @@ class Vehicle:
     def say(self, text: str, severity: int = 6) -> None:
         self.messages.append((severity, text))
 
+    def _journal(self, kind: str, *args) -> None:
+        self.journal.append((self.time_s, kind, *args))
+
     # -------------------------------------------------------------------------------------------------- params
     def param(self, name: str) -> float:
         """A parameter's value; the optional ones (:data:`OPTIONAL_PARAMS`) at ArduCopter's default when unset."""
@@ -183,6 +187,7 @@ class Vehicle:
                 return Result("denied", f"{name} {value} not finite")
             self.params[name] = float(value)
             self.autopilot.params = self._autopilot_params()
+            self._journal("param", name, float(value))
             return ACCEPTED
         if spec is None:
             return Result("failed", f"unknown parameter {name}")
@@ -191,6 +196,7 @@ class Vehicle:
             return Result("denied", f"{name} {value} outside [{spec.low}, {spec.high}]")
         self.params[name] = float(value)
         self.autopilot.params = self._autopilot_params()
+        self._journal("param", name, float(value))
         return ACCEPTED
 
     # --------------------------------------------------------------------------------------------------- modes
@@ -223,6 +229,7 @@ class Vehicle:
         self.autopilot._vel_shaped = None
         self.say(f"Mode {name}")
         self.events.append(("mode", name))
+        self._journal("mode", VEHICLE_MODES[name])
         if name == "AUTO" and ms.armed:
             self._set_auto_armed()  # AUTO armed: the mission starts, as MISSION_START starts it in ArduCopter
         return ACCEPTED
@@ -236,7 +243,7 @@ class Vehicle:
     def _set_auto_armed(self) -> None:
         if not self.auto_armed:
             self.auto_armed = True
-            self.journal.append(("event", 15))  # LogEvent::AUTO_ARMED
+            self._journal("event", 15)  # LogEvent::AUTO_ARMED
 
     def arm(self, arm: bool = True, force: bool = False) -> Result:
         ms = self.ms
@@ -254,8 +261,8 @@ class Vehicle:
                 ms.home_ned_m = np.array(self.plant.state.pos_ned_m, float)
             self.autopilot.reset()
             self.say("Arming motors")
-            self.journal.append(("arm", True, bool(force), 1))  # AP_Arming::Method::MAVLINK
-            self.journal.append(("event", 10))                 # LogEvent::ARMED
+            self._journal("arm", True, bool(force), 1, self.mode_number)  # AP_Arming::Method::MAVLINK
+            self._journal("event", 10)                 # LogEvent::ARMED
             if ms.mode == "AUTO":
                 self._set_auto_armed()
             return ACCEPTED
@@ -272,8 +279,8 @@ class Vehicle:
         self.ms.takeoff_down_m = None
         self.auto_armed = False
         self.say("Disarming motors")
-        self.journal.append(("arm", False, False, method))
-        self.journal.append(("event", 11))  # LogEvent::DISARMED
+        self._journal("arm", False, False, method, self.mode_number)
+        self._journal("event", 11)  # LogEvent::DISARMED
 
     def takeoff(self, alt_m: float | None = None) -> Result:
         """GUIDED takeoff to ``alt_m`` above the current point (NaN/None: the default takeoff altitude)."""
@@ -326,7 +333,7 @@ class Vehicle:
     def set_mission(self, items: Sequence[MissionItem]) -> None:
         ms = self.ms
         ms.mission = stored_mission(items)
-        self.journal.append(("mission", None))
+        self._journal("mission", None)
         ms.mission_index = 0
         ms.mission_done = False
         ms.item_started = False
@@ -378,13 +385,13 @@ class Vehicle:
         state = self.plant.step(cmd, self.period_s)
         self.steps += 1
         if ms.armed and was_on_ground and not state.on_ground:
-            self.journal.append(("event", 28))  # LogEvent::NOT_LANDED
+            self._journal("event", 28)  # LogEvent::NOT_LANDED
         for ev in ms.events:
             if ev[0] in ("current", "do"):
-                self.journal.append(("cmd", int(ev[1])))  # AP_Mission logs each command as it starts
+                self._journal("cmd", int(ev[1]))  # AP_Mission logs each command as it starts
             if ev[0] == "landed":
-                self.journal.append(("event", 17))  # LAND_COMPLETE_MAYBE
-                self.journal.append(("event", 18))  # LAND_COMPLETE
+                self._journal("event", 17)  # LAND_COMPLETE_MAYBE
+                self._journal("event", 18)  # LAND_COMPLETE
                 self._disarm()
                 self.say("Landed")
             elif ev[0] == "takeoff_done":
