@@ -36,7 +36,8 @@ def test_cli_log_hook_writes_a_dataflash_log(tmp_path):
             modes.append(m.Mode)
         else:
             pos += 1
-    assert modes == [3] and pos == 200  # AUTO, one POS per 0.1 s period
+    # STABILIZE at boot, again on arming (as ArduCopter logs it), then AUTO; one POS per 0.1 s period
+    assert modes == [0, 0, 3] and pos == 200
 
 
 def test_cli_runs_a_mission_at_max_speed_and_exits_0(tmp_path):
