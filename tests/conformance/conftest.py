@@ -126,7 +126,7 @@ class Subject:
         MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 2, MAV.MAVLINK_MSG_ID_VFR_HUD: 4, MAV.MAVLINK_MSG_ID_MISSION_CURRENT: 2,
         MAV.MAVLINK_MSG_ID_HOME_POSITION: 1, MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2,
         MAV.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: 4, MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 2,
-        MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 2,
+        MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 2, MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2,
     }
 
     def streams(self) -> None:
@@ -154,9 +154,14 @@ class Subject:
                 pass
             self.generator_asked = True
         pre = MAV.MAV_SYS_STATUS_PREARM_CHECK
+
+        def ekf_ok():   # the EKF out of its constant-position mode, with an absolute horizontal position
+            e = c.last.get("EKF_STATUS_REPORT")
+            return e is None or (e.flags & MAV.EKF_POS_HORIZ_ABS and not e.flags & MAV.EKF_CONST_POS_MODE)
+
         c.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & pre
-               and c.last.get("GPS_RAW_INT") is not None and c.last["GPS_RAW_INT"].fix_type >= 3,
-               sim_s, "the pre-arm checks to pass and a 3D fix")
+               and c.last.get("GPS_RAW_INT") is not None and c.last["GPS_RAW_INT"].fix_type >= 3 and ekf_ok(),
+               sim_s, "the pre-arm checks to pass, a 3D fix and the EKF's absolute position")
 
     def arm(self, sim_s: float = 30.0) -> None:
         """Arm (retrying every 2 simulated s, as a GCS operator would, while the pre-arm checks settle)."""

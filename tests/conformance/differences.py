@@ -7,11 +7,7 @@ The list is re-measured with `python -m tests.conformance.table` (docs/conforman
 
 DELIBERATE: dict[str, str] = {
     # --- not a choice: defects being fixed (issue 15); each entry goes when its check passes on ours
-    "requested_stream_fields": "RC_CHANNELS reports chancount 0: our vehicle has no RC input to report (fix in "
-                               "progress: report the 16 centred channels SITL's RC input gives)",
     "request_message": "REQUEST_MESSAGE(AUTOPILOT_VERSION) is not answered yet (fix in progress)",
-    "generator_and_efi_status": "DO_AUX_FUNCTION 85 (generator run/idle/stop) is not accepted yet: ours takes "
-                                "the Loweheiser command style (fix in progress)",
     "modes_on_ground": "ALT_HOLD is refused (fix in progress)",
     "modes_in_flight": "ALT_HOLD is refused (fix in progress)",
 }

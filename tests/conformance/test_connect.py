@@ -166,7 +166,10 @@ def test_requested_stream_fields(vehicle):
     """The requested messages mean what they say on the ground, disarmed: VFR_HUD airspeed/groundspeed ~0 and a
     heading in 0..359; RC_CHANNELS with channels; SERVO_OUTPUT_RAW motor outputs at or below the 1100 us idle; the
     EKF's flags say it has an attitude and an absolute horizontal position."""
+    vehicle.ready()
     c = vehicle.client
+    for name in ("VFR_HUD", "RC_CHANNELS", "SERVO_OUTPUT_RAW", "EKF_STATUS_REPORT", "NAV_CONTROLLER_OUTPUT"):
+        c.interval(getattr(MAV, "MAVLINK_MSG_ID_" + name), 4)
     hud = c.wait_msg("VFR_HUD", 3.0)
     assert abs(hud.groundspeed) < 0.5 and 0 <= hud.heading < 360
     rc = c.wait_msg("RC_CHANNELS", 3.0)
@@ -247,7 +250,9 @@ def test_do_set_home(vehicle):
 
 def test_battery_ids(vehicle):
     """BATTERY_STATUS: id 0 is the flight pack (a voltage of a lithium pack, > 10 V, and a remaining %), and
-    SYS_STATUS's voltage_battery is that same pack; every id is a configured monitor (counted from BATTn_MONITOR)."""
+    SYS_STATUS's voltage_battery is that same pack; the ids are the configured monitors' instances, one each
+    (BATT_MONITOR, BATT2_MONITOR, ... not 0 in the parameter list: id N is monitor N + 1)."""
+    vehicle.streams()
     c = vehicle.client
     c.interval(MAV.MAVLINK_MSG_ID_BATTERY_STATUS, 4)
     c.battery_ids.clear()
@@ -258,7 +263,10 @@ def test_battery_ids(vehicle):
     assert 0 <= b0.battery_remaining <= 100
     ss = c.wait_msg("SYS_STATUS", 3.0)
     assert ss.voltage_battery / 1000.0 == pytest.approx(v0, abs=0.5)  # same pack, read 0.5 s apart at most
-    assert 0 in c.battery_ids
+    params = vehicle.all_params()
+    configured = {k for k, name in enumerate(["BATT_MONITOR"] + [f"BATT{n}_MONITOR" for n in range(2, 10)])
+                  if params.get(name, (0,))[0] != 0}
+    assert c.battery_ids == configured, f"BATTERY_STATUS ids {sorted(c.battery_ids)}, monitors {sorted(configured)}"
 
 
 def test_generator_and_efi_status(vehicle):
