@@ -14,7 +14,8 @@ import math
 import numpy as np
 
 from infra.mavlink import dialect
-from infra.mavlink.commands import (ARM_FORCE_MAGIC, CMD_COMPONENT_ARM_DISARM, CMD_DO_CHANGE_SPEED,
+from infra.mavlink.commands import (ARM_FORCE_MAGIC, AUX_GENERATOR, AUX_GENERATOR_POSITIONS,
+                                    CMD_COMPONENT_ARM_DISARM, CMD_DO_AUX_FUNCTION, CMD_DO_CHANGE_SPEED,
                                     CMD_DO_ENGINE_CONTROL, CMD_DO_GRIPPER, CMD_DO_REPOSITION, CMD_DO_SET_HOME,
                                     CMD_DO_SET_MISSION_CURRENT, CMD_DO_SET_MODE, CMD_GET_HOME_POSITION,
                                     CMD_GET_MESSAGE_INTERVAL, CMD_LOWEHEISER_SET_STATE, CMD_MISSION_START,
@@ -43,6 +44,8 @@ class CommandHandler:
 
     def __init__(self, endpoint):
         self.ep = endpoint
+        #: messages a command asked for, sent after its COMMAND_ACK as ArduPilot queues them: (name, link)
+        self.after_ack: list = []
 
     def handlers(self) -> dict:
         """Message type -> ``handler(link, msg)``."""
@@ -61,14 +64,19 @@ class CommandHandler:
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         self._ack(link, msg, msg.command, self.command(link, msg.command, params, msg))
-        if self.ep.reboot_after_ack:
-            self.ep.reboot()
+        self._after_ack()
 
     def _on_command_int(self, link, msg) -> None:
         if not self.ep.for_us(msg):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z]
         self._ack(link, msg, msg.command, self.command(link, msg.command, params, msg))
+        self._after_ack()
+
+    def _after_ack(self) -> None:
+        queued, self.after_ack = self.after_ack, []
+        for name, link in queued:
+            self.ep.send_named(name, link)
         if self.ep.reboot_after_ack:
             self.ep.reboot()
 
@@ -90,7 +98,7 @@ class CommandHandler:
         if cmd == CMD_DO_SET_HOME:
             return self.set_home(p, msg)
         if cmd == CMD_GET_HOME_POSITION:
-            self.ep.send_named("HOME_POSITION", link)
+            self.after_ack.append(("HOME_POSITION", link))
             return RESULT_ACCEPTED
         if cmd == CMD_GET_MESSAGE_INTERVAL:
             return self.get_message_interval(link, p[0])
@@ -150,8 +158,10 @@ class CommandHandler:
                 return RESULT_UNSUPPORTED
             if name == "MESSAGE_INTERVAL":   # param2: the id whose interval is asked for
                 return self.get_message_interval(link, p[1])
-            ok = self.ep.send_named(name, link)
-            return RESULT_ACCEPTED if ok else RESULT_UNSUPPORTED
+            if self.ep.builder.build(name) is None:
+                return RESULT_UNSUPPORTED
+            self.after_ack.append((name, link))
+            return RESULT_ACCEPTED
         if cmd == CMD_SET_MESSAGE_INTERVAL:
             if not (math.isfinite(p[0]) and math.isfinite(p[1])):
                 return RESULT_DENIED
@@ -169,6 +179,17 @@ class CommandHandler:
             else:
                 return RESULT_DENIED
             return RESULT_ACCEPTED
+        if cmd == CMD_DO_AUX_FUNCTION:
+            # GCS_MAVLINK::handle_do_aux_function: position (param2) 0 low, 1 middle, 2 high, else DENIED; an aux
+            # function that does not run is FAILED. Here only 85, the generator: stop / idle / run (the
+            # AP_Generator_Loweheiser meaning of the three positions), at the governor speed in force.
+            if not all(math.isfinite(x) for x in p[:2]) or p[1] not in (0.0, 1.0, 2.0):
+                return RESULT_DENIED
+            if p[0] != AUX_GENERATOR:
+                v.say(f"Aux function {p[0]:.0f} not available"[:50], 4)
+                return RESULT_FAILED
+            engine = {pos: name for name, pos in AUX_GENERATOR_POSITIONS.items()}[int(p[1])]
+            return res(v.set_engine(engine, v.ms.governor_rpm))
         if cmd == CMD_DO_ENGINE_CONTROL:
             if p[0] not in (0.0, 1.0):
                 return RESULT_DENIED
@@ -265,12 +286,12 @@ class CommandHandler:
         if ned is None:
             return RESULT_DENIED
         v.ms.home_ned_m = ned
-        self.ep.send_named("HOME_POSITION")
+        self.after_ack.append(("HOME_POSITION", None))
         return RESULT_ACCEPTED
 
     def _home_here(self) -> int:
         self.ep.vehicle.ms.home_ned_m = np.array(self.ep.vehicle.state.pos_ned_m, float)
-        self.ep.send_named("HOME_POSITION")
+        self.after_ack.append(("HOME_POSITION", None))
         return RESULT_ACCEPTED
 
     def get_message_interval(self, link, msg_id: float) -> int:

@@ -63,12 +63,14 @@ class ParamServer:
             return float(self.ep.vehicle.params[name]), PARAMS[name].wire_type
         return self.plant_values()[name]
 
-    def _param_value(self, name: str, link, names: list[str] | None = None) -> None:
+    def _param_value(self, name: str, link, names: list[str] | None = None, by_name: bool = False) -> None:
+        """One PARAM_VALUE. ``by_name``: the answer to a read by name or a PARAM_SET, whose param_index ArduPilot
+        sends as 65535 (-1: GCS_Param's ``send_parameter_value`` and a by-name read keep the request's index)."""
         names = names or self.names()
         value, wire_type = self.value_and_type(name)
         self.ep.send(self.ep.enc.param_value_encode(name.encode("ascii"), value,
                                                     getattr(self.ep.mod, f"MAV_PARAM_TYPE_{wire_type}"), len(names),
-                                                    names.index(name)), link)
+                                                    65535 if by_name else names.index(name)), link)
 
     def _on_param_request_list(self, link, msg) -> None:
         if not self.ep.for_us(msg):
@@ -90,7 +92,7 @@ class ParamServer:
         if name not in names:
             self.ep.count("param_unknown")
             return
-        self._param_value(name, link, names)
+        self._param_value(name, link, names, by_name=msg.param_index < 0)
 
     def _on_param_set(self, link, msg) -> None:
         if not self.ep.for_us(msg):
@@ -99,7 +101,7 @@ class ParamServer:
         if name not in PARAMS:
             if name in self.plant_values():
                 self.ep.vehicle.say(f"{name} is the plant's: read-only"[:50], 4)
-                self._param_value(name, link)
+                self._param_value(name, link, by_name=True)
             else:
                 self.ep.count("param_unknown")
             return
@@ -109,7 +111,7 @@ class ParamServer:
         r = self.ep.vehicle.set_param(name, value)
         if not r.ok:
             self.ep.vehicle.say(r.reason[:50], 4)
-        self._param_value(name, link)  # the echo carries the value now in force (old value if refused)
+        self._param_value(name, link, by_name=True)  # the value now in force (old value if refused)
 
 
 class _Upload:

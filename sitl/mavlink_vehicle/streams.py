@@ -62,6 +62,11 @@ INT16_MAX, UINT16_MAX = 32767, 65535
 #: attitude, horizontal and vertical velocity, relative and absolute horizontal position, absolute vertical
 #: position, predicted relative and absolute horizontal position. No terrain height (AGL), no constant-position mode.
 EKF_GOOD_FLAGS = 0x001 | 0x002 | 0x004 | 0x008 | 0x010 | 0x020 | 0x100 | 0x200
+#: RC input: the transmitter ArduPilot's SITL simulates, at rest, as ArduCopter 4.7 SITL reports it in RC_CHANNELS
+#: (8 channels; roll, pitch, yaw centred, throttle low, 5 and 8 at 1800, 6 and 7 low; RSSI 255, unknown). This
+#: vehicle reads no RC: the channels are reported so a ground station sees the receiver SITL has, nothing acts on
+#: them.
+RC_IDLE_US = (1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800)
 #: Motor PWM of a thrust, the flight log's RCOU mapping (sitl.flightlog.recorder): 1100 us at no thrust to 1900 us
 #: at twice the weight (the plant has no motors of its own, only the total thrust), the same on all six.
 PWM_IDLE_US, PWM_RANGE_US, MOTORS = 1100, 800, 6
@@ -80,12 +85,13 @@ def sensor_bits(M, armed: bool, flying: bool, has_generator: bool) -> tuple[int,
     """SYS_STATUS (present, enabled, health) as ArduCopter 4.7 SITL sets them (seen on the wire).
 
     Present: the IMU, compass, baro, GPS, the rate / attitude / yaw / altitude / horizontal-position controllers, the
-    motor outputs, the geofence, the AHRS, the battery, the pre-arm checks, and propulsion (the generator). Enabled
+    motor outputs, the RC receiver (SITL's simulated transmitter, :data:`RC_IDLE_US`), the geofence, the AHRS, the
+    battery, the pre-arm checks, and propulsion (the generator). Enabled
     as present, but the geofence (FENCE_ENABLE 0) and, except while flying, the altitude and horizontal-position
     controllers. Healthy: what is enabled, plus the geofence (a fence that is not enabled is not breached: MAVProxy
     prints "fence breach" when the health bit is clear), all healthy here (the EKF and sensors are ideal).
 
-    Deliberate differences: no RC receiver (this vehicle has no RC input), no terrain database and no logging bit
+    Deliberate differences: no terrain database and no logging bit
     (the log is written by the process, not reported); ArduCopter's quirk of a health bit for a proximity sensor
     that is not present is not copied.
     """
@@ -93,7 +99,7 @@ def sensor_bits(M, armed: bool, flying: bool, has_generator: bool) -> tuple[int,
                | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
                | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS
-               | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
+               | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER)
     controllers = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     if has_generator:
         present |= M.MAV_SYS_STATUS_SENSOR_PROPULSION
@@ -227,8 +233,8 @@ class MessageBuilder:
                                     wire_int(100.0 * s.thrust_n / self._max_thrust_n(), 0, 100),
                                     self.home[2] - float(s.pos_ned_m[2]), -float(vel[2]))
         if name == "RC_CHANNELS":
-            # this vehicle has no RC input: no channels, every value 0 ("unused"), RSSI 255 ("unknown")
-            return m.rc_channels_encode(self.time_boot_ms(), 0, *([0] * 18), 255)
+            chans = list(RC_IDLE_US) + [0] * (18 - len(RC_IDLE_US))
+            return m.rc_channels_encode(self.time_boot_ms(), len(RC_IDLE_US), *chans, 255)
         if name == "SERVO_OUTPUT_RAW":
             pwm = motor_pwm_us(float(s.thrust_n), float(s.mass_kg))
             return m.servo_output_raw_encode(self.time_usec() & 0xFFFFFFFF, 0, *([pwm] * MOTORS), 0, 0,
