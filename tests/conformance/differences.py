@@ -7,7 +7,6 @@ The list is re-measured with `python -m tests.conformance.table` (docs/conforman
 
 DELIBERATE: dict[str, str] = {
     # --- not a choice: defects being fixed (issue 15); each entry goes when its check passes on ours
-    "request_message": "REQUEST_MESSAGE(AUTOPILOT_VERSION) is not answered yet (fix in progress)",
     "modes_on_ground": "ALT_HOLD is refused (fix in progress)",
     "modes_in_flight": "ALT_HOLD is refused (fix in progress)",
 }
