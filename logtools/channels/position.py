@@ -38,12 +38,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from infra.mavlink.frames import ne_from_latlon
 from logtools.channels.extraction import Extraction
 
-#: ArduPilot's LOCATION_SCALING_FACTOR (libraries/AP_Math/location.h): metres per 1e-7 degree of latitude.
-LATLON_E7_TO_M = 0.011131884502145034
-#: ArduPilot's lower bound of the longitude scale (longitude_scale in Location.cpp), so the poles stay finite.
-MIN_LONGITUDE_SCALE = 0.01
 #: A source's run ends where two samples are further apart than this many of its median sampling intervals ...
 RUN_GAP_INTERVALS = 3.0
 #: ... and never at a hole shorter than this (the resampler bridges it by interpolating the better source).
@@ -87,14 +84,9 @@ class Track:
 
 def project_ned(lat_deg, lon_deg, alt_m, origin: Origin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """North, east, down (m) of the fixes from ``origin``, with ArduPilot's flat-earth projection (module doc)."""
-    lat = np.asarray(lat_deg, np.float64)
-    lon = np.asarray(lon_deg, np.float64)
-    dlat_e7 = (lat - origin.lat_deg) * 1e7
-    dlon = lon - origin.lon_deg
-    dlon = (dlon + 180.0) % 360.0 - 180.0  # across the antimeridian the short way, as diff_longitude does
-    scale = np.maximum(np.cos(np.deg2rad(0.5 * (lat + origin.lat_deg))), MIN_LONGITUDE_SCALE)
-    n = dlat_e7 * LATLON_E7_TO_M
-    e = dlon * 1e7 * LATLON_E7_TO_M * scale
+    # the one copy of ArduPilot's arithmetic (LOCATION_SCALING_FACTOR, longitude_scale), shared with the vehicle
+    n, e = ne_from_latlon(np.asarray(lat_deg, np.float64), np.asarray(lon_deg, np.float64), origin.lat_deg,
+                          origin.lon_deg)
     d = origin.alt_m - np.asarray(alt_m, np.float64)
     return n, e, d
 
