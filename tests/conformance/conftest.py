@@ -117,7 +117,7 @@ class Subject:
         finally:
             old = self.client
             self.client = Client(self.port, SPEEDUP)
-            self.client.texts, self.client.sim_s = old.texts, old.sim_s
+            self.client.texts = old.texts   # sim_s unknown again: the waits start from the first time seen
             self.client.wait(lambda m: m.get_type() == "HEARTBEAT", 10.0, "HEARTBEAT after the other client")
 
     STREAMS = {  # message id: Hz, what the flight checks read

@@ -14,6 +14,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -214,6 +215,31 @@ def test_goto_position_target_global_int(vehicle):
     c.m.mav.set_position_target_global_int_send(0, 1, 1, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8,
                                                 round(lat * 1e7), round(lon * 1e7), 12.0, 0, 0, 0, 0, 0, 0, 0, 0)
     fly_until_there(c, lat, lon)
+
+
+def test_mavproxy_guided_and_fence(vehicle):
+    """MAVProxy 1.8.75 as a user runs it, airborne in GUIDED: it connects ("online system 1"), its fence module
+    reads SYS_STATUS ("fence present") and says nothing of a "fence breach" (see test_fence_not_breached), and its
+    `guided LAT LON ALT` 35 m north-west is ACCEPTED (MAVProxy 1.8.75 sends DO_REPOSITION) and flown there."""
+    from tests.conformance.mavproxy import MAVProxy
+    vehicle.airborne()
+    c = vehicle.client
+    lat, lon = offset(c, 25.0, -25.0)
+    with vehicle.released() as port:
+        mp = MAVProxy(port)
+        try:
+            assert mp.wait_for("online system 1", 30.0), mp.output[-1500:]
+            # its fence module has read SYS_STATUS (the geofence "present" bit: ArduCopter 4.7 sets it)
+            assert mp.wait_for("fence present", 15.0), mp.output[-1500:]
+            mp.send(f"guided {lat:.7f} {lon:.7f} 12")
+            assert mp.wait_for("ACCEPTED", 15.0) or mp.wait_for("Guided", 1.0), mp.output[-1500:]
+            time.sleep(1.0)          # more SYS_STATUS for its fence judgement while it flies
+        finally:
+            mp.stop()
+    out = mp.output
+    assert "fence breach" not in out, out[-1500:]
+    assert "FAILED" not in out and "DENIED" not in out and "UNSUPPORTED" not in out, out[-1500:]
+    fly_until_there(vehicle.client, lat, lon)
 
 
 def test_heading_guided(vehicle):
