@@ -301,12 +301,14 @@ class MessageBuilder:
     def mission_current(self):
         """MISSION_CURRENT as ArduPilot's GCS_Common fills it: seq and total in the wire numbering (total = the items
         after home: ``num_commands() - 1``); mission_state NO_MISSION with home alone, COMPLETE once flown, ACTIVE in
-        AUTO (armed or not: entering AUTO starts it), else NOT_STARTED (ArduPilot stops a mission on leaving AUTO);
+        AUTO (armed or not: entering AUTO starts it, at item 1), else NOT_STARTED (ArduPilot stops a mission on leaving AUTO);
         mission_mode 1 in AUTO, else 0."""
         M, v = self.mod, self.vehicle
         ms = v.ms
         n = len(ms.mission)   # the vehicle stores the mission as the wire numbers it (sitl.vehicle.stored_mission)
         total, seq = max(n - 1, 0), min(ms.mission_index, max(n - 1, 0))
+        if v.mode == "AUTO" and n >= 2 and seq == 0 and not ms.mission_done:
+            seq = 1   # AUTO starts the mission at its first item after home (ArduCopter reports 1 at once)
         if n < 2:
             state = M.MISSION_STATE_NO_MISSION
         elif ms.mission_done:

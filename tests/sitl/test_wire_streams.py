@@ -171,7 +171,7 @@ def test_mission_current_counts_as_arducopter():
         assert (mc.total, mc.mission_state, mc.mission_mode) == (n - 1, 2, 0)
         assert sim.command(M.MAV_CMD_DO_SET_MODE, 1, 3).result == M.MAV_RESULT_ACCEPTED
         mc = sim.wait("MISSION_CURRENT", lambda m: m.mission_mode == 1)
-        assert (mc.total, mc.mission_state) == (n - 1, 3)
+        assert (mc.seq, mc.total, mc.mission_state) == (1, n - 1, 3)   # ArduCopter: seq 1 once in AUTO
     with Sim(speed=20.0) as sim:
         mc = sim.wait("MISSION_CURRENT")
         assert (mc.seq, mc.total, mc.mission_state, mc.mission_mode) == (0, 0, 1, 0)
