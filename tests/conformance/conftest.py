@@ -119,6 +119,8 @@ class Subject:
             self.client = Client(self.port, SPEEDUP)
             self.client.texts = old.texts   # sim_s unknown again: the waits start from the first time seen
             self.client.wait(lambda m: m.get_type() == "HEARTBEAT", 10.0, "HEARTBEAT after the other client")
+            self.streams_on = False      # the other client may have set its own rates (MAVProxy does): ours again
+            self.streams()
 
     STREAMS = {  # message id: Hz, what the flight checks read
         MAV.MAVLINK_MSG_ID_ATTITUDE: 10, MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10,

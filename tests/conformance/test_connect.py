@@ -37,7 +37,7 @@ def test_heartbeat_identity(vehicle):
     assert hb.custom_mode in MODES.values()
     assert not hb.base_mode & MAV.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.system_status in (MAV.MAV_STATE_BOOT, MAV.MAV_STATE_CALIBRATING, MAV.MAV_STATE_STANDBY)
-    assert hb.get_header().mlen is not None and c.m.mavlink20()
+    assert hb.get_msgbuf()[0] == 0xFD, "HEARTBEAT not framed as MAVLink 2"   # v2 start byte (v1: 0xFE)
 
 
 def test_sys_status_health(vehicle):

@@ -33,13 +33,13 @@ def offset(c, north_m: float, east_m: float):
 
 
 def fly_until_there(c, lat, lon, sim_s: float = 40.0, heading_log=None):
-    """Wait until within ARRIVE_M of lat/lon; with ``heading_log`` a list, append (distance m, ground speed m/s,
-    yaw error deg) for each ATTITUDE on the way: yaw against the bearing from the vehicle to the target."""
+    """Wait until within ARRIVE_M of lat/lon; with ``heading_log`` a list, append (simulated s, distance m, ground
+    speed m/s, yaw error deg) for each ATTITUDE on the way: yaw against the bearing from the vehicle to the target."""
     def cond(m):
         if m.get_type() == "ATTITUDE" and heading_log is not None and "GLOBAL_POSITION_INT" in c.last:
             gp = c.last["GLOBAL_POSITION_INT"]
             bearing = wire.bearing_deg(gp.lat / 1e7, gp.lon / 1e7, lat, lon)
-            heading_log.append((c.distance_to(lat, lon), math.hypot(gp.vx, gp.vy) / 100.0,
+            heading_log.append((c.sim_s, c.distance_to(lat, lon), math.hypot(gp.vx, gp.vy) / 100.0,
                                 wire.angle_diff_deg(math.degrees(m.yaw) % 360.0, bearing)))
         return m.get_type() == "GLOBAL_POSITION_INT" and c.distance_to(lat, lon) < ARRIVE_M
     c.wait(cond, sim_s, f"arrival within {ARRIVE_M} m of {lat:.6f}, {lon:.6f}")
@@ -50,7 +50,8 @@ def assert_faces_target(log, what):
     to go, faster than 3 m/s, after the first 2.5 s of travel when the turn is made): ArduCopter's default
     WP_YAW_BEHAVIOR 2 points the nose at the next waypoint; 25 deg covers its yaw lag in the turns and wind-free
     drift; the 10 % allows the few samples around the start of the cruise."""
-    cruise = [err for d, v, err in log[25:] if d > 12.0 and v > 3.0]
+    t0 = log[0][0] if log else 0.0
+    cruise = [err for t, d, v, err in log if t - t0 > 2.5 and d > 12.0 and v > 3.0]
     assert len(cruise) >= 10, f"{what}: only {len(cruise)} cruise samples"
     ok = sum(err < 25.0 for err in cruise) / len(cruise)
     if os.environ.get("CONFORMANCE_VERBOSE"):
