@@ -109,6 +109,7 @@ class ModeState:
     hold_ned_m: np.ndarray | None = None
     yaw_target_rad: float = 0.0
     target: GuidedTarget | None = None
+    pending_target: GuidedTarget | None = None   # the latest GUIDED target received during a takeoff climb
     takeoff_down_m: float | None = None
     mission: list[MissionItem] = field(default_factory=list)
     mission_index: int = 0          # current seq; 0 is home and never flown
@@ -351,6 +352,8 @@ class Autopilot:
                 ms.events.append(("takeoff_done", -ms.takeoff_down_m))
                 ms.hold_ned_m = goal
                 ms.takeoff_down_m = None
+                # a target sent during the climb (a "fly here" right after the takeoff) is flown now, not lost
+                ms.target, ms.pending_target = ms.pending_target, None
             return self.position_control(state, goal, dt_s=dt_s)
         t = ms.target
         if ms.yaw_mode is None or (ms.yaw_mode == "hold" and t is None):

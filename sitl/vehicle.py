@@ -216,7 +216,7 @@ class Vehicle:
         here = np.array(self.plant.state.pos_ned_m, float)
         ms.mode = name
         ms.hold_ned_m = here
-        ms.target = None
+        ms.target = ms.pending_target = None
         ms.takeoff_down_m = None
         ms.phase = ""
         ms.landing = False
@@ -276,7 +276,7 @@ class Vehicle:
     def _disarm(self, method: int = 13) -> None:
         """Disarm; ``method`` is AP_Arming::Method as the ARM record logs it (1 MAVLink, 13 landed)."""
         self.ms.armed = False
-        self.ms.takeoff_down_m = None
+        self.ms.takeoff_down_m = self.ms.pending_target = None
         self.auto_armed = False
         self.say("Disarming motors")
         self._journal("arm", False, False, method, self.mode_number)
@@ -297,7 +297,7 @@ class Vehicle:
             return Result("failed", "already flying")
         ms.hold_ned_m = np.array(self.plant.state.pos_ned_m, float)
         ms.takeoff_down_m = float(self.plant.state.pos_ned_m[2] - alt_m)
-        ms.target = None
+        ms.target = ms.pending_target = None
         self._set_auto_armed()  # Mode::do_user_takeoff sets auto_armed
         return ACCEPTED
 
@@ -307,8 +307,9 @@ class Vehicle:
     def set_guided_target(self, target: GuidedTarget) -> Result:
         """A GUIDED target (SET_POSITION_TARGET_LOCAL_NED); only taken in GUIDED, like ArduCopter.
 
-        While a GUIDED takeoff is climbing, targets are accepted but dropped (counted), so a companion that streams
-        setpoints from the start (MAVSDK's offboard does, at 20 Hz) cannot cut the takeoff short.
+        While a GUIDED takeoff is climbing, targets are accepted and held back (counted): the latest is flown when
+        the climb ends, so a companion that streams setpoints from the start (MAVSDK's offboard does, at 20 Hz)
+        cannot cut the takeoff short, and a single "fly here" sent just before the top is not lost.
         """
         if self.ms.mode != "GUIDED":
             return Result("failed", "not in GUIDED")
@@ -325,7 +326,8 @@ class Vehicle:
         target.time_s = self.time_s
         if self.ms.takeoff_down_m is not None:
             self.count("setpoint_during_takeoff")
-            return ACCEPTED  # a GUIDED takeoff runs to its altitude first; targets streamed meanwhile are dropped
+            self.ms.pending_target = target  # a GUIDED takeoff runs to its altitude first, then flies the latest
+            return ACCEPTED
         self.ms.target = target
         return ACCEPTED
 

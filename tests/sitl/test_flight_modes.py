@@ -12,6 +12,7 @@ import pytest
 from infra.mavlink.commands import CMD_DO_CHANGE_SPEED, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT, NAV_COMMANDS
 from infra.mavlink.frames import HOME
 from infra.mavlink.mission import MissionItem, mission_items_from_waypoints, wire_items
+from sitl.autopilot import GuidedTarget
 from sitl.model.params import WindParams
 from sitl.plant import Plant
 from sitl.vehicle import VEHICLE_MODES, Vehicle
@@ -138,3 +139,17 @@ def test_current_seq_walks_the_nav_items_and_ends_at_the_last():
     assert currents == navs  # each NAV item current once, in order; the DO items never
     assert v.ms.mission_index == len(stored) - 1 == navs[-1]  # ends at the last item
     assert seen == sorted(seen)
+
+
+def test_a_fly_here_sent_during_the_takeoff_climb_is_flown_after_it():
+    """ArduCopter flies a GUIDED destination sent just before the take-off's top (ModeGuided::set_destination); ours
+    lets the climb finish and then flies the latest target held back meanwhile (it used to drop it for good)."""
+    v = Vehicle(Plant(wind=WindParams.calm()))
+    assert v.set_mode("GUIDED").ok and v.arm().ok and v.takeoff(10.0).ok
+    while -v.state.pos_ned_m[2] < 9.3:  # where a ground station sees "nearly there" and sends its next command
+        v.step()
+    assert v.ms.takeoff_down_m is not None  # still climbing
+    assert v.set_guided_target(GuidedTarget(pos_ned_m=np.array([-30.0, 20.0, -12.0]))).ok
+    v.advance(20.0)
+    assert np.linalg.norm(v.state.pos_ned_m - [-30.0, 20.0, -12.0]) < 0.5
+    assert v.counters.get("setpoint_during_takeoff") == 1
