@@ -439,6 +439,8 @@ class MavlinkVehicle:
         self._after_step()
 
     def _after_step(self) -> None:
+        if self.vehicle.state.engine_on:
+            self.builder.engine_runtime_s += self.vehicle.period_s
         self._report_events()
         self._send_due()
 

@@ -71,6 +71,8 @@ RC_IDLE_US = (1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800)
 #: at twice the weight (the plant has no motors of its own, only the total thrust), the same on all six.
 PWM_IDLE_US, PWM_RANGE_US, MOTORS = 1100, 800, 6
 GRAVITY_M_S2 = 9.80665
+#: The Loweheiser driver's maintenance interval (AP_Generator_Loweheiser: the manufacturer's 300 hours), s.
+LOWEHEISER_MAINTENANCE_S = 300 * 3600
 
 
 def motor_pwm_us(thrust_n: float, mass_kg: float) -> int:
@@ -124,6 +126,8 @@ class MessageBuilder:
         self.mod, self.enc, self.vehicle, self.home = mod, enc, vehicle, tuple(home)
         #: the vehicle's time (s) at the last boot: the wire's boot clock starts there (a reboot moves it)
         self.boot_s = 0.0
+        #: seconds the engine has run, counted by the endpoint each period (GENERATOR_STATUS.runtime)
+        self.engine_runtime_s = 0.0
 
     def boot_time_s(self) -> float:
         """Seconds since the (last) boot, the clock of every ``time_boot_ms`` and ``time_usec`` sent."""
@@ -206,11 +210,13 @@ class MessageBuilder:
         if name == "GENERATOR_STATUS":
             return self.generator()
         if name == "EFI_STATUS":
-            # AP_EFI::send_mavlink_status: what the unit does not measure is 0 (the state's zero-initialised fields)
-            # or NaN (injection time, exhaust gas temperature); manifold pressure and temperatures, which our plant
-            # does not model, are NaN ("unknown") rather than made up.
+            # AP_EFI_Loweheiser / AP_EFI::send_mavlink_status: healthy while the unit reports (ours always does);
+            # what the unit does not measure is 0 (the state's zero-initialised fields: engine load, spark dwell,
+            # barometric pressure, ignition timing, pt compensation, fuel pressure); manifold pressure and
+            # temperatures, injection time and exhaust gas temperature, which our plant does not model, are NaN
+            # ("unknown") rather than made up.
             rpm = float(s.engine_rpm)
-            return m.efi_status_encode(1 if s.engine_on else 0, 0.0, rpm, s.fuel_used_l * 1000.0,
+            return m.efi_status_encode(1, 0.0, rpm, s.fuel_used_l * 1000.0,
                                        s.fuel_flow_l_h * 1000.0 / 60.0, 0.0, s.throttle_pct, 0.0, 0.0, math.nan,
                                        math.nan, math.nan, 0.0, math.nan, math.nan, s.throttle_pct, 0.0, 12.0, 0.0)
         if name == "MISSION_CURRENT":
@@ -357,24 +363,32 @@ class MessageBuilder:
                                        energy, wire_int(pct, -1, 100), 0, M.MAV_BATTERY_CHARGE_STATE_OK)
 
     def generator(self):
-        """GENERATOR_STATUS: status flags, the engine's rpm, battery / load current, power generated, bus volts;
-        temperatures INT16_MAX (none), the battery-current setpoint (NaN when passive), runtime s, no maintenance
-        figure (-1). ArduPilot's Loweheiser driver fills the same fields from its unit."""
+        """GENERATOR_STATUS as ArduPilot's Loweheiser driver fills it (AP_Generator_Loweheiser::send_generator_status):
+        one state flag for the state commanded -- OFF (stop), IDLE (idle), GENERATING (run, the engine running) or
+        WARMING_UP (run, the engine still starting: the driver's warm-up, our plant's crank) -- no READY or CHARGING;
+        the engine's rpm, battery current, power generated, bus volts; temperatures INT16_MAX (not measured);
+        runtime = the seconds the engine has run (counted by the endpoint, :attr:`engine_runtime_s`), and the time to
+        maintenance from the driver's 300 h interval.
+
+        Deliberate differences: ``load_current`` is the current to the UAV (load power / bus voltage, the message's
+        definition, which the companion reads as the load); the Loweheiser driver puts its unit's generator current
+        there. ``bat_current_setpoint`` is the battery-current setpoint this vehicle honours (HYBRID_BATTERY_SETPOINT
+        / bus volts; NaN when passive); the driver has none and sends NaN always."""
         M, s, ms = self.mod, self.vehicle.state, self.vehicle.ms
-        if not s.engine_on:
+        if ms.engine == "stop":
             flags = M.MAV_GENERATOR_STATUS_FLAG_OFF
         elif ms.engine == "idle":
-            flags = M.MAV_GENERATOR_STATUS_FLAG_IDLE | M.MAV_GENERATOR_STATUS_FLAG_READY
+            flags = M.MAV_GENERATOR_STATUS_FLAG_IDLE
+        elif s.engine_on:
+            flags = M.MAV_GENERATOR_STATUS_FLAG_GENERATING
         else:
-            flags = M.MAV_GENERATOR_STATUS_FLAG_READY
-            if s.gen_power_w > 0:
-                flags |= M.MAV_GENERATOR_STATUS_FLAG_GENERATING
-            if s.batt_power_w < 0:
-                flags |= M.MAV_GENERATOR_STATUS_FLAG_CHARGING
+            flags = M.MAV_GENERATOR_STATUS_FLAG_WARMING_UP
         bus = s.bus_voltage_v if s.bus_voltage_v > 1.0 else math.nan
         sp = ms.batt_power_setpoint_w
         sp_a = sp / bus if sp is not None and math.isfinite(bus) else math.nan
+        runtime = int(self.engine_runtime_s)
         return self.enc.generator_status_encode(flags, wire_int(s.engine_rpm, 0, 65534), float(s.batt_current_a),
                                                 float(s.load_power_w / bus) if math.isfinite(bus) else math.nan,
                                                 float(s.gen_power_w), float(s.bus_voltage_v), INT16_MAX,
-                                                float(sp_a), INT16_MAX, wire_int(s.time_s, 0, 2**32 - 1), -1)
+                                                float(sp_a), INT16_MAX, wire_int(runtime, 0, 2**32 - 1),
+                                                wire_int(LOWEHEISER_MAINTENANCE_S - runtime, -2**31, 2**31 - 1))

@@ -218,18 +218,27 @@ def test_battery_ids_are_the_logs_bat_instances(tmp_path):
 
 def test_generator_aux_function_and_status():
     with Sim(speed=20.0, wall_timeout_s=30.0) as sim:
-        gen = sim.wait("GENERATOR_STATUS")
-        assert gen.status & M.MAV_GENERATOR_STATUS_FLAG_READY and gen.bus_voltage > 10.0
+        gen = sim.wait("GENERATOR_STATUS", lambda g: g.runtime >= 2)
+        # one state flag, as ArduPilot's Loweheiser driver: running; runtime counts the engine's seconds and the
+        # maintenance time runs down from the driver's 300 h
+        assert gen.status == M.MAV_GENERATOR_STATUS_FLAG_GENERATING and gen.bus_voltage > 10.0
+        assert gen.runtime == pytest.approx(sim.vehicle.time_s, abs=1.5)   # running since t = 0; 1 s steps + lag
+        assert gen.time_until_maintenance == 300 * 3600 - gen.runtime
         assert math.isnan(gen.bat_current_setpoint)   # passive: no setpoint
         # DO_AUX_FUNCTION 85 (ArduPilot's generator aux function): 0 stop; an unknown function FAILED; a
         # position beyond 2 DENIED
         assert sim.command(M.MAV_CMD_DO_AUX_FUNCTION, 7, 2).result == M.MAV_RESULT_FAILED
         assert sim.command(M.MAV_CMD_DO_AUX_FUNCTION, 85, 3).result == M.MAV_RESULT_DENIED
         assert sim.command(M.MAV_CMD_DO_AUX_FUNCTION, 85, 0).result == M.MAV_RESULT_ACCEPTED
-        off = sim.wait("GENERATOR_STATUS", lambda g: g.status & M.MAV_GENERATOR_STATUS_FLAG_OFF, 10.0)
+        off = sim.wait("GENERATOR_STATUS", lambda g: g.status == M.MAV_GENERATOR_STATUS_FLAG_OFF, 10.0)
         assert off is not None and sim.vehicle.ms.engine == "stop"
         efi = sim.wait("EFI_STATUS")
-        assert efi.health == 0 and math.isnan(efi.injection_time) and efi.spark_dwell_time == 0.0
+        assert efi.health == 1 and math.isnan(efi.injection_time) and efi.spark_dwell_time == 0.0
+        # and run again: the engine starts (WARMING_UP while it cranks, ArduPilot's warm-up) then GENERATING
+        sim.wait("EFI_STATUS", lambda e: e.rpm < 100, 10.0)
+        assert sim.command(M.MAV_CMD_DO_AUX_FUNCTION, 85, 2).result == M.MAV_RESULT_ACCEPTED
+        assert sim.wait("GENERATOR_STATUS", lambda g: g.status == M.MAV_GENERATOR_STATUS_FLAG_GENERATING,
+                        10.0) is not None
 
 
 def test_home_get_and_set_as_arducopter():
