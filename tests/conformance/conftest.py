@@ -19,7 +19,7 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from tests.conformance.client import MAV, Client, Timeout  # noqa: E402
+from tests.conformance.client import MAV, MODES, Client, Timeout  # noqa: E402
 from tests.conformance.differences import DELIBERATE  # noqa: E402
 from tests.arducopter import arducopter_binary  # noqa: E402
 from tests.logpaths import REPO  # noqa: E402
@@ -27,7 +27,8 @@ from tests.net import free_port  # noqa: E402
 
 VEHICLES = ("arducopter", "ours")
 SPEEDUP = 10.0            # both vehicles: ArduCopter's EKF needs ~40 simulated s before it takes GPS (4 s wall)
-OURS_WALL_LIMIT_S = 300   # `sitl run --wall-timeout`: ours ends itself if a module hangs
+OURS_WALL_LIMIT_S = 300
+ARMABLE = ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "POSHOLD")   # ArduCopter's modes that allow arming   # `sitl run --wall-timeout`: ours ends itself if a module hangs
 
 
 def check_name(item) -> str:
@@ -161,9 +162,14 @@ class Subject:
             e = c.last.get("EKF_STATUS_REPORT")
             return e is None or (e.flags & MAV.EKF_POS_HORIZ_ABS and not e.flags & MAV.EKF_CONST_POS_MODE)
 
-        c.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & pre
-               and c.last.get("GPS_RAW_INT") is not None and c.last["GPS_RAW_INT"].fix_type >= 3 and ekf_ok(),
-               sim_s, "the pre-arm checks to pass, a 3D fix and the EKF's absolute position")
+        c.wait(lambda m: c.last.get("GPS_RAW_INT") is not None and c.last["GPS_RAW_INT"].fix_type >= 3
+               and ekf_ok(), sim_s, "a 3D fix and the EKF's absolute position")
+        if c.mode() not in [MODES[m] for m in ARMABLE]:
+            # ArduCopter's pre-arm checks fail in a mode that cannot arm (AUTO, RTL, LAND, BRAKE)
+            assert c.set_mode("GUIDED") == MAV.MAV_RESULT_ACCEPTED
+            c.wait_mode("GUIDED")
+        c.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & pre, 60.0,
+               "the pre-arm checks to pass")
 
     def arm(self, sim_s: float = 30.0) -> None:
         """Arm (retrying every 2 simulated s, as a GCS operator would, while the pre-arm checks settle)."""

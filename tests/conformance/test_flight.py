@@ -57,6 +57,8 @@ def assert_faces_target(log, what):
     if os.environ.get("CONFORMANCE_VERBOSE"):
         print(f"\n  {what}: {len(cruise)} cruise samples, {100 * ok:.0f} % within 25 deg, median "
               f"{sorted(cruise)[len(cruise) // 2]:.1f} deg, max {max(cruise):.1f} deg")
+        for t, d, v, err in log[::5]:
+            print(f"    t {t - t0:5.1f} s  to go {d:5.1f} m  speed {v:4.1f} m/s  yaw error {err:5.1f} deg")
     assert ok >= 0.9, f"{what}: yaw off the bearing to the target on {100 * (1 - ok):.0f} % of the cruise " \
                       f"(median error {sorted(cruise)[len(cruise) // 2]:.0f} deg)"
 
@@ -80,7 +82,9 @@ def test_modes_on_ground(vehicle):
 def test_arming_refused_in_auto(vehicle):
     """Arming in AUTO on the ground is refused (ArduCopter's AUTO allows arming only with AUTO_OPTIONS bit 0, off
     by default), and the vehicle stays disarmed, in AUTO, on the ground."""
+    vehicle.ready()
     c = vehicle.client
+    wire.upload(c, wire.square_mission(c.home()))
     assert c.set_mode("AUTO") == MAV.MAV_RESULT_ACCEPTED
     c.wait_mode("AUTO")
     ack = c.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
