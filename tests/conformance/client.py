@@ -41,6 +41,7 @@ class Client:
         self.battery_ids: set[int] = set()
         self.battery_volts: dict[int, list[float]] = {}   # BATTERY_STATUS id: total voltages seen, V
         self._last_hb = 0.0
+        self.on_message = None            # a callable seeing every message of the autopilot (a check's recorder)
 
     def close(self) -> None:
         self.m.close()
@@ -68,6 +69,8 @@ class Client:
             self.sim_s = max(self.sim_s, tb / 1000.0)
         self.last[t] = m
         self.counts[t] = self.counts.get(t, 0) + 1
+        if self.on_message is not None:
+            self.on_message(m)
         if t == "STATUSTEXT":
             self.texts.append(m.text)
         elif t == "BATTERY_STATUS":

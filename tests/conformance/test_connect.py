@@ -219,6 +219,13 @@ def test_request_message(vehicle):
                                                                                                     abs=200)
 
 
+def test_unknown_command_unsupported(vehicle):
+    """A command the vehicle does not know (31999: no MAV_CMD of any dialect pymavlink carries) is
+    answered COMMAND_ACK UNSUPPORTED, so a client fails at once instead of after its retries."""
+    ack = vehicle.client.command(31999)
+    assert ack.result == MAV.MAV_RESULT_UNSUPPORTED, f"result {ack.result}"
+
+
 def test_get_home_position(vehicle):
     """MAV_CMD_GET_HOME_POSITION (the older way to ask for home, still sent by some ground stations): ACCEPTED and
     a HOME_POSITION follows (once home is set: with the first 3D fix)."""

@@ -81,16 +81,19 @@ def test_modes_on_ground(vehicle):
 
 def test_arming_refused_in_auto(vehicle):
     """Arming in AUTO on the ground is refused (ArduCopter's AUTO allows arming only with AUTO_OPTIONS bit 0, off
-    by default), and the vehicle stays disarmed, in AUTO, on the ground."""
+    by default), a STATUSTEXT says so, and the vehicle stays disarmed, in AUTO, on the ground."""
     vehicle.ready()
     c = vehicle.client
     wire.upload(c, wire.square_mission(c.home()))
     assert c.set_mode("AUTO") == MAV.MAV_RESULT_ACCEPTED
     c.wait_mode("AUTO")
+    n_texts = len(c.texts)
     ack = c.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack.result != MAV.MAV_RESULT_ACCEPTED, "armed in AUTO on the ground"
     c.sleep(2.0)
     assert not c.armed() and c.mode() == MODES["AUTO"]
+    # the operator is told why, as ArduCopter does ("Arm: Mode not armable"): a STATUSTEXT naming arming
+    assert any("arm" in t.lower() for t in c.texts[n_texts:]), f"no STATUSTEXT about arming: {c.texts[n_texts:]}"
     assert c.last["GLOBAL_POSITION_INT"].relative_alt / 1000.0 < 1.0
 
 
@@ -374,6 +377,8 @@ def test_auto_mission_heading(vehicle):
     assert c.set_mode("AUTO") == MAV.MAV_RESULT_ACCEPTED
     c.wait_mode("AUTO")
     seen = []
+    vehicle.reached = set()
+    c.on_message = lambda m: vehicle.reached.add(m.seq) if m.get_type() == "MISSION_ITEM_REACHED" else None
     for seq in (2, 3, 4):
         lat, lon = items[seq]["x"] / 1e7, items[seq]["y"] / 1e7
         c.wait_msg("MISSION_CURRENT", 40.0, lambda m: m.seq >= seq, f"MISSION_CURRENT seq {seq}")
@@ -384,7 +389,17 @@ def test_auto_mission_heading(vehicle):
         fly_until_there(c, lat, lon, 60.0, heading_log=log)
         if seq > 2:     # the first leg starts from wherever GUIDED left the vehicle: the others are 40 m legs
             assert_faces_target(log, f"AUTO leg to item {seq}")
+    c.sleep(2.0)
+    c.on_message = None
     assert seen == [2, 3, 4]
+
+
+def test_mission_item_reached(vehicle):
+    """In the AUTO flight of test_auto_mission_heading, MISSION_ITEM_REACHED came for the corners 2 and 3 (each
+    reached before the next leg; the last one's message may follow the mission's end)."""
+    reached = getattr(vehicle, "reached", None)
+    assert reached is not None, "run with test_auto_mission_heading (it records the messages)"
+    assert {2, 3} <= reached, f"MISSION_ITEM_REACHED for {sorted(reached)}"
 
 
 def test_rtl(vehicle):
