@@ -277,21 +277,26 @@ def test_battery_ids(vehicle):
 
 
 def test_generator_and_efi_status(vehicle):
-    """With the Loweheiser generator: GENERATOR_STATUS and EFI_STATUS come when asked, with a bus voltage and
-    finite engine fields; DO_AUX_FUNCTION 85 (generator) "run" is ACCEPTED and the generator's status then shows
-    it running (a MAV_GENERATOR_STATUS_FLAG other than OFF) within 30 simulated s."""
+    """With the Loweheiser generator: GENERATOR_STATUS and EFI_STATUS come when asked; DO_AUX_FUNCTION 85
+    (generator) "run" is ACCEPTED; within 40 simulated s (its start and warm-up) the generator reports GENERATING
+    with a speed and a bus voltage, and the engine (EFI_STATUS, the same engine) turns and burns fuel: rpm > 0 and
+    fuel_consumed growing over 5 s. ArduCopter's simulated engine turns at 8000 rpm; the value is not compared."""
     c = vehicle.client
     for name in ("GENERATOR_STATUS", "EFI_STATUS"):
         ack = c.interval(getattr(MAV, "MAVLINK_MSG_ID_" + name), 2)
         assert ack.result == MAV.MAV_RESULT_ACCEPTED
-    gen = c.wait_msg("GENERATOR_STATUS", 3.0)
-    efi = c.wait_msg("EFI_STATUS", 3.0)
-    assert math.isfinite(gen.bus_voltage) and math.isfinite(efi.rpm) and math.isfinite(efi.fuel_consumed)
+    c.wait_msg("GENERATOR_STATUS", 3.0)
+    c.wait_msg("EFI_STATUS", 3.0)
     ack = c.command(MAV.MAV_CMD_DO_AUX_FUNCTION, 85, 2)
     assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"DO_AUX_FUNCTION 85 run: result {ack.result}"
-    g = c.wait_msg("GENERATOR_STATUS", 30.0, lambda g: g.status & ~MAV.MAV_GENERATOR_STATUS_FLAG_OFF and
-                   not g.status & MAV.MAV_GENERATOR_STATUS_FLAG_OFF, "the generator out of OFF")
-    assert g.bus_voltage > 10.0
+    g = c.wait_msg("GENERATOR_STATUS", 40.0, lambda g: g.status & MAV.MAV_GENERATOR_STATUS_FLAG_GENERATING,
+                   "GENERATOR_STATUS GENERATING")
+    assert g.generator_speed > 0 and g.bus_voltage > 10.0
+    e0 = c.wait_msg("EFI_STATUS", 3.0)
+    c.sleep(5.0)
+    e1 = c.wait_msg("EFI_STATUS", 3.0)
+    assert e1.rpm > 0 and math.isfinite(e1.fuel_consumed)
+    assert e1.fuel_consumed > e0.fuel_consumed, f"fuel_consumed {e0.fuel_consumed} -> {e1.fuel_consumed} cm3"
 
 
 def test_mission_current_total(vehicle):
