@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -122,8 +123,9 @@ class Vehicle:
         self.counters: dict[str, int] = {}
         # what the flight log records apart from the state, each entry (time_s, kind, ...): ("arm", armed, forced,
         # method, mode number), ("event", LogEvent id), ("mode", number), ("cmd", seq), ("mission", None) when the whole mission
-        # changed, ("param", name, value); drained by sitl.flightlog
-        self.journal: list[tuple] = []
+        # changed, ("param", name, value); drained by sitl.flightlog (bounded: a vehicle without a log keeps only
+        # the latest)
+        self.journal: deque[tuple] = deque(maxlen=100_000)
         self.auto_armed = False
 
     # --------------------------------------------------------------------------------------------------- state
