@@ -221,7 +221,12 @@ class CommandHandler:
         without an altitude meaning, and for what ``Location::sanitize`` would change (lat = lon = 0, "here"; a
         relative altitude of 0); then GUIDED is entered if needed (FAILED if refused) and the position target set
         (FAILED if the vehicle refuses it, e.g. disarmed). Speed, radius and yaw (params 1, 3, 4) are ignored, as
-        ArduCopter ignores them."""
+        ArduCopter ignores them.
+
+        Deliberate differences: disarmed, or while a GUIDED takeoff climbs, FAILED and the mode unchanged
+        (:meth:`_cannot_fly_to`). ArduCopter accepts a target given disarmed (and enters GUIDED) but flies nowhere
+        with it, the takeoff replacing it; this vehicle's GUIDED takes no target until armed, and drops targets
+        during its takeoff, so accepting would tell the user something untrue."""
         v = self.ep.vehicle
         flags = int(msg.param2) if math.isfinite(msg.param2) else 0
         if v.mode != "GUIDED" and not flags & REPOSITION_FLAG_CHANGE_MODE:
@@ -232,6 +237,10 @@ class CommandHandler:
         ned = target_ned(msg.x, msg.y, msg.z, msg.frame, self.ep.home, self._home_down())
         if ned is None:
             return RESULT_DENIED
+        why = self._cannot_fly_to()
+        if why:   # refused before the mode changes, as ArduCopter sets the target first
+            v.say(f"Reposition: {why}"[:50], 4)
+            return RESULT_FAILED
         if v.mode != "GUIDED":
             r = v.set_mode("GUIDED")
             if not r.ok:
@@ -260,10 +269,24 @@ class CommandHandler:
         ned = target_ned(lat, lon, msg.z, msg.frame, self.ep.home, self._home_down())
         if ned is None:
             return False
+        why = self._cannot_fly_to()
+        if why:
+            v.say(f"Guided: {why}"[:50], 4)
+            return False
         r = v.set_guided_target(GuidedTarget(ned))
         if not r.ok:
             v.say(f"Guided: {r.reason}"[:50], 4)
         return r.ok
+
+    def _cannot_fly_to(self) -> str:
+        """Why a fly-here target would not be flown now ("" if it would): disarmed, or a GUIDED takeoff climbing
+        (this vehicle drops targets then, sitl.vehicle.Vehicle.set_guided_target)."""
+        v = self.ep.vehicle
+        if not v.armed:
+            return "not armed"
+        if v.mode == "GUIDED" and v.ms.takeoff_down_m is not None:
+            return "takeoff in progress"
+        return ""
 
     def set_home(self, p, msg) -> int:
         """MAV_CMD_DO_SET_HOME as GCS_MAVLINK's: param1 1 (or no position) = the current position; else the given

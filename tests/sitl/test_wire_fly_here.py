@@ -27,6 +27,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from infra.mavlink.frames import HOME_ALT_M, HOME_LAT_DEG, HOME_LON_DEG, latlon_from_ne, ne_from_latlon  # noqa: E402
+from sitl.mavlink_vehicle import Clock, MavlinkVehicle  # noqa: E402
+from sitl.plant import Plant  # noqa: E402
+from sitl.vehicle import Vehicle  # noqa: E402
+from tests.net import free_port  # noqa: E402
 from tests.sitl.test_vehicle import Sim  # noqa: E402
 
 M = mavutil.mavlink
@@ -74,6 +78,10 @@ def command_int(sim, cmd, frame, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0, y=0, z=0.0
 
 def test_do_reposition_command_int_flies_there_and_switches_to_guided_only_when_asked():
     with Sim(speed=20.0, wall_timeout_s=40.0) as sim:
+        # disarmed: FAILED, and the mode is not changed (deliberate: ArduCopter accepts and flies nowhere)
+        ack = command_int(sim, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -1, 1, 0, math.nan,
+                          LAT0 + 2695, LON0 + 1500, 15.0)
+        assert ack.result == M.MAV_RESULT_FAILED and sim.vehicle.mode == "STABILIZE"
         take_off(sim, 10.0)
         n, e = expected_ne(2695, 1500)
         ack = command_int(sim, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -1, 1, 0, math.nan,
@@ -118,6 +126,28 @@ def test_guided_mission_item_current_2_is_acked_and_flown_to():
         n, e = expected_ne(900, -900)
         assert wait_at(sim, (n, e, -11.0)) is not None, sim.vehicle.state.pos_ned_m
         assert len(sim.vehicle.ms.mission) == 0   # not part of the mission
+
+
+def test_fly_here_during_a_guided_takeoff_is_refused_not_dropped():
+    """This vehicle drops GUIDED targets while its takeoff climbs; a fly-here command then says FAILED rather than
+    ACCEPTED (the real command handler, in process, at a known point of the climb)."""
+    v = Vehicle(Plant())
+    ep = MavlinkVehicle(v, [("127.0.0.1", free_port())], Clock(speed=None))
+    ep.open()
+    try:
+        assert v.set_mode("GUIDED").ok and v.arm(True).ok and v.takeoff(10.0).ok
+        for _ in range(10):
+            v.step()
+        assert v.ms.takeoff_down_m is not None   # still climbing
+        msg = ep.mod.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION,
+                                                 0, 0, -1, 1, 0, 0, LAT0 + 900, LON0, 12.0)
+        assert ep.command_handler.reposition(msg) == M.MAV_RESULT_FAILED
+        item = ep.mod.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                       M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, LAT0 + 900, LON0, 12.0)
+        assert not ep.command_handler.guided_waypoint(item)
+        assert v.ms.target is None
+    finally:
+        ep.close()
 
 
 @pytest.mark.parametrize("frame, alt, down", [(M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 13.0, -13.0),
