@@ -487,6 +487,13 @@ def design_params_from_identified(model: dict, params: HybridParams, where: str 
              ("cda_x_m2", vals["cda_x_m2"] >= 0.0, "≥ 0"), ("cda_y_m2", vals["cda_y_m2"] >= 0.0, "≥ 0"),
              ("blend_hi_m_s", vals["blend_hi_m_s"] > vals["blend_lo_m_s"] >= 0.0, "> blend_lo_m_s ≥ 0")]
     if fuel:
+        # α and β (fuel per unit of thrust work) are often not told from 0 on a short log: a negative estimate
+        # within two of its standard deviations of 0 is 0, not an error (the identification's own "params" hold
+        # the std); one further below stays an error
+        for k, name in (("alpha_kg_j", "alpha"), ("beta_kg_j", "beta")):
+            std = ((model.get("params") or {}).get(name) or {}).get("std")
+            if vals[k] < 0.0 and isinstance(std, (int, float)) and math.isfinite(std) and vals[k] >= -2.0 * std:
+                vals[k] = 0.0
         rules += [("gamma_kg_j", vals["gamma_kg_j"] > 0.0, "> 0 (a discharging battery must reduce fuel flow)"),
                   ("alpha_kg_j", vals["alpha_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)"),
                   ("beta_kg_j", vals["beta_kg_j"] >= 0.0, "≥ 0 (thrust work cannot make fuel)")]

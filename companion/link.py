@@ -45,10 +45,10 @@ import numpy as np
 
 from companion.limits import NonFiniteSetpoint, SetpointLimits, all_finite
 from companion.telemetry import TELEMETRY_MESSAGES, Stale, Telemetry
-from infra.mavlink.commands import (CMD_COMPONENT_ARM_DISARM, CMD_DO_GRIPPER, CMD_DO_SET_MODE,
-                                    CMD_LOWEHEISER_SET_STATE, CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE,
-                                    CMD_SET_MESSAGE_INTERVAL, COPTER_MODES, MISSION_ACCEPTED, MISSION_TYPE_MISSION,
-                                    RESULT_ACCEPTED)
+from infra.mavlink.commands import (AUX_GENERATOR, AUX_GENERATOR_POSITIONS, CMD_COMPONENT_ARM_DISARM,
+                                    CMD_DO_AUX_FUNCTION, CMD_DO_GRIPPER, CMD_DO_SET_MODE, CMD_LOWEHEISER_SET_STATE,
+                                    CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, COPTER_MODES,
+                                    MISSION_ACCEPTED, MISSION_TYPE_MISSION, RESULT_ACCEPTED)
 from infra.mavlink.dialect import BATTERY_SETPOINT_NAME
 from infra.mavlink.frames import FRAME_LOCAL_NED, MASK_ACC, MASK_POS, MASK_VEL, MASK_YAW, MASK_YAW_RATE
 from infra.mavlink.mission import MissionWireItem
@@ -56,13 +56,21 @@ from infra.mavlink.signing import check_signing_key, enable_signing
 
 os.environ.setdefault("MAVLINK20", "1")   # GENERATOR_STATUS (id 373) exists only in MAVLink 2
 
-__all__ = ["Link", "LinkError", "parse_connect", "BATTERY_TRANSPORTS", "SOURCE_SYSTEM", "SOURCE_COMPONENT"]
+__all__ = ["Link", "LinkError", "parse_connect", "BATTERY_TRANSPORTS", "ENGINE_TRANSPORTS", "SOURCE_SYSTEM",
+           "SOURCE_COMPONENT", "SCRIPT_ECHO_NAME"]
 
 SOURCE_SYSTEM = 255
 SOURCE_COMPONENT = 190                    # MAV_COMP_ID_ONBOARD_COMPUTER
 #: The battery setpoint's two encodings (see :class:`Link`); the named value (infra.mavlink.dialect.BATTERY_SETPOINT_NAME)
 #: is what the ArduPilot script reads.
-BATTERY_TRANSPORTS = ("dialect", "named-value")
+BATTERY_TRANSPORTS = ("auto", "dialect", "named-value")
+#: a parameter the ArduPilot script adds: a vehicle that has it runs the script (``auto`` → named-value)
+SCRIPT_PARAM = "HBS_ENABLE"
+#: The engine command's two encodings: MAV_CMD_LOWEHEISER_SET_STATE (our vehicle) or MAV_CMD_DO_AUX_FUNCTION with
+#: ArduPilot's generator aux function (the only way a ground station starts and stops ArduPilot's generator drivers)
+ENGINE_TRANSPORTS = ("loweheiser", "aux")
+#: what the ArduPilot script reports back: the applied battery setpoint, W (NaN passive), NAMED_VALUE_FLOAT at 2 Hz
+SCRIPT_ECHO_NAME = "HBS_W"
 # The type masks the link sends (SET_POSITION_TARGET_LOCAL_NED; a set bit ignores the field), from infra's groups.
 MASK_POS_VEL_ACC_YAW = MASK_YAW_RATE                     # 0x800: everything but the yaw rate (fields left out add bits)
 MASK_ACC_YAW = MASK_POS | MASK_VEL | MASK_YAW_RATE       # 0x83F: an acceleration target + yaw (the lqr-* laws)
@@ -93,18 +101,19 @@ class Link:
     limits : :class:`SetpointLimits` applied to every outgoing setpoint.
     signing_key : 32-byte MAVLink 2 secret key, or None for an unsigned link.
     target_system, target_component : the vehicle's ids.
-    battery_transport : how the battery setpoint travels: "dialect" (HYBRID_BATTERY_SETPOINT) or "named-value"
+    battery_transport : how the battery setpoint travels: "dialect" (HYBRID_BATTERY_SETPOINT), "named-value"
         (NAMED_VALUE_FLOAT "HBS_SETP", which stock ArduPilot firmware hands to a Lua script:
-        ``ardupilot/scripts/hybrid_battery_setpoint.lua``).
+        ``ardupilot/scripts/hybrid_battery_setpoint.lua``) or "auto" (:meth:`resolve_battery_transport`).
     """
 
     def __init__(self, connect: str, limits: SetpointLimits | None = None, signing_key: bytes | None = None,
                  target_system: int = 1, target_component: int = 1, source_system: int = SOURCE_SYSTEM,
-                 source_component: int = SOURCE_COMPONENT, battery_transport: str = "dialect"):
+                 source_component: int = SOURCE_COMPONENT, battery_transport: str = "auto"):
         if battery_transport not in BATTERY_TRANSPORTS:
             raise ValueError(f"battery transport must be one of {', '.join(BATTERY_TRANSPORTS)}, got "
                              f"{battery_transport!r}")
         self.battery_transport = battery_transport
+        self.engine_transport = "loweheiser"
         self.kind, self.host, self.port = parse_connect(connect)
         self.connect = connect
         self.limits = limits or SetpointLimits()
@@ -128,6 +137,11 @@ class Link:
         self.command_timeout_s = 0.5     # per attempt: a lost command or ack costs this much
         self.command_retries = 5
         self.home: tuple[float, float, float] | None = None    # HOME_POSITION: lat deg, lon deg, alt m MSL
+        #: SYS_STATUS onboard_control_sensors_(present, enabled, health) bit fields, None until one came
+        self.sensors: tuple[int, int, int] | None = None
+        #: the script's echo (SCRIPT_ECHO_NAME): how many came, and the last value, W (NaN: passive)
+        self.echo_count = 0
+        self.echo_w = math.nan
         self._mission_count: int | None = None
         self._mission_count_at = -math.inf
         self._mission_items: dict[int, MissionWireItem] = {}
@@ -341,6 +355,14 @@ class Link:
                 self._mission_items[int(msg.seq)] = MissionWireItem.from_msg(msg)
         elif t == "HOME_POSITION":
             self.home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        elif t == "SYS_STATUS":
+            self.sensors = (int(msg.onboard_control_sensors_present), int(msg.onboard_control_sensors_enabled),
+                            int(msg.onboard_control_sensors_health))
+        elif t == "NAMED_VALUE_FLOAT":
+            name = msg.name.decode("ascii", "replace") if isinstance(msg.name, bytes) else str(msg.name)
+            if name.split("\x00", 1)[0] == SCRIPT_ECHO_NAME:
+                self.echo_count += 1
+                self.echo_w = float(msg.value)
         elif t == "PARAM_VALUE":
             name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else msg.param_id
             self.params[name.split("\x00", 1)[0]] = float(msg.param_value)
@@ -516,9 +538,42 @@ class Link:
                 return float(np.float32(self.params[name])) == want
         return False
 
+    def resolve_battery_transport(self, has_script: bool | None = None) -> str:
+        """``auto``: "named-value" when the vehicle has the script's parameter (:data:`SCRIPT_PARAM`: stock
+        ArduPilot with ``hybrid_battery_setpoint.lua``, which drops a message id it was not built with), else
+        "dialect" (HYBRID_BATTERY_SETPOINT, our vehicle); ``has_script`` None asks the vehicle. The others stay."""
+        if self.battery_transport == "auto":
+            if has_script is None:
+                has_script = SCRIPT_PARAM in self.read_params((SCRIPT_PARAM,))
+            self.battery_transport = "named-value" if has_script else "dialect"
+        return self.battery_transport
+
+    def read_params(self, names, timeout_s: float | None = None, retries: int = 1) -> dict[str, float]:
+        """PARAM_REQUEST_READ of each name, all waited for together; {name: value} of those the vehicle answered
+        (ArduPilot does not answer a name it lacks: those cost the whole wait)."""
+        timeout_s = self.command_timeout_s if timeout_s is None else timeout_s
+        names = list(names)
+        for n in names:
+            self.params.pop(n, None)
+        for _ in range(retries + 1):
+            for n in names:
+                if n not in self.params:
+                    self.mav.param_request_read_send(self.target_system, self.target_component, n.encode("ascii"),
+                                                     -1)
+            if self.wait_for(lambda: all(n in self.params for n in names), timeout_s):
+                break
+        return {n: self.params[n] for n in names if n in self.params}
+
     def send_engine(self, engine: str, governor_rpm: float | None) -> None:
         """Engine state (``run``/``idle``/``stop``) and governed speed (None = the governor's own schedule), as
-        MAV_CMD_LOWEHEISER_SET_STATE (throttle % carries the speed demand, 6000 rpm = 100 %)."""
+        MAV_CMD_LOWEHEISER_SET_STATE (throttle % carries the speed demand, 6000 rpm = 100 %), or with
+        ``engine_transport == "aux"`` as ArduPilot's generator aux function (stop / idle / run; the governed speed
+        is the generator driver's own business there)."""
+        if governor_rpm is not None and not math.isfinite(governor_rpm):
+            raise NonFiniteSetpoint(f"governor rpm {governor_rpm}")
+        if self.engine_transport == "aux":
+            self.command_nowait(CMD_DO_AUX_FUNCTION, (AUX_GENERATOR, AUX_GENERATOR_POSITIONS[engine]))
+            return
         state = {"stop": 0, "run": 1, "idle": 2}[engine]
         if governor_rpm is None:
             self.command_nowait(CMD_LOWEHEISER_SET_STATE, (0, state, 1, 0))
@@ -577,7 +632,7 @@ class Link:
             if not math.isfinite(power_w):
                 raise NonFiniteSetpoint(f"battery setpoint {power_w}")
             value = self.limits.clamp_battery_w(float(power_w), self.tel.soc if soc is None else soc)
-        if self.battery_transport == "dialect":
+        if self.battery_transport != "named-value":     # "dialect", or "auto" not resolved yet
             self.mav.hybrid_battery_setpoint_send(self.target_system, self.target_component, value)
         else:
             boot_ms = int(max(0.0, self.tel.time_boot_s) * 1e3) & 0xFFFFFFFF

@@ -90,11 +90,13 @@ import numpy as np
 from companion import dispatch as dp
 from companion.evaluate import reference_speed_limit_m_s, yaw_for
 from companion.limits import NonFiniteSetpoint, SetpointLimits
-from companion.link import Link, LinkError
+from companion.link import SCRIPT_PARAM, Link, LinkError
 from companion.mission_plan import VEHICLE_MISSION, MissionError, mission_from_items
 from companion.summary import FlightStats, download_failure_summary, flight_summary
 from infra.cli import EXIT_DONE, EXIT_FAILSAFE, Stopped
-from infra.mavlink.commands import CMD_DO_SET_MODE, COPTER_MODES, LOCKSTEP_IGNORED_TEXT, LOCKSTEP_WAITING_TEXT
+from infra.mavlink.commands import (AUX_GENERATOR, AUX_GENERATOR_POSITIONS, CMD_DO_AUX_FUNCTION, CMD_DO_SET_MODE,
+                                    COPTER_MODES, LOCKSTEP_IGNORED_TEXT, LOCKSTEP_WAITING_TEXT, RESULT_ACCEPTED,
+                                    SENSOR_PREARM_CHECK)
 
 __all__ = ["RunConfig", "FlightResult", "fly_link", "LATERAL_LAWS", "known_policies", "fetch_vehicle_mission"]
 
@@ -104,6 +106,10 @@ PLAN_DT_S = 1.0
 #: what a lockstep period must deliver besides LOCAL_POSITION_NED (BATTERY_STATUS0 = the flight battery)
 PERIOD_MESSAGES = ("ATTITUDE", "BATTERY_STATUS0", "GENERATOR_STATUS", "EFI_STATUS")
 STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS", "EFI_STATUS", "WIND")
+#: the vertical loop on a vehicle that holds its own acceleration targets (see _Flight._lateral_target): 1/s, 1/s^2
+VERTICAL_HOLD_KV, VERTICAL_HOLD_KP = 1.0, 0.25
+#: ArduCopter's GUIDED options parameter: a vehicle that has it treats acceleration targets as ArduCopter does
+GUIDED_OPTIONS_PARAM = "GUID_OPTIONS"
 #: streams the loop does not use, stopped to save both ends the encoding and decoding
 UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POSITION")
 #: (mission, seed, params, soc0) -> (forecast W per s, deficit price, surplus price): a --compare flight reuses it
@@ -207,6 +213,10 @@ class _Flight:
         self.wall0 = time.monotonic()
         self.last_t = 0.0
         self.setup_s = 0.0
+        self.wall_period = self.period  # the loop's period in wall seconds: period / the vehicle's clock ratio
+        self.clock_ratio = 1.0         # vehicle seconds per wall second, measured in the set-up (SITL --speedup)
+        self._clock_mark = None        # (wall, vehicle time) when the vehicle's positions first came
+        self.vehicle_holds_accel = False   # the vehicle has ArduCopter's GUID_OPTIONS (see _lateral_target)
         self.took_over = False         # commanding the vehicle (after --takeoff's GUIDED, or the operator's)
         if cfg.lateral_state not in LATERAL_STATES:
             raise ValueError(f"lateral_state must be one of {LATERAL_STATES}, got {cfg.lateral_state!r}")
@@ -229,6 +239,7 @@ class _Flight:
         else:
             # 4 Hz: on a lossy link a couple of lost 1-Hz heartbeats must not look like a dead vehicle
             rates["HEARTBEAT"] = 4.0
+            rates["SYS_STATUS"] = 2.0     # its pre-arm bit (ArduCopter streams nothing until asked)
         link.request_message_intervals(rates)
         if cfg.lockstep:
             for name in STREAMS:      # a snapshot now: in lockstep nothing is due until the clock moves
@@ -238,7 +249,10 @@ class _Flight:
                                                           "EFI_STATUS"))
 
         waits = (lambda: not cfg.lockstep and _said(link, LOCKSTEP_WAITING_TEXT))
-        if not link.wait_for(lambda: have_all() or waits(), 5.0) or not have_all():
+        # a lockstep vehicle answers at once; a free-running one may still be settling its EKF (ArduCopter sends no
+        # LOCAL_POSITION_NED before its origin is set, ~18 s of its time after boot)
+        streams_wait_s = 5.0 if cfg.lockstep else cfg.connect_timeout_s
+        if not link.wait_for(lambda: have_all() or waits(), streams_wait_s) or not have_all():
             if waits():               # nobody ticks its clock: the real cause, named
                 raise _Failsafe("the vehicle waits for lockstep ticks: add --lockstep")
             if cfg.lockstep:          # a lockstep vehicle's ATTITUDE stands still untouched; a free-running one's not
@@ -246,8 +260,15 @@ class _Flight:
                 link.poll(0.3)
                 if link.tel.attitude_time_s > before:
                     raise _Failsafe(OWN_CLOCK)
-            raise _Failsafe("the vehicle sent no LOCAL_POSITION_NED/BATTERY_STATUS/GENERATOR_STATUS/EFI_STATUS")
+            missing = [k for k in ("LOCAL_POSITION_NED", "BATTERY_STATUS0", "GENERATOR_STATUS", "EFI_STATUS")
+                       if k not in link.tel.last_seen]
+            raise _Failsafe(f"the vehicle sent no {'/'.join(missing)} within {streams_wait_s:g} s"
+                            + _last_text(link))
         tel = link.tel
+        self._clock_mark = (time.monotonic(), tel.time_boot_s)
+        found = link.read_params((SCRIPT_PARAM, GUIDED_OPTIONS_PARAM))   # one wait for both (ours has neither)
+        link.resolve_battery_transport(SCRIPT_PARAM in found)
+        self.vehicle_holds_accel = GUIDED_OPTIONS_PARAM in found
         t_still = tel.time_boot_s
         # the pack's own 1 % SOC once, then coulomb counting from here (see the module docstring)
         self.soc_initial = self.soc_start = self.soc = tel.batt_remaining
@@ -261,12 +282,15 @@ class _Flight:
         # the harness's cascade speed limit, in WPNAV_SPEED's cm/s (clamped to the parameter's range)
         if not link.set_param("WPNAV_SPEED", float(min(max(round(self.speed_limit * 100.0), 20), 2000))):
             link.count("param_refused")
+        if self.vehicle_holds_accel and (cfg.lateral in LATERAL_LAWS or cfg.policy in LATERAL_LAWS):
+            # its acceleration limit for GUIDED targets (WPNAV_ACCEL, cm/s^2, at most 500) up to the law's own
+            lim = float(min(max(round(link.limits.accel_xy_m_s2 * 100.0), 50), 500))
+            if not link.set_param("WPNAV_ACCEL", lim):
+                link.count("param_refused")
+        self._start_generator()
         if cfg.takeoff:               # asked to: GUIDED, arm, and the vehicle's own takeoff
             self.took_over = True
-            if not link.set_mode("GUIDED"):
-                raise _Failsafe("the vehicle refused GUIDED")
-            if not link.tel.armed and not link.arm(True):
-                raise _Failsafe("the vehicle refused to arm")
+            self._guided_and_armed()
             self._takeoff()
         elif not link.wait_for(lambda: link.tel.armed and link.tel.mode == "GUIDED", cfg.connect_timeout_s):
             # not asked to: the operator arms and selects GUIDED; the companion never does it on its own
@@ -276,10 +300,59 @@ class _Flight:
         self.took_over = True
         link.poll(0.0)
         if not cfg.lockstep:
+            self._measure_clock()
             self._soc_realtime()
         # what the mission itself uses (not the setup's idling or a --takeoff climb)
         self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
         self.setup_s = time.monotonic() - self.wall0
+
+    def _start_generator(self) -> None:
+        """The generator to "run" with ArduPilot's generator aux function (what its generator drivers obey; their
+        pre-arm checks want it running): accepted, and the policy's engine commands go that way too; refused or
+        unknown (our vehicle), they stay MAV_CMD_LOWEHEISER_SET_STATE."""
+        link = self.link
+        r = link.command(CMD_DO_AUX_FUNCTION, (AUX_GENERATOR, AUX_GENERATOR_POSITIONS["run"]), retries=2)
+        link.engine_transport = "aux" if r == RESULT_ACCEPTED else "loweheiser"
+
+    def _guided_and_armed(self) -> None:
+        """GUIDED and armed, retried until the vehicle takes them or ``connect_timeout_s`` (wall) runs out: an
+        ArduCopter refuses GUIDED without a position estimate and arming until its pre-arm checks pass (the EKF
+        using GPS, the generator warmed up), which its SYS_STATUS pre-arm bit tells; our vehicle takes both at once."""
+        link, cfg = self.link, self.cfg
+        end = time.monotonic() + cfg.connect_timeout_s
+
+        def prearm_ok() -> bool:
+            if link.sensors is None:
+                return True
+            present, _, health = link.sensors
+            return not (present & SENSOR_PREARM_CHECK) or bool(health & SENSOR_PREARM_CHECK)
+
+        while not (link.tel.mode == "GUIDED" and link.tel.armed):
+            if time.monotonic() > end:
+                what = "GUIDED" if link.tel.mode != "GUIDED" else "arming"
+                raise _Failsafe(f"the vehicle refused {what} for {cfg.connect_timeout_s:g} s" + _last_text(link))
+            if not prearm_ok():
+                link.poll(0.2)
+                continue
+            if link.tel.mode != "GUIDED" and not link.set_mode("GUIDED"):
+                link.poll(1.0)
+                continue
+            if not link.tel.armed and not link.arm(True):
+                link.poll(1.0)
+                continue
+            link.wait_for(lambda: link.tel.mode == "GUIDED" and link.tel.armed, 1.0)
+
+    def _measure_clock(self) -> None:
+        """The vehicle's clock against ours, from its positions since the set-up began (at least a wall second):
+        a SITL run faster than real time (``--speedup``) is flown at its own pace, the period in its time; within
+        10 % of 1 it is taken as real time."""
+        link = self.link
+        wall0, t0 = self._clock_mark
+        link.wait_for(lambda: time.monotonic() - wall0 >= 1.0, 1.0)
+        dw, dt = time.monotonic() - wall0, link.tel.time_boot_s - t0
+        ratio = dt / dw if dw > 0 and math.isfinite(dt) and dt > 0 else 1.0
+        self.clock_ratio = 1.0 if abs(ratio - 1.0) < 0.1 else ratio
+        self.wall_period = self.period / self.clock_ratio
 
     def _takeoff(self) -> None:
         link, cfg = self.link, self.cfg
@@ -298,6 +371,10 @@ class _Flight:
                 self._soc_lockstep()
             else:
                 link.poll(0.05)
+        # and the climb settled (an ArduCopter's accel targets start from the velocity it has when they begin)
+        settle_end = time.monotonic() + 10.0
+        while abs(link.tel.vel_ned_m_s[2]) > 0.1 and time.monotonic() < settle_end and not cfg.lockstep:
+            link.poll(0.05)
         # start the reference where the climb to the first waypoint ends
         self.t_offset = float(self.ms._timeline(self.mission.waypoints)[1][0])
 
@@ -406,6 +483,12 @@ class _Flight:
         acc = self.vertical.position_control(st, pos_ref, vel_ff_m_s=vel_ref, dt_s=self.period,
                                              speed_xy_m_s=self.speed_limit)
         acc[:2] = self.lateral.accel_xy(self._lateral_view(st), t)
+        if self.vehicle_holds_accel:
+            # the vehicle integrates the acceleration into position/velocity targets it holds itself (ArduCopter's
+            # GUIDED accel submode, AC_PosControl::input_accel_U_cm): the vertical command is a soft loop on top
+            # (desired vertical velocity' = a: critically damped at 0.5 rad/s), not a second cascade fighting it
+            e_d = tel.pos_ned_m[2] - pos_ref[2]
+            acc[2] = -VERTICAL_HOLD_KV * (tel.vel_ned_m_s[2] - vel_ref[2]) - VERTICAL_HOLD_KP * e_d
         return None, None, link.send_accel_target(acc, self.yaw)
 
     def _powertrain(self, engine, rpm, setpoint) -> float:
@@ -547,11 +630,12 @@ class _Flight:
         good = (("run", None), None)        # last good (engine command, battery setpoint)
         link.poll(0.0)
         link.deaf_threshold_s = period      # a stall of ours longer than a period defers the staleness checks
+        wall_period = self.wall_period      # the period on the vehicle's clock, in our seconds (_measure_clock)
         t_next = time.monotonic()
         t_end_ref = self.t_offset + self.duration
         try:
             while True:
-                t_next += period
+                t_next += wall_period
                 while True:
                     left = t_next - time.monotonic()
                     if left <= 0:
@@ -575,7 +659,7 @@ class _Flight:
                 if fut is None:
                     fut = pool.submit(self._policy_step, obs)
                     try:
-                        good = fut.result(timeout=0.5 * period)
+                        good = fut.result(timeout=0.5 * wall_period)
                         fut = None
                     except concurrent.futures.TimeoutError:
                         s.plan_late += 1
@@ -593,9 +677,9 @@ class _Flight:
                 self.last_t = t_ref
                 self._account(t_ref, pos_ref, sent_batt, latency_ms)
                 end = time.monotonic()
-                if end > t_next + period:
+                if end > t_next + wall_period:
                     s.record_overrun(t_s=round(t_ref, 4), monotonic_s=round(t_next, 4),
-                                     late_ms=round(1e3 * (end - t_next - period), 2),
+                                     late_ms=round(1e3 * (end - t_next - wall_period), 2),
                                      wake_late_ms=round(1e3 * (wake - t_next), 2), work_ms=round(1e3 * (end - wake), 2))
                     t_next = end                    # skip what was missed; no burst to catch up
         finally:
@@ -627,7 +711,7 @@ class _Flight:
             stats=self.stats, link=self.link, estimator=self.est, params=self.params, fuel0_l=self.fuel0,
             soc_start=self.soc_start, soc_end=self.soc, prices=(self.lam, self.lam_surplus) if planned else None,
             lateral_law_flown=getattr(self, "lateral", None) is not None, flown_s=self.last_t - self.t_offset,
-            wall_s=time.monotonic() - self.wall0, setup_s=self.setup_s)
+            wall_s=time.monotonic() - self.wall0, setup_s=self.setup_s, clock_ratio=self.clock_ratio)
 
 
 class _Failsafe(Exception):
@@ -636,6 +720,11 @@ class _Failsafe(Exception):
 
 #: A --lockstep companion on a vehicle that runs on its own clock (seen in the set-up, or said by the vehicle).
 OWN_CLOCK = "the vehicle runs on its own clock, not in lockstep: drop --lockstep (or start the vehicle with --lockstep)"
+
+
+def _last_text(link: Link) -> str:
+    """``: <the vehicle's last STATUSTEXT>`` (e.g. its PreArm reason), or nothing."""
+    return f" (the vehicle's last text: {link.statustext[-1][1]!r})" if link.statustext else ""
 
 
 def _said(link: Link, text: str) -> bool:

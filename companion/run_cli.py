@@ -13,6 +13,13 @@ it waits (``--connect-timeout``, default 60 s) for a *new* vehicle process on th
 once the first one has ended (a simulated vehicle cannot be reset over MAVLink); the summary then has the second
 flight under ``"compare"`` and the corrected-fuel saving under ``"saving_vs_passive_pct"``.
 
+Against real ArduCopter (``sitl ardupilot``, or a vehicle running ``ardupilot/scripts/hybrid_battery_setpoint.lua``)
+the same command works: the set-up waits (``--connect-timeout``) for its EKF's positions, starts its generator with
+ArduPilot's generator aux function (then the policy's engine commands go that way), retries GUIDED and arming until
+its pre-arm checks pass, sends the battery setpoint as the named value the script reads (``--battery-transport
+auto``), and paces the loop on the vehicle's clock, measured in the set-up (a SITL with ``--speedup``); the summary
+has ``vehicle_clock_ratio``, the transports and the script's echo of the setpoint (``battery_echo_*``).
+
 ``--mission vehicle`` downloads the vehicle's own mission (MISSION_REQUEST_LIST ... MISSION_ACK) and tracks its
 reference (:func:`companion.loop.mission_from_items`); a vehicle without a mission is exit 2 ("the vehicle has no
 mission"), one that does not answer the download exit 3.
@@ -71,9 +78,10 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--summary", default=None, metavar="F.json", help="write the summary here")
     r.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex)")
     from companion.link import BATTERY_TRANSPORTS
-    r.add_argument("--battery-transport", default="dialect", choices=BATTERY_TRANSPORTS,
-                   help="battery setpoint as HYBRID_BATTERY_SETPOINT (default) or as NAMED_VALUE_FLOAT HBS_SETP "
-                        "(stock ArduPilot + ardupilot/scripts/hybrid_battery_setpoint.lua)")
+    r.add_argument("--battery-transport", default="auto", choices=BATTERY_TRANSPORTS,
+                   help="battery setpoint as HYBRID_BATTERY_SETPOINT, as NAMED_VALUE_FLOAT HBS_SETP (stock ArduPilot "
+                        "+ ardupilot/scripts/hybrid_battery_setpoint.lua), or auto (default): the named value when "
+                        "the vehicle has the script's HBS_ENABLE parameter")
     r.add_argument("--compare", default=None, choices=["passive"],
                    help="then fly the passive policy on a new vehicle process (see the module help)")
     r.add_argument("--stale-periods", type=int, default=3, metavar="N",

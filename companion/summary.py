@@ -19,8 +19,10 @@ lockstep, duration_s, flown_s, steps, link_counters (stale/duplicate packets dro
 (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step time), estimator (its
 other counters), lateral_state, lateral_design_model ("identified" / "plant", None without a lateral law),
 lateral_design_source, dispatch_plan_load ("plant" / "identified": what the dispatch's load forecast came from),
-mission_source, mission_duration_s, setpoints_sent and battery_setpoints_sent. A value that is
-not finite is None (JSON has no NaN).
+mission_source, mission_duration_s, setpoints_sent and battery_setpoints_sent, vehicle_clock_ratio (vehicle seconds
+per wall second the loop was paced by: a SITL's speed-up, 1 in real time), battery_transport / engine_transport (how
+the setpoints travelled), battery_echo_count / battery_echo_last_w (the ArduPilot script's HBS_W reports of the
+setpoint it applied, None passive). A value that is not finite is None (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -79,7 +81,7 @@ def _json_ready(out: dict) -> dict:
 def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, reason: str, duration_s: float, period_s: float,
                    stats: FlightStats, link, estimator, params, fuel0_l: float, soc_start: float, soc_end: float,
                    prices: tuple[float, float] | None, lateral_law_flown: bool, flown_s: float, wall_s: float,
-                   setup_s: float) -> dict:
+                   setup_s: float, clock_ratio: float = 1.0) -> dict:
     """The summary of one flight (the keys in the module docstring).
 
     ``cfg``: the flight's :class:`companion.loop.RunConfig`; ``mission`` the mission flown; ``label`` the run's
@@ -128,6 +130,9 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                mission_source="vehicle" if mission.name == VEHICLE_MISSION else "named",
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,
+               vehicle_clock_ratio=clock_ratio, battery_transport=link.battery_transport,
+               engine_transport=link.engine_transport, battery_echo_count=link.echo_count,
+               battery_echo_last_w=link.echo_w,
                link_counters=dict(link.counters))
     return _json_ready(out)
 

@@ -64,6 +64,7 @@ UART_BAUD = 921600
 GCS_SYSTEM = 254          # the launcher's own ids while it uploads the mission
 GCS_COMPONENT = 190
 START_TIMEOUT_S = 30.0    # wall seconds from start to the firmware's first heartbeat
+UPLOAD_ATTEMPTS = 5
 
 
 class ArduPilotError(RuntimeError):
@@ -340,7 +341,7 @@ class ArduPilotSITL:
         mav.robust_parsing = True
         return mod, mav
 
-    def _exchange(self, mav, until, timeout_s: float, send=None, every_s: float = 0.5):
+    def _exchange(self, mav, until, timeout_s: float, send=None, every_s: float = 0.5, quiet_timeout: bool = False):
         """Read the first output's terminal until ``until(msg)`` is true (then return msg), sending ``send()`` every
         ``every_s``; ArduPilotError when the firmware exits or the wall time runs out."""
         b = self.bridges[0]
@@ -352,6 +353,8 @@ class ArduPilotSITL:
                 raise ArduPilotError(f"{self.binary}: exited with code {self.proc.returncode} during start-up "
                                      f"(see {self.workdir / 'arducopter.out'})")
             if now > end:
+                if quiet_timeout:
+                    return None
                 raise ArduPilotError(f"{self.binary}: no answer within {timeout_s:g} s of wall time "
                                      f"(see {self.workdir / 'arducopter.out'})")
             if send is not None and now >= next_send:
@@ -381,30 +384,43 @@ class ArduPilotSITL:
                                                         getattr(m, "payload_drop", None)), self.home[:3])
         mod, mav = self._mav()
         target = int(self.params.get("MAV_SYSID", self.params.get("SYSID_THISMAV", self.instance + 1)))
-        hb = lambda: [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)]  # noqa: E731 - a GCS heartbeat
-        state = {"sent_count": False}
+        master = self.bridges[0].master
+        last = {"request": time.monotonic(), "count_sent": 0.0}
 
-        def count():
-            return hb() + [mav.mission_count_encode(target, 1, len(items), 0).pack(mav)]
+        def send():
+            frames = [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)]        # a ground station's heartbeat
+            now = time.monotonic()
+            # MISSION_COUNT once, and again only after 2 s without a request (a resend restarts the transfer)
+            if now - max(last["request"], last["count_sent"]) > 2.0 or not last["count_sent"]:
+                frames.append(mav.mission_count_encode(target, 1, len(items), 0).pack(mav))
+                last["count_sent"] = now
+            return frames
 
         def take(msg):
             t = msg.get_type()
             if t in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and msg.target_system == GCS_SYSTEM:
-                it = items[int(msg.seq)] if 0 <= int(msg.seq) < len(items) else None
-                if it is not None:
+                last["request"] = time.monotonic()
+                if 0 <= int(msg.seq) < len(items):
+                    it = items[int(msg.seq)]
                     x, y = it.wire_xy()
-                    os.write(self.bridges[0].master, mav.mission_item_int_encode(
+                    os.write(master, mav.mission_item_int_encode(
                         target, 1, it.seq, it.frame, it.command, 0, it.autocontinue, it.param1, it.param2,
                         it.param3, it.param4, x, y, it.z, 0).pack(mav))
-                    state["sent_count"] = True
                 return False
             return t == "MISSION_ACK" and msg.target_system == GCS_SYSTEM
 
-        ack = self._exchange(mav, take, timeout_s, send=lambda: count() if not state["sent_count"] else hb(),
-                             every_s=1.0)
-        if int(ack.type) != 0:
-            raise ArduPilotError(f"the firmware refused the mission {self.mission_name} (MAV_MISSION_RESULT "
-                                 f"{int(ack.type)})")
+        # just after boot the firmware may refuse (no space before its mission store is up, or a cancelled
+        # transfer): the upload is retried a second later, up to UPLOAD_ATTEMPTS times
+        for attempt in range(UPLOAD_ATTEMPTS):
+            last.update(request=time.monotonic(), count_sent=0.0)
+            ack = self._exchange(mav, take, timeout_s, send=send, every_s=0.5)
+            if int(ack.type) == 0:
+                break
+            self._exchange(mav, lambda m: False, 1.0, send=lambda: [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)],
+                           quiet_timeout=True)
+        else:
+            raise ArduPilotError(f"the firmware refused the mission {self.mission_name} {UPLOAD_ATTEMPTS} times "
+                                 f"(MAV_MISSION_RESULT {int(ack.type)})")
         self.mission_items = len(items)
 
     # -------------------------------------------------------------------------------------------------- run

@@ -25,3 +25,29 @@ def arducopter_binary() -> pathlib.Path:
     if os.environ.get("CI"):
         pytest.fail(f"CI must run the ArduCopter checks: {why}")
     pytest.skip(why)
+
+
+def firmware_pids(workdir) -> list[int]:
+    """The processes whose working folder is ``workdir`` (an ArduCopter SITL started there)."""
+    import psutil
+    want = os.path.realpath(workdir)
+    out = []
+    for p in psutil.process_iter(["cwd"]):
+        try:
+            if p.info["cwd"] and os.path.realpath(p.info["cwd"]) == want:
+                out.append(p.pid)
+        except (psutil.Error, OSError):
+            continue
+    return out
+
+
+def kill_firmware(workdir) -> list[int]:
+    """SIGKILL every process running in ``workdir`` (a test's crash, or its cleanup); the pids killed."""
+    import signal
+    pids = firmware_pids(workdir)
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    return pids

@@ -281,6 +281,19 @@ def test_inconsistent_identified_model_names_the_constraint(change, message):
         ev.design_params_from_identified(_identified(**change), P.default())
 
 
+def test_negative_fuel_work_coefficient_within_its_noise_is_zero():
+    # α < 0 is physically impossible, but an estimate of -0.26 std is "not told from 0": taken as 0; -3 std is not
+    model = _identified(alpha_kg_j=-5.6e-10)
+    model["params"] = {"alpha": {"value": -5.6e-10, "std": 2.1e-9}}
+    d = ev.design_params_from_identified(model, P.default())
+    assert d == ev.design_params_from_identified(_identified(alpha_kg_j=0.0), P.default())
+    model["params"]["alpha"]["std"] = 1.8e-10
+    with pytest.raises(ev.EvaluationError, match="alpha_kg_j"):
+        ev.design_params_from_identified(model, P.default())
+    with pytest.raises(ev.EvaluationError, match="alpha_kg_j"):      # no std given: no benefit of the doubt
+        ev.design_params_from_identified(_identified(alpha_kg_j=-5.6e-10), P.default())
+
+
 def test_thesis_model_identification_is_refused():
     with pytest.raises(ev.EvaluationError, match="not a hybrid-model identification"):
         ev.design_params_from_identified({"model": "thesis", "params": {}}, P.default())

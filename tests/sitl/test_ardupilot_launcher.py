@@ -12,7 +12,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 
 from tests.arducopter import arducopter_binary
 from tests.logpaths import REPO
