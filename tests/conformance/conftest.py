@@ -14,7 +14,6 @@ import pathlib
 import signal
 import subprocess
 import sys
-import tempfile
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -58,6 +57,7 @@ class Subject:
         self.client: Client | None = None
         self.sim = None              # ArduPilotSITL
         self.proc = None             # ours: the `sitl run` process
+        self.err = None
         self.log_path: pathlib.Path | None = None
         self.stopped = False
         self.streams_on = False
@@ -75,11 +75,12 @@ class Subject:
             self.sim.start()
         else:
             self.log_path = self.work / "ours.bin"
+            self.err = open(self.work / "ours.err", "w")     # its stderr, for a failed module's inspection
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "sitl.cli", "run", "--out", f"udp:127.0.0.1:{self.port}", "--speed",
                  str(SPEEDUP), "--duration", "5000", "--wall-timeout", str(OURS_WALL_LIMIT_S), "--log",
-                 str(self.log_path), *(["--mission", self.mission] if self.mission else [])], cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL,
-                stderr=open(self.work / "ours.err", "w"))
+                 str(self.log_path), *(["--mission", self.mission] if self.mission else [])],
+                cwd=REPO, env=dict(os.environ), stdout=subprocess.DEVNULL, stderr=self.err)
         self.client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 30.0,
                          "the first HEARTBEAT", wall_s=30.0)
 
@@ -99,6 +100,8 @@ class Subject:
             except subprocess.TimeoutExpired:
                 os.kill(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(5)
+        if self.err is not None:
+            self.err.close()
         return self.log_path
 
     # ------------------------------------------------------------------------------------------------ helpers
@@ -221,9 +224,10 @@ class Subject:
 
 
 @pytest.fixture(scope="module", params=VEHICLES)
-def vehicle(request):
-    """The started vehicle (a module's ``MISSION = "M1"`` preloads that mission on both)."""
-    work = pathlib.Path(tempfile.mkdtemp(prefix=f"conformance-{request.param}-"))
+def vehicle(request, tmp_path_factory):
+    """The started vehicle (a module's ``MISSION = "M1"`` preloads that mission on both); its working folder (the
+    firmware's files, the logs, ours' stderr) under pytest's temporary root, which keeps the last few runs."""
+    work = tmp_path_factory.mktemp(f"conformance-{request.param}")
     s = Subject(request.param, work, getattr(request.module, "MISSION", None))
     try:
         s.start()

@@ -334,27 +334,38 @@ def test_mission_upload_download(vehicle):
 
 def test_reboot(vehicle):
     """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (param1 1, reboot the autopilot), disarmed: ACCEPTED, then the vehicle
-    comes back: heartbeats again with its clock restarted (time_boot_ms below what it was). Last in the module:
-    the vehicle starts over."""
+    comes back: its clock restarts (a time_boot_ms more than 1 s below the one before it) and it heartbeats again.
+    Last in the module: the vehicle starts over."""
     c = vehicle.client
-    before = c.sim_s
-    ack = c.command(MAV.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)
-    assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"reboot: result {ack.result}"
-    # the clock restarts and ArduCopter's streams with it: ask for SYSTEM_TIME every wall second until a message
-    # shows a restarted clock (wall-bounded: the simulated clock is what is being waited for)
-    end = time.monotonic() + 40.0
-    restarted = None
-    last_ask = 0.0
-    while restarted is None and time.monotonic() < end:
-        if time.monotonic() - last_ask > 1.0:
-            c.m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0, MAV.MAVLINK_MSG_ID_SYSTEM_TIME,
-                                      5e5, 0, 0, 0, 0, 0)
-            last_ask = time.monotonic()
-        m = c.recv(0.05)
+    seen = {"last": None, "restarted": None}
+
+    def watch(m):
         tb = getattr(m, "time_boot_ms", None)
-        if tb is not None and tb / 1000.0 < before - 1.0:
-            restarted = m
-    assert restarted is not None, "no message with a restarted clock within 40 wall s of the reboot"
-    c.sim_s = restarted.time_boot_ms / 1000.0
+        if tb is None:
+            return
+        if seen["last"] is not None and tb < seen["last"] - 1000 and seen["restarted"] is None:
+            seen["restarted"] = m
+        seen["last"] = tb
+
+    c.on_message = watch
+    try:
+        c.interval(MAV.MAVLINK_MSG_ID_SYSTEM_TIME, 2)
+        c.sleep(1.5)
+        ack = c.command(MAV.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)
+        assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"reboot: result {ack.result}"
+        # ArduCopter's streams restart with its clock: ask for SYSTEM_TIME every wall second until one shows the
+        # restart (bounded in wall seconds: the simulated clock is what is being waited for)
+        end = time.monotonic() + 40.0
+        last_ask = 0.0
+        while seen["restarted"] is None and time.monotonic() < end:
+            if time.monotonic() - last_ask > 1.0:
+                c.m.mav.command_long_send(1, 1, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                          MAV.MAVLINK_MSG_ID_SYSTEM_TIME, 5e5, 0, 0, 0, 0, 0)
+                last_ask = time.monotonic()
+            c.recv(0.05)
+    finally:
+        c.on_message = None
+    assert seen["restarted"] is not None, "no message with a restarted clock within 40 wall s of the reboot"
+    c.sim_s = seen["last"] / 1000.0
     vehicle.streams_on = False
     c.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10.0, "a heartbeat after the reboot")
