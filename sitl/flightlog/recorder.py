@@ -162,12 +162,12 @@ class FlightLog:
         self._w.message(text[:64], int(time_s * 1e6))
 
     def record(self, s, des_roll_rad: float = math.nan, des_pitch_rad: float = math.nan,
-               des_alt_m: float = math.nan) -> None:
+               des_alt_m: float = math.nan, des_yaw_rad: float = math.nan) -> None:
         """Buffer one control period's records from plant state ``s``."""
         self._rows.append((s.time_s, *s.pos_ned_m, *s.vel_ned_m_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.thrust_n,
                            s.mass_kg, s.batt_voltage_v, s.batt_current_a, s.batt_consumed_ah, s.soc, s.bus_voltage_v,
                            s.gen_current_a, s.gen_power_w, s.engine_rpm, s.throttle_pct, s.fuel_flow_l_h,
-                           s.fuel_used_l, s.batt_power_w, des_roll_rad, des_pitch_rad, des_alt_m))
+                           s.fuel_used_l, s.batt_power_w, des_roll_rad, des_pitch_rad, des_alt_m, des_yaw_rad))
         if s.time_s - self._last_flush_s >= (min(self.flush_s, LIVE_FLUSH_S) if self.live else self.flush_s):
             self._flush()
             self._last_flush_s = s.time_s
@@ -188,7 +188,8 @@ class FlightLog:
         def on_step(v):
             self.drain(v)
             self.mode(v.time_s, v.mode_number)
-            self.record(v.state)
+            cmd = v.last_command
+            self.record(v.state, des_yaw_rad=float(cmd.yaw_rad) if cmd is not None else math.nan)
 
         vehicle.on_step.append(on_step)
         return self
@@ -225,7 +226,7 @@ class FlightLog:
         a = np.array(self._rows, dtype=np.float64)
         self._rows = []
         (t, pn, pe, pd, vn, ve, vd, roll, pitch, yaw, thrust, mass, bv, bi, bah, soc, busv, gi, gp, rpm, thr, flow,
-         used, bp, droll, dpitch, dalt) = a.T
+         used, bp, droll, dpitch, dalt, dyaw) = a.T
         n = t.size
         us = np.round(t * 1e6).astype(np.int64)
         nz = NOISE
@@ -234,9 +235,10 @@ class FlightLog:
         p_deg = pitch * deg + self._n(nz["att_deg"], n)
         y_deg = np.mod(yaw * deg + self._n(nz["att_deg"], n), 360.0)
         dr = np.where(np.isfinite(droll), droll * deg, r_deg)
+        dy = np.where(np.isfinite(dyaw), np.mod(dyaw * deg, 360.0), y_deg)
         dp = np.where(np.isfinite(dpitch), dpitch * deg, p_deg)
         batches = [("ATT", {"TimeUS": us, "DesRoll": dr, "Roll": r_deg, "DesPitch": dp, "Pitch": p_deg,
-                            "DesYaw": y_deg, "Yaw": y_deg, "AEKF": 3})]
+                            "DesYaw": dy, "Yaw": y_deg, "AEKF": 3})]
         for core, bias in ((0, 0.0), (1, 0.05)):
             batches.append(("XKF1", {
                 "TimeUS": us + 1 + core, "C": core, "Roll": r_deg, "Pitch": p_deg, "Yaw": y_deg,

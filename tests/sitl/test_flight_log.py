@@ -191,3 +191,14 @@ def test_over_mavlink_auto_refuses_arming_and_a_started_mission_turns_the_nose()
                        timeout=15)
         assert att is not None, "the nose never turned east toward the waypoint"
         assert sim.vehicle.mode == "AUTO" and -sim.vehicle.state.pos_ned_m[2] > 6.0
+
+
+def test_att_desyaw_is_the_yaw_command(flight):
+    """ATT.DesYaw is the heading the vehicle was commanded (sitl.autopilot's shaped yaw), Yaw the plant's: on the
+    corner at 100 m north the command leads the plant by its 0.5 s yaw lag."""
+    path, _, _ = flight
+    att = read(path, ["ATT"])
+    lead = [math.remainder(math.radians(m.DesYaw - m.Yaw), 2 * math.pi) for m in att]
+    assert max(lead) > math.radians(5.0)  # turning east at the corner: the command ahead of the heading
+    # and at rest on a leg the two agree to the 0.01 deg of the log (noise off)
+    assert sorted(abs(x) for x in lead)[len(lead) // 2] < math.radians(0.05)
