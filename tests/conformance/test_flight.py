@@ -376,7 +376,7 @@ def test_auto_mission_heading(vehicle):
     wire.upload(c, items)
     assert c.set_mode("AUTO") == MAV.MAV_RESULT_ACCEPTED
     c.wait_mode("AUTO")
-    seen = []
+    seen, heading_problems = [], []
     vehicle.reached = set()
     c.on_message = lambda m: vehicle.reached.add(m.seq) if m.get_type() == "MISSION_ITEM_REACHED" else None
     for seq in (2, 3, 4):
@@ -388,10 +388,14 @@ def test_auto_mission_heading(vehicle):
         log: list = []
         fly_until_there(c, lat, lon, 60.0, heading_log=log)
         if seq > 2:     # the first leg starts from wherever GUIDED left the vehicle: the others are 40 m legs
-            assert_faces_target(log, f"AUTO leg to item {seq}")
+            try:
+                assert_faces_target(log, f"AUTO leg to item {seq}")
+            except AssertionError as exc:    # the mission is flown to its end first (mission_item_reached)
+                heading_problems.append(str(exc).split("\n")[0])
     c.sleep(2.0)
     c.on_message = None
     assert seen == [2, 3, 4]
+    assert not heading_problems, "; ".join(heading_problems)
 
 
 def test_mission_item_reached(vehicle):
