@@ -15,6 +15,7 @@ from tests.conformance import wire
 
 MISSION = "M1"   # preloaded on both vehicles (conftest.vehicle)
 
+
 def test_default_streams(vehicle):
     """Unasked, the autopilot (1/1) heartbeats at 1 Hz of its own time (6 ±1 in 6 simulated s, counted with only
     SYSTEM_TIME asked for, to read that time). ArduCopter streams nothing else until asked

@@ -32,9 +32,10 @@ def offset(c, north_m: float, east_m: float):
             lon + math.degrees(east_m / (6378137.0 * math.cos(math.radians(lat)))))
 
 
-def fly_until_there(c, lat, lon, sim_s: float = 40.0, heading_log=None):
-    """Wait until within ARRIVE_M of lat/lon; with ``heading_log`` a list, append (simulated s, distance m, ground
-    speed m/s, yaw error deg) for each ATTITUDE on the way: yaw against the bearing from the vehicle to the target."""
+def fly_until_there(c, lat, lon, sim_s: float = 40.0, heading_log=None, alt_m: float | None = None):
+    """Wait until within ARRIVE_M of lat/lon (and, with ``alt_m``, check the height above home there); with
+    ``heading_log`` a list, append (simulated s, distance m, ground speed m/s, yaw error deg) for each ATTITUDE on
+    the way: yaw against the bearing from the vehicle to the target."""
     def cond(m):
         if m.get_type() == "ATTITUDE" and heading_log is not None and "GLOBAL_POSITION_INT" in c.last:
             gp = c.last["GLOBAL_POSITION_INT"]
@@ -43,6 +44,10 @@ def fly_until_there(c, lat, lon, sim_s: float = 40.0, heading_log=None):
                                 wire.angle_diff_deg(math.degrees(m.yaw) % 360.0, bearing)))
         return m.get_type() == "GLOBAL_POSITION_INT" and c.distance_to(lat, lon) < ARRIVE_M
     c.wait(cond, sim_s, f"arrival within {ARRIVE_M} m of {lat:.6f}, {lon:.6f}")
+    if alt_m is not None:   # and at the height asked, above home, once settled (±1 m: the altitude loop's band)
+        c.sleep(2.0)
+        up = c.last["GLOBAL_POSITION_INT"].relative_alt / 1000.0
+        assert abs(up - alt_m) < 1.0, f"at {up:.1f} m above home, asked {alt_m} m"
 
 
 def assert_faces_target(log, what):
@@ -154,7 +159,7 @@ def test_goto_do_reposition(vehicle):
                         (-1, MAV.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan),
                         round(lat * 1e7), round(lon * 1e7), 12.0)
     assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: result {ack.result}"
-    fly_until_there(c, lat, lon)
+    fly_until_there(c, lat, lon, alt_m=12.0)
     assert c.mode() == MODES["GUIDED"]
 
 
@@ -197,7 +202,7 @@ def test_goto_mission_item_guided(vehicle):
                                   0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 12.0, MAV.MAV_MISSION_TYPE_MISSION)
     ack = c.wait_msg("MISSION_ACK", 3.0)
     assert ack.type == MAV.MAV_MISSION_ACCEPTED, f"MISSION_ACK type {ack.type}"
-    fly_until_there(c, lat, lon)
+    fly_until_there(c, lat, lon, alt_m=12.0)
 
 
 def test_goto_mission_item_float_guided(vehicle):
@@ -212,7 +217,7 @@ def test_goto_mission_item_float_guided(vehicle):
                               0, 0, 0, 0, lat, lon, 12.0, MAV.MAV_MISSION_TYPE_MISSION)
     ack = c.wait_msg("MISSION_ACK", 3.0)
     assert ack.type == MAV.MAV_MISSION_ACCEPTED, f"MISSION_ACK type {ack.type}"
-    fly_until_there(c, lat, lon)
+    fly_until_there(c, lat, lon, alt_m=12.0)
 
 
 def test_goto_position_target_global_int(vehicle):
@@ -222,7 +227,7 @@ def test_goto_position_target_global_int(vehicle):
     lat, lon = offset(c, -40.0, 0.0)
     c.m.mav.set_position_target_global_int_send(0, 1, 1, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0DF8,
                                                 round(lat * 1e7), round(lon * 1e7), 12.0, 0, 0, 0, 0, 0, 0, 0, 0)
-    fly_until_there(c, lat, lon)
+    fly_until_there(c, lat, lon, alt_m=12.0)
 
 
 def test_mavproxy_guided_and_fence(vehicle):
@@ -247,7 +252,7 @@ def test_mavproxy_guided_and_fence(vehicle):
     out = mp.output
     assert "fence breach" not in out, out[-1500:]
     assert "FAILED" not in out and "DENIED" not in out and "UNSUPPORTED" not in out, out[-1500:]
-    fly_until_there(vehicle.client, lat, lon)
+    fly_until_there(vehicle.client, lat, lon, alt_m=12.0)
 
 
 def test_heading_guided(vehicle):
