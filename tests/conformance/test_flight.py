@@ -437,11 +437,33 @@ def test_land(vehicle):
     assert up < 1.0 and math.hypot(n - n0, e - e0) < 1.5
 
 
+def test_goto_during_takeoff(vehicle):
+    """From the ground: GUIDED, arm, NAV_TAKEOFF 10 m, and at 5 m, mid-climb, DO_REPOSITION 40 m north at 12 m:
+    ACCEPTED, and the vehicle flies there (ArduCopter leaves the climb for the new target at once); then LAND."""
+    c = vehicle.client
+    vehicle.landed()
+    vehicle.ready()
+    assert c.set_mode("GUIDED") == MAV.MAV_RESULT_ACCEPTED
+    vehicle.arm()
+    assert c.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10.0).result == MAV.MAV_RESULT_ACCEPTED
+    c.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > 5000, 20.0, "the climb past 5 m")
+    lat, lon = offset(c, 40.0, 0.0)
+    ack = c.command_int(MAV.MAV_CMD_DO_REPOSITION, MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                        (-1, MAV.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan),
+                        round(lat * 1e7), round(lon * 1e7), 12.0)
+    try:
+        assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"DO_REPOSITION mid-climb: result {ack.result}"
+        fly_until_there(c, lat, lon, 30.0, alt_m=12.0)
+    finally:
+        vehicle.landed()
+
+
 # ----------------------------------------------------------------------------------------------- the log
 @pytest.fixture(scope="module")
 def flight_log(vehicle):
-    """The DataFlash log of the module's flight (the vehicle stopped), with the parameter list and the battery
-    voltages by id seen on the link before the stop."""
+    """The DataFlash log of the module's flight (the checks above; the vehicle stopped), with the parameter list and
+    the battery voltages by id seen on the link before the stop. The log checks assume that whole flight: run on
+    their own they see a short log (no mission, seconds in the air) and say so."""
     params = vehicle.all_params()
     volts = dict(vehicle.client.battery_volts)
     path = vehicle.stop()
