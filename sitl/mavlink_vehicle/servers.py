@@ -305,6 +305,11 @@ class MissionServer:
         self.ep.send(self.ep.enc.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count, mtype), link)
 
     def _on_mission_request_int(self, link, msg) -> None:
+        """One item of a download: MISSION_ITEM_INT for MISSION_REQUEST_INT, MISSION_ITEM (floats) for the older
+        MISSION_REQUEST, as ArduPilot answers each. The frame comes back as it went up. (Deliberate difference:
+        ArduPilot keeps only the altitude's meaning and reports the plain frame numbers, GLOBAL_RELATIVE_ALT_INT
+        back as GLOBAL_RELATIVE_ALT, AP_Mission's mission_cmd_to_mavlink_int; the companion's mission test holds
+        our download to what it uploaded, frame for frame.)"""
         if not self.ep.for_us(msg):
             return
         if not 0 <= msg.seq < len(self.raw_mission):
@@ -312,11 +317,15 @@ class MissionServer:
                               self.ep.mod.MAV_MISSION_INVALID_SEQUENCE)
             return
         seq, frame, cmd, auto, p1, p2, p3, p4, x, y, z = self.raw_mission[msg.seq]
-        xs = 1e4 if frame in LOCAL_FRAMES else 1e7
         current = int(seq == self.ep.vehicle.ms.mission_index)
-        self.ep.send(self.ep.enc.mission_item_int_encode(msg.get_srcSystem(), msg.get_srcComponent(), seq, frame, cmd,
-                                                         current, auto, p1, p2, p3, p4, int32(x * xs), int32(y * xs),
-                                                         z), link)
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if msg.get_type() == "MISSION_REQUEST":
+            self.ep.send(self.ep.enc.mission_item_encode(*src, seq, frame, cmd, current, auto, p1, p2, p3, p4,
+                                                         float(x), float(y), z), link)
+            return
+        xs = 1e4 if frame in LOCAL_FRAMES else 1e7
+        self.ep.send(self.ep.enc.mission_item_int_encode(*src, seq, frame, cmd, current, auto, p1, p2, p3, p4,
+                                                         int32(x * xs), int32(y * xs), z), link)
 
     def _on_mission_clear_all(self, link, msg) -> None:
         if not self.ep.for_us(msg):

@@ -167,6 +167,11 @@ def test_mission_current_counts_as_arducopter():
         sim.gcs.mav.mission_request_list_send(1, 1)
         n = sim.wait("MISSION_COUNT").count
         assert n > 100
+        # the older MISSION_REQUEST is answered with the float MISSION_ITEM (degrees), as ArduPilot answers it
+        sim.gcs.mav.mission_request_send(1, 1, 2)
+        it = sim.wait(["MISSION_ITEM", "MISSION_ITEM_INT"])
+        assert it.get_type() == "MISSION_ITEM" and it.seq == 2
+        assert it.command != 16 or abs(it.x - HOME_LAT_DEG) < 0.1   # a waypoint's latitude in degrees
         mc = sim.wait("MISSION_CURRENT")
         assert (mc.total, mc.mission_state, mc.mission_mode) == (n - 1, 2, 0)
         assert sim.command(M.MAV_CMD_DO_SET_MODE, 1, 3).result == M.MAV_RESULT_ACCEPTED
