@@ -277,6 +277,35 @@ def test_battery_ids(vehicle):
     assert c.battery_ids == configured, f"BATTERY_STATUS ids {sorted(c.battery_ids)}, monitors {sorted(configured)}"
 
 
+def test_mavsdk_battery(vehicle):
+    """MAVSDK 4.1's telemetry battery (what its users read as "the battery"): the samples of id 0 carry the flight
+    pack's voltage (> 10 V; the issue saw MAVSDK show a 1.0 V fuel pseudo-battery) and a remaining % in 0..100.
+    BATTERY_STATUS asked at 4 Hz first: MAVSDK does not ask, and ArduCopter streams nothing unasked."""
+    mavsdk = pytest.importorskip("mavsdk.asyncio")
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    vehicle.client.interval(MAV.MAVLINK_MSG_ID_BATTERY_STATUS, 4)
+
+    async def client():
+        cfg = mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+        async with mavsdk.Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpin://127.0.0.1:{vehicle.port}")
+            system = await m.first_autopilot(timeout_s=10)
+            assert system is not None, "MAVSDK found no autopilot"
+            samples = []
+            async for b in TelemetryAsync(system).subscribe_battery():
+                samples.append(b)
+                if sum(x.id == 0 for x in samples) >= 3 or len(samples) >= 30:
+                    return samples
+
+    with vehicle.released():
+        samples = asyncio.run(asyncio.wait_for(client(), 30))
+    zero = [b for b in samples if b.id == 0]
+    assert zero, f"no battery id 0 from MAVSDK (ids {sorted({b.id for b in samples})})"
+    for b in zero:
+        assert b.voltage_v > 10.0, f"MAVSDK battery id 0 at {b.voltage_v:.2f} V"
+        assert 0.0 <= b.remaining_percent <= 100.0
+
+
 def test_generator_and_efi_status(vehicle):
     """With the Loweheiser generator: GENERATOR_STATUS and EFI_STATUS come when asked; DO_AUX_FUNCTION 85
     (generator) "run" is ACCEPTED; within 40 simulated s (its start and warm-up) the generator reports GENERATING
