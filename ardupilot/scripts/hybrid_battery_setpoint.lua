@@ -54,15 +54,17 @@ local last_rx_ms = nil          -- when it came
 local timed_out = false
 local last_report_ms = 0
 
--- A MAVLink 2 frame (as mavlink:receive_chan hands it over): the header fields and the payload, zero-padded back
--- to `size` bytes (MAVLink 2 drops trailing zero bytes of a payload on the wire). MAVLink 1 frames carry neither
--- message id here, so they are ignored.
+-- A received message as mavlink:receive_chan hands it over: the bytes of ArduPilot's mavlink_message_t (the C
+-- struct, libraries/AP_Scripting/lua_bindings.cpp: checksum (2 bytes), magic, len, incompat_flags, compat_flags,
+-- seq, sysid, compid, msgid (3 bytes), then the payload) -> its sender, message id and payload, zero-padded to
+-- `size` bytes (MAVLink 2 drops trailing zero bytes of a payload on the wire).
 local function frame(msg, size)
-  if string.byte(msg, 1) ~= 0xFD then
+  local magic = string.byte(msg, 3)
+  if #msg < 12 or (magic ~= 0xFD and magic ~= 0xFE) then
     return nil
   end
-  local len, _, _, _, sysid, compid, msgid = string.unpack("<BBBBBBI3", msg, 2)
-  local payload = string.sub(msg, 11, 10 + len)
+  local len, _, _, _, sysid, compid, msgid = string.unpack("<BBBBBBI3", msg, 4)
+  local payload = string.sub(msg, 13, 12 + len)
   if #payload < size then
     payload = payload .. string.rep("\0", size - #payload)
   end

@@ -2,7 +2,9 @@
 run in a real Lua 5.4 interpreter (lupa) against the part of ArduPilot's scripting API it uses (param, Parameter,
 mavlink, millis, arming, SRV_Channels, gcs), which is what cannot exist here: the firmware. The frames it receives
 are packed by pymavlink's codec exactly as `companion run` sends them (both transports; MAVLink 2 truncates trailing
-zero bytes, which the NAMED_VALUE_FLOAT's name exercises).
+zero bytes, which the NAMED_VALUE_FLOAT's name exercises) and handed over as ArduPilot's ``mavlink:receive_chan()``
+does: the bytes of its C message struct, not the wire frame (an earlier version of the script read the wire layout
+and, in real ArduCopter SITL, never took a setpoint; tests/integration/test_companion_ardupilot.py flies it there).
 """
 
 from __future__ import annotations
@@ -115,14 +117,29 @@ def mav():
     return mod, mod.MAVLink(None, srcSystem=255, srcComponent=190)
 
 
+MESSAGE_STRUCT_BYTES = 291   # sizeof(mavlink_message_t): 2 + 7 + 3 + 33 * 8 (payload64) + 2 + 13
+
+
+def as_received(wire: bytes) -> bytes:
+    """A MAVLink 2 frame as ArduPilot's ``mavlink:receive_chan()`` gives it to a script: the bytes of its
+    ``mavlink_message_t`` (AP_Scripting's lua_bindings.cpp pushes the struct): the checksum (uint16, little-endian),
+    the header from the magic byte to the 24-bit message id, the payload, then the rest of the struct, filled with
+    0xAA here: the script must read no further than the header's length (what lies there is not its payload)."""
+    assert wire[0] == 0xFD
+    n = wire[1]
+    header, payload, ck = wire[:10], wire[10:10 + n], wire[10 + n:12 + n]
+    body = ck + header + payload
+    return body + b"\xaa" * (MESSAGE_STRUCT_BYTES - len(body))
+
+
 def dialect_frame(mav, power_w, target=(1, 1)) -> bytes:
     mod, m = mav
-    return m.hybrid_battery_setpoint_encode(target[0], target[1], power_w).pack(m)
+    return as_received(m.hybrid_battery_setpoint_encode(target[0], target[1], power_w).pack(m))
 
 
 def named_frame(mav, value, name=b"HBS_SETP") -> bytes:
     mod, m = mav
-    return m.named_value_float_encode(1234, name, value).pack(m)
+    return as_received(m.named_value_float_encode(1234, name, value).pack(m))
 
 
 def test_setpoints_map_onto_the_converter_output_and_nan_is_passive(mav):
@@ -142,7 +159,7 @@ def test_setpoints_map_onto_the_converter_output_and_nan_is_passive(mav):
 def test_the_named_value_transport_stock_firmware_carries(mav):
     ap = FakeArduPilot()
     frame = named_frame(mav, -1000.0)
-    assert len(frame) < 12 + 18 + 2 + 1                      # MAVLink 2 truncated the name's trailing zeros
+    assert frame[3] < 18                                      # MAVLink 2 truncated the name's trailing zeros (len)
     ap.rx.append(frame)
     ap.step(40)
     assert ap.out == 1300
