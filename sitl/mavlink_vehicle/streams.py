@@ -41,19 +41,20 @@ LOCKSTEP_EVERY_PERIOD = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GE
 #: The BATTERY_STATUS ids, each the flight log's BAT instance of the same monitor (BATTn_MONITOR in the vehicle's
 #: parameters): 0 the flight pack (4), 1 generator electrical (17), 2 fuel flow (11).
 BATTERY_IDS = (0, 1, 2)
-# REQUEST_DATA_STREAM groups (MAV_DATA_STREAM ids), each message in the group ArduPilot's stream tables put it in
-# (ArduCopter/GCS_Mavlink.cpp, STREAM_*_msgs): 2 EXTENDED_STATUS (MAVn_EXT_STAT), 3 RC_CHANNELS (MAVn_RC_CHAN),
-# 6 POSITION (MAVn_POSITION), 10 EXTRA1 (MAVn_EXTRA1), 11 EXTRA2 (MAVn_EXTRA2), 12 EXTRA3 (MAVn_EXTRA3). Group 1
-# (RAW_SENSORS: RAW_IMU, SCALED_PRESSURE ...) has nothing this vehicle sends. ArduPilot sends HEARTBEAT,
-# HOME_POSITION and EXTENDED_SYS_STATE on their own schedule, outside the groups; so does this vehicle.
+# REQUEST_DATA_STREAM groups (MAV_DATA_STREAM ids), each message in the group ArduPilot 4.7's stream tables put it in
+# (libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp, STREAM_*_msgs, the MAVn_* rates): 2 EXTENDED_STATUS
+# (MAVn_EXT_STAT), 3 RC_CHANNELS (MAVn_RC_CHAN), 6 POSITION (MAVn_POSITION), 10 EXTRA1 (MAVn_EXTRA1: the generator and
+# the EFI are there since 4.5), 11 EXTRA2 (MAVn_EXTRA2), 12 EXTRA3 (MAVn_EXTRA3). Group 1 (RAW_SENSORS: RAW_IMU,
+# SCALED_PRESSURE ...) has nothing this vehicle sends. ArduPilot sends HEARTBEAT, HOME_POSITION and
+# EXTENDED_SYS_STATE on their own schedule, outside the groups; so does this vehicle.
 DATA_STREAMS = {
     1: (),
     2: ("SYS_STATUS", "MISSION_CURRENT", "GPS_RAW_INT", "NAV_CONTROLLER_OUTPUT"),
     3: ("SERVO_OUTPUT_RAW", "RC_CHANNELS"),
     6: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
-    10: ("ATTITUDE",),
+    10: ("ATTITUDE", "GENERATOR_STATUS", "EFI_STATUS"),
     11: ("VFR_HUD",),
-    12: ("SYSTEM_TIME", "WIND", "BATTERY_STATUS", "EKF_STATUS_REPORT", "GENERATOR_STATUS", "EFI_STATUS"),
+    12: ("WIND", "SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT"),
 }
 DATA_STREAMS[0] = tuple(sorted({n for g in DATA_STREAMS.values() for n in g}))
 

@@ -69,14 +69,19 @@ def test_new_streams_are_off_until_asked_then_at_the_rate_asked():
 
 def test_request_data_stream_groups_are_ardupilots():
     with Sim(speed=20.0) as sim:
-        # MAV_DATA_STREAM 3 RC_CHANNELS, 11 EXTRA2, 12 EXTRA3, 2 EXTENDED_STATUS (ArduCopter's stream tables)
+        # MAV_DATA_STREAM 3 RC_CHANNELS, 11 EXTRA2, 12 EXTRA3, 2 EXTENDED_STATUS, 10 EXTRA1 (ArduPilot 4.7's tables)
         for group, names in ((3, ("RC_CHANNELS", "SERVO_OUTPUT_RAW")), (11, ("VFR_HUD",)),
-                             (12, ("EKF_STATUS_REPORT", "BATTERY_STATUS")), (2, ("NAV_CONTROLLER_OUTPUT",))):
+                             (12, ("EKF_STATUS_REPORT", "BATTERY_STATUS")), (2, ("NAV_CONTROLLER_OUTPUT",)),
+                             (10, ("GENERATOR_STATUS", "EFI_STATUS"))):
             sim.gcs.mav.request_data_stream_send(1, 1, group, 4, 1)
             n, _ = count(sim, names, 0.5)
             assert all(n[x] > 0 for x in names), (group, n)
             assert all(sim.ep.intervals_s[x] == pytest.approx(0.25) for x in names), group
-        assert sim.ep.intervals_s["ATTITUDE"] == pytest.approx(0.1)   # not in those groups: untouched
+        assert sim.ep.intervals_s["LOCAL_POSITION_NED"] == pytest.approx(0.2)   # not in those groups: untouched
+        # and a stop (start_stop 0) turns the group off
+        sim.gcs.mav.request_data_stream_send(1, 1, 11, 4, 0)
+        time.sleep(0.1)
+        assert sim.ep.intervals_s["VFR_HUD"] is None
 
 
 def test_get_message_interval_answers_as_arducopter():
