@@ -15,6 +15,7 @@ import argparse
 import ast
 import datetime
 import os
+import re
 import sys
 import time
 
@@ -63,7 +64,7 @@ def docstrings() -> dict[str, str]:
         for node in tree.body:
             if isinstance(node, ast.FunctionDef) and node.name.startswith("test_"):
                 doc = " ".join((ast.get_docstring(node) or "").split())
-                first = doc.split(". ")[0].rstrip(".")
+                first = re.split(r"(?<=[a-z0-9)\]])\. (?=[A-Z])", doc)[0].rstrip(".")
                 out[node.name[5:]] = first if len(first) <= 170 else first[:167].rsplit(" ", 1)[0] + " ..."
     return out
 
