@@ -28,6 +28,21 @@ def test_default_streams(vehicle):
     assert n.get("HEARTBEAT", 0) == pytest.approx(6, abs=1)
 
 
+def test_request_data_stream(vehicle):
+    """REQUEST_DATA_STREAM (what MAVProxy and older ground stations send): the POSITION group at 2 Hz starts
+    GLOBAL_POSITION_INT at that rate (10 ±4 in 5 simulated s: the group's rate is shared out by ArduPilot's
+    scheduler), and start_stop 0 stops it again (none in 3 simulated s after 1 s to settle)."""
+    c = vehicle.client
+    c.m.mav.request_data_stream_send(1, 1, MAV.MAV_DATA_STREAM_POSITION, 2, 1)
+    c.wait_msg("GLOBAL_POSITION_INT", 5.0)
+    n = c.listen(5.0)
+    assert n.get("GLOBAL_POSITION_INT", 0) == pytest.approx(10, abs=4)
+    c.m.mav.request_data_stream_send(1, 1, MAV.MAV_DATA_STREAM_POSITION, 0, 0)
+    c.sleep(1.0)
+    assert c.listen(3.0).get("GLOBAL_POSITION_INT", 0) == 0
+    vehicle.streams_on = False      # the checks' own rates asked again when next needed
+
+
 def test_heartbeat_identity(vehicle):
     """HEARTBEAT: a hexarotor, ArduPilot autopilot, custom mode enabled, an ArduCopter mode number, MAVLink 2."""
     c = vehicle.client
