@@ -173,6 +173,11 @@ def test_nan_gaps(short_df):
 
 
 # ---------------------------------------------------------------------------------------------- end to end
+#: our vehicle flies with the nose held north: the model's drag axes are north/east (CAM §2.4), the plant's the
+#: airframe's, and they coincide only at that heading (docs/logtools.md, identify's limits)
+FIXED_HEADING = {"WP_YAW_BEHAVIOR": 0}
+
+
 def test_sitl_vehicle_log_end_to_end(tmp_path):
     """plant -> vehicle (AUTO mission) -> FlightLog DataFlash (noisy) -> ingest(mass_kg) -> identify_hybrid,
     compared with model_params(plant params).
@@ -203,7 +208,7 @@ def test_sitl_vehicle_log_end_to_end(tmp_path):
     wps = [Waypoint(0.0, 0.0, -10.0, 1.5, 5.0)] + [
         Waypoint(float(rng.uniform(-40, 40)), float(rng.uniform(-40, 40)), -10.0, float(rng.uniform(1.0, 3.5)), 0.0)
         for _ in range(40)]
-    v = Vehicle(plant, period_s=0.1, mission=mission_items_from_waypoints(wps, 10.0, None))
+    v = Vehicle(plant, period_s=0.1, mission=mission_items_from_waypoints(wps, 10.0, None), params=FIXED_HEADING)
     path = tmp_path / "ident.bin"
     log = FlightLog(path, params=dict(v.params), seed=0, noise=True).open(plant.state.fuel_capacity_l, 5.0)
     ems = np.random.default_rng(1)
@@ -257,7 +262,8 @@ def test_sitl_passive_bus_fuel_map_is_flagged_not_silently_wrong(tmp_path):
     ms = get_mission("M1", 0)
     plant = Plant(seed=0, wind=ms.wind)
     truth = hybrid.model_params(plant.params)
-    v = Vehicle(plant, period_s=0.1, mission=mission_items_from_waypoints(ms.waypoints, ms.altitude_m, None))
+    v = Vehicle(plant, period_s=0.1, mission=mission_items_from_waypoints(ms.waypoints, ms.altitude_m, None),
+                params=FIXED_HEADING)
     path = tmp_path / "m1.bin"
     log = FlightLog(path, params=dict(v.params), seed=0, noise=True).open(plant.state.fuel_capacity_l, 5.0)
     log.attach(v)

@@ -117,8 +117,12 @@ def plant_result(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("plant")
     log = tmp / "m1.bin"
+    # the heading held (WP_YAW_BEHAVIOR 0): the model's drag axes are north/east (CAM §2.4), the plant's the
+    # airframe's; they coincide only while the nose stays north (docs/logtools.md, identify's limits)
+    parm = tmp / "fixed_heading.parm"
+    parm.write_text("WP_YAW_BEHAVIOR 0\n")
     r = run("sitl", "run", "--mission", "M1", "--auto", "--speed", "max", "--duration", "400", "--seed", "1",
-            "--log", log)
+            "--log", log, "--params", parm)
     assert r.returncode == 0, r.stderr
     p = default()
     mass = p.airframe.take_off_mass_kg + p.fuel.tank_l * p.fuel.density_kg_l
