@@ -21,7 +21,7 @@ from infra.mavlink.commands import (ARM_FORCE_MAGIC, AUX_GENERATOR, AUX_GENERATO
                                     CMD_GET_MESSAGE_INTERVAL, CMD_LOWEHEISER_SET_STATE, CMD_MISSION_START,
                                     CMD_NAV_LAND, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF,
                                     CMD_PREFLIGHT_REBOOT_SHUTDOWN, CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                                    CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, LOCKSTEP_IGNORED_TEXT, MODE_NAMES,
+                                    CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, LOCKSTEP_IGNORED_TEXT,
                                     REPOSITION_FLAG_CHANGE_MODE, RESULT_ACCEPTED, RESULT_DENIED, RESULT_FAILED,
                                     RESULT_UNSUPPORTED)
 from infra.mavlink.frames import (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_GLOBAL, FRAME_LOCAL_OFFSET_NED,
@@ -30,7 +30,7 @@ from sitl.autopilot import GuidedTarget
 from sitl.mavlink_vehicle.fields import text_field
 from sitl.mavlink_vehicle.global_targets import RELATIVE_FRAMES, TERRAIN_FRAMES, latlon_ok, target_ned
 from sitl.mavlink_vehicle.streams import DEFAULT_INTERVALS_S, ON_REQUEST, STREAMABLE
-from sitl.vehicle import Result
+from sitl.vehicle import VEHICLE_MODE_NAMES, Result
 
 #: MAV_RESULT of each :class:`~sitl.vehicle.Result` code.
 RESULT_OF = {"accepted": RESULT_ACCEPTED, "denied": RESULT_DENIED, "failed": RESULT_FAILED}
@@ -121,7 +121,7 @@ class CommandHandler:
             if not int(p[0]) & 1:  # only custom modes, as ArduPilot
                 return RESULT_UNSUPPORTED
             mode = int(p[1])
-            if mode != p[1] or mode not in MODE_NAMES:
+            if mode != p[1] or mode not in VEHICLE_MODE_NAMES:   # every mode the vehicle flies
                 return RESULT_DENIED
             return res(v.set_mode(mode))
         if cmd == CMD_NAV_TAKEOFF:
@@ -223,10 +223,11 @@ class CommandHandler:
         (FAILED if the vehicle refuses it, e.g. disarmed). Speed, radius and yaw (params 1, 3, 4) are ignored, as
         ArduCopter ignores them.
 
-        Deliberate differences: disarmed, or while a GUIDED takeoff climbs, FAILED and the mode unchanged
-        (:meth:`_cannot_fly_to`). ArduCopter accepts a target given disarmed (and enters GUIDED) but flies nowhere
-        with it, the takeoff replacing it; this vehicle's GUIDED takes no target until armed, and drops targets
-        during its takeoff, so accepting would tell the user something untrue."""
+        During a GUIDED takeoff the climb is left for the target, as ArduCopter does (:meth:`_leave_takeoff`).
+
+        Deliberate difference: disarmed, FAILED and the mode unchanged (:meth:`_cannot_fly_to`). ArduCopter accepts
+        a target given disarmed (and enters GUIDED) but flies nowhere with it, the takeoff replacing it; this
+        vehicle's GUIDED takes no target until armed, so accepting would tell the user something untrue."""
         v = self.ep.vehicle
         flags = int(msg.param2) if math.isfinite(msg.param2) else 0
         if v.mode != "GUIDED" and not flags & REPOSITION_FLAG_CHANGE_MODE:
@@ -246,6 +247,7 @@ class CommandHandler:
             if not r.ok:
                 v.say(r.reason[:50], 4)
                 return RESULT_FAILED
+        self._leave_takeoff()
         r = v.set_guided_target(GuidedTarget(ned))
         if not r.ok:
             v.say(f"Reposition: {r.reason}"[:50], 4)
@@ -273,20 +275,25 @@ class CommandHandler:
         if why:
             v.say(f"Guided: {why}"[:50], 4)
             return False
+        self._leave_takeoff()
         r = v.set_guided_target(GuidedTarget(ned))
         if not r.ok:
             v.say(f"Guided: {r.reason}"[:50], 4)
         return r.ok
 
     def _cannot_fly_to(self) -> str:
-        """Why a fly-here target would not be flown now ("" if it would): disarmed, or a GUIDED takeoff climbing
-        (this vehicle drops targets then, sitl.vehicle.Vehicle.set_guided_target)."""
+        """Why a fly-here target would not be flown now ("" if it would): disarmed."""
+        return "" if self.ep.vehicle.armed else "not armed"
+
+    def _leave_takeoff(self) -> None:
+        """A fly-here command during a GUIDED takeoff ends the climb, as in ArduCopter (its set_destination leaves
+        the takeoff submode for the new target at once). The vehicle drops streamed setpoints while it climbs
+        (sitl.vehicle.Vehicle.set_guided_target), so the climb is ended here first: the takeoff's target altitude
+        is cleared, the same state the vehicle is in once a takeoff completes."""
         v = self.ep.vehicle
-        if not v.armed:
-            return "not armed"
         if v.mode == "GUIDED" and v.ms.takeoff_down_m is not None:
-            return "takeoff in progress"
-        return ""
+            v.ms.takeoff_down_m = None
+            v.say("Takeoff left for a new target", 6)
 
     def set_home(self, p, msg) -> int:
         """MAV_CMD_DO_SET_HOME as GCS_MAVLINK's: param1 1 (or no position) = the current position; else the given
@@ -342,7 +349,7 @@ class CommandHandler:
             return
         if not msg.base_mode & 1:
             result = RESULT_UNSUPPORTED
-        elif msg.custom_mode not in MODE_NAMES:
+        elif msg.custom_mode not in VEHICLE_MODE_NAMES:
             result = RESULT_DENIED
         else:
             result = RESULT_OF[self.ep.vehicle.set_mode(int(msg.custom_mode)).code]

@@ -10,8 +10,9 @@ degree of longitude that times the cosine of the mean latitude. Real ArduCopter 
 x = 11.131884574890137 m, y = 9.087124824523926 m (HOME_POSITION after DO_SET_HOME, seen with pymavlink); the
 arithmetic is checked against those two numbers.
 
-A GUIDED takeoff in this vehicle drops the targets that reach it while it climbs (sitl.vehicle.set_guided_target),
-so each flight here waits for the takeoff to complete before it asks for anything.
+A GUIDED takeoff in this vehicle drops the streamed targets that reach it while it climbs
+(sitl.vehicle.set_guided_target), so each flight here waits for the takeoff to complete before it streams anything;
+a fly-here command leaves the climb (a test below).
 """
 
 from __future__ import annotations
@@ -128,26 +129,37 @@ def test_guided_mission_item_current_2_is_acked_and_flown_to():
         assert len(sim.vehicle.ms.mission) == 0   # not part of the mission
 
 
-def test_fly_here_during_a_guided_takeoff_is_refused_not_dropped():
-    """This vehicle drops GUIDED targets while its takeoff climbs; a fly-here command then says FAILED rather than
-    ACCEPTED (the real command handler, in process, at a known point of the climb)."""
-    v = Vehicle(Plant())
-    ep = MavlinkVehicle(v, [("127.0.0.1", free_port())], Clock(speed=None))
-    ep.open()
-    try:
-        assert v.set_mode("GUIDED").ok and v.arm(True).ok and v.takeoff(10.0).ok
-        for _ in range(10):
-            v.step()
-        assert v.ms.takeoff_down_m is not None   # still climbing
-        msg = ep.mod.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION,
-                                                 0, 0, -1, 1, 0, 0, LAT0 + 900, LON0, 12.0)
-        assert ep.command_handler.reposition(msg) == M.MAV_RESULT_FAILED
-        item = ep.mod.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                                       M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, LAT0 + 900, LON0, 12.0)
-        assert not ep.command_handler.guided_waypoint(item)
-        assert v.ms.target is None
-    finally:
-        ep.close()
+def test_fly_here_during_a_guided_takeoff_leaves_the_climb():
+    """ArduCopter leaves a GUIDED takeoff for a DO_REPOSITION target at once; so does ours (the real command
+    handler, in process, at a known point of the climb), and the guided waypoint likewise."""
+    for kind in ("reposition", "waypoint"):
+        v = Vehicle(Plant())
+        ep = MavlinkVehicle(v, [("127.0.0.1", free_port())], Clock(speed=None))
+        ep.open()
+        try:
+            assert v.set_mode("GUIDED").ok and v.arm(True).ok and v.takeoff(10.0).ok
+            for _ in range(10):
+                v.step()
+            assert v.ms.takeoff_down_m is not None   # still climbing
+            if kind == "reposition":
+                msg = ep.mod.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                         M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, 0, LAT0 + 900, LON0,
+                                                         6.0)
+                assert ep.command_handler.reposition(msg) == M.MAV_RESULT_ACCEPTED
+            else:
+                item = ep.mod.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                               M.MAV_CMD_NAV_WAYPOINT, 2, 0, 0, 0, 0, 0, LAT0 + 900,
+                                                               LON0, 6.0)
+                assert ep.command_handler.guided_waypoint(item)
+            assert v.ms.takeoff_down_m is None and v.ms.target is not None
+            n, _ = expected_ne(900, 0)
+            assert v.ms.target.pos_ned_m == pytest.approx([n, 0.0, -6.0], abs=1e-6)
+            for _ in range(300):
+                v.step()
+            p = v.state.pos_ned_m
+            assert math.hypot(p[0] - n, p[1]) < REACH_M and abs(p[2] + 6.0) < REACH_M, (kind, p)
+        finally:
+            ep.close()
 
 
 @pytest.mark.parametrize("frame, alt, down", [(M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 13.0, -13.0),

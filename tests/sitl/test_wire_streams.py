@@ -292,3 +292,15 @@ def test_reboot_refused_armed_and_restarts_the_boot_clock_disarmed():
         assert sim.vehicle.mode == "STABILIZE" and sim.ep.intervals_s["VFR_HUD"] is None
         assert sim.vehicle.params["LAND_SPEED"] == 80   # parameters are kept, as in ArduPilot's storage
         assert sim.command(M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 2).result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_every_mode_the_vehicle_flies_is_taken_on_the_wire():
+    """ALT_HOLD (2) and POSHOLD (16), which the vehicle flies, are accepted by DO_SET_MODE and SET_MODE and show in
+    HEARTBEAT.custom_mode; a number that is no mode of ArduCopter's stays DENIED."""
+    with Sim(speed=20.0) as sim:
+        assert sim.command(M.MAV_CMD_DO_SET_MODE, 1, 2).result == M.MAV_RESULT_ACCEPTED
+        assert sim.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1 and m.custom_mode == 2) is not None
+        sim.gcs.mav.set_mode_send(1, 1, 16)
+        ack = sim.wait("COMMAND_ACK", lambda m: m.command == 11)   # ArduPilot acks SET_MODE with its message id
+        assert ack.result == M.MAV_RESULT_ACCEPTED and sim.vehicle.mode == "POSHOLD"
+        assert sim.command(M.MAV_CMD_DO_SET_MODE, 1, 99).result == M.MAV_RESULT_DENIED
