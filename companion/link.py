@@ -3,7 +3,8 @@
 :class:`Link` opens ``mavutil.mavlink_connection('udpin:HOST:PORT')`` as system 255, component 190
 (MAV_COMP_ID_ONBOARD_COMPUTER) with the ``hybrid_uav`` dialect of :mod:`infra.mavlink.dialect` (ardupilotmega plus
 HYBRID_BATTERY_SETPOINT), waits for the vehicle's heartbeat, requests its streams with SET_MESSAGE_INTERVAL, changes
-mode, arms and takes off, and hands what arrives to :class:`companion.telemetry.Telemetry` (the companion's view of
+mode, arms and takes off, heartbeats once a wall second (as an onboard controller: ArduPilot sends STATUSTEXT only to
+links that heartbeat), and hands what arrives to :class:`companion.telemetry.Telemetry` (the companion's view of
 the vehicle, decoded there). Outgoing setpoints pass :class:`companion.limits.SetpointLimits` first; a non-finite
 value anywhere in a setpoint raises :class:`companion.limits.NonFiniteSetpoint` and nothing is sent: the control
 loop takes that as a failsafe. Every MAVLink number (commands, results, frames, type-mask bits, modes) is
@@ -159,6 +160,10 @@ class Link:
         self.heard_from = -math.inf      # wall time since which the socket has been read without a deaf stretch
         self.deaf_max_s = 0.0            # the longest deaf stretch seen
         self._read_at = -math.inf        # wall time the last poll finished reading
+        #: our own HEARTBEAT, every this many wall seconds from :meth:`poll` (ArduPilot routes STATUSTEXT only to
+        #: links that heartbeat, and its GCS failsafe watches them); None: never
+        self.heartbeat_every_s: float | None = 1.0
+        self._heartbeat_at = -math.inf
 
     # ----------------------------------------------------------------------------------------------- lifecycle
     def open(self) -> "Link":
@@ -223,6 +228,8 @@ class Link:
         of it, so that a staleness check can wait until it has listened for a while before blaming the link."""
         sock = self.conn.port
         t_in = time.monotonic()
+        if self.heartbeat_every_s is not None and t_in - self._heartbeat_at >= self.heartbeat_every_s:
+            self.send_heartbeat()
         if timeout_s > 0:
             r, _, _ = select.select([sock], [], [], timeout_s)
             t_up = time.monotonic()
@@ -367,6 +374,7 @@ class Link:
             name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else msg.param_id
             self.params[name.split("\x00", 1)[0]] = float(msg.param_value)
         elif t == "STATUSTEXT":
+            self.count("statustext")
             text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
             self.statustext.append((int(msg.severity), text.split("\x00", 1)[0]))
             del self.statustext[:-50]
@@ -484,6 +492,15 @@ class Link:
                 served = max(served, seq + 1)
 
     # -------------------------------------------------------------------------------------------------- sending
+    def send_heartbeat(self) -> None:
+        """HEARTBEAT as an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID), state active."""
+        try:
+            self.mav.heartbeat_send(self.mod.MAV_TYPE_ONBOARD_CONTROLLER, self.mod.MAV_AUTOPILOT_INVALID, 0, 0,
+                                    self.mod.MAV_STATE_ACTIVE)
+        except OSError:              # nobody listening yet (udpout before the vehicle is up)
+            self.count("send_error")
+        self._heartbeat_at = time.monotonic()
+
     def command(self, cmd: int, params=(), timeout_s: float | None = None, retries: int | None = None) -> int | None:
         """COMMAND_LONG, resent (confirmation field counting up) until its COMMAND_ACK, waiting ``timeout_s``
         (default :attr:`command_timeout_s`) each time, ``retries`` times (default :attr:`command_retries`);

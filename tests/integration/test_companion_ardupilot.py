@@ -146,6 +146,8 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     # designed on the model identified from ArduCopter's log, the law tracks better than on our plant's model
     assert s2["tracking_rms_m"] < s1["tracking_rms_m"], (s1["tracking_rms_m"], s2["tracking_rms_m"])
     assert s2["battery_echo_count"] > 100                          # the script answered all flight long
+    # ArduPilot sends STATUSTEXT only to a link that heartbeats: the companion's heartbeat brings them
+    assert s2["link_counters"].get("statustext", 0) > 0
     sitl.p.send_signal(2)                                          # Ctrl-C: the firmware stopped, the log kept
     assert sitl.wait(60) == 130
     rec = _records(_log_of(wd2), ("RCOU", "NVF", "ARM"))
