@@ -85,7 +85,7 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
 # ------------------------------------------------------------------------------------------------ command lines
 HELP_COLUMNS = "110"
 USAGE = {"usage-logtools": ("logtools", ["ingest", "info", "identify", "report", "view"]),
-         "usage-sitl": ("sitl", ["run"]),
+         "usage-sitl": ("sitl", ["run", "ardupilot"]),
          "usage-companion-evaluate": ("companion", ["evaluate"]),
          "usage-companion-run": ("companion", ["run"])}
 
@@ -470,11 +470,41 @@ def logtools_constants() -> str:
                       _table(["rule", "value", "set in"], rows)])
 
 
+_CONFORMANCE_RUN: list = []
+
+
+def _conformance_run():
+    """One run of the conformance suite per `make docs`, shared by docs/conformance.md's table and the README's."""
+    if not _CONFORMANCE_RUN:
+        from tests.conformance.table import run_suite
+        col, wall, rc = run_suite()
+        if not col.outcome:
+            raise RuntimeError(f"conformance: no check ran (pytest exit {rc})")
+        _CONFORMANCE_RUN.append((col, wall))
+    return _CONFORMANCE_RUN[0]
+
+
 @producer("conformance")
 def conformance() -> str:
     """docs/conformance.md's table: the conformance suite run against ArduCopter SITL and `sitl run` (a minute)."""
-    from tests.conformance.table import block
-    return block()
+    from tests.conformance.table import render
+    return render(*_conformance_run())
+
+
+@producer("conformance-readme")
+def conformance_readme() -> str:
+    """The README's short form of the same run: check × (ArduCopter SITL, `sitl run`), the differences' names."""
+    from tests.conformance.table import VEHICLES
+    col, wall = _conformance_run()
+    n_pass = {v: sum(col.outcome.get((c, v)) == "pass" for c in col.order) for v in VEHICLES}
+    head = (measured("`make docs` (`python -m tests.conformance.table`: one run of the suite on both vehicles)") +
+            f"\n\n{len(col.order)} checks: {n_pass['arducopter']} pass on ArduCopter SITL, {n_pass['ours']} on `sitl "
+            f"run`; the others differ on purpose, for the reasons in docs/conformance.md.\n\n")
+    cells = [[f"`{c}`", *[col.outcome.get((c, v), "not run") for v in VEHICLES]] for c in col.order]
+    half = (len(cells) + 1) // 2          # two tables side by side: the README stays short
+    left, right = cells[:half], cells[half:] + [["", "", ""]] * (half - len(cells[half:]))
+    rows = [[*a, *b] for a, b in zip(left, right)]
+    return head + _table(["check", "ArduCopter", "`sitl run`", "check", "ArduCopter", "`sitl run`"], rows)
 
 
 TESTED_WITH = ("numpy", "scipy", "pandas", "pyarrow", "pymavlink", "pyulog", "mavsdk", "filterpy", "control",
