@@ -499,7 +499,7 @@ def conformance_readme() -> str:
     n_pass = {v: sum(col.outcome.get((c, v)) == "pass" for c in col.order) for v in VEHICLES}
     head = (measured("`make docs` (`python -m tests.conformance.table`: one run of the suite on both vehicles)") +
             f"\n\n{len(col.order)} checks: {n_pass['arducopter']} pass on ArduCopter SITL, {n_pass['ours']} on `sitl "
-            f"run`; the others differ on purpose, for the reasons in docs/conformance.md.\n\n")
+            f"run` (the others, and why: docs/conformance.md).\n\n")
     cells = [[f"`{c}`", *[col.outcome.get((c, v), "not run") for v in VEHICLES]] for c in col.order]
     half = (len(cells) + 1) // 2          # two tables side by side: the README stays short
     left, right = cells[:half], cells[half:] + [["", "", ""]] * (half - len(cells[half:]))
