@@ -6,11 +6,4 @@ The list is re-measured with `python -m tests.conformance.table` (docs/conforman
 """
 
 DELIBERATE: dict[str, str] = {
-    # --- not a choice: defects being fixed (issue 15); each entry goes when its check passes on ours
-    "modes_on_ground": "not deliberate, a defect being fixed: DO_SET_MODE ALT_HOLD (2) is answered DENIED; the wire "
-                       "layer (sitl/mavlink_vehicle/commands.py) checks mode numbers against "
-                       "infra.mavlink.commands.MODE_NAMES, which lacks ALT_HOLD 2 and POSHOLD 16, while sitl.vehicle "
-                       "flies both (VEHICLE_MODES)",
-    "modes_in_flight": "not deliberate, a defect being fixed: ALT_HOLD refused in flight too (same cause as "
-                       "modes_on_ground)",
 }
