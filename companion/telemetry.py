@@ -3,7 +3,8 @@
 else).
 
 What is decoded: HEARTBEAT (mode by ArduCopter's numbers, :data:`infra.mavlink.commands.MODE_NAMES`; armed),
-LOCAL_POSITION_NED, ATTITUDE, BATTERY_STATUS (id 0 the flight battery, id 1 ArduPilot's generator-fuel monitor),
+LOCAL_POSITION_NED, ATTITUDE, BATTERY_STATUS (id 0 the flight battery, id 2 the fuel: ArduPilot's BATT3 generator-fuel monitor in the Loweheiser
+configuration, and our vehicle's),
 GENERATOR_STATUS, EFI_STATUS and WIND. A LOCAL_POSITION_NED or ATTITUDE whose ``time_boot_ms`` is not newer than the
 one held (a lossy or reordering link) is dropped and reported as :class:`Stale`, so that the link can count it and
 tell a reboot (the clock going back by more than a little) from a late packet. Everything else about the link
@@ -77,7 +78,7 @@ class Telemetry:
     engine_rpm: float = math.nan                  # EFI_STATUS
     fuel_used_l: float = math.nan                 # EFI_STATUS fuel_consumed, cm^3 on the wire
     fuel_flow_l_h: float = math.nan
-    fuel_frac: float = math.nan                   # BATTERY_STATUS id 1 (ArduPilot's generator-fuel monitor)
+    fuel_frac: float = math.nan                   # BATTERY_STATUS id 2 (the generator-fuel monitor, BAT[2])
     wind_ned_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))   # WIND if the vehicle sends it
     last_seen: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
@@ -144,7 +145,7 @@ class Telemetry:
                     self.batt_current_a = msg.current_battery * 1e-2
                 self.batt_consumed_ah = msg.current_consumed * 1e-3 if msg.current_consumed >= 0 else math.nan
                 self.batt_remaining = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
-            elif msg.id == 1:
+            elif msg.id == 2:
                 self.fuel_frac = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
             return f"BATTERY_STATUS{msg.id}"
         elif t == "GENERATOR_STATUS":

@@ -157,3 +157,9 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     assert active.size > 0.5 * pwm.size, "the battery setpoint output stayed passive"
     assert ((active >= 1100) & (active <= 1900)).all() and np.unique(active).size > 5
     assert any(m.Name == "HBS_W" for m in rec["NVF"])              # the script's report, logged by ArduPilot
+    print(json.dumps({"plant_design_tracking_m": s1["tracking_rms_m"], "plant_design_flown_s": s1["flown_s"],
+                      "failsafe_after_kill_s": round(failed_after_s, 2), "b_x": model["params"]["b_x"]["value"],
+                      "b_y": model["params"]["b_y"]["value"], "identified_design_tracking_m": s2["tracking_rms_m"],
+                      "loop_overruns": s2["loop_overruns"], "clock_ratio": s2["vehicle_clock_ratio"],
+                      "echo_count": s2["battery_echo_count"], "servo_active_frac": round(active.size / pwm.size, 3),
+                      "wall_s": s2["wall_s"]}))                     # the figures of the issue note (pytest -s)
