@@ -50,20 +50,38 @@ def fly_until_there(c, lat, lon, sim_s: float = 40.0, heading_log=None, alt_m: f
         assert abs(up - alt_m) < 1.0, f"at {up:.1f} m above home, asked {alt_m} m"
 
 
-def assert_faces_target(log, what):
-    """Yaw within 25 deg of the bearing to the target on 90 % of the samples taken while cruising (more than 12 m
-    to go, faster than 3 m/s, after the first 2.5 s of travel when the turn is made): ArduCopter's default
-    WP_YAW_BEHAVIOR 2 points the nose at the next waypoint; 25 deg covers its yaw lag in the turns and wind-free
-    drift; the 10 % allows the few samples around the start of the cruise."""
-    t0 = log[0][0] if log else 0.0
-    cruise = [err for t, d, v, err in log if t - t0 > 2.5 and d > 12.0 and v > 3.0]
-    assert len(cruise) >= 10, f"{what}: only {len(cruise)} cruise samples"
-    ok = sum(err < 25.0 for err in cruise) / len(cruise)
+def turn_time_s(log, within_deg: float = 15.0) -> float | None:
+    """Simulated seconds from the first sample to the first one with the yaw within ``within_deg`` of the bearing to
+    the target (None if never)."""
+    t0 = log[0][0]
+    for t, d, v, err in log:
+        if err < within_deg:
+            return t - t0
+    return None
+
+
+def assert_faces_target(log, what, turn_s: float):
+    """The nose turns to the target within ``turn_s`` simulated s of the start (yaw within 15 deg of the bearing),
+    then stays within 25 deg of it on 90 % of the samples taken while cruising (more than 12 m to go, faster than
+    3 m/s). ArduCopter's default WP_YAW_BEHAVIOR 2 points the nose along its path to the next waypoint. Measured on
+    ArduCopter SITL: the 90 deg corners of AUTO turned 0.3-0.6 s after the corner (it starts turning before it),
+    130 deg from a hover in GUIDED in 2.0 s, the yaw within 2 deg once cruising. The bounds (2 s at a corner, 4 s
+    from a hover) leave room for a slower yaw loop, not for flying a leg on the old heading."""
+    assert log, f"{what}: no samples"
+    turned = turn_time_s(log)
+    t0 = log[0][0]
+    cruise = [err for t, d, v, err in log if turned is not None and t - t0 > turned and d > 12.0 and v > 3.0]
+    ok = sum(err < 25.0 for err in cruise) / len(cruise) if cruise else 0.0
     if os.environ.get("CONFORMANCE_VERBOSE"):
-        print(f"\n  {what}: {len(cruise)} cruise samples, {100 * ok:.0f} % within 25 deg, median "
-              f"{sorted(cruise)[len(cruise) // 2]:.1f} deg, max {max(cruise):.1f} deg")
+        print(f"\n  {what}: turned in {turned if turned is None else round(turned, 1)} s, {len(cruise)} cruise "
+              f"samples, {100 * ok:.0f} % within 25 deg, "
+              f"median {sorted(cruise)[len(cruise) // 2] if cruise else float('nan'):.1f} deg")
         for t, d, v, err in log[::5]:
             print(f"    t {t - t0:5.1f} s  to go {d:5.1f} m  speed {v:4.1f} m/s  yaw error {err:5.1f} deg")
+    assert turned is not None and turned <= turn_s, \
+        f"{what}: the nose came within 15 deg of the target after " \
+        f"{'never' if turned is None else f'{turned:.1f} s'} (bound {turn_s} s)"
+    assert len(cruise) >= 10, f"{what}: only {len(cruise)} cruise samples"
     assert ok >= 0.9, f"{what}: yaw off the bearing to the target on {100 * (1 - ok):.0f} % of the cruise " \
                       f"(median error {sorted(cruise)[len(cruise) // 2]:.0f} deg)"
 
@@ -266,7 +284,7 @@ def test_heading_guided(vehicle):
     assert ack.result == MAV.MAV_RESULT_ACCEPTED, f"DO_REPOSITION: result {ack.result}"
     log: list = []
     fly_until_there(c, lat, lon, heading_log=log)
-    assert_faces_target(log, "GUIDED")
+    assert_faces_target(log, "GUIDED", turn_s=4.0)
 
 
 def test_mavsdk_goto_location(vehicle):
@@ -374,7 +392,8 @@ def test_position_setpoint(vehicle):
 # ----------------------------------------------------------------------------------------------- AUTO
 def test_auto_mission_heading(vehicle):
     """AUTO in flight on the 5-item square mission: MISSION_CURRENT.seq walks 1 (takeoff) → 2 → 3 → 4 with
-    total 4, the vehicle passes within ARRIVE_M of each corner, and faces the corner it flies to."""
+    total 4, the vehicle passes within ARRIVE_M of each corner, and at each corner turns to face the next one
+    (within 2 s) and keeps facing it (assert_faces_target)."""
     vehicle.airborne()
     c = vehicle.client
     items = wire.square_mission(c.home())
@@ -394,7 +413,7 @@ def test_auto_mission_heading(vehicle):
         fly_until_there(c, lat, lon, 60.0, heading_log=log)
         if seq > 2:     # the first leg starts from wherever GUIDED left the vehicle: the others are 40 m legs
             try:
-                assert_faces_target(log, f"AUTO leg to item {seq}")
+                assert_faces_target(log, f"AUTO leg to item {seq}", turn_s=2.0)
             except AssertionError as exc:    # the mission is flown to its end first (mission_item_reached)
                 heading_problems.append(str(exc).split("\n")[0])
     c.sleep(2.0)
