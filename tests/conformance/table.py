@@ -2,8 +2,8 @@
 
     MAVLINK20=1 .venv/bin/python -m tests.conformance.table [-o docs/conformance.md]
 
-The table is what one run measured: each cell is the check's outcome on that vehicle (pass; FAIL; "deliberate"
-for a listed difference of ours that failed as expected, with its reason below; "no longer differs" for a listed
+The table is what one run measured: each cell is the check's outcome on that vehicle (pass; FAIL; "listed
+difference" for a check of tests/conformance/differences.py that failed on ours as expected, with its reason below; "no longer differs" for a listed
 one that passed, which fails the run). It sits in the generated block ``conformance`` (the docs' figure rule,
 tests/test_docs.py), whose producer in docs/regenerate.py calls :func:`block`. The file is written whole or not at
 all (infra.files.replacing).
@@ -44,7 +44,7 @@ class Collect:
             self.order.append(check)
         if report.when == "call" or (report.when == "setup" and report.outcome != "passed"):
             if hasattr(report, "wasxfail"):
-                res = "deliberate" if report.outcome == "skipped" else "no longer differs"
+                res = "listed difference" if report.outcome == "skipped" else "no longer differs"
             elif "XPASS(strict)" in str(report.longrepr or ""):
                 res = "no longer differs (XPASS)"
             elif report.outcome == "skipped":
