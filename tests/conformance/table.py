@@ -3,10 +3,11 @@
     MAVLINK20=1 .venv/bin/python -m tests.conformance.table [-o docs/conformance.md]
 
 The table is what one run measured: each cell is the check's outcome on that vehicle (pass; FAIL; "listed
-difference" for a check of tests/conformance/differences.py that failed on ours as expected, with its reason below; "no longer differs" for a listed
-one that passed, which fails the run). It sits in the generated block ``conformance`` (the docs' figure rule,
-tests/test_docs.py), whose producer in docs/regenerate.py calls :func:`block`. The file is written whole or not at
-all (infra.files.replacing).
+difference" for a check of tests/conformance/differences.py that failed on ours as expected, with its reason below;
+"no longer differs" for a listed one that passed, which fails the run). It sits in the generated block
+``conformance`` (the docs' figure rule, tests/test_docs.py), whose producers in docs/regenerate.py use
+:func:`run_suite` and :func:`render` (:func:`block` does both). The file is written whole or not at all
+(infra.files.replacing).
 """
 
 from __future__ import annotations
