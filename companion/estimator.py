@@ -231,21 +231,19 @@ class OnlineEstimator:
 
     # ----------------------------------------------------------------------------------------------- step
     def step(self, pos_m, vel_m_s, force_n, batt_power_w: float, fuel_kg: float | None = None,
-             dt_s: float | None = None, yaw_rad: float | None = None) -> Estimate:
+             dt_s: float | None = None) -> Estimate:
         """One period: predict over ``dt_s`` (default the nominal period) with the inputs of the previous and this
         step, then update with what was measured. ``pos_m``, ``vel_m_s``: NED north/east (None or NaN = missing);
         ``force_n``: horizontal force (N, NED) now, e.g. :func:`force_from_attitude`; ``batt_power_w`` > 0 discharge;
-        ``fuel_kg``: measured fuel mass on board (None = not measured this step); ``yaw_rad``: the heading, so that
-        the drag acts along the airframe's axes (sitl.model.hybrid.f; None or NaN = the last one, or north)."""
+        ``fuel_kg``: measured fuel mass on board (None = not measured this step)."""
         t0 = time.perf_counter()
         pos = _vec(pos_m, 2)
         vel = _vec(vel_m_s, 2)
-        u = np.array([*_vec(force_n, 2), float(batt_power_w) if batt_power_w is not None else math.nan,
-                      self._heading(yaw_rad)])
+        u = np.array([*_vec(force_n, 2), float(batt_power_w) if batt_power_w is not None else math.nan])
         fuel = math.nan if fuel_kg is None else float(fuel_kg)
         if not np.all(np.isfinite(u)):
             self.bad_inputs += 1
-            held = self.u_prev if self.u_prev is not None else np.zeros(4)
+            held = self.u_prev if self.u_prev is not None else np.zeros(3)
             u = np.where(np.isfinite(u), u, held)
         if self.x is None:
             if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
@@ -273,20 +271,12 @@ class OnlineEstimator:
         self.step_s.append(time.perf_counter() - t0)
         return Estimate(self.x.copy(), self.P.copy(), used, gated)
 
-    def _heading(self, yaw_rad) -> float:
-        """The heading unwrapped against the last one (the prediction averages two ends); the last one (or 0) when
-        none is given."""
-        last = float(self.u_prev[3]) if self.u_prev is not None else 0.0
-        if yaw_rad is None or not math.isfinite(yaw_rad):
-            return last
-        return last + math.remainder(float(yaw_rad) - last, 2.0 * math.pi)
-
     def _predict(self, u: np.ndarray, dt: float) -> None:
         # the prediction of infra.ekf (Heun over one sample, inputs at both ends)
         p, s = self.model, self.x
         u0 = self.u_prev if self.u_prev is not None else u
         if self.power_is_period_mean:
-            u0 = np.array([u0[0], u0[1], u[2], u0[3]])  # P_b is the mean over the interval that just ended
+            u0 = np.array([u0[0], u0[1], u[2]])        # P_b is the mean over the interval that just ended
         self.x, d_f = heun_predict(hybrid.f, hybrid.jacobians, s, u0, u, p, dt)
         F = np.eye(6) + d_f
         self.P = F @ self.P @ F.T + np.diag(self.q_var(dt, self._r))

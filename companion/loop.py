@@ -454,7 +454,7 @@ class _Flight:
         fuel_kg = (p.fuel.tank_l - tel.fuel_used_l) * p.fuel.density_kg_l if math.isfinite(tel.fuel_used_l) \
             else None
         self.estimate = self.est.step(tel.pos_ned_m[:2], tel.vel_ned_m_s[:2], force, tel.batt_power_w, fuel_kg,
-                                      dt_s=dt, yaw_rad=tel.yaw_rad)
+                                      dt_s=dt)
 
     def _lateral_view(self, st: "_State") -> "_State":
         """What the lateral law sees (``RunConfig.lateral_state``): the filtered north/east velocity, and position

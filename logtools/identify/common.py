@@ -36,26 +36,6 @@ def dataset_digest(columns: dict) -> str:
     return h.hexdigest()
 
 
-#: the heading column: with it, the drag acts along the airframe's axes (sitl.model.hybrid.f's fourth input)
-HEADING = "yaw_rad"
-
-
-def heading_cols(df) -> list[str]:
-    """``[HEADING]`` when the dataset has a heading for most of its samples (the fits then need it), else []."""
-    if HEADING in df.columns and np.isfinite(df[HEADING].to_numpy(np.float64)).mean() > 0.5:
-        return [HEADING]
-    return []
-
-
-def inputs(fx, fy, pb, arr) -> np.ndarray:
-    """The model's inputs per sample: [F_x, F_y, P_b] and, when ``arr`` holds the heading, ψ unwrapped (so that the
-    mean of two neighbouring samples is the heading between them)."""
-    cols = [fx, fy, pb]
-    if HEADING in arr:
-        cols.append(np.unwrap(np.asarray(arr[HEADING], np.float64)))
-    return np.column_stack(cols)
-
-
 def select_columns(df, segment, cols, missing=()):
     """The rows of ``segment`` (t0, t1 in s) as float arrays of ``cols``, their all-finite mask, and the frame.
 

@@ -42,8 +42,8 @@ import numpy as np
 
 from infra.errors import LogError
 from logtools.identify.common import (FIELD, MIN_SAMPLES, UNITS, VALIDATION_FRAC, dataset_digest, force_source,
-                                     heading_cols, inputs, noise_var, replace_params, rows_of, sandwich,
-                                     select_columns, validate_held_back)
+                                     noise_var, replace_params, rows_of, sandwich, select_columns,
+                                     validate_held_back)
 from logtools.identify.lateral import fit_velocity_rows
 
 LONG_LOG_S = 3600.0     # 1/T_f is identified only on logs longer than this (CAM §2.4)
@@ -57,8 +57,7 @@ PARAMS = ("m_dry", "b_x", "b_y", "cda_x", "cda_y", "wind_x", "wind_y", "theta0",
 def _prepare(df, segment):
     has_flow = "fuel_flow_l_h" in df.columns and np.isfinite(df["fuel_flow_l_h"].to_numpy(float)).mean() > 0.5
     has_level = "fuel_l" in df.columns and np.isfinite(df["fuel_l"].to_numpy(float)).mean() > 0.5
-    cols = list(BASE_NEEDED) + (["fuel_flow_l_h"] if has_flow else []) + (["fuel_l"] if has_level else []) \
-        + heading_cols(df)
+    cols = list(BASE_NEEDED) + (["fuel_flow_l_h"] if has_flow else []) + (["fuel_l"] if has_level else [])
     arr, ok, d = select_columns(df, segment, cols, () if (has_flow or has_level) else ("fuel_flow_l_h or fuel_l",))
     if "z_m" in d.columns:
         z = d["z_m"].to_numpy(np.float64)
@@ -287,7 +286,7 @@ def identify_hybrid(df, segment=None, mass_known_kg: float | None = None, dry_ma
     base = hybrid.model_params()
     base = dataclasses.replace(base, inv_t_f_1_s=0.0)
     X = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], m_f, np.zeros(n)])
-    U = inputs(fx, fy, d["batt_power_w"], d)
+    U = np.column_stack([fx, fy, d["batt_power_w"]])
 
     # ---- 1. velocity rows (logtools.identify.lateral) ---------------------------------------------------
     vs = fit_velocity_rows(hybrid, base, X, U, t, dt, m_dry, m_f)

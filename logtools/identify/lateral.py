@@ -24,7 +24,7 @@ WINDOW_S = 1.0          # integral-equation-error window
 def fit_velocity_rows(hybrid, base, X, U, t, dt, m_dry, m_f) -> dict:
     """Fit the velocity rows of ``hybrid.f`` (the module :mod:`sitl.model.hybrid`) from ``base`` (its parameters).
 
-    X (n, 6) the measured states (fuel mass ``m_f`` in column 4), U (n, 3) the inputs (n, 4: and the heading), t the times, dt the sampling
+    X (n, 6) the measured states (fuel mass ``m_f`` in column 4), U (n, 3) the inputs, t the times, dt the sampling
     interval, m_dry the fixed dry mass or None to identify it. Returns a dict: ``names`` (identified), ``theta``,
     ``cov``, ``params`` (the fitted model parameters), ``residual`` (window residuals, x windows then y), ``windows``,
     ``window_samples``, ``fit`` (metrics), ``speed_hi`` (fraction of samples above the linear-drag range per axis)

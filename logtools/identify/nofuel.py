@@ -32,7 +32,7 @@ import numpy as np
 from infra.errors import LogError
 from logtools.identify import load as ld
 from logtools.identify.common import (MIN_SAMPLES, UNITS, VALIDATION_FRAC, dataset_digest, force_source,
-                                      heading_cols, inputs, select_columns, validate_held_back)
+                                      select_columns, validate_held_back)
 from logtools.identify.lateral import fit_velocity_rows
 
 AIRBORNE_M = 1.0
@@ -78,7 +78,7 @@ def _longest_run(t, ok):
 
 def _prepare(df, segment):
     pcol, no_load = _power_column(df)
-    cols = list(NEEDED) + ([pcol] if pcol else []) + heading_cols(df)
+    cols = list(NEEDED) + ([pcol] if pcol else [])
     arr, ok, d = select_columns(df, segment, cols)
     empty = [c for c in cols if not np.isfinite(arr[c]).any()]
     if empty:  # name what is missing rather than count the samples it leaves
@@ -116,7 +116,7 @@ def _lateral(hybrid, base, d, mass, m_dry):
     n = t.size
     dt = float(np.median(np.diff(t)))
     X = np.column_stack([d["x_m"], d["y_m"], d["vx_m_s"], d["vy_m_s"], np.zeros(n), np.zeros(n)])
-    U = inputs(d["fx_n"], d["fy_n"], np.zeros(n), d)
+    U = np.column_stack([d["fx_n"], d["fy_n"], np.zeros(n)])
     base = dataclasses.replace(base, dry_mass_kg=mass if mass is not None else base.dry_mass_kg)
     return fit_velocity_rows(hybrid, base, X, U, t, dt, m_dry, np.zeros(n)), X, U
 

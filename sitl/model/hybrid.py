@@ -1,10 +1,9 @@
 """The corrected flight + energy model (CONTROL_AND_MODEL §2.4): the one identification and the controllers use.
 
-State ``x = [x, y, v_x, v_y, m_f, E_b]`` (state.HYBRID), input ``u = [F_x, F_y, P_b]`` (P_b > 0 = discharge), or
-``u = [F_x, F_y, P_b, ψ]`` with the heading ψ (rad, north = 0, east = π/2):
+State ``x = [x, y, v_x, v_y, m_f, E_b]`` (state.HYBRID), input ``u = [F_x, F_y, P_b]`` (P_b > 0 = discharge):
 
     m = m_dry + m_f
-    m v̇ = F − R(ψ) D(R(ψ)ᵀ (v − w))                 drag: linear → quadratic blend (airframe.drag_axis_n) per axis
+    m v̇ = F − D(v − w)                              drag: linear → quadratic blend (airframe.drag_axis_n)
     −ṁ_f = θ0 + θ1 P_hov(m) + α F_x v_ax + β F_y v_ay − γ P_b + m_f / T_f
     Ė_b = −P_b / η_dis (P_b ≥ 0),  −η_chg P_b (P_b < 0)
 
@@ -13,11 +12,6 @@ baseline consumption (engine friction, generator no-load loss, avionics; the int
 discharging battery *reduces* fuel flow; CAM §2.3.4) and 1/T_f = 0 by default (mass coupling is carried by P_hov(m);
 CAM §2.3.3). :func:`model_params` derives every coefficient from the plant parameters by linearising the plant's own
 fuel map (sitl.model.powertrain) at hover, so a mismatch between plant and model is a parameter change.
-
-The drag acts along the airframe's own axes, forward (``b_x``, ``C_D·A_x``) and sideways (``b_y``, ``C_D·A_y``), as
-the plant's (sitl.plant): the air velocity is turned into the airframe's axes by the heading, the drag per axis
-computed there and turned back. Without ψ the airframe's axes are north and east (ψ = 0). The fuel row's work terms
-stay in north/east (their coefficients are seldom identifiable, CAM §2.4).
 """
 
 from __future__ import annotations
@@ -96,54 +90,35 @@ def _ddrag(v, b, cda, p):
     return drag_axis_derivative(v, b, cda, p.rho_kg_m3, p.blend_lo_m_s, p.blend_hi_m_s)
 
 
-def _heading(u) -> tuple[float, float]:
-    """(cos ψ, sin ψ) of the input's heading; (1, 0) without one."""
-    if len(u) > 3:
-        psi = float(u[3])
-        return float(np.cos(psi)), float(np.sin(psi))
-    return 1.0, 0.0
-
-
 def f(x, u, p: HybridModelParams) -> np.ndarray:
-    """ẋ of the corrected model (module docstring; CONTROL_AND_MODEL §2.4). x (6,), u (3,) or (4,) as state.HYBRID
-    (the fourth: the heading ψ, rad)."""
+    """ẋ of the corrected model (module docstring; CONTROL_AND_MODEL §2.4). x (6,), u (3,) as state.HYBRID."""
     _, _, vx, vy, m_f, _ = (float(v) for v in x)
-    fx, fy, pb = (float(v) for v in u[:3])
-    c, s = _heading(u)
+    fx, fy, pb = (float(v) for v in u)
     m = p.dry_mass_kg + m_f
     vax, vay = vx - p.wind_x_m_s, vy - p.wind_y_m_s
-    vf, vs = c * vax + s * vay, -s * vax + c * vay                                   # the airframe's axes
-    df, ds = _drag(vf, p.b_x_n_s_m, p.cda_x_m2, p), _drag(vs, p.b_y_n_s_m, p.cda_y_m2, p)
     burn = (p.theta0_kg_s + p.theta1_kg_j * hover_power_w(m, p) + p.alpha_kg_j * fx * vax
             + p.beta_kg_j * fy * vay - p.gamma_kg_j * pb + m_f * p.inv_t_f_1_s)     # CAM §2.4 regression form
     return np.array([
         vx, vy,
-        (fx - (c * df - s * ds)) / m,                                                 # CAM §2.4, m v̇ = F − D(v_a)
-        (fy - (s * df + c * ds)) / m,
+        (fx - _drag(vax, p.b_x_n_s_m, p.cda_x_m2, p)) / m,                          # CAM §2.4, m v̇ = F − D(v_a)
+        (fy - _drag(vay, p.b_y_n_s_m, p.cda_y_m2, p)) / m,
         -burn,
         -pb / p.eta_discharge if pb >= 0.0 else -p.eta_charge * pb,                  # CAM §2.4, Ė_b
     ])
 
 
 def jacobians(x, u, p: HybridModelParams) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic (A, B) = (∂f/∂x, ∂f/∂u) of :func:`f` (P_b = 0 takes the discharge branch); B is over F_x, F_y, P_b
-    (the heading is an input no controller sets through this model)."""
+    """Analytic (A, B) = (∂f/∂x, ∂f/∂u) of :func:`f` (P_b = 0 takes the discharge branch)."""
     _, _, vx, vy, m_f, _ = (float(v) for v in x)
-    fx, fy, pb = (float(v) for v in u[:3])
-    c, s = _heading(u)
+    fx, fy, pb = (float(v) for v in u)
     m = p.dry_mass_kg + m_f
     vax, vay = vx - p.wind_x_m_s, vy - p.wind_y_m_s
-    vf, vs = c * vax + s * vay, -s * vax + c * vay
-    df, ds = _drag(vf, p.b_x_n_s_m, p.cda_x_m2, p), _drag(vs, p.b_y_n_s_m, p.cda_y_m2, p)
-    gf, gs = _ddrag(vf, p.b_x_n_s_m, p.cda_x_m2, p), _ddrag(vs, p.b_y_n_s_m, p.cda_y_m2, p)
     a = np.zeros((6, 6))
     a[0, 2] = a[1, 3] = 1.0
-    # ∂D_ned/∂v = R diag(gf, gs) Rᵀ
-    a[2, 2] = -(c * c * gf + s * s * gs) / m
-    a[2, 3] = a[3, 2] = -(c * s * (gf - gs)) / m
-    a[3, 3] = -(s * s * gf + c * c * gs) / m
-    a[2, 4] = -(fx - (c * df - s * ds)) / (m * m)                                   # mass coupling
-    a[3, 4] = -(fy - (s * df + c * ds)) / (m * m)
+    a[2, 2] = -_ddrag(vax, p.b_x_n_s_m, p.cda_x_m2, p) / m
+    a[3, 3] = -_ddrag(vay, p.b_y_n_s_m, p.cda_y_m2, p) / m
+    a[2, 4] = -(fx - _drag(vax, p.b_x_n_s_m, p.cda_x_m2, p)) / (m * m)              # mass coupling
+    a[3, 4] = -(fy - _drag(vay, p.b_y_n_s_m, p.cda_y_m2, p)) / (m * m)
     a[4, 2] = -p.alpha_kg_j * fx
     a[4, 3] = -p.beta_kg_j * fy
     a[4, 4] = -(p.theta1_kg_j * 1.5 * p.hover_coeff_w_kg15 * m ** 0.5 + p.inv_t_f_1_s)

@@ -61,7 +61,7 @@ def _run(p, rows, noise=True, fuel=True, seed=1, hook=None, **kw):
         force = force_from_attitude(r["mass"], *att, r["ad"])
         if hook is not None:
             pos, vel = hook(k, pos, vel)
-        e = est.step(pos, vel, force, r["pb"], r["fuel"] if (fuel or k == 0) else None, yaw_rad=att[2])
+        e = est.step(pos, vel, force, r["pb"], r["fuel"] if (fuel or k == 0) else None)
         if k:
             energy -= r["pb"] * DT                # P_b is the plant's mean over the step
         out["ev"].append(e.vel_m_s - r["vel"])

@@ -173,8 +173,8 @@ def test_nan_gaps(short_df):
 
 
 # ---------------------------------------------------------------------------------------------- end to end
-#: our vehicle flies with the nose held north, so that both drag axes are excited (a vehicle facing where it flies
-#: moves sideways only in its turns: its side drag is then poorly determined; docs/logtools.md, Heading)
+#: our vehicle flies with the nose held north: the model's drag axes are north/east (CAM §2.4), the plant's the
+#: airframe's, and they coincide only at that heading (docs/logtools.md, identify's limits)
 FIXED_HEADING = {"WP_YAW_BEHAVIOR": 0}
 
 

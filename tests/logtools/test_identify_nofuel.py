@@ -117,8 +117,8 @@ def plant_result(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("plant")
     log = tmp / "m1.bin"
-    # the heading held (WP_YAW_BEHAVIOR 0), so that both drag axes are excited: a vehicle facing where it flies
-    # moves sideways only in its turns, and its side drag is then poorly determined (docs/logtools.md, Heading)
+    # the heading held (WP_YAW_BEHAVIOR 0): the model's drag axes are north/east (CAM §2.4), the plant's the
+    # airframe's; they coincide only while the nose stays north (docs/logtools.md, identify's limits)
     parm = tmp / "fixed_heading.parm"
     parm.write_text("WP_YAW_BEHAVIOR 0\n")
     r = run("sitl", "run", "--mission", "M1", "--auto", "--speed", "max", "--duration", "400", "--seed", "1",

@@ -274,35 +274,6 @@ def test_hybrid_jacobians_match_finite_differences(k):
     _assert_close(b, fb)
 
 
-@pytest.mark.parametrize("k", range(6))
-def test_hybrid_jacobians_with_a_heading_match_finite_differences(k):
-    rng = np.random.default_rng(200 + k)
-    mp = dataclasses.replace(hybrid.model_params(), wind_x_m_s=rng.normal() * 3, wind_y_m_s=rng.normal() * 3)
-    x = np.array([5.0, -3.0, rng.uniform(-12, 12), rng.uniform(-12, 12), rng.uniform(0.5, 3.0), 4e5])
-    u = np.array([rng.normal() * 30, rng.normal() * 30, rng.uniform(50, 1500), rng.uniform(-7.0, 7.0)])
-    a, b = hybrid.jacobians(x, u, mp)
-    fa, fb = _fd_jacobians(lambda xx, uu: hybrid.f(xx, np.r_[uu, u[3]], mp), x, u[:3],
-                           [1e-3, 1e-3, 1e-5, 1e-5, 1e-5, 1.0], [1e-4, 1e-4, 1e-2])
-    _assert_close(a, fa)
-    _assert_close(b, fb)
-
-
-def test_hybrid_drag_acts_along_the_airframe_axes_as_the_plant_s():
-    """With a heading the drag is the airframe's (forward b_x, sideways b_y, the plant's convention, sitl.plant):
-    flying east nose-east is forward drag, flying east nose-north side drag; no heading is nose north."""
-    mp = dataclasses.replace(hybrid.model_params(), b_x_n_s_m=1.9, b_y_n_s_m=0.7)
-    m = mp.dry_mass_kg + 2.0
-    x = np.array([0.0, 0.0, 0.0, 3.0, 2.0, 0.0])                 # 3 m/s east, linear drag range
-    nose_east = hybrid.f(x, [0.0, 0.0, 0.0, math.pi / 2], mp)
-    nose_north = hybrid.f(x, [0.0, 0.0, 0.0, 0.0], mp)
-    assert nose_east[3] == pytest.approx(-1.9 * 3.0 / m, rel=1e-12) and abs(nose_east[2]) < 1e-12
-    assert nose_north[3] == pytest.approx(-0.7 * 3.0 / m, rel=1e-12)
-    np.testing.assert_array_equal(nose_north, hybrid.f(x, [0.0, 0.0, 0.0], mp))
-    # at 45°, the drag of an anisotropic airframe is not along the velocity (it pulls toward its stiffer axis)
-    diag = hybrid.f(x, [0.0, 0.0, 0.0, math.pi / 4], mp)
-    assert diag[2] < 0.0 and diag[3] == pytest.approx(-(1.9 + 0.7) / 2 * 3.0 / m, rel=1e-12)
-
-
 def test_state_layouts():
     assert THESIS.LABELS == ("x_m", "y_m", "vx_m_s", "vy_m_s", "f")
     assert HYBRID.LABELS[HYBRID.stores] == ("fuel_kg", "batt_energy_j")
