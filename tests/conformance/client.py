@@ -32,8 +32,10 @@ class Client:
     def __init__(self, port: int, speedup: float):
         self.port = port
         self.speedup = speedup
+        # mavutil's default dialect ("all", which holds ardupilotmega): a dialect= here would be set_dialect for
+        # the whole process, and later tests reading logs with mavutil would decode with it
         self.m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=GCS_SYSID,
-                                            source_component=GCS_COMPID, dialect="ardupilotmega")
+                                            source_component=GCS_COMPID)
         self.sim_s = 0.0                  # the vehicle's latest time_boot_ms, s
         self.last: dict[str, object] = {}  # latest message of each type from the autopilot
         self.texts: list[str] = []        # every STATUSTEXT, in order
