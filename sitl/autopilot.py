@@ -129,6 +129,10 @@ class ModeState:
     # mode's default, chosen on its first step
     yaw_mode: str | None = None
     yaw_goal_rad: float | None = None
+    #: AUTO on a waypoint leg: the bearing to the waypoint flown to, and, nearing a pass-through waypoint, the next
+    #: leg's bearing, turned to before the corner as ArduCopter's nose turns with its S-curve path; None: the path's
+    #: direction (the shaped velocity target)
+    yaw_wp_rad: float | None = None
     yaw_rate_cmd_rad_s: float = 0.0
     yaw_rate_rad_s: float = 0.0     # the shaped rate of yaw_target_rad
 
@@ -305,7 +309,9 @@ class Autopilot:
                 # AC_PosControl::calculate_yaw_and_rate_yaw: the path's direction once the velocity target exceeds
                 # 5 % of the horizontal speed limit; slower than that the last direction is kept
                 v = self._vel_shaped
-                if v is not None and math.hypot(v[0], v[1]) > 0.05 * p.speed_xy_m_s:
+                if ms.yaw_wp_rad is not None:
+                    ms.yaw_goal_rad = ms.yaw_wp_rad
+                elif v is not None and math.hypot(v[0], v[1]) > 0.05 * p.speed_xy_m_s:
                     ms.yaw_goal_rad = math.atan2(v[1], v[0])
                 if ms.yaw_goal_rad is not None:
                     goal = ms.yaw_goal_rad
@@ -479,12 +485,37 @@ class Autopilot:
             ms.hold_ned_m = goal
             self._next_item(ms)
         carry = 0.0
+        ms.yaw_wp_rad = None
+        if item.command == CMD_NAV_WAYPOINT and item.relative and ms.hold_until_s is None:
+            to_go = goal[:2] - state.pos_ned_m[:2]
+            ahead = self._turn_ahead(state, ms, goal[:2]) if pass_through else None
+            if ahead is not None:
+                ms.yaw_wp_rad = ahead
+            elif float(np.hypot(*to_go)) > 2.0 * p.wp_radius_m:    # close in, the bearing swings: the path's
+                ms.yaw_wp_rad = math.atan2(to_go[1], to_go[0])
         if pass_through and ms.hold_until_s is None:
             carry, v_corner = self._carry_m(ms, state.pos_ned_m[:2], goal[:2])
             d = float(np.hypot(*(goal[:2] - state.pos_ned_m[:2])))
             v_max = math.sqrt(v_corner ** 2 + 2.0 * p.accel_xy_m_s2 * d)
             speed = min(speed if speed is not None else p.speed_xy_m_s, v_max)
         return self.position_control(state, goal, dt_s=dt_s, speed_xy_m_s=speed, carry_m=carry)
+
+    def _turn_ahead(self, state, ms: ModeState, goal_xy) -> float | None:
+        """The next leg's bearing once the vehicle is within the distance it covers while turning to it (the turn at
+        ATC_SLEW_YAW plus the time to reach that rate at ATC_ACCEL_Y_MAX), else None."""
+        p = self.params
+        nxt = next((it for it in ms.mission[ms.mission_index + 1:] if it.command in NAV_COMMANDS), None)
+        if nxt is None or nxt.command != CMD_NAV_WAYPOINT or not nxt.relative:
+            return None
+        leg_out = np.array([nxt.north_m, nxt.east_m]) - np.asarray(goal_xy, float)
+        if float(np.hypot(*leg_out)) < 1e-6:
+            return None
+        bearing = math.atan2(leg_out[1], leg_out[0])
+        turn = abs(math.remainder(bearing - ms.yaw_target_rad, 2 * math.pi))
+        t_turn = turn / p.slew_yaw_rad_s + p.slew_yaw_rad_s / p.accel_yaw_rad_s2
+        speed = float(np.hypot(*state.vel_ned_m_s[:2]))
+        d = float(np.hypot(*(np.asarray(goal_xy, float) - state.pos_ned_m[:2])))
+        return bearing if d <= speed * t_turn else None
 
     def _carry_m(self, ms: ModeState, here_xy, goal_xy) -> float:
         """Distance the vehicle may run on past the current waypoint: the following pass-through legs, each
