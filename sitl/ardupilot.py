@@ -264,6 +264,7 @@ class ArduPilotSITL:
         self._thread: threading.Thread | None = None
         self.log_path: Path | None = None
         self.started_wall = None
+        self.mission_items = 0           # items uploaded (home included), once start() has uploaded a mission
 
     # ----------------------------------------------------------------------------------------------- set-up
     def _prepare_workdir(self) -> Path:

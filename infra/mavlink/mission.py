@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from infra.mavlink.commands import CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT
 from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_MISSION, LOCAL_FRAMES,
-                                  ned_to_global)
+                                  latlon_from_ne)
 
 MAX_MISSION_ITEMS = 700   # what our vehicle stores (ArduCopter's limit depends on its storage; 700 on SITL)
 
@@ -127,6 +127,6 @@ def wire_items(items, home, home_down_m: float = 0.0) -> list[MissionWireItem]:
             if not it.relative:
                 add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, z=home_down_m - it.down_m)
             else:
-                lat, lon, _ = ned_to_global(it.north_m, it.east_m, it.down_m, (lat0, lon0, alt0))
+                lat, lon = latlon_from_ne(it.north_m, it.east_m, lat0, lon0)   # ArduPilot's flat earth
                 add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, x=lat, y=lon, z=home_down_m - it.down_m)
     return out

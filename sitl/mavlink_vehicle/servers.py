@@ -14,9 +14,9 @@ import time
 
 from infra.mavlink.commands import (CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_LAND, CMD_NAV_LOITER_TIME,
                                     CMD_NAV_LOITER_UNLIM, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT)
-from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED, FRAME_MISSION,
-                                  GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES, latlon_from_ne, ne_from_latlon)
-from infra.mavlink.mission import MAX_MISSION_ITEMS, MissionItem
+from infra.mavlink.frames import (FRAME_LOCAL_NED, FRAME_MISSION, GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES,
+                                  ne_from_latlon)
+from infra.mavlink.mission import MAX_MISSION_ITEMS, MissionItem, wire_items
 from sitl.mavlink_vehicle.fields import int32, text_field
 from sitl.vehicle_params import INT_RANGES, PARAMS, plant_params
 
@@ -261,39 +261,11 @@ class MissionServer:
 
     def _raw_from_items(self, items) -> list[tuple]:
         """A preloaded mission (``sitl run --mission``) in the wire form a download returns, as ArduPilot stores
-        it: seq 0 home (global), NAV items in GLOBAL_RELATIVE_ALT_INT about home, a DO_CHANGE_SPEED before each
-        waypoint whose leg speed changes, DO_GRIPPER as a release (the inverse of :meth:`_to_item`)."""
-        raw: list[tuple] = []
+        it (:func:`infra.mavlink.mission.wire_items`, which ``sitl ardupilot`` uploads too; the inverse of
+        :meth:`_to_item`), as (seq, frame, command, autocontinue, p1..p4, x, y, z) rows."""
         home_down = float(self.ep.vehicle.ms.home_ned_m[2])
-        lat0, lon0, alt0 = self.ep.home
-        speed = None
-
-        def add(frame, cmd, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0.0, y=0.0, z=0.0):
-            raw.append((len(raw), frame, cmd, 1, float(p1), float(p2), float(p3), float(p4), x, y, float(z)))
-
-        for k, it in enumerate(items):
-            if k == 0:
-                add(FRAME_GLOBAL, it.command, x=lat0, y=lon0, z=alt0)
-                continue
-            if it.command == CMD_DO_GRIPPER:
-                add(FRAME_MISSION, it.command, p1=1.0, p2=it.hold_s)
-                continue
-            if it.command == CMD_DO_CHANGE_SPEED:
-                add(FRAME_MISSION, it.command, p1=1.0, p2=it.speed_m_s or -1.0, p3=-1.0)
-                speed = it.speed_m_s
-                continue
-            if it.command == CMD_NAV_TAKEOFF:
-                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, z=home_down - it.down_m)
-                continue
-            if it.speed_m_s is not None and it.speed_m_s != speed:
-                add(FRAME_MISSION, CMD_DO_CHANGE_SPEED, p1=1.0, p2=it.speed_m_s, p3=-1.0)
-                speed = it.speed_m_s
-            if not it.relative:
-                add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, z=home_down - it.down_m)
-                continue
-            lat, lon = latlon_from_ne(it.north_m, it.east_m, self.ep.home[0], self.ep.home[1])
-            add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, x=lat, y=lon, z=home_down - it.down_m)
-        return raw
+        return [(w.seq, w.frame, w.command, 1, w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z)
+                for w in wire_items(items, self.ep.home, home_down)]
 
     def _on_mission_request_list(self, link, msg) -> None:
         if not self.ep.for_us(msg):
