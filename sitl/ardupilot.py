@@ -219,11 +219,13 @@ class ArduPilotSITL:
     params : ``{NAME: value}`` loaded last (after ``params_files``); params_files : more ``.parm`` files.
     instance : ArduPilot's ``-I N``; SYSID_THISMAV = N + 1.
     isolate : "auto" (a network namespace when one can be made), "netns" (required) or "none".
+    serial_devices : ``{SERIAL port: device}`` replacing or adding to the generator's simulated devices, e.g.
+        ``{5: "uart:/dev/pts/7:115200"}`` for a device of ours on a pseudo-terminal in place of ``sim:loweheiser``.
     """
 
     def __init__(self, binary, out="udp:127.0.0.1:14550", generator: str = "loweheiser", mission: str | None = None,
                  seed: int = 0, speedup: float = 1.0, workdir=None, params: dict | None = None, params_files=(),
-                 instance: int = 0, home=HOME, isolate: str = "auto"):
+                 instance: int = 0, home=HOME, isolate: str = "auto", serial_devices: dict | None = None):
         self.binary = find_binary(binary)
         outs = [out] if isinstance(out, str) else list(out)
         if not outs or len(outs) > len(OUT_SERIALS):
@@ -255,6 +257,11 @@ class ArduPilotSITL:
         if isolate not in ("auto", "netns", "none"):
             raise ArduPilotError(f"isolate must be auto, netns or none, got {isolate!r}")
         self.isolate = isolate
+        self.serial_devices = dict(GENERATORS[generator][1])
+        for k, dev in (serial_devices or {}).items():
+            if int(k) in OUT_SERIALS[:len(self.outs)]:
+                raise ArduPilotError(f"SERIAL{k} is a MAVLink output here; give the device another port")
+            self.serial_devices[int(k)] = str(dev)
         self.workdir = None if workdir is None else Path(workdir)
         self.proc: subprocess.Popen | None = None
         self.bridges: list[_Bridge] = []
@@ -289,7 +296,7 @@ class ArduPilotSITL:
 
     def command(self) -> list[str]:
         """The firmware's command line (the pseudo-terminals must exist: after :meth:`start` made them)."""
-        files, serials = GENERATORS[self.generator]
+        files, _ = GENERATORS[self.generator]
         defaults = [PARAMS_DIR / f for f in BASE_PARAMS + files] + self.params_files + [self.workdir / "run.parm"]
         lat, lon, alt, hdg = self.home
         cmd = [str(self.binary), "--model", "hexa", "--speedup", f"{self.speedup:g}", "-I", str(self.instance),
@@ -297,7 +304,7 @@ class ArduPilotSITL:
                "--defaults", ",".join(str(p) for p in defaults)]
         for k, b in zip(OUT_SERIALS, self.bridges):
             cmd += [f"--serial{k}", f"uart:{b.path}:{UART_BAUD}"]
-        for k, dev in serials.items():
+        for k, dev in sorted(self.serial_devices.items()):
             cmd += [f"--serial{k}", dev]
         return cmd
 
