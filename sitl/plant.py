@@ -14,6 +14,11 @@ so the autopilot's integrators see the drag and wind like a real vehicle's. On t
 ``accel_ned_m_s2[2] >= g`` (zero thrust) to idle the rotors: a hover-thrust command on the ground costs hover power.
 Powers, currents and fuel flow in :class:`PlantState` are means over the last step (so Σ I·dt is the exact charge);
 voltages, rpm and kinematics are end-of-step values.
+
+The electrical side (bus, engine, governor, battery, fuel, cranking) is :class:`Powertrain`, shared with the
+rigid-body plant that answers ArduCopter's JSON backend (:mod:`sitl.json_physics`): it is stepped with the bus load
+in W and the commands (battery power setpoint or passive, engine run/idle/stop, governor rpm), one sub-step at a
+time, and knows nothing of the motion but that load.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from sitl.model.params import HybridParams, RPM_TO_RAD_S, WindParams, default
 from sitl.model.rotor import shaft_power_w
 from sitl.model.wind import DrydenWind
 
-__all__ = ["Command", "PlantState", "Plant"]
+__all__ = ["Command", "PlantState", "Plant", "Powertrain", "PowertrainOutput"]
 
 _TWO_PI = 2.0 * math.pi
 _ENGINE_STOPPED_RAD_S = 300.0 * RPM_TO_RAD_S    # below this a coasting engine is taken as stopped
@@ -82,31 +87,42 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-class Plant:
-    """Hybrid hexacopter plant. Starts landed at the origin, engine running at idle, rotors stopped."""
+@dataclass(frozen=True)
+class PowertrainOutput:
+    """Means over the last :meth:`Powertrain.step` (or plant step) of the powers, currents and fuel power, and the
+    end-of-step bus and battery voltages."""
 
-    internal_dt_s: float = 0.01
+    load_power_w: float
+    gen_power_w: float
+    batt_power_w: float
+    batt_current_a: float
+    gen_current_a: float
+    bus_voltage_v: float
+    batt_voltage_v: float
+    fuel_power_w: float
 
-    def __init__(self, params: HybridParams | None = None, seed: int = 0, wind: WindParams | None = None,
-                 soc0: float = 0.8, fuel_l0: float | None = None):
-        self.params = default() if params is None else params
-        p = self.params
-        self.wind_params = p.wind if wind is None else wind
-        self._wind = DrydenWind(self.wind_params, np.random.default_rng(seed))
-        self.t = 0.0
-        self.pn = self.pe = self.pd = 0.0
-        self.vn = self.ve = self.vd = 0.0
-        self.an = self.ae = self.ad = 0.0
-        self.roll = self.pitch = self.yaw = 0.0
-        self.thrust = 0.0
-        self.on_ground = True
+
+class Powertrain:
+    """Bus, engine, governor, battery ECM, fuel and cranking of the hybrid (sitl.model.powertrain integrated).
+
+    The state: ``soc``, ``v1`` (the RC branch voltage), ``ah`` (charge drawn), ``fuel_kg``, ``fuel_used_kg``,
+    ``omega`` (engine rad/s), ``omega_sp`` (governor setpoint after its slew), ``gov`` (governor state),
+    ``engine_on``, ``crank_left_s``; ``last`` the :class:`PowertrainOutput` of the last step. Starts with the engine
+    running at idle and the battery at rest at ``soc0``.
+
+    Two ways to step it: :meth:`step` (one sub-step of ``h`` seconds at a load), and :meth:`substeps`, the
+    coroutine :class:`Plant` drives (the set-up once per control step, then one ``send(load)`` per sub-step, the
+    sub-step's loop state kept in local variables: the plant's speed).
+    """
+
+    def __init__(self, params: HybridParams, soc0: float = 0.8, fuel_l0: float | None = None):
+        self.params = p = params
         self.soc = float(soc0)
         self.v1 = 0.0
         self.ah = 0.0
         fuel_l0 = p.fuel.tank_l if fuel_l0 is None else float(fuel_l0)
         self.fuel_kg = fuel_l0 * p.fuel.density_kg_l
         self.fuel_used_kg = 0.0
-        self.payload_kg = p.airframe.payload_kg
         self.engine_on = True
         self.omega = p.engine.idle_rpm * RPM_TO_RAD_S
         self.omega_sp = self.omega
@@ -114,143 +130,61 @@ class Plant:
         idle_torque = pt.generator_loss_w(0.0, self.omega, p.engine, p.generator) / self.omega
         self.gov = pt.GovernorState(idle_torque / p.engine.governor_ki_nm_rad, idle_torque)
         self.crank_left_s = 0.0
-        self.wind_ned = self._wind.mean.copy()
-        self._last = dict(load=0.0, gen=0.0, batt=0.0, i_b=0.0, i_g=0.0, v_bus=0.0, v_batt=0.0, fuel_w=0.0)
         e = pt.ocv_v(self.soc, p.battery)
-        self._last["v_bus"] = self._last["v_batt"] = e
-        self._state = self._make_state()
-
-    # ------------------------------------------------------------------------------------------------ public
-    @property
-    def state(self) -> PlantState:
-        return self._state
+        self.last = PowertrainOutput(0.0, 0.0, 0.0, 0.0, 0.0, e, e, 0.0)
 
     @property
-    def mass_kg(self) -> float:
-        return self.params.airframe.dry_mass_kg + self.payload_kg + self.fuel_kg
+    def throttle_pct(self) -> float:
+        """Engine torque as % of wide-open-throttle torque (0 with the engine off)."""
+        torque = self.gov.torque_nm if self.engine_on else 0.0
+        return max(0.0, min(100.0, 100.0 * torque / self.params.engine.wot_torque_nm))
 
-    def state_vector(self) -> np.ndarray:
-        """The integrated state in the layout sitl.model.state.PLANT."""
-        return np.array([self.pn, self.pe, self.pd, self.vn, self.ve, self.vd, self.roll, self.pitch, self.yaw,
-                         self.thrust, self.omega, self.gov.integral_rad, self.gov.torque_nm, self.soc, self.v1,
-                         self.fuel_kg, self.payload_kg])
+    def step(self, load_power_w: float, h_s: float, batt_power_setpoint_w: float | None = None,
+             engine: str = "run", governor_rpm: float | None = None) -> PowertrainOutput:
+        """Advance one sub-step of ``h_s`` at the bus load ``load_power_w`` (rotors and avionics; the cranking
+        power is added here while the engine cranks). ``batt_power_setpoint_w`` None = passive bus."""
+        co = self.substeps(batt_power_setpoint_w, engine, governor_rpm, h_s)
+        next(co)
+        co.send(float(load_power_w))
+        try:
+            co.send(None)
+        except StopIteration:
+            pass
+        return self.last
 
-    def step(self, cmd: Command, dt_s: float) -> PlantState:
-        """Advance by dt_s holding ``cmd``; returns the new state."""
-        if dt_s <= 0.0:
-            return self._state
+    def substeps(self, batt_power_setpoint_w: float | None, engine: str, governor_rpm: float | None, h: float):
+        """Coroutine over the sub-steps of one control step: applies the engine mode at once, then yields the fuel
+        mass (kg) before each sub-step; send each sub-step's bus load (W), then None to end (means into ``last``)."""
         p = self.params
-        ap, ep, gp, bp, fp = p.airframe, p.engine, p.generator, p.battery, p.fuel
-        n = max(1, int(math.ceil(dt_s / self.internal_dt_s - 1e-9)))
-        h = dt_s / n
-        g = GRAVITY_M_S2
-
-        # --- once per call: wind, payload, engine mode, desired attitude
-        airspeed = math.sqrt((self.vn - self.wind_ned[0]) ** 2 + (self.ve - self.wind_ned[1]) ** 2
-                             + (self.vd - self.wind_ned[2]) ** 2)
-        self.wind_ned = self._wind.step(dt_s, airspeed, -self.pd)
-        wn, we, wd = (float(v) for v in self.wind_ned)
-        if cmd.release_payload:
-            self.payload_kg = 0.0
-        self._engine_mode(cmd)
-
-        ax_c, ay_c, az_c = (float(v) for v in cmd.accel_ned_m_s2)
-        fz = az_c - g                                   # specific thrust needed, down component (< 0 = up)
-        if fz > -1e-6:
-            fz, fx, fy, idle_rotors = 0.0, 0.0, 0.0, True
-        else:
-            idle_rotors = False
-            fx, fy = ax_c, ay_c
-            fh = math.hypot(fx, fy)
-            fh_max = -fz * math.tan(ap.max_tilt_rad)
-            if fh > fh_max:                             # tilt limit: keep the vertical, cut the horizontal
-                fx, fy = fx * fh_max / fh, fy * fh_max / fh
-        cy0, sy0 = math.cos(self.yaw), math.sin(self.yaw)
-        f_fwd, f_rgt = cy0 * fx + sy0 * fy, -sy0 * fx + cy0 * fy
-        if idle_rotors:
-            pitch_d = roll_d = 0.0
-        else:
-            pitch_d = math.atan2(-f_fwd, -fz)
-            roll_d = math.atan2(f_rgt * math.cos(pitch_d), -fz)
-        k_att = 1.0 - math.exp(-h / ap.attitude_time_constant_s)
-        k_yaw = 1.0 - math.exp(-h / ap.yaw_time_constant_s)
-        yaw_c = float(cmd.yaw_rad)
-
-        passive = cmd.batt_power_setpoint_w is None
-        p_b_cmd = 0.0 if passive else float(cmd.batt_power_setpoint_w)
+        ep, gp, bp, fp = p.engine, p.generator, p.battery, p.fuel
+        self._engine_mode(engine)
+        passive = batt_power_setpoint_w is None
+        p_b_cmd = 0.0 if passive else float(batt_power_setpoint_w)
         p_b_bus_cmd = p_b_cmd * p.bus.converter_eff if p_b_cmd > 0.0 else p_b_cmd / p.bus.converter_eff
         active_rect = gp.rectifier == "active"
-        v_bus, i_g_prev = self._last["v_bus"], self._last["i_g"]
-        if cmd.engine == "idle":
+        v_bus, i_g_prev = self.last.bus_voltage_v, self.last.gen_current_a
+        if engine == "idle":
             target = ep.idle_rpm * RPM_TO_RAD_S
-        elif cmd.governor_rpm is not None:
-            target = float(cmd.governor_rpm) * RPM_TO_RAD_S
+        elif governor_rpm is not None:
+            target = float(governor_rpm) * RPM_TO_RAD_S
         else:
             target = None                               # the schedule, evaluated on the shaft load below
         slew = ep.setpoint_slew_rpm_s * RPM_TO_RAD_S * h
         a_batt = math.exp(-h / bp.tau1_s)
         q_as = 3600.0 * bp.capacity_ah
         crank_w = ep.cranking_energy_j / ep.cranking_time_s
-        m_dry = ap.dry_mass_kg
         lhv = fp.lhv_j_kg
-        bx, by, bz = ap.drag_b_x_n_s_m, ap.drag_b_y_n_s_m, ap.drag_b_z_n_s_m
-        cdx, cdy, rho = ap.drag_cda_x_m2, ap.drag_cda_y_m2, ap.air_density_kg_m3
-        vlo, vhi = ap.drag_blend_lo_m_s, ap.drag_blend_hi_m_s
-        t_max = ap.max_thrust_n
 
-        pn, pe, pd, vn, ve, vd = self.pn, self.pe, self.pd, self.vn, self.ve, self.vd
-        roll, pitch, yaw = self.roll, self.pitch, self.yaw
         soc, v1, ah, fuel_kg, omega, gov = self.soc, self.v1, self.ah, self.fuel_kg, self.omega, self.gov
         omega_sp = self.omega_sp
-        on_ground = self.on_ground
-        an = ae = adn = 0.0
-        thrust = 0.0
+        n = 0
         sum_load = sum_gen = sum_batt = sum_ib = sum_ig = sum_fuel = 0.0
         sol = None
-        for _ in range(n):
-            m = m_dry + self.payload_kg + fuel_kg
-            # attitude: first-order response (AirframeParams.attitude_time_constant_s)
-            roll += k_att * (roll_d - roll)
-            pitch += k_att * (pitch_d - pitch)
-            yaw = _wrap(yaw + k_yaw * _wrap(yaw_c - yaw))
-            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            tilt_c = cr * cp
-            thrust = 0.0 if idle_rotors else m * (-fz) / tilt_c      # hold the commanded vertical
-            if thrust > t_max:
-                thrust = t_max
-            # body z in NED (third column of R_ZYX), thrust along −z: as airframe.horizontal_force_from_attitude
-            zx = cy * sp * cr + sy * sr
-            zy = sy * sp * cr - cy * sr
-            ftn, fte, ftd = -thrust * zx, -thrust * zy, -thrust * tilt_c
-            van, vae, vad = vn - wn, ve - we, vd - wd
-            vf, vr = cy * van + sy * vae, -sy * van + cy * vae           # drag acts in the heading frame
-            dfw = drag_axis_n(vf, bx, cdx, rho, vlo, vhi)
-            drt = drag_axis_n(vr, by, cdy, rho, vlo, vhi)
-            an = (ftn - (cy * dfw - sy * drt)) / m
-            ae = (fte - (sy * dfw + cy * drt)) / m
-            adn = (ftd - bz * vad) / m + g
-            if on_ground:
-                if -ftd > m * g:
-                    on_ground = False
-                else:
-                    an = ae = adn = 0.0
-                    vn = ve = vd = 0.0
-            if not on_ground:
-                vn += an * h
-                ve += ae * h
-                vd += adn * h
-                pn += vn * h
-                pe += ve * h
-                pd += vd * h
-                if pd > 0.0 and vd >= 0.0:                                # touchdown
-                    pd = 0.0
-                    vn = ve = vd = 0.0
-                    on_ground = True
-            # rotor power at the current mass and air-relative velocity (CAM §3.2)
-            work = ftn * van + fte * vae + ftd * vad
-            shaft = shaft_power_w(thrust, math.sqrt(van * van + vae * vae), work, ap) if thrust > 0.0 else 0.0
-            p_load = shaft / ap.eta_motor_esc + ap.avionics_power_w
+        while True:
+            p_load = yield fuel_kg
+            if p_load is None:
+                break
+            n += 1
             if self.crank_left_s > 0.0:
                 p_load += crank_w
             # bus
@@ -307,27 +241,19 @@ class Plant:
             sum_fuel += fuel_w
         if not self.engine_on and omega < _ENGINE_STOPPED_RAD_S:
             omega = 0.0
-
-        self.pn, self.pe, self.pd, self.vn, self.ve, self.vd = pn, pe, pd, vn, ve, vd
-        self.an, self.ae, self.ad = an, ae, adn
-        self.roll, self.pitch, self.yaw, self.thrust = roll, pitch, yaw, thrust
         self.soc, self.v1, self.ah, self.fuel_kg, self.omega, self.gov = soc, v1, ah, fuel_kg, omega, gov
         self.omega_sp = omega_sp
-        self.on_ground = on_ground
-        self.t += dt_s
-        inv = 1.0 / n
-        self._last = dict(load=sum_load * inv, gen=sum_gen * inv, batt=sum_batt * inv, i_b=sum_ib * inv,
-                          i_g=sum_ig * inv, v_bus=sol.v_bus_v, v_batt=sol.v_batt_v, fuel_w=sum_fuel * inv)
-        self._state = self._make_state()
-        return self._state
+        if n:
+            inv = 1.0 / n
+            self.last = PowertrainOutput(sum_load * inv, sum_gen * inv, sum_batt * inv, sum_ib * inv, sum_ig * inv,
+                                         sol.v_bus_v, sol.v_batt_v, sum_fuel * inv)
 
-    # ----------------------------------------------------------------------------------------------- internals
-    def _engine_mode(self, cmd: Command) -> None:
+    def _engine_mode(self, engine: str) -> None:
         ep = self.params.engine
-        if cmd.engine == "stop":
+        if engine == "stop":
             self.engine_on = False
             self.crank_left_s = 0.0
-        elif cmd.engine in ("run", "idle"):
+        elif engine in ("run", "idle"):
             if not self.engine_on and self.crank_left_s <= 0.0 and self.fuel_kg > 0.0:
                 # restart: a lump of fuel now (LIMITS: 10 kJ) and the cranking energy from the bus
                 lump = min(ep.restart_fuel_j / self.params.fuel.lhv_j_kg, self.fuel_kg)
@@ -335,7 +261,7 @@ class Plant:
                 self.fuel_used_kg += lump
                 self.crank_left_s = ep.cranking_time_s
         else:
-            raise ValueError(f"Command.engine must be 'run', 'idle' or 'stop', not {cmd.engine!r}")
+            raise ValueError(f"Command.engine must be 'run', 'idle' or 'stop', not {engine!r}")
 
     def _finish_crank(self) -> None:
         ep, gp = self.params.engine, self.params.generator
@@ -345,20 +271,183 @@ class Plant:
         idle_torque = pt.generator_loss_w(0.0, self.omega, ep, gp) / self.omega
         self.gov = pt.GovernorState(idle_torque / ep.governor_ki_nm_rad, idle_torque)
 
+
+class Plant:
+    """Hybrid hexacopter plant. Starts landed at the origin, engine running at idle, rotors stopped."""
+
+    internal_dt_s: float = 0.01
+
+    def __init__(self, params: HybridParams | None = None, seed: int = 0, wind: WindParams | None = None,
+                 soc0: float = 0.8, fuel_l0: float | None = None):
+        self.params = default() if params is None else params
+        p = self.params
+        self.wind_params = p.wind if wind is None else wind
+        self._wind = DrydenWind(self.wind_params, np.random.default_rng(seed))
+        self.t = 0.0
+        self.pn = self.pe = self.pd = 0.0
+        self.vn = self.ve = self.vd = 0.0
+        self.an = self.ae = self.ad = 0.0
+        self.roll = self.pitch = self.yaw = 0.0
+        self.thrust = 0.0
+        self.on_ground = True
+        self.payload_kg = p.airframe.payload_kg
+        self.powertrain = Powertrain(p, soc0, fuel_l0)
+        self.wind_ned = self._wind.mean.copy()
+        self._state = self._make_state()
+
+    # the powertrain's state, read through the plant (as before the split)
+    soc = property(lambda self: self.powertrain.soc)
+    v1 = property(lambda self: self.powertrain.v1)
+    ah = property(lambda self: self.powertrain.ah)
+    fuel_kg = property(lambda self: self.powertrain.fuel_kg)
+    fuel_used_kg = property(lambda self: self.powertrain.fuel_used_kg)
+    omega = property(lambda self: self.powertrain.omega)
+    omega_sp = property(lambda self: self.powertrain.omega_sp)
+    gov = property(lambda self: self.powertrain.gov)
+    engine_on = property(lambda self: self.powertrain.engine_on)
+    crank_left_s = property(lambda self: self.powertrain.crank_left_s)
+
+    # ------------------------------------------------------------------------------------------------ public
+    @property
+    def state(self) -> PlantState:
+        return self._state
+
+    @property
+    def mass_kg(self) -> float:
+        return self.params.airframe.dry_mass_kg + self.payload_kg + self.powertrain.fuel_kg
+
+    def state_vector(self) -> np.ndarray:
+        """The integrated state in the layout sitl.model.state.PLANT."""
+        w = self.powertrain
+        return np.array([self.pn, self.pe, self.pd, self.vn, self.ve, self.vd, self.roll, self.pitch, self.yaw,
+                         self.thrust, w.omega, w.gov.integral_rad, w.gov.torque_nm, w.soc, w.v1,
+                         w.fuel_kg, self.payload_kg])
+
+    def step(self, cmd: Command, dt_s: float) -> PlantState:
+        """Advance by dt_s holding ``cmd``; returns the new state."""
+        if dt_s <= 0.0:
+            return self._state
+        p = self.params
+        ap = p.airframe
+        n = max(1, int(math.ceil(dt_s / self.internal_dt_s - 1e-9)))
+        h = dt_s / n
+        g = GRAVITY_M_S2
+
+        # --- once per call: wind, payload, engine mode, desired attitude
+        airspeed = math.sqrt((self.vn - self.wind_ned[0]) ** 2 + (self.ve - self.wind_ned[1]) ** 2
+                             + (self.vd - self.wind_ned[2]) ** 2)
+        self.wind_ned = self._wind.step(dt_s, airspeed, -self.pd)
+        wn, we, wd = (float(v) for v in self.wind_ned)
+        if cmd.release_payload:
+            self.payload_kg = 0.0
+        power = self.powertrain.substeps(cmd.batt_power_setpoint_w, cmd.engine, cmd.governor_rpm, h)
+        fuel_kg = next(power)                           # the engine mode applies now (a restart's fuel lump)
+
+        ax_c, ay_c, az_c = (float(v) for v in cmd.accel_ned_m_s2)
+        fz = az_c - g                                   # specific thrust needed, down component (< 0 = up)
+        if fz > -1e-6:
+            fz, fx, fy, idle_rotors = 0.0, 0.0, 0.0, True
+        else:
+            idle_rotors = False
+            fx, fy = ax_c, ay_c
+            fh = math.hypot(fx, fy)
+            fh_max = -fz * math.tan(ap.max_tilt_rad)
+            if fh > fh_max:                             # tilt limit: keep the vertical, cut the horizontal
+                fx, fy = fx * fh_max / fh, fy * fh_max / fh
+        cy0, sy0 = math.cos(self.yaw), math.sin(self.yaw)
+        f_fwd, f_rgt = cy0 * fx + sy0 * fy, -sy0 * fx + cy0 * fy
+        if idle_rotors:
+            pitch_d = roll_d = 0.0
+        else:
+            pitch_d = math.atan2(-f_fwd, -fz)
+            roll_d = math.atan2(f_rgt * math.cos(pitch_d), -fz)
+        k_att = 1.0 - math.exp(-h / ap.attitude_time_constant_s)
+        k_yaw = 1.0 - math.exp(-h / ap.yaw_time_constant_s)
+        yaw_c = float(cmd.yaw_rad)
+
+        m_dry = ap.dry_mass_kg
+        bx, by, bz = ap.drag_b_x_n_s_m, ap.drag_b_y_n_s_m, ap.drag_b_z_n_s_m
+        cdx, cdy, rho = ap.drag_cda_x_m2, ap.drag_cda_y_m2, ap.air_density_kg_m3
+        vlo, vhi = ap.drag_blend_lo_m_s, ap.drag_blend_hi_m_s
+        t_max = ap.max_thrust_n
+
+        pn, pe, pd, vn, ve, vd = self.pn, self.pe, self.pd, self.vn, self.ve, self.vd
+        roll, pitch, yaw = self.roll, self.pitch, self.yaw
+        on_ground = self.on_ground
+        an = ae = adn = 0.0
+        thrust = 0.0
+        for _ in range(n):
+            m = m_dry + self.payload_kg + fuel_kg
+            # attitude: first-order response (AirframeParams.attitude_time_constant_s)
+            roll += k_att * (roll_d - roll)
+            pitch += k_att * (pitch_d - pitch)
+            yaw = _wrap(yaw + k_yaw * _wrap(yaw_c - yaw))
+            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            tilt_c = cr * cp
+            thrust = 0.0 if idle_rotors else m * (-fz) / tilt_c      # hold the commanded vertical
+            if thrust > t_max:
+                thrust = t_max
+            # body z in NED (third column of R_ZYX), thrust along −z: as airframe.horizontal_force_from_attitude
+            zx = cy * sp * cr + sy * sr
+            zy = sy * sp * cr - cy * sr
+            ftn, fte, ftd = -thrust * zx, -thrust * zy, -thrust * tilt_c
+            van, vae, vad = vn - wn, ve - we, vd - wd
+            vf, vr = cy * van + sy * vae, -sy * van + cy * vae           # drag acts in the heading frame
+            dfw = drag_axis_n(vf, bx, cdx, rho, vlo, vhi)
+            drt = drag_axis_n(vr, by, cdy, rho, vlo, vhi)
+            an = (ftn - (cy * dfw - sy * drt)) / m
+            ae = (fte - (sy * dfw + cy * drt)) / m
+            adn = (ftd - bz * vad) / m + g
+            if on_ground:
+                if -ftd > m * g:
+                    on_ground = False
+                else:
+                    an = ae = adn = 0.0
+                    vn = ve = vd = 0.0
+            if not on_ground:
+                vn += an * h
+                ve += ae * h
+                vd += adn * h
+                pn += vn * h
+                pe += ve * h
+                pd += vd * h
+                if pd > 0.0 and vd >= 0.0:                                # touchdown
+                    pd = 0.0
+                    vn = ve = vd = 0.0
+                    on_ground = True
+            # rotor power at the current mass and air-relative velocity (CAM §3.2)
+            work = ftn * van + fte * vae + ftd * vad
+            shaft = shaft_power_w(thrust, math.sqrt(van * van + vae * vae), work, ap) if thrust > 0.0 else 0.0
+            fuel_kg = power.send(shaft / ap.eta_motor_esc + ap.avionics_power_w)
+        try:
+            power.send(None)
+        except StopIteration:
+            pass
+
+        self.pn, self.pe, self.pd, self.vn, self.ve, self.vd = pn, pe, pd, vn, ve, vd
+        self.an, self.ae, self.ad = an, ae, adn
+        self.roll, self.pitch, self.yaw, self.thrust = roll, pitch, yaw, thrust
+        self.on_ground = on_ground
+        self.t += dt_s
+        self._state = self._make_state()
+        return self._state
+
+    # ----------------------------------------------------------------------------------------------- internals
     def _make_state(self) -> PlantState:
         p = self.params
         rho_f = p.fuel.density_kg_l
-        last = self._last
-        torque = self.gov.torque_nm if self.engine_on else 0.0
+        w = self.powertrain
+        last = w.last
         return PlantState(
             time_s=self.t, pos_ned_m=np.array([self.pn, self.pe, self.pd]),
             vel_ned_m_s=np.array([self.vn, self.ve, self.vd]), accel_ned_m_s2=np.array([self.an, self.ae, self.ad]),
             roll_rad=self.roll, pitch_rad=self.pitch, yaw_rad=self.yaw, thrust_n=self.thrust, mass_kg=self.mass_kg,
-            on_ground=self.on_ground, load_power_w=last["load"], gen_power_w=last["gen"], batt_power_w=last["batt"],
-            bus_voltage_v=last["v_bus"], batt_voltage_v=last["v_batt"], batt_current_a=last["i_b"],
-            gen_current_a=last["i_g"], soc=self.soc, batt_consumed_ah=self.ah,
-            engine_rpm=self.omega / RPM_TO_RAD_S, engine_on=self.engine_on,
-            throttle_pct=max(0.0, min(100.0, 100.0 * torque / p.engine.wot_torque_nm)),
-            fuel_l=self.fuel_kg / rho_f, fuel_used_l=self.fuel_used_kg / rho_f,
-            fuel_flow_l_h=pt.fuel_rate_l_h(last["fuel_w"], p.fuel), fuel_capacity_l=p.fuel.tank_l,
+            on_ground=self.on_ground, load_power_w=last.load_power_w, gen_power_w=last.gen_power_w,
+            batt_power_w=last.batt_power_w, bus_voltage_v=last.bus_voltage_v, batt_voltage_v=last.batt_voltage_v,
+            batt_current_a=last.batt_current_a, gen_current_a=last.gen_current_a, soc=w.soc,
+            batt_consumed_ah=w.ah, engine_rpm=w.omega / RPM_TO_RAD_S, engine_on=w.engine_on,
+            throttle_pct=w.throttle_pct,
+            fuel_l=w.fuel_kg / rho_f, fuel_used_l=w.fuel_used_kg / rho_f,
+            fuel_flow_l_h=pt.fuel_rate_l_h(last.fuel_power_w, p.fuel), fuel_capacity_l=p.fuel.tank_l,
             wind_ned_m_s=np.array(self.wind_ned, float), payload_kg=self.payload_kg)
