@@ -1,0 +1,730 @@
+"""Fuel-optimal speed planning along a mission's fixed path, the genset schedule that goes with it, and a bound.
+
+Pure functions (numpy/scipy, no I/O): :mod:`companion.cli` reads and writes the files (``companion plan``).
+
+**What is planned.** The path is the user's: its waypoints, holds and payload drop stay. What is planned is how it
+is flown: one ground speed per leg (what a DO_CHANGE_SPEED before each waypoint, or the time-parameterised
+reference of :mod:`sitl.model.missions`, expresses), and on the speed profile that results the generator and
+battery schedule (generator power, battery power, SOC; on a variable-speed genset the engine speed and torque its
+governor schedule gives for that power).
+
+**The model (one model, nothing re-derived).** A leg flown at ground speed v along its unit direction u in a mean
+wind w has the air velocity v u − w; its electrical load is :func:`sitl.model.rotor.load_power_w` at the mass then
+(full tank at take-off, the fuel burnt so far, the payload gone after the drop), in the heading frame (the plant
+turns its drag with the nose, which faces the leg: :mod:`companion.evaluate`'s yaw rule), with the mean centripetal
+acceleration of the leg's end turns. Fuel power is :func:`sitl.model.powertrain.steady_fuel_power_w` of that load
+(generator follows the load: the battery idles in the speed plan). A change of speed at a waypoint costs (or, when
+slowing, returns) the kinetic energy ½m(v₂² − v₁²) through the motors (η_motor+ESC) at the marginal fuel price F'
+of the leg it happens on: the rotor model's thrust-work term T⃗·v⃗ (CAM §3.2) above the shaft floor.
+
+**Method: dynamic programming over legs × speed.** The decision is one speed per leg from a grid (0.25 m/s, plus
+each leg's nominal speed), the stage is the leg, the state the speed the previous leg was flown at: the coupling
+between legs (kinetic energy, the acceleration limit between consecutive speeds) is first order in the previous
+speed, so the layered shortest path over (leg, speed) is the exact optimum on the grid, O(legs × grid²)
+(Bellman; the per-leg structure is why DP and not a generic NLP: the constraint set is a chain, the cost
+separable up to neighbours). The SOC does not enter the speed DP: with the engine always on and a convex fuel map,
+the charge-sustaining battery's best use is smoothing (LIMITS: 0.02-0.5 %), which the genset schedule does
+afterwards on the 1-s profile with the clairvoyant LP (:func:`companion.optimal.optimal_dispatch_lp`, the exact
+optimum for a convex map, CAM §5.5).
+
+Limits: ground speed within [min, max] (max WPNAV_SPEED's 20 m/s); the acceleration between consecutive legs
+|v₂² − v₁²| ≤ 2 a L over the leg it happens on (a = the autopilot's WPNAV_ACCEL, 2.5 m/s²); in the turns the
+centripetal v²θ/L ≤ a fraction of it; steady tilt at the airspeed plus a gust margin (k σ_u of the Dryden model
+at the mission's altitude and turbulence) within a fraction of the airframe's tilt limit; climb and descent rates
+of the autopilot; the leg's load at the mean airspeed within the generator rating and at the gust airspeed within
+rating plus battery discharge power; SOC window and C-rates in the genset LP. A leg's nominal speed is always
+allowed (the plan can always fly the mission as given). Vertical legs (more climb than run) keep their speed.
+
+Time rule: free (minimum fuel), a price of time (fuel + μ·time, μ in litres per hour), or a deadline (the smallest
+price whose plan arrives in time, by bisection: the plan's duration is monotone in μ; Lagrangian relaxation of the
+duration constraint, exact up to the duality gap of the grid, which shows as a plan that arrives a little early).
+
+**The bound.** A lower bound on the fuel of any flight over the same decisions, by a second method: a finer speed
+DP (0.05 m/s) on the same leg model, then on its 1-s load profile the LP with (a) the lower envelope of the engine's
+fuel over every speed the genset can run at (fixed: rated only; variable: floor..rated), as a convex piecewise-linear
+curve shifted down to lie on or below it everywhere, (b) a lossless battery (converter and cell efficiency 1).
+Why it bounds the governor's transients: at every instant the plant burns ``engine_fuel_power_w(T, ω)``, which is
+≥ the envelope at the shaft power Tω whatever the speed the governor is at; the shaft energy exceeds the electrical
+one by the generator's losses (in the envelope) plus the engine's kinetic energy change (≤ ½Jω_n² ≈ 1 kJ); the
+envelope is convex, so the 1-s means the LP plans on understate the fuel (Jensen); the lossless battery makes every
+dispatch cheaper than the plant's. What it is not: a bound over load models other than this one (it is the same
+load model as the planner's; the flown load differs by the tracking transients, ≈ +1 % on M1), nor jointly over
+speed and dispatch (the speeds are the fine DP's). The gap = planner's predicted fuel over the bound − 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from companion import optimal as opt
+from sitl.model import missions as ms
+from sitl.model import powertrain as pt
+from sitl.model.airframe import drag_axis_n
+from sitl.model.constants import GRAVITY_M_S2
+from sitl.model.params import HybridParams
+from sitl.model.rotor import load_power_w
+from sitl.model.wind import dryden_scales
+
+__all__ = ["PlanLimits", "PlanError", "Leg", "legs_of", "SpeedPlan", "plan_speeds", "predict_profile",
+           "Profile", "genset_schedule", "lower_fuel_pwl", "plan", "Plan", "planned_mission", "plan_to_dict",
+           "plan_from_dict", "nominal_mission", "PLAN_FORMAT", "gust_margin_m_s"]
+
+PLAN_FORMAT = "hybrid-uav-plan/1"
+PROFILE_DT_S = 1.0
+FINE_DT_S = 0.1
+END_HOVER_S = 10.0          # as sitl.model.missions: the flight ends 10 s after its last waypoint
+L_H_PER_KG_S = 3600.0
+
+
+class PlanError(ValueError):
+    """The plan cannot be made (an impossible deadline, limits that forbid every speed); the message says why."""
+
+
+@dataclass(frozen=True)
+class PlanLimits:
+    """The planner's limits (defaults: ArduCopter's waypoint navigation as :mod:`sitl.autopilot` models it)."""
+
+    min_speed_m_s: float = 0.5
+    max_speed_m_s: float = 20.0          # WPNAV_SPEED's upper end (2000 cm/s)
+    accel_m_s2: float = 2.5              # WPNAV_ACCEL 250 cm/s², the autopilot's target shaping
+    turn_accel_frac: float = 0.8         # centripetal ≤ this × accel_m_s2 (room for the tracking loop)
+    tilt_frac: float = 0.8               # steady tilt at the gust airspeed ≤ this × the airframe's max tilt
+    gust_sigma: float = 2.0              # gust margin, in σ_u of the Dryden model
+    climb_m_s: float = 2.5               # WPNAV_SPEED_UP
+    descent_m_s: float = 1.5             # WPNAV_SPEED_DN
+    speed_step_m_s: float = 0.1          # the planner's grid
+    segment_m: float = 10.0              # distance step: legs longer than this get a speed per step
+    step_dv_m_s: float = 2.0             # largest speed step between consecutive pieces (the reference jumps by it)
+    track_accel_frac: float = 0.8        # speed changes at ≤ this × accel_m_s2 (the cascade keeps up)
+    bound_step_m_s: float = 0.025        # the bound's (finer) grid
+
+
+class Leg(NamedTuple):
+    """A piece of the path flown at one speed: a whole leg of the mission, or a distance step of a long one."""
+
+    length_m: float
+    horizontal_m: float
+    climb_m: float              # up > 0
+    unit_ned: tuple             # (3,) direction
+    heading_rad: float          # the leg's horizontal direction (the nose faces it)
+    hold_s: float               # hover at the piece's end (the mission leg's hold, on its last piece)
+    nominal_m_s: float
+    fixed: bool                 # the speed is kept (vertical legs, zero-length legs)
+    turn_in_rad: float          # horizontal direction change at the mission leg's start (0 after a hold)
+    turn_out_rad: float         # at its end (0 before a hold or at the end)
+    leg_length_m: float         # the mission leg's length (turn radius and mean centripetal acceleration)
+    end_ned: tuple              # the piece's end point
+    source: int                 # the mission waypoint the piece's leg ends at
+    first: bool                 # the first piece of its leg (a turn comes before it)
+    last: bool                  # the last piece (a turn or hold comes after it)
+    turn_len_in_m: float        # the shorter of the two legs meeting at the turn before / after (its radius scale)
+    turn_len_out_m: float
+
+
+def legs_of(mission: ms.Mission, segment_m: float | None = None) -> list[Leg]:
+    """The mission's legs (leg k ends at waypoint k; leg 0 starts at the origin on the ground), each free leg longer
+    than ``segment_m`` cut into equal distance steps no longer than it (the planner's speed profile along a leg)."""
+    pts = [np.zeros(3)] + [np.array([w.north_m, w.east_m, w.down_m]) for w in mission.waypoints]
+    raw = []
+    for k, w in enumerate(mission.waypoints):
+        d = pts[k + 1] - pts[k]
+        length = float(np.linalg.norm(d))
+        horiz = float(math.hypot(d[0], d[1]))
+        u = d / length if length > 0 else np.zeros(3)
+        raw.append((length, horiz, float(-d[2]), tuple(float(x) for x in u),
+                    math.atan2(d[1], d[0]) if horiz > 1e-9 else float("nan"), float(w.hold_s), float(w.speed_m_s)))
+
+    def turn(a, b):
+        if not (math.isfinite(a) and math.isfinite(b)):
+            return 0.0
+        return abs((b - a + math.pi) % (2.0 * math.pi) - math.pi)
+    legs = []
+    for k, (length, horiz, climb, u, hdg, hold, v) in enumerate(raw):
+        t_in = 0.0 if k == 0 or raw[k - 1][5] > 0.0 else turn(raw[k - 1][4], hdg)
+        t_out = 0.0 if k + 1 >= len(raw) or hold > 0.0 else turn(hdg, raw[k + 1][4])
+        l_in = min(length, raw[k - 1][0]) if k > 0 else length
+        l_out = min(length, raw[k + 1][0]) if k + 1 < len(raw) else length
+        fixed = length <= 1e-9 or abs(climb) > horiz
+        n_pieces = 1
+        if segment_m is not None and not fixed and length > segment_m:
+            n_pieces = int(math.ceil(length / segment_m))
+        for j in range(n_pieces):
+            end = pts[k] + (pts[k + 1] - pts[k]) * (j + 1) / n_pieces
+            legs.append(Leg(length / n_pieces, horiz / n_pieces, climb / n_pieces, u, hdg,
+                            hold if j == n_pieces - 1 else 0.0, v, fixed, t_in, t_out, length,
+                            tuple(float(x) for x in end), k, j == 0, j == n_pieces - 1, l_in, l_out))
+    return legs
+
+
+def gust_margin_m_s(mission: ms.Mission, limits: PlanLimits) -> float:
+    """k σ_u of the Dryden model at the mission's altitude and turbulence (CAM §3.6), m/s."""
+    if mission.wind.w20_kt <= 0.0:
+        return 0.0
+    return limits.gust_sigma * dryden_scales(mission.altitude_m, mission.wind.w20_kt)[3]
+
+
+# ------------------------------------------------------------------------------------------------- leg model
+def _fuel_table(params: HybridParams, p_max_w: float, n: int = 601):
+    xs = np.linspace(0.0, p_max_w, n)
+    fs = np.array([pt.steady_fuel_power_w(float(x), params) for x in xs])
+    return xs, fs
+
+
+def _leg_power_w(leg: Leg, v: float, mass_kg: float, wind, params: HybridParams, extra_air_m_s: float = 0.0):
+    """The leg's electrical load at ground speed v (heading frame, mean centripetal acceleration), W, and the
+    air-relative speed."""
+    u = np.asarray(leg.unit_ned)
+    va = v * u - wind
+    c, s = (math.cos(leg.heading_rad), math.sin(leg.heading_rad)) if math.isfinite(leg.heading_rad) else (1.0, 0.0)
+    vb = np.array([c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]])
+    air_h = math.hypot(vb[0], vb[1])
+    if extra_air_m_s > 0.0 and air_h > 1e-9:
+        vb[:2] *= (air_h + extra_air_m_s) / air_h
+    elif extra_air_m_s > 0.0:
+        vb[0] = extra_air_m_s
+    a_c = v * v * (leg.turn_in_rad + leg.turn_out_rad) / (2.0 * leg.leg_length_m) if leg.length_m > 0 else 0.0
+    return load_power_w(mass_kg, vb, (0.0, a_c, 0.0), params.airframe), math.hypot(vb[0], vb[1])
+
+
+class _Tables(NamedTuple):
+    grid: np.ndarray          # speeds, m/s
+    fuel_kg: np.ndarray       # (legs, grid): fuel of the leg incl. its hold; inf where not allowed
+    time_s: np.ndarray        # (legs, grid): incl. the hold
+    slope: np.ndarray         # (legs, grid): F'/LHV at the leg's load, kg/J of fuel per J electrical
+    mass_kg: np.ndarray       # (legs,)
+
+
+def _tables(legs, params, wind, limits, gust, masses, step):
+    ap = params.airframe
+    bat = opt.planning_battery(params, 0.8)
+    rating = params.generator.rated_power_w
+    xs, fs = _fuel_table(params, 2.0 * rating)
+    dfs = np.gradient(fs, xs)
+    lhv = params.fuel.lhv_j_kg
+    tan_max = math.tan(limits.tilt_frac * ap.max_tilt_rad)
+    nominal = sorted({round(l.nominal_m_s, 6) for l in legs if l.fixed})
+    # each free piece's fastest allowed speed joins the grid (rounded down to 0.01 m/s): where a limit binds the
+    # optimum sits on it, and a grid step below it would cost up to a step's worth of speed
+    # (pieces of one leg share its geometry: computed once per leg and end-piece kind, at the leg's first mass)
+    tops = set()
+    seen = set()
+    for k, leg in enumerate(legs):
+        key = (leg.source, leg.first, leg.last)
+        if leg.fixed or leg.length_m <= 1e-9 or key in seen:
+            continue
+        seen.add(key)
+        ok = lambda v: _allowed(leg, v, masses[k], wind, params, limits, gust, tan_max,
+                                _leg_power_w(leg, v, masses[k], wind, params)[0], bat)
+        lo, hi = limits.min_speed_m_s, limits.max_speed_m_s
+        if ok(hi) or not ok(lo):
+            continue
+        for _ in range(14):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        tops.add(math.floor(lo * 100.0) / 100.0)
+    grid = np.unique(np.concatenate([np.arange(limits.min_speed_m_s, limits.max_speed_m_s + 1e-9, step),
+                                     np.array(nominal), np.array(sorted(tops))]))
+    n, g = len(legs), grid.size
+    fuel = np.full((n, g), np.inf)
+    time_s = np.full((n, g), np.inf)
+    slope = np.zeros((n, g))
+    cache: dict = {}
+    for k, leg in enumerate(legs):
+        m = masses[k]
+        hover = pt.steady_fuel_power_w(float(_hover_w(m, params)), params) * leg.hold_s / lhv
+        if leg.length_m <= 1e-9:
+            j = int(np.argmin(np.abs(grid - leg.nominal_m_s)))
+            fuel[k, j], time_s[k, j] = hover, leg.hold_s
+            continue
+        key = (leg.source, leg.first, leg.last)
+        if key not in cache:
+            idx = [int(np.argmin(np.abs(grid - leg.nominal_m_s)))] if leg.fixed else range(g)
+            p = np.full(g, np.nan)
+            for j in idx:
+                v = float(grid[j])
+                pw, _ = _leg_power_w(leg, v, m, wind, params)
+                if leg.fixed or _allowed(leg, v, m, wind, params, limits, gust, tan_max, pw, bat):
+                    p[j] = pw
+            cache[key] = p
+        p = cache[key]
+        good = np.isfinite(p)
+        dt = leg.length_m / grid[good]
+        fuel[k, good] = np.interp(p[good], xs, fs) * dt / lhv + hover
+        time_s[k, good] = dt + leg.hold_s
+        slope[k, good] = np.interp(p[good], xs, dfs) / lhv
+    return _Tables(grid, fuel, time_s, slope, np.asarray(masses, float))
+
+
+def _hover_w(mass_kg, params):
+    from sitl.model.rotor import hover_electrical_power_w
+    return hover_electrical_power_w(mass_kg, params.airframe)
+
+
+def _allowed(leg, v, m, wind, params, limits, gust, tan_max, p_mean, bat) -> bool:
+    ap = params.airframe
+    if v < limits.min_speed_m_s - 1e-9 or v > limits.max_speed_m_s + 1e-9:
+        return False
+    rate = v * leg.climb_m / leg.length_m
+    if rate > limits.climb_m_s + 1e-9 or -rate > limits.descent_m_s + 1e-9:
+        return False
+    # the turn at each end of the leg as an arc of radius (shorter leg)/θ, flown at the pieces' speeds there
+    turn_r = 0.0
+    if leg.first and leg.turn_in_rad > 0.0:
+        turn_r = v * v * leg.turn_in_rad / max(leg.turn_len_in_m, 1e-6)
+    if leg.last and leg.turn_out_rad > 0.0:
+        turn_r = max(turn_r, v * v * leg.turn_out_rad / max(leg.turn_len_out_m, 1e-6))
+    if turn_r > limits.turn_accel_frac * limits.accel_m_s2:
+        return False
+    p_gust, air_g = _leg_power_w(leg, v, m, wind, params, gust)
+    drag = drag_axis_n(air_g, ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3, ap.drag_blend_lo_m_s,
+                       ap.drag_blend_hi_m_s)
+    if math.hypot(drag, m * turn_r) > tan_max * m * GRAVITY_M_S2:
+        return False
+    if p_mean > params.generator.rated_power_w or p_gust > params.generator.rated_power_w + bat.pd_max_bus_w:
+        return False
+    return True
+
+
+def _feasible_step(v1, v2, l1, l2, a):
+    """Kinematic: accelerate over the next leg, brake over the previous one."""
+    d = v2 * v2 - v1 * v1
+    return np.where(d >= 0.0, d <= 2.0 * a * l2 + 1e-9, -d <= 2.0 * a * l1 + 1e-9)
+
+
+def _dp(legs, tab: _Tables, price_kg_s: float, limits: PlanLimits, eta_motor: float):
+    """Layered shortest path over (leg, speed): returns the grid index per leg and the plan's fuel (kg, with the
+    kinetic terms) and time (s)."""
+    grid = tab.grid
+    n, g = tab.fuel_kg.shape
+    ke = 0.5 * grid * grid                     # per kg
+    cost = np.where(np.isfinite(tab.fuel_kg), tab.fuel_kg + price_kg_s * np.where(np.isfinite(tab.time_s), tab.time_s, 0.0),
+                    np.inf)
+    # start from rest: the first leg pays its kinetic energy at its own marginal price
+    val = cost[0] + tab.slope[0] * tab.mass_kg[0] * ke / eta_motor
+    back = np.zeros((n, g), dtype=np.int32)
+    vg, vh = grid[:, None], grid[None, :]
+    for k in range(1, n):
+        prev, leg = legs[k - 1], legs[k]
+        m = tab.mass_kg[k]
+        if prev.hold_s > 0.0 or prev.length_m <= 1e-9 or leg.length_m <= 1e-9:
+            # a stop between: slow to 0 on the previous leg, accelerate from 0 on this one (separable)
+            trans = (-tab.slope[k - 1][:, None] * ke[:, None] + tab.slope[k][None, :] * ke[None, :]) * m / eta_motor
+            # brake to the stop and start from it within the same limits as between pieces
+            a_t = limits.track_accel_frac * limits.accel_m_s2
+            stop_ok = lambda v, l: (v <= limits.step_dv_m_s + 1e-9) & (v * v <= 2.0 * a_t * l + 1e-9)
+            ok = ((stop_ok(vg, prev.length_m) | prev.fixed) & (stop_ok(vh, leg.length_m) | leg.fixed))
+        else:
+            d = (vh * vh - vg * vg) * 0.5 * m / eta_motor
+            s = np.where(d >= 0.0, tab.slope[k][None, :], tab.slope[k - 1][:, None])
+            trans = s * d
+            ok = _feasible_step(vg, vh, prev.length_m, leg.length_m, limits.track_accel_frac * limits.accel_m_s2)
+            ok &= np.abs(vh - vg) <= limits.step_dv_m_s + 1e-9
+            ok |= prev.fixed | leg.fixed
+        total = val[:, None] + np.where(ok, trans, np.inf)
+        total[~np.isfinite(val), :] = np.inf
+        arg = np.argmin(total, axis=0)
+        val = total[arg, np.arange(g)] + cost[k]
+        back[k] = arg
+    # end: hover after the last waypoint, kinetic energy returned on the last leg
+    val = val - tab.slope[-1] * tab.mass_kg[-1] * ke / eta_motor
+    j = int(np.argmin(val))
+    if not math.isfinite(val[j]):
+        raise PlanError("no speed profile satisfies the limits (every speed of some leg is forbidden, or the "
+                        "acceleration limit cannot join two legs)")
+    idx = np.zeros(n, dtype=np.int32)
+    idx[-1] = j
+    for k in range(n - 1, 0, -1):
+        idx[k - 1] = back[k][idx[k]]
+    fuel = float(np.sum(tab.fuel_kg[np.arange(n), idx]))
+    time_s = float(np.sum(tab.time_s[np.arange(n), idx]))
+    return idx, fuel, time_s
+
+
+class SpeedPlan(NamedTuple):
+    legs: list                  # the pieces (:class:`Leg`)
+    speeds_m_s: np.ndarray      # per piece
+    fuel_kg: float              # the leg model's fuel (generator follows the load)
+    path_time_s: float          # arrival at the last waypoint, holds included
+    time_price_l_per_h: float   # the price the plan was made at (the deadline's multiplier)
+
+
+def _masses(legs, mission, params, speeds):
+    """Mass at the start of each leg: full tank, the leg model's fuel burnt so far, the payload gone after the drop."""
+    ap = params.airframe
+    m = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
+    wind = np.asarray(mission.wind.mean_ned_m_s, float)
+    lhv = params.fuel.lhv_j_kg
+    out = []
+    drop = mission.payload_drop
+    for k, leg in enumerate(legs):
+        out.append(m)
+        v = speeds[k]
+        burn = 0.0
+        if leg.length_m > 0:
+            p, _ = _leg_power_w(leg, v, m, wind, params)
+            burn += pt.steady_fuel_power_w(p, params) * leg.length_m / v / lhv
+        burn += pt.steady_fuel_power_w(float(_hover_w(m, params)), params) * leg.hold_s / lhv
+        m -= burn
+        if drop is not None and drop[0] == leg.source and leg.last:
+            m -= float(drop[1])
+    return out
+
+
+def plan_speeds(mission: ms.Mission, params: HybridParams, limits: PlanLimits | None = None,
+                arrive_by_s: float | None = None, time_price_l_per_h: float | None = None,
+                step_m_s: float | None = None) -> SpeedPlan:
+    """The per-leg speeds minimising the leg model's fuel (plus ``time_price_l_per_h`` × time, or within
+    ``arrive_by_s`` of path time) by DP over legs × speed. The mission's ``wind.mean_ned_m_s`` is the forecast."""
+    limits = PlanLimits() if limits is None else limits
+    if arrive_by_s is not None and time_price_l_per_h is not None:
+        raise PlanError("a deadline or a price of time, not both")
+    legs = legs_of(mission, limits.segment_m)
+    wind = np.asarray(mission.wind.mean_ned_m_s, float)
+    gust = gust_margin_m_s(mission, limits)
+    step = limits.speed_step_m_s if step_m_s is None else step_m_s
+    eta = params.airframe.eta_motor_esc
+    rho = params.fuel.density_kg_l
+    speeds = np.array([l.nominal_m_s for l in legs])
+    tab = None
+    for _ in range(2):                        # masses from the nominal flight, then from the first plan
+        tab = _tables(legs, params, wind, limits, gust, _masses(legs, mission, params, speeds), step)
+        price = 0.0 if time_price_l_per_h is None else time_price_l_per_h * rho / L_H_PER_KG_S
+        if time_price_l_per_h is not None and time_price_l_per_h < 0:
+            raise PlanError(f"time price {time_price_l_per_h} L/h must be ≥ 0")
+        idx, fuel, t = _dp(legs, tab, price, limits, eta)
+        if arrive_by_s is not None and t > arrive_by_s:
+            lo, hi = 0.0, 1e-4                 # kg/s; 1e-4 kg/s = 486 L/h
+            idx_hi, fuel_hi, t_hi = _dp(legs, tab, hi, limits, eta)
+            while t_hi > arrive_by_s and hi < 1.0:
+                hi *= 4.0
+                idx_hi, fuel_hi, t_hi = _dp(legs, tab, hi, limits, eta)
+            if t_hi > arrive_by_s:
+                raise PlanError(f"arrival by {arrive_by_s:.0f} s is impossible within the limits (fastest "
+                                f"{t_hi:.0f} s)")
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                i_m, f_m, t_m = _dp(legs, tab, mid, limits, eta)
+                if t_m > arrive_by_s:
+                    lo = mid
+                else:
+                    hi, idx_hi, fuel_hi, t_hi = mid, i_m, f_m, t_m
+                if hi - lo < 1e-3 * hi:
+                    break
+            idx, fuel, t, price = idx_hi, fuel_hi, t_hi, hi
+        speeds = tab.grid[idx]
+    return SpeedPlan(legs, speeds, fuel, t, price * L_H_PER_KG_S / rho)
+
+
+# ------------------------------------------------------------------------------------------ the 1-s profile
+def planned_mission(mission: ms.Mission, legs, speeds_m_s) -> ms.Mission:
+    """The mission flown piece by piece (a waypoint at each piece's end, collinear inside a leg) at the planned
+    speeds, the payload drop at its waypoint's last piece, lasting until 10 s after its last waypoint."""
+    speeds = [float(v) for v in speeds_m_s]
+    if len(speeds) != len(legs):
+        raise PlanError(f"{len(speeds)} speeds for {len(legs)} pieces")
+    wps = tuple(ms.Waypoint(l.end_ned[0], l.end_ned[1], l.end_ned[2], v, l.hold_s) for l, v in zip(legs, speeds))
+    drop = mission.payload_drop
+    if drop is not None:
+        k = [i for i, l in enumerate(legs) if l.source == drop[0] and l.last]
+        drop = (k[0], drop[1]) if k else None
+    m = dataclasses.replace(mission, waypoints=wps, cruise_speed_m_s=max(speeds), payload_drop=drop)
+    return _until_end(m)
+
+
+def _until_end(m: ms.Mission) -> ms.Mission:
+    return dataclasses.replace(m, duration_s=float(math.ceil(ms.path_time_s(m) + END_HOVER_S)))
+
+
+def nominal_mission(mission: ms.Mission) -> ms.Mission:
+    """The mission as given, lasting until 10 s after its last waypoint (what a plan is compared with)."""
+    return _until_end(mission)
+
+
+class Profile(NamedTuple):
+    t_s: np.ndarray             # start of each 1-s step
+    load_w: np.ndarray          # 1-s mean electrical load, W
+    speed_m_s: np.ndarray       # reference ground speed (horizontal), 1-s mean
+    mass_kg: np.ndarray
+    fuel_gen_only_kg: float     # generator following the load, on the plant's steady map
+
+
+def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float = 2.0) -> Profile:
+    """The load the mission's reference makes, at 0.1 s and averaged to 1 s: the reference velocity, its
+    acceleration smoothed over ``response_s`` (the position cascade does not follow a step at once), the mean wind,
+    the heading facing the reference velocity (drag in the heading frame, as the plant), the mass falling with the
+    fuel burnt (generator following the load) and the payload drop."""
+    ap = params.airframe
+    n = int(round(mission.duration_s / FINE_DT_S))
+    vel = np.array([ms.reference(mission, k * FINE_DT_S)[1] for k in range(n)])
+    acc = np.gradient(vel, FINE_DT_S, axis=0)
+    k = max(1, int(round(response_s / FINE_DT_S)))
+    ker = np.ones(k) / k
+    acc = np.column_stack([np.convolve(acc[:, j], ker, mode="same") for j in range(3)])
+    wind = np.asarray(mission.wind.mean_ned_m_s, float)
+    m = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
+    release = ms.payload_release_time_s(mission)
+    lhv = params.fuel.lhv_j_kg
+    rating = params.generator.rated_power_w
+    xs, fs = _fuel_table(params, 2.0 * rating)
+    load = np.empty(n)
+    mass = np.empty(n)
+    yaw = 0.0
+    fuel = 0.0
+    dropped = False
+    for i in range(n):
+        if release is not None and not dropped and i * FINE_DT_S >= release:
+            m -= ap.payload_kg if mission.payload_drop is None else float(mission.payload_drop[1])
+            dropped = True
+        v = vel[i]
+        if math.hypot(v[0], v[1]) > 1.0:
+            yaw = math.atan2(v[1], v[0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        va = v - wind
+        a = acc[i]
+        load[i] = load_power_w(m, (c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]),
+                               (c * a[0] + s * a[1], -s * a[0] + c * a[1], a[2]), ap)
+        burn = float(np.interp(load[i], xs, fs)) * FINE_DT_S / lhv
+        fuel += burn
+        m -= burn
+        mass[i] = m
+    per = int(round(PROFILE_DT_S / FINE_DT_S))
+    n_out = int(math.ceil(n / per))
+    pad = n_out * per - n
+
+    def mean(x):
+        return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]).reshape(n_out, per, *x.shape[1:]).mean(axis=1)
+    return Profile(np.arange(n_out) * PROFILE_DT_S, mean(load), mean(np.hypot(vel[:, 0], vel[:, 1])), mean(mass),
+                   fuel)
+
+
+# ---------------------------------------------------------------------------------------- genset schedule
+def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict:
+    """On the 1-s load: the clairvoyant LP's generator and battery power and SOC (charge sustaining), and the
+    engine speed and torque the governor schedule gives for that generator power (:mod:`sitl.model.powertrain`)."""
+    try:
+        lp = opt.optimal_dispatch_lp(profile.load_w, PROFILE_DT_S, params, soc0)
+    except ValueError as exc:
+        raise PlanError(f"genset schedule: {exc}") from None
+    ep, gp = params.engine, params.generator
+    rpm, torque = [], []
+    for p_g in lp.generator_power_w:
+        w = ep.rated_rad_s
+        for _ in range(3):                       # P_0g ∝ ω: the schedule's fixed point, as steady_fuel_power_w
+            _, i = pt.steady_generator(float(p_g), pt.generator_emf_v(w, ep, gp), gp)
+            p_mech = float(p_g) + pt.generator_loss_w(i, w, ep, gp)
+            w = pt.speed_schedule_rad_s(p_mech, ep)
+        rpm.append(w * 60.0 / (2.0 * math.pi))
+        torque.append(p_mech / w)
+    gen_only = opt.generator_only_fuel_kg(profile.load_w, PROFILE_DT_S, params)
+    return dict(generator_w=lp.generator_power_w, battery_w=lp.battery_power_w, soc=lp.soc[1:],
+                engine_rpm=np.array(rpm), engine_torque_nm=np.array(torque), fuel_kg=lp.fuel_kg,
+                fuel_gen_only_pwl_kg=gen_only, lam=lp.lam)
+
+
+# ------------------------------------------------------------------------------------------------ the bound
+def _lower_hull(xs, ys):
+    pts = []
+    for x, y in zip(xs, ys):
+        while len(pts) >= 2 and (pts[-1][1] - pts[-2][1]) * (x - pts[-2][0]) >= (y - pts[-2][1]) * (pts[-1][0] - pts[-2][0]):
+            pts.pop()
+        pts.append((x, y))
+    hx, hy = zip(*pts)
+    return np.interp(xs, hx, hy)
+
+
+def lower_fuel_pwl(params: HybridParams, n_segments: int = 8, n_points: int = 401, n_speeds: int = 121):
+    """A convex piecewise-linear curve on or below the engine's fuel power at every speed it can run at, W per W of
+    generator electrical power (the filling form of :func:`companion.optimal.fuel_map_pwl`): the lower envelope
+    over speed of :func:`sitl.model.powertrain.engine_fuel_power_w` at the shaft power the generator needs, its
+    lower convex hull, 8 secants shifted down by their largest excess over the hull."""
+    ep, gp = params.engine, params.generator
+    p_max = gp.rated_power_w
+    xs = np.linspace(0.0, p_max, n_points)
+    if ep.speed_mode == "fixed":
+        omegas = np.array([ep.rated_rad_s])
+    else:
+        omegas = np.linspace(ep.speed_floor_rpm * 2.0 * math.pi / 60.0, ep.rated_rad_s, n_speeds)
+    env = np.full(n_points, np.inf)
+    for w in omegas:
+        emf = pt.generator_emf_v(float(w), ep, gp)
+        for j, p in enumerate(xs):
+            v, i = pt.steady_generator(float(p), emf, gp)
+            if emf * emf < 4.0 * gp.r_droop_ohm * p:
+                continue                          # the generator cannot make it at this speed
+            p_mech = float(p) + pt.generator_loss_w(i, float(w), ep, gp)
+            t = p_mech / float(w)
+            if t > ep.wot_torque_nm:
+                continue
+            env[j] = min(env[j], pt.engine_fuel_power_w(t, float(w), ep))
+    if not np.all(np.isfinite(env)):
+        raise PlanError("lower fuel map: some generator power up to the rating cannot be made at any speed")
+    hull = _lower_hull(xs, env)
+    bps = np.linspace(0.0, p_max, n_segments + 1)
+    fb = np.interp(bps, xs, hull)
+    slopes = np.diff(fb) / np.diff(bps)
+    intercepts = fb[:-1] - slopes * bps[:-1]
+    pwl = (bps, slopes, intercepts)
+    excess = float(np.max(opt.pwl_fuel_power_w(xs, pwl) - hull))
+    return bps, slopes, intercepts - max(excess, 0.0)
+
+
+def bound_fuel_kg(profile: Profile, params: HybridParams, soc0: float) -> float:
+    """The LP on ``profile`` with :func:`lower_fuel_pwl` and a lossless battery: below the fuel of any dispatch and
+    governor on that load (module docstring), kg."""
+    lossless = dataclasses.replace(params, bus=dataclasses.replace(params.bus, converter_eff=1.0))
+    try:
+        r = opt.optimal_dispatch_lp(profile.load_w, PROFILE_DT_S, lossless, soc0, pwl=lower_fuel_pwl(params),
+                                    eta_batt=1.0)
+    except ValueError as exc:
+        raise PlanError(f"bound: {exc}") from None
+    return r.fuel_kg
+
+
+# ------------------------------------------------------------------------------------------------ the plan
+@dataclass
+class Plan:
+    mission: ms.Mission             # as given (nominal speeds), lasting until 10 s after its last waypoint
+    planned: ms.Mission             # the pieces at their planned speeds (the reference to fly)
+    sources: list                   # per planned waypoint: the mission waypoint its leg ends at
+    time_rule: dict
+    predicted_nominal: dict         # predicted fuel and duration of the nominal flight
+    predicted_planned: dict         # of the plan
+    bound: dict
+    schedule: dict                  # 1-s arrays
+    inputs: dict
+
+
+def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
+    prof = predict_profile(mission, params)
+    out = dict(path_time_s=ms.path_time_s(mission), duration_s=mission.duration_s,
+               fuel_gen_only_l=prof.fuel_gen_only_kg / params.fuel.density_kg_l,
+               load_energy_wh=float(np.sum(prof.load_w) * PROFILE_DT_S / 3600.0))
+    sched = None
+    if schedule:
+        sched = genset_schedule(prof, params, soc0)
+        # the LP's saving over generator-only on the same PWL map, applied to the 0.1-s prediction
+        saving = 1.0 - sched["fuel_kg"] / sched["fuel_gen_only_pwl_kg"]
+        out["fuel_corrected_l"] = out["fuel_gen_only_l"] * (1.0 - saving)
+        out["genset_saving_pct"] = 100.0 * saving
+    return out, prof, sched
+
+
+def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: PlanLimits | None = None,
+         arrive_by_s: float | None = None, time_price_l_per_h: float | None = None, inputs: dict | None = None,
+         with_bound: bool = True) -> Plan:
+    """Everything ``companion plan`` writes: the speeds, the genset schedule, predicted fuel and duration of the
+    plan and of the nominal flight, and the bound with the planner's gap to it."""
+    limits = PlanLimits() if limits is None else limits
+    sp = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h)
+    nom_m = nominal_mission(mission)
+    pl_m = planned_mission(mission, sp.legs, sp.speeds_m_s)
+    nominal, _, _ = _flight_summary(nom_m, params, soc0, False)
+    planned, prof, sched = _flight_summary(pl_m, params, soc0, True)
+    rho = params.fuel.density_kg_l
+    bound = {}
+    if with_bound:
+        fine = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h, step_m_s=limits.bound_step_m_s)
+        b_prof = predict_profile(planned_mission(mission, fine.legs, fine.speeds_m_s), params)
+        b = bound_fuel_kg(b_prof, params, soc0)
+        b_own = bound_fuel_kg(prof, params, soc0)     # the planner's own speeds, as a check of the fine DP
+        b_kg = min(b, b_own)
+        bound = dict(fuel_l=b_kg / rho, fuel_fine_dp_l=b / rho, fuel_on_plan_speeds_l=b_own / rho,
+                     fine_dp_path_time_s=fine.path_time_s, fine_dp_leg_fuel_l=fine.fuel_kg / rho,
+                     planner_leg_fuel_l=sp.fuel_kg / rho,
+                     gap_pct=100.0 * (sched["fuel_kg"] - b_kg) / b_kg)
+    rule = dict(kind="deadline" if arrive_by_s is not None else ("price" if time_price_l_per_h is not None else "free"),
+                arrive_by_s=arrive_by_s, time_price_l_per_h=time_price_l_per_h,
+                multiplier_l_per_h=sp.time_price_l_per_h)
+    schedule = dict(t_s=prof.t_s, speed_m_s=prof.speed_m_s, load_w=prof.load_w, mass_kg=prof.mass_kg,
+                    generator_w=sched["generator_w"], battery_w=sched["battery_w"], soc=sched["soc"],
+                    engine_rpm=sched["engine_rpm"], engine_torque_nm=sched["engine_torque_nm"])
+    return Plan(nom_m, pl_m, [l.source for l in sp.legs], rule, nominal, planned, bound, schedule,
+                dict(inputs or {}))
+
+
+# --------------------------------------------------------------------------------------- plan.json content
+def _r(x, nd=4):
+    if x is None or isinstance(x, str):
+        return x
+    return round(float(x), nd) if math.isfinite(float(x)) else None
+
+
+def _wps(m: ms.Mission, sources=None) -> list:
+    out = []
+    for k, w in enumerate(m.waypoints):
+        d = dict(north_m=round(w.north_m, 4), east_m=round(w.east_m, 4), down_m=round(w.down_m, 4),
+                 speed_m_s=round(w.speed_m_s, 4), hold_s=w.hold_s)
+        if sources is not None:
+            d["leg"] = int(sources[k])
+        out.append(d)
+    return out
+
+
+def _mission_dict(m: ms.Mission, sources=None) -> dict:
+    return dict(name=m.name, seed=m.seed, altitude_m=m.altitude_m, duration_s=m.duration_s,
+                wind_mean_ned_m_s=list(m.wind.mean_ned_m_s), w20_kt=m.wind.w20_kt,
+                payload_drop=list(m.payload_drop) if m.payload_drop else None, waypoints=_wps(m, sources))
+
+
+def plan_to_dict(p: Plan) -> dict:
+    """The plan as JSON-ready data (``companion plan``'s plan.json): the mission as given, the planned one (a
+    waypoint per piece with its speed and the mission leg it belongs to), the time rule, the predictions, the
+    bound, the 1-s schedule and the inputs."""
+    sched = {k: [_r(x, 3) for x in np.asarray(v)] for k, v in p.schedule.items()}
+    return {"format": PLAN_FORMAT,
+            "mission": _mission_dict(p.mission),
+            "planned_mission": _mission_dict(p.planned, p.sources),
+            "time_rule": p.time_rule,
+            "predicted": {"nominal": {k: _r(v) for k, v in p.predicted_nominal.items()},
+                          "planned": {k: _r(v) for k, v in p.predicted_planned.items()}},
+            "bound": {k: _r(v) for k, v in p.bound.items()},
+            "schedule": sched,
+            "inputs": p.inputs}
+
+
+def _mission_of(mi, where: str, key: str) -> ms.Mission:
+    from sitl.model.params import WindParams
+    if not isinstance(mi, dict) or not isinstance(mi.get("waypoints"), list) or not mi["waypoints"]:
+        raise PlanError(f"{where}: no {key}.waypoints list")
+    wps = []
+    for k, w in enumerate(mi["waypoints"]):
+        try:
+            vals = [float(w[f]) for f in ("north_m", "east_m", "down_m", "speed_m_s", "hold_s")]
+        except (TypeError, KeyError, ValueError):
+            raise PlanError(f"{where}: {key}.waypoints[{k}] needs numbers north_m, east_m, down_m, speed_m_s, "
+                            f"hold_s") from None
+        if not all(math.isfinite(v) for v in vals) or vals[3] <= 0 or vals[4] < 0:
+            raise PlanError(f"{where}: {key}.waypoints[{k}]: speed must be > 0, hold ≥ 0, all finite")
+        wps.append(ms.Waypoint(*vals))
+    try:
+        wind_v = tuple(float(x) for x in mi.get("wind_mean_ned_m_s", (0.0, 0.0, 0.0)))
+        w20 = float(mi.get("w20_kt", 0.0))
+        seed = int(mi.get("seed", 0))
+        alt = float(mi.get("altitude_m", -wps[0].down_m))
+        drop = mi.get("payload_drop")
+        drop = None if drop is None else (int(drop[0]), float(drop[1]))
+    except (TypeError, ValueError, IndexError):
+        raise PlanError(f"{where}: {key}: wind, seed, altitude or payload_drop malformed") from None
+    if len(wind_v) != 3 or not all(math.isfinite(v) for v in wind_v) or not math.isfinite(w20) or w20 < 0:
+        raise PlanError(f"{where}: {key}.wind_mean_ned_m_s needs 3 finite numbers, w20_kt ≥ 0")
+    if drop is not None and not 0 <= drop[0] < len(wps):
+        raise PlanError(f"{where}: {key}.payload_drop names waypoint {drop[0]} of {len(wps)}")
+    m = ms.Mission(str(mi.get("name", "plan")), 0.0, tuple(wps), alt, WindParams(wind_v, w20), drop,
+                   max(w.speed_m_s for w in wps), seed)
+    return _until_end(m)
+
+
+def plan_from_dict(d: dict, where: str = "plan.json") -> tuple[ms.Mission, ms.Mission]:
+    """(nominal, planned) missions of a plan.json: the mission as given and the one to fly (its pieces at their
+    speeds, lasting until 10 s after the last waypoint), the reference ``companion evaluate --plan`` and
+    ``companion run --plan`` fly. PlanError naming the field if the content is not a plan."""
+    if not isinstance(d, dict) or d.get("format") != PLAN_FORMAT:
+        raise PlanError(f"{where}: not a plan (\"format\" must be \"{PLAN_FORMAT}\")")
+    nominal = _mission_of(d.get("mission"), where, "mission")
+    planned = _mission_of(d.get("planned_mission"), where, "planned_mission")
+    return nominal, planned
