@@ -24,17 +24,27 @@ The mission (``mission="M1"``..``"M5"``, :mod:`sitl.model.missions`) is uploaded
 first output's terminal, as ground station system 254, before the bridge starts: home (seq 0) at ``home``, a
 takeoff, the waypoints in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (:func:`infra.mavlink.mission.wire_items`, the same wire
 form ``sitl run`` gives a download).
+
+Physics. ``physics="builtin"`` (the default) flies ArduPilot's own hexa model (``--model hexa``). ``physics="plant"``
+flies our plant instead: ``--model JSON:127.0.0.1`` with :class:`sitl.json_physics.JSONPhysics` answering the
+firmware's lockstep frames in this process. The firmware sends its frames to UDP 127.0.0.1:9002 (+ 10·instance) of
+ITS network namespace, so the command that enters the namespace is a small launcher (:data:`JSON_LAUNCHER`): it
+brings the namespace's loopback up, binds that UDP port there, hands the socket to this process over an inherited
+Unix socket (SCM_RIGHTS), and then becomes the firmware (``exec``). The physics thread serves the socket; no port
+of the machine's own network is opened. ``ardupilot/params/plant.parm`` is loaded after the generator's file.
 """
 
 from __future__ import annotations
 
 import glob
+import math
 import os
 import select
 import shutil
 import signal
 import socket
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -44,11 +54,13 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 
 __all__ = ["ArduPilotSITL", "ArduPilotError", "find_binary", "GENERATORS", "HOME", "PARAMS_DIR", "SCRIPT",
-           "MavlinkFramer", "netns_prefix"]
+           "MavlinkFramer", "netns_prefix", "PHYSICS", "JSON_LAUNCHER", "TRUTH_FILE"]
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS_DIR = REPO / "ardupilot" / "params"
 SCRIPT = REPO / "ardupilot" / "scripts" / "hybrid_battery_setpoint.lua"
+PLANT_BATTERY_SCRIPT = REPO / "ardupilot" / "scripts" / "plant_battery.lua"
+PLANT_BATTERY_SERIAL = 7      # the plant's battery lines to plant_battery.lua (plant.parm: SERIAL7_PROTOCOL 28)
 BINARY_ENV = "ARDUPILOT_SITL"
 #: ArduPilot's SITL home of its own autotests (Canberra model flying field): lat, lon, alt MSL m, heading deg
 HOME = (-35.363261, 149.165230, 584.0, 353.0)
@@ -59,12 +71,37 @@ GENERATORS = {
     "richenpower": (("richenpower.parm",), {5: "sim:richenpower", 6: "sim:megasquirt"}),
     "none": ((), {}),
 }
+PHYSICS = ("builtin", "plant")
+PLANT_PARAMS = "plant.parm"
+TRUTH_FILE = "plant_truth.csv"
 OUT_SERIALS = (0, 1, 2)
 UART_BAUD = 921600
 GCS_SYSTEM = 254          # the launcher's own ids while it uploads the mission
 GCS_COMPONENT = 190
 START_TIMEOUT_S = 30.0    # wall seconds from start to the firmware's first heartbeat
 UPLOAD_ATTEMPTS = 5
+
+
+#: run as ``python -c JSON_LAUNCHER FD PORT FIRMWARE ARGS...`` inside the firmware's network namespace: loopback up
+#: (SIOCGIFFLAGS / SIOCSIFFLAGS with IFF_UP on "lo"), a UDP socket bound to 127.0.0.1:PORT sent back over the Unix
+#: socket FD, then exec of the firmware (same process id: the caller's stop signals reach it)
+JSON_LAUNCHER = r"""
+import fcntl, os, socket, struct, sys
+chan = socket.socket(fileno=int(sys.argv[1]))
+port = int(sys.argv[2])
+udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+try:
+    flags = struct.unpack_from("16sH", fcntl.ioctl(udp.fileno(), 0x8913, struct.pack("16sH22x", b"lo", 0)))[1]
+    if not flags & 1:
+        fcntl.ioctl(udp.fileno(), 0x8914, struct.pack("16sH22x", b"lo", flags | 1))
+except OSError as exc:
+    sys.stderr.write("json launcher: cannot bring the loopback up: %s\n" % exc)
+udp.bind(("127.0.0.1", port))
+socket.send_fds(chan, [b"j"], [udp.fileno()])
+chan.close()
+udp.close()
+os.execv(sys.argv[3], sys.argv[3:])
+"""
 
 
 class ArduPilotError(RuntimeError):
@@ -221,11 +258,18 @@ class ArduPilotSITL:
     isolate : "auto" (a network namespace when one can be made), "netns" (required) or "none".
     serial_devices : ``{SERIAL port: device}`` replacing or adding to the generator's simulated devices, e.g.
         ``{5: "uart:/dev/pts/7:115200"}`` for a device of ours on a pseudo-terminal in place of ``sim:loweheiser``.
+    physics : "builtin" (ArduPilot's hexa) or "plant" (ours through the JSON backend; module docstring).
+    rate_hz : ArduPilot's ``--rate`` (physics frames per simulated second); None = ArduPilot's default (1200 for
+        JSON). With the plant the default is 800: the firmware's pre-arm check wants the gyro (one sample per
+        frame) at 1.8x its 400 Hz loop.
+    plant : the :class:`sitl.json_physics.JSONPhysics` to serve (physics "plant"; default one built from ``seed``
+        and the mission's wind). Devices attach to it before :meth:`start`.
     """
 
     def __init__(self, binary, out="udp:127.0.0.1:14550", generator: str = "loweheiser", mission: str | None = None,
                  seed: int = 0, speedup: float = 1.0, workdir=None, params: dict | None = None, params_files=(),
-                 instance: int = 0, home=HOME, isolate: str = "auto", serial_devices: dict | None = None):
+                 instance: int = 0, home=HOME, isolate: str = "auto", serial_devices: dict | None = None,
+                 physics: str = "builtin", rate_hz: int | None = None, plant=None):
         self.binary = find_binary(binary)
         outs = [out] if isinstance(out, str) else list(out)
         if not outs or len(outs) > len(OUT_SERIALS):
@@ -262,6 +306,25 @@ class ArduPilotSITL:
             if int(k) in OUT_SERIALS[:len(self.outs)]:
                 raise ArduPilotError(f"SERIAL{k} is a MAVLink output here; give the device another port")
             self.serial_devices[int(k)] = str(dev)
+        if physics not in PHYSICS:
+            raise ArduPilotError(f"--physics {physics!r}: expected one of {', '.join(PHYSICS)}")
+        self.physics = physics
+        if rate_hz is None and physics == "plant":
+            rate_hz = 800
+        if rate_hz is not None and not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz)
+                                        and 50 <= rate_hz <= 10000 and float(rate_hz).is_integer()):
+            raise ArduPilotError(f"--rate must be a whole number of frames per second in 50..10000, got {rate_hz}")
+        self.rate_hz = None if rate_hz is None else int(rate_hz)
+        self.plant = plant
+        if physics == "plant" and plant is None:
+            from sitl.json_physics import JSONPhysics, standing_yaw_rad
+            wind = getattr(self.mission, "wind", None)
+            self.plant = JSONPhysics(seed=self.seed, wind=wind, yaw_rad=standing_yaw_rad(self.home[3]))
+        self._physics_stop = threading.Event()
+        self._physics_thread: threading.Thread | None = None
+        self._json_sock: socket.socket | None = None
+        self._battery_pty: tuple | None = None      # (master fd, slave path, slave fd)
+        self.truth_path: Path | None = None
         self.workdir = None if workdir is None else Path(workdir)
         self.proc: subprocess.Popen | None = None
         self.bridges: list[_Bridge] = []
@@ -284,6 +347,8 @@ class ArduPilotSITL:
         scripts = self.workdir / "scripts"
         scripts.mkdir()
         shutil.copy2(SCRIPT, scripts / SCRIPT.name)
+        if self.physics == "plant":
+            shutil.copy2(PLANT_BATTERY_SCRIPT, scripts / PLANT_BATTERY_SCRIPT.name)
         extra = dict(self.params)
         if "SYSID_THISMAV" not in extra and "MAV_SYSID" not in extra:
             extra["MAV_SYSID"] = self.instance + 1        # 4.7's name (SYSID_THISMAV before)
@@ -297,15 +362,22 @@ class ArduPilotSITL:
     def command(self) -> list[str]:
         """The firmware's command line (the pseudo-terminals must exist: after :meth:`start` made them)."""
         files, _ = GENERATORS[self.generator]
+        if self.physics == "plant":
+            files = files + (PLANT_PARAMS,)
         defaults = [PARAMS_DIR / f for f in BASE_PARAMS + files] + self.params_files + [self.workdir / "run.parm"]
         lat, lon, alt, hdg = self.home
-        cmd = [str(self.binary), "--model", "hexa", "--speedup", f"{self.speedup:g}", "-I", str(self.instance),
+        model = "JSON:127.0.0.1" if self.physics == "plant" else "hexa"
+        cmd = [str(self.binary), "--model", model, "--speedup", f"{self.speedup:g}", "-I", str(self.instance),
                "-w", "--home", f"{lat:.7f},{lon:.7f},{alt:g},{hdg:g}",
                "--defaults", ",".join(str(p) for p in defaults)]
+        if self.rate_hz is not None:
+            cmd += ["--rate", str(self.rate_hz)]
         for k, b in zip(OUT_SERIALS, self.bridges):
             cmd += [f"--serial{k}", f"uart:{b.path}:{UART_BAUD}"]
         for k, dev in sorted(self.serial_devices.items()):
             cmd += [f"--serial{k}", dev]
+        if self._battery_pty is not None:
+            cmd += [f"--serial{PLANT_BATTERY_SERIAL}", f"uart:{self._battery_pty[1]}:115200"]
         return cmd
 
     def start(self, timeout_s: float = START_TIMEOUT_S) -> "ArduPilotSITL":
@@ -322,16 +394,34 @@ class ArduPilotSITL:
                                  "serial ports) are open on this machine's network")
         self.isolated = prefix is not None
         out = open(self.workdir / "arducopter.out", "wb")
+        if self.physics == "plant":
+            master, slave = os.openpty()
+            tty.setraw(master)
+            tty.setraw(slave)
+            os.set_blocking(master, False)
+            self._battery_pty = (master, os.ttyname(slave), slave)
+            self.plant.battery_fd = master
+        command, pass_fds, chan = self.command(), (), None
+        if self.physics == "plant":
+            chan, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+            command = [sys.executable, "-c", JSON_LAUNCHER, str(child.fileno()), str(9002 + 10 * self.instance)] \
+                + command
+            pass_fds = (child.fileno(),)
         try:
-            self.proc = subprocess.Popen((prefix or []) + self.command(), cwd=self.workdir, stdin=subprocess.DEVNULL,
-                                         stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+            self.proc = subprocess.Popen((prefix or []) + command, cwd=self.workdir, stdin=subprocess.DEVNULL,
+                                         stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+                                         pass_fds=pass_fds)
         except OSError as exc:
             self._close_bridges()
             raise ArduPilotError(f"{self.binary}: cannot start: {exc.strerror}") from None
         finally:
             out.close()
+            if chan is not None:
+                child.close()
         self.started_wall = time.monotonic()
         try:
+            if chan is not None:
+                self._start_physics(chan, timeout_s)
             self._first_heartbeat(timeout_s)
             if self.mission is not None:
                 self._upload_mission(timeout_s)
@@ -341,6 +431,22 @@ class ArduPilotSITL:
         self._thread = threading.Thread(target=self._relay, name="ardupilot-bridge", daemon=True)
         self._thread.start()
         return self
+
+    def _start_physics(self, chan: socket.socket, timeout_s: float) -> None:
+        """Receive the firmware namespace's UDP socket from the launcher and serve the plant on it."""
+        chan.settimeout(timeout_s)
+        try:
+            _, fds, _, _ = socket.recv_fds(chan, 16, 1)
+        except (OSError, socket.timeout):
+            fds = []
+        finally:
+            chan.close()
+        if not fds:
+            raise ArduPilotError(f"the JSON launcher sent no socket (see {self.workdir / 'arducopter.out'})")
+        self._json_sock = socket.socket(fileno=fds[0])
+        self._physics_thread = threading.Thread(target=self.plant.serve, args=(self._json_sock, self._physics_stop),
+                                                name="ardupilot-json-physics", daemon=True)
+        self._physics_thread.start()
 
     def _mav(self):
         from infra.mavlink import dialect
@@ -480,6 +586,16 @@ class ArduPilotSITL:
                     self.proc.wait(timeout_s)
         if self._thread is not None:
             self._thread.join(2.0)
+        self._physics_stop.set()
+        if self._physics_thread is not None:
+            self._physics_thread.join(2.0)
+            self._physics_thread = None
+        if self._json_sock is not None:
+            self._json_sock.close()
+            self._json_sock = None
+        if self.plant is not None and self.workdir is not None and self.plant.frames:
+            self.truth_path = self.workdir / TRUTH_FILE
+            self.plant.write_truth(self.truth_path)
         self._close_bridges()
         logs = sorted(glob.glob(str(self.workdir / "logs" / "*.BIN"))) if self.workdir is not None else []
         self.log_path = Path(logs[-1]) if logs else None
@@ -488,6 +604,15 @@ class ArduPilotSITL:
     def _close_bridges(self) -> None:
         for b in self.bridges:
             b.close()
+        if self._battery_pty is not None:
+            if self.plant is not None:
+                self.plant.battery_fd = None
+            for fd in (self._battery_pty[0], self._battery_pty[2]):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            self._battery_pty = None
 
     def __enter__(self):
         return self.start()
