@@ -22,14 +22,17 @@ it up to the kill; SIGINT, SIGTERM and SIGHUP stop the vehicle cleanly with the 
 
     sitl ardupilot [--bin PATH] [--generator loweheiser|richenpower|none] [--mission M1..M5] --out udp:HOST:PORT
                    [--speedup N] [--duration S] [--workdir DIR] [--params FILE.parm ...] [--instance N] [--seed N]
+                   [--physics builtin|plant] [--rate HZ]
 
 runs ArduCopter SITL (``--bin`` or ``$ARDUPILOT_SITL``) as our hexa with the generator's parameters, the battery
 setpoint's Lua script and the mission uploaded, its MAVLink bridged to each ``--out`` (SERIAL0, SERIAL1, SERIAL2) on
 127.0.0.1, in a network namespace of its own where the machine allows one (:mod:`sitl.ardupilot`). It runs for
 ``--duration`` simulated seconds (``S / speedup`` of wall time: the firmware keeps its speed-up when the machine
 keeps up) or until SIGINT/SIGTERM/SIGHUP, then stops the firmware and prints where ArduPilot's DataFlash log is
-(the working folder is kept). Exit codes: 0 done, 2 bad usage or an unusable binary (one line), 3 the firmware
-stopped on its own, 128 + N stopped by signal N.
+(the working folder is kept). ``--physics plant`` flies our plant instead of ArduPilot's hexa model, through
+ArduPilot's JSON backend (:mod:`sitl.json_physics`, ``--rate`` frames per simulated second, default 800); the
+plant's truth is written to ``plant_truth.csv`` in the working folder and the real-time factor printed. Exit codes:
+0 done, 2 bad usage or an unusable binary (one line), 3 the firmware stopped on its own, 128 + N stopped by signal N.
 """
 
 from __future__ import annotations
@@ -105,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="more ArduPilot parameter files, loaded after ours (repeatable)")
     a.add_argument("--instance", type=int, default=0, metavar="N", help="ArduPilot's -I N; SYSID_THISMAV N+1")
     a.add_argument("--seed", type=int, default=0, help="the mission's wind seed")
+    a.add_argument("--physics", default="builtin", choices=("builtin", "plant"),
+                   help="ArduPilot's own hexa model (builtin, default) or our plant through its JSON backend")
+    a.add_argument("--rate", type=int, metavar="HZ",
+                   help="physics frames per simulated second (ArduPilot's --rate; plant default 800)")
     return p
 
 
@@ -250,7 +257,8 @@ def ardupilot(args) -> int:
     try:
         sim = ArduPilotSITL(args.bin or None, out=args.out or ["udp:127.0.0.1:14550"], generator=args.generator,
                             mission=args.mission, seed=args.seed, speedup=args.speedup, workdir=args.workdir,
-                            params_files=args.params, instance=args.instance)
+                            params_files=args.params, instance=args.instance, physics=args.physics,
+                            rate_hz=args.rate)
     except ArduPilotError as exc:
         raise UsageError(str(exc)) from None
     say = lambda text: (sys.stderr.write(f"sitl: {text}\n"), sys.stderr.flush())  # noqa: E731
@@ -267,10 +275,15 @@ def ardupilot(args) -> int:
             where = "its own network namespace" if sim.isolated else "this machine's network"
             say(f"ArduCopter SITL {sim.binary} running in {sim.workdir} ({where}), "
                 f"MAVLink to {', '.join(args.out or ['udp:127.0.0.1:14550'])}"
-                + (f", mission {args.mission} uploaded" if args.mission else ""))
+                + (f", mission {args.mission} uploaded" if args.mission else "")
+                + (f", on our plant (JSON backend, {sim.rate_hz} frames/s)" if args.physics == "plant" else ""))
             end = None if args.duration is None else time.monotonic() + args.duration / args.speedup
-            while sim.running() and (end is None or time.monotonic() < end):
-                time.sleep(0.1)
+            if sim.plant is not None:       # lockstep on our plant: its frames are the clock
+                done = lambda: args.duration is not None and sim.plant.t >= args.duration  # noqa: E731
+            else:
+                done = lambda: end is not None and time.monotonic() >= end  # noqa: E731
+            while sim.running() and not done():
+                time.sleep(0.05)
             if not sim.running():
                 say(f"the firmware stopped on its own (exit code {sim.proc.returncode}; see "
                     f"{sim.workdir / 'arducopter.out'})")
@@ -282,6 +295,9 @@ def ardupilot(args) -> int:
             log = sim.stop()
     stopped = stopped or guard.signum
     say(f"ArduPilot's log: {log}" if log is not None else f"no DataFlash log in {sim.workdir / 'logs'}")
+    if sim.truth_path is not None:
+        say(f"the plant's truth: {sim.truth_path} ({sim.plant.t:.1f} simulated s at "
+            f"{sim.plant.real_time_factor():.1f}x real time)")
     if stopped:
         return 128 + stopped
     return code
