@@ -52,9 +52,39 @@ def build_parser() -> argparse.ArgumentParser:
                         "code finished, kept beside the CSV in .NAME.groups/)")
     e.add_argument("-q", "--quiet", action="store_true")
     e.add_argument("-o", "--output", required=True, help="results CSV path")
+    e.add_argument("--plan", default=None, metavar="plan.json",
+                   help="also fly the plan of `companion plan` (its mission and seed): rows for the nominal and the "
+                        "planned flight, a flight column")
     from companion.run_cli import add_run_parser
     add_run_parser(sub)
+    _add_plan_parser(sub)
     return p
+
+
+def _add_plan_parser(sub) -> None:
+    q = sub.add_parser("plan", help="plan the flight's speed and the genset schedule for minimum fuel")
+    q.add_argument("--mission", default=None, help="M1..M5 or a QGC WPL 110 mission file")
+    q.add_argument("--plant-params", default="default",
+                   help="plant parameters: a preset (default, large_battery, affine_map, variable_speed) or a .toml")
+    q.add_argument("--params", default=None, metavar="params.json",
+                   help="identified model (`logtools identify --model hybrid`): the airframe the plan is made on")
+    q.add_argument("--seed", type=int, default=0, help="the mission's wind seed (M2: the mean wind's direction)")
+    q.add_argument("--wind", default=None, metavar="N,E", help="mean wind forecast, m/s north,east (default the "
+                                                               "mission's)")
+    g = q.add_mutually_exclusive_group()
+    g.add_argument("--arrive-by", type=float, default=None, metavar="S",
+                   help="deadline: at the last waypoint within S seconds of take-off")
+    g.add_argument("--time-price", type=float, default=None, metavar="L_PER_H",
+                   help="price of time in litres of fuel per hour")
+    q.add_argument("--soc0", type=float, default=0.8, help="initial SOC (default 0.8)")
+    q.add_argument("--format", choices=("json", "waypoints"), default="json",
+                   help="json: plan.json; waypoints: the planned mission as QGC WPL 110 (DO_CHANGE_SPEED per leg)")
+    q.add_argument("--no-bound", action="store_true", help="skip the bound (faster)")
+    q.add_argument("--table", action="store_true",
+                   help="print the must-show table instead (M1..M5, time free and at the nominal duration, "
+                        "planned vs nominal, flown in-process) and the Pareto front of --mission (PNG beside -o)")
+    q.add_argument("-q", "--quiet", action="store_true")
+    q.add_argument("-o", "--output", required=True, help="output path")
 
 
 def _names(text: str, known, what: str) -> list[str]:
@@ -118,6 +148,8 @@ def evaluate_cmd(args) -> int:
     out = pathlib.Path(args.output)
     if not out.parent.exists():
         raise UsageError(f"-o {out}: directory {out.parent} does not exist")
+    if args.plan:
+        return _evaluate_plan(args, missions, policies, sets, out)
     cache = None if args.no_cache else str(out.parent / f".{out.name}.groups")
 
     def progress(m, s, kept=False):
@@ -161,6 +193,180 @@ def evaluate_cmd(args) -> int:
     return 0
 
 
+def _evaluate_plan(args, missions, policies, sets, out) -> int:
+    """``evaluate --plan``: the plan's nominal and planned flights (its mission and seed), one parameter set."""
+    import json
+
+    from companion import evaluate as ev
+    from companion import planner as pl
+    from companion import results as res
+    if len(sets) != 1:
+        raise UsageError("--plan flies one parameter set (--params with one name)")
+    try:
+        data = json.loads(pathlib.Path(args.plan).read_text(encoding="utf-8"))
+        nominal, planned = pl.plan_from_dict(data, args.plan)
+    except OSError as exc:
+        raise UsageError(f"--plan {args.plan}: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UsageError(f"--plan {args.plan}: not JSON ({exc})") from None
+    except pl.PlanError as exc:
+        raise UsageError(str(exc)) from None
+    if nominal.name in ("M1", "M2", "M3", "M4", "M5") and nominal.name not in missions:
+        raise UsageError(f"--plan {args.plan} is for {nominal.name}, not in --missions {args.missions}")
+    spec, params, *_ = sets[0]
+    try:
+        rows = ev.evaluate_plan(nominal, planned, policies, params, args.soc0)
+    except ev.EvaluationError as exc:
+        raise UsageError(f"--plan {args.plan}: {exc}") from None
+    pred = (data.get("predicted") or {}).get("planned") or {}
+    bound = (data.get("bound") or {}).get("fuel_l")
+    for r in rows:
+        if r["flight"] == "planned":
+            r["plan_fuel_l"] = pred.get("fuel_corrected_l", float("nan"))
+            if isinstance(bound, (int, float)):
+                r["plan_bound_l"] = bound
+                r["gap_to_plan_bound_pct"] = 100.0 * (r["fuel_used_corrected_l"] - bound) / bound
+    md = [f"**companion evaluate --plan {args.plan}: {nominal.name} seed {nominal.seed}, params {spec}, SOC0 "
+          f"{args.soc0}**", "", "| flight | policy | path time s | corrected fuel mL | saved vs nominal % | "
+          "tracking RMS m | gap to the plan's bound % |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        gap = r.get("gap_to_plan_bound_pct")
+        md.append(f"| {r['flight']} | {r['policy']} | {r['path_time_s']:.0f} | {1e3 * r['fuel_used_corrected_l']:.1f} "
+                  f"| {r['saving_vs_nominal_pct']:.2f} | {r['tracking_rms_m']:.2f} | "
+                  f"{'–' if gap is None else f'{gap:.2f}'} |")
+    text = "\n".join(md) + "\n"
+    res.write_csv(out, rows)
+    res.write_text(out.with_suffix(".md"), text)
+    if not args.quiet:
+        sys.stdout.write(text)
+    return 0
+
+
+def read_wpl(path: str):
+    """A QGC WPL 110 mission file as :class:`infra.mavlink.mission.MissionWireItem` s (UsageError naming the line)."""
+    from infra.mavlink.mission import MissionWireItem
+    try:
+        lines = pathlib.Path(path).read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise UsageError(f"--mission {path}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"--mission {path}: not a text file") from None
+    if not lines or not lines[0].startswith("QGC WPL 110"):
+        raise UsageError(f"--mission {path}: not a mission (first line must be 'QGC WPL 110')")
+    items = []
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        f = line.split()
+        try:
+            if len(f) != 12:
+                raise ValueError
+            items.append(MissionWireItem(int(f[0]), int(f[2]), int(f[3]), *(float(x) for x in f[4:11]),
+                                         current=int(f[1]), autocontinue=int(f[11])))
+        except ValueError:
+            raise UsageError(f"--mission {path}: line {n}: expected 12 fields (seq current frame command p1..p4 x y "
+                             f"z autocontinue)") from None
+    return items
+
+
+def wpl_text(items) -> str:
+    """QGC WPL 110 text of wire items (the format ground stations and ArduPilot's tools load)."""
+    out = ["QGC WPL 110"]
+    for it in items:
+        out.append("\t".join([str(it.seq), str(it.current), str(it.frame), str(it.command)]
+                              + [f"{v:.8f}" for v in (it.param1, it.param2, it.param3, it.param4)]
+                              + [f"{it.x:.8f}", f"{it.y:.8f}", f"{it.z:.6f}", str(it.autocontinue)]))
+    return "\n".join(out) + "\n"
+
+
+def _plan_mission(args):
+    from companion import evaluate as ev
+    from companion.mission_plan import MissionError, mission_from_items
+    from sitl.model import missions as ms
+    from sitl.model.params import WindParams
+    if not args.mission:
+        raise UsageError("plan: --mission is required (M1..M5 or a mission file)")
+    params = load_params(args.plant_params, "--plant-params")
+    if args.params:
+        import json
+        try:
+            model = json.loads(pathlib.Path(args.params).read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise UsageError(f"--params {args.params}: {exc.strerror}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise UsageError(f"--params {args.params}: not JSON ({exc})") from None
+        try:
+            params = ev.design_params_from_identified(model, params, args.params)
+        except ev.EvaluationError as exc:
+            raise UsageError(str(exc)) from None
+    if args.mission.upper() in ("M1", "M2", "M3", "M4", "M5"):
+        mission = ms.get_mission(args.mission.upper(), args.seed)
+    else:
+        try:
+            mission = mission_from_items(read_wpl(args.mission), seed=args.seed,
+                                         payload_kg=params.airframe.payload_kg)
+        except MissionError as exc:
+            raise UsageError(f"--mission {args.mission}: {exc}") from None
+    if args.wind is not None:
+        try:
+            n, e = (float(x) for x in args.wind.split(","))
+            if not (math.isfinite(n) and math.isfinite(e)):
+                raise ValueError
+        except ValueError:
+            raise UsageError(f"--wind {args.wind}: expected two numbers N,E in m/s") from None
+        import dataclasses
+        mission = dataclasses.replace(mission, wind=WindParams((n, e, 0.0), mission.wind.w20_kt,
+                                                               mission.wind.min_airspeed_m_s))
+    bp = params.battery
+    if not (math.isfinite(args.soc0) and bp.soc_min <= args.soc0 <= bp.soc_max):
+        raise UsageError(f"--soc0 {args.soc0} outside the battery's SOC window [{bp.soc_min}, {bp.soc_max}]")
+    if args.arrive_by is not None and not (math.isfinite(args.arrive_by) and args.arrive_by > 0):
+        raise UsageError(f"--arrive-by {args.arrive_by}: must be a time > 0 s")
+    if args.time_price is not None and not (math.isfinite(args.time_price) and args.time_price >= 0):
+        raise UsageError(f"--time-price {args.time_price}: must be ≥ 0 L/h")
+    try:
+        ev.check_feasible(params, mission)
+    except ev.EvaluationError as exc:
+        raise UsageError(f"--plant-params {args.plant_params}: {exc}") from None
+    return mission, params
+
+
+def plan_cmd(args) -> int:
+    import json
+
+    from companion import planner as pl
+    from companion.mission_plan import mission_wire_items
+    out = pathlib.Path(args.output)
+    if not out.parent.exists():
+        raise UsageError(f"-o {out}: directory {out.parent} does not exist")
+    if args.table:
+        from companion.plan_table import table_cmd
+        return table_cmd(args, out)
+    mission, params = _plan_mission(args)
+    inputs = dict(mission=args.mission, plant_params=args.plant_params, params=args.params, seed=args.seed,
+                  wind=args.wind, arrive_by_s=args.arrive_by, time_price_l_per_h=args.time_price, soc0=args.soc0)
+    try:
+        p = pl.plan(mission, params, args.soc0, arrive_by_s=args.arrive_by, time_price_l_per_h=args.time_price,
+                    inputs=inputs, with_bound=not args.no_bound)
+    except pl.PlanError as exc:
+        raise UsageError(f"plan {args.mission}: {exc}") from None
+    from companion.results import write_text
+    if args.format == "waypoints":
+        write_text(out, wpl_text(mission_wire_items(p.planned)))
+    else:
+        write_text(out, json.dumps(pl.plan_to_dict(p), indent=1) + "\n")
+    if not args.quiet:
+        nom, pla, b = p.predicted_nominal, p.predicted_planned, p.bound
+        line = (f"companion plan {mission.name}: nominal {1e3 * nom['fuel_gen_only_l']:.1f} mL in "
+                f"{nom['path_time_s']:.0f} s, planned {1e3 * pla['fuel_corrected_l']:.1f} mL in "
+                f"{pla['path_time_s']:.0f} s ({100.0 * (1.0 - pla['fuel_corrected_l'] / nom['fuel_gen_only_l']):.1f} "
+                f"% saved)")
+        if b:
+            line += f", bound {1e3 * b['fuel_l']:.1f} mL (gap {b['gap_pct']:.2f} %)"
+        sys.stdout.write(line + "\n")
+    return 0
+
+
 def _safe(spec: str) -> str:
     """A parameter set's name as a folder name (a TOML path becomes its file stem)."""
     name = pathlib.Path(spec).stem if spec.endswith(".toml") else spec
@@ -190,7 +396,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.command == "run":
                 from companion.run_cli import run_cmd
                 return run_cmd(args)
-            raise UsageError("expected a subcommand: evaluate or run")
+            if args.command == "plan":
+                return plan_cmd(args)
+            raise UsageError("expected a subcommand: evaluate, run or plan")
         except UsageError as exc:
             sys.stderr.write(f"companion: {exc}\n")
             return EXIT_USAGE

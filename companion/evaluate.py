@@ -33,7 +33,7 @@ from sitl.model.params import HybridParams, WindParams
 from sitl.model.rotor import hover_electrical_power_w
 from sitl.plant import Command, Plant
 
-__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "evaluate_sets", "ROW_FIELDS", "check_feasible", "EvaluationError",
+__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "evaluate_plan", "evaluate_sets", "ROW_FIELDS", "check_feasible", "EvaluationError",
            "design_params_from_identified", "has_load_model", "forecast_from_load_model"]
 
 CONTROL_DT_S = 0.1
@@ -199,13 +199,14 @@ def _lateral(name: str):
 
 def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], params: HybridParams,
                    soc0: float = 0.8, traces: bool = False, design_params: HybridParams | None = None,
-                   plan_load: str = "plant") -> list[dict]:
+                   plan_load: str = "plant", mission: ms.Mission | None = None) -> list[dict]:
     """All ``policies`` on one (mission, seed); returns CSV rows (and traces under key ``_trace`` if asked).
 
     ``plan_load``: what the policies' mission-plan load forecast comes from: ``"plant"`` (the plant flown in the
     mean wind, :func:`forecast_load`) or ``"identified"`` (the identified load model in ``design_params``,
-    :func:`forecast_from_load_model`). The clairvoyant bound always plans on the plant's real load."""
-    mission = ms.get_mission(mission_name, seed)
+    :func:`forecast_from_load_model`). The clairvoyant bound always plans on the plant's real load. ``mission``
+    replaces the named one (a planned flight, :func:`evaluate_plan`)."""
+    mission = ms.get_mission(mission_name, seed) if mission is None else mission
     check_feasible(params, mission)
     if plan_load == "identified":
         if design_params is None:
@@ -290,6 +291,24 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
         if traces:
             row["_trace"] = f.trace
         rows.append(row)
+    return rows
+
+
+def evaluate_plan(nominal: ms.Mission, planned: ms.Mission, policies, params: HybridParams, soc0: float = 0.8,
+                  traces: bool = False) -> list[dict]:
+    """``companion evaluate --plan``: the nominal and the planned flight of one plan (same path, wind seed and SOC
+    rules; each lasting until 10 s after its last waypoint), every policy on each; rows with a ``flight`` column
+    (``nominal`` / ``planned``) and the planned flight's saving against the nominal one of the same policy."""
+    rows = []
+    for flight, m in (("nominal", nominal), ("planned", planned)):
+        for r in evaluate_group(m.name, m.seed, tuple(policies), params, soc0, traces, mission=m):
+            r["flight"] = flight
+            r["path_time_s"] = ms.path_time_s(m)
+            rows.append(r)
+    nom = {r["policy"]: r["fuel_used_corrected_l"] for r in rows if r["flight"] == "nominal"}
+    for r in rows:
+        base = nom.get(r["policy"])
+        r["saving_vs_nominal_pct"] = 100.0 * (base - r["fuel_used_corrected_l"]) / base if base else float("nan")
     return rows
 
 

@@ -427,13 +427,31 @@ def planned_mission(mission: ms.Mission, legs, speeds_m_s) -> ms.Mission:
     speeds = [float(v) for v in speeds_m_s]
     if len(speeds) != len(legs):
         raise PlanError(f"{len(speeds)} speeds for {len(legs)} pieces")
-    wps = tuple(ms.Waypoint(l.end_ned[0], l.end_ned[1], l.end_ned[2], v, l.hold_s) for l, v in zip(legs, speeds))
+    wps, src = [], []
+    for leg, v in zip(legs, speeds):
+        # pieces of one leg at one speed are one waypoint (the reference is the same; the mission is shorter)
+        if wps and src[-1] == leg.source and abs(wps[-1].speed_m_s - v) < 1e-9 and wps[-1].hold_s == 0.0:
+            wps.pop()
+            src.pop()
+        wps.append(ms.Waypoint(leg.end_ned[0], leg.end_ned[1], leg.end_ned[2], v, leg.hold_s))
+        src.append(leg.source)
     drop = mission.payload_drop
     if drop is not None:
-        k = [i for i, l in enumerate(legs) if l.source == drop[0] and l.last]
-        drop = (k[0], drop[1]) if k else None
-    m = dataclasses.replace(mission, waypoints=wps, cruise_speed_m_s=max(speeds), payload_drop=drop)
+        k = [i for i, s_ in enumerate(src) if s_ == drop[0]]
+        drop = (k[-1], drop[1]) if k else None
+    m = dataclasses.replace(mission, waypoints=tuple(wps), cruise_speed_m_s=max(speeds), payload_drop=drop)
     return _until_end(m)
+
+
+def waypoint_sources(mission: ms.Mission, planned: ms.Mission) -> list[int]:
+    """Per planned waypoint, the mission waypoint its leg ends at (the planned path is the mission's, cut)."""
+    out, k = [], 0
+    ends = [np.array([w.north_m, w.east_m, w.down_m]) for w in mission.waypoints]
+    for w in planned.waypoints:
+        out.append(k)
+        if k < len(ends) - 1 and np.linalg.norm(np.array([w.north_m, w.east_m, w.down_m]) - ends[k]) < 1e-6:
+            k += 1
+    return out
 
 
 def _until_end(m: ms.Mission) -> ms.Mission:
@@ -643,7 +661,7 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
     schedule = dict(t_s=prof.t_s, speed_m_s=prof.speed_m_s, load_w=prof.load_w, mass_kg=prof.mass_kg,
                     generator_w=sched["generator_w"], battery_w=sched["battery_w"], soc=sched["soc"],
                     engine_rpm=sched["engine_rpm"], engine_torque_nm=sched["engine_torque_nm"])
-    return Plan(nom_m, pl_m, [l.source for l in sp.legs], rule, nominal, planned, bound, schedule,
+    return Plan(nom_m, pl_m, waypoint_sources(nom_m, pl_m), rule, nominal, planned, bound, schedule,
                 dict(inputs or {}))
 
 

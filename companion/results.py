@@ -15,6 +15,9 @@ import numpy as np
 from companion.evaluate import ROW_FIELDS
 from infra.files import replacing
 
+#: the columns ``companion evaluate --plan`` adds (a ``flight`` column first)
+PLAN_FIELDS = ("path_time_s", "saving_vs_nominal_pct", "plan_fuel_l", "plan_bound_l", "gap_to_plan_bound_pct")
+
 __all__ = ["write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
            "lateral_energy_table", "fuel_per_km_markdown"]
 
@@ -35,6 +38,8 @@ def write_csv(path, rows: list[dict], with_params: bool = False) -> None:
     the parameter set's name, for a sweep)."""
     import io
     fields = (("params",) if with_params else ()) + tuple(ROW_FIELDS)
+    if any("flight" in r for r in rows):          # companion evaluate --plan
+        fields = ("flight",) + fields + PLAN_FIELDS
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(fields)
@@ -51,7 +56,7 @@ def read_csv(path) -> list[dict]:
             for k, v in r.items():
                 try:
                     row[k] = int(v) if k in ("seed", "restarts") else (
-                        v if k in ("mission", "policy", "execution", "params") else float(v))
+                        v if k in ("mission", "policy", "execution", "params", "flight") else float(v))
                 except ValueError:
                     row[k] = v
             out.append(row)
