@@ -98,3 +98,29 @@ def test_ardupilot_starts_with_mission_script_and_log(tmp_path):
         gcs.close()
     assert log is not None and log.stat().st_size > 10_000 and log.parent == tmp_path / "run" / "logs"
     assert (tmp_path / "run" / "scripts" / "hybrid_battery_setpoint.lua").exists()
+
+
+def test_plant_physics_command_line(tmp_path):
+    """--physics plant: the JSON model, the frame rate, plant.parm after the generator's, the battery's serial port
+    and the launcher that enters the namespace; bad choices are one line, exit 2."""
+    from sitl.ardupilot import ArduPilotError, ArduPilotSITL, PARAMS_DIR
+    sim = ArduPilotSITL(arducopter_binary(), generator="loweheiser", physics="plant", workdir=tmp_path / "w")
+    sim.workdir.mkdir()
+    cmd = sim.command()
+    assert cmd[cmd.index("--model") + 1] == "JSON:127.0.0.1" and cmd[cmd.index("--rate") + 1] == "800"
+    defaults = cmd[cmd.index("--defaults") + 1].split(",")
+    assert defaults.index(str(PARAMS_DIR / "plant.parm")) == defaults.index(str(PARAMS_DIR / "loweheiser.parm")) + 1
+    assert sim.plant is not None and sim.plant.frames == 0
+    builtin = ArduPilotSITL(arducopter_binary(), workdir=tmp_path / "b")
+    builtin.workdir.mkdir()
+    cmd = builtin.command()
+    assert cmd[cmd.index("--model") + 1] == "hexa" and "--rate" not in cmd and builtin.plant is None
+    for bad in ({"physics": "gazebo"}, {"physics": "plant", "rate_hz": 10}, {"physics": "plant", "rate_hz": 400.5}):
+        try:
+            ArduPilotSITL(arducopter_binary(), **bad)
+        except ArduPilotError as exc:
+            assert "\n" not in str(exc)
+        else:
+            raise AssertionError(f"{bad} accepted")
+    r = sitl_cli("ardupilot", "--bin", str(arducopter_binary()), "--physics", "plant", "--rate", "5")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--rate" in r.stderr, r.stderr
