@@ -62,6 +62,9 @@ COMPONENT_ID = 18
 #: LOWEHEISER_GOV_EFI period, s of plant time (SIM_Loweheiser.cpp update_send: every 200 ms)
 GOV_EFI_PERIOD_S = 0.2
 HEARTBEAT_PERIOD_S = 1.0
+#: the port is read for commands every this much plant time (the driver commands at its 10 Hz update; at the JSON
+#: backend's 1200 frames/s a read per frame would be a system call per frame for nothing)
+READ_PERIOD_S = 0.01
 #: EFI supply voltage, V: inside the driver's health window 11..13.5 V (LOWEHEISER_EFI_VOLT_MIN/MAX)
 EFI_SUPPLY_V = 12.5
 #: cylinder-head temperature while the EFI is on, degC: between GEN_RUN_TEMP 60 and GEN_IDLE_TEMP 110 of our .parm
@@ -73,6 +76,7 @@ _MAV_RESULT_DENIED = 2
 _UINT32_MAX = 0xFFFFFFFF
 _INT32_MAX = 0x7FFFFFFF
 _NAN = float("nan")
+_EPS_S = 1e-9          # frame times are sums of 1/rate: a due time is reached within rounding
 
 
 @dataclass(frozen=True)
@@ -178,8 +182,12 @@ class LoweheiserDevice:
     fd_or_path : an open file descriptor (e.g. the master of :func:`open_pty`; the device does not close it) or the
         path of a serial device / terminal, opened by :meth:`open` (or the first :meth:`on_frame`), closed by
         :meth:`close`.
-    plant_source : a :class:`GensetPlant` (e.g. :class:`PlantGenset`), or None when every :meth:`on_frame` is given
-        the state and the commands are only read back from :attr:`last_command`.
+    plant_source : where the truth comes from and the engine command goes: a :class:`GensetPlant` (``truth()``,
+        ``command_engine(mode, rpm)``; e.g. :class:`PlantGenset`), or anything with a ``state`` (a
+        :class:`sitl.plant.PlantState`-like record) and ``set_engine(mode, rpm)``, as
+        :class:`sitl.json_physics.JSONPhysics` has (attach the device to it: it calls :meth:`on_frame` every frame
+        with its state); or None when every :meth:`on_frame` is given the state and the commands are only read
+        back from :attr:`last_command`.
     system_id, component_id : the unit's MAVLink ids.
     keep_history : keep every sent GOV_EFI (as decoded floats) and every command in :attr:`sent` / :attr:`received`.
     """
@@ -195,6 +203,7 @@ class LoweheiserDevice:
         self._mav = None
         self._mod = None
         self.next_gov_efi_s: float | None = None
+        self.next_read_s: float | None = None
         self.next_heartbeat_s: float | None = None
         self.efi_on = True                       # until told otherwise: the plant starts with its engine running
         self.last_command: GensetCommand | None = None
@@ -268,17 +277,19 @@ class LoweheiserDevice:
     def on_frame(self, t_s: float, plant_state=None) -> GensetCommand | None:
         """One frame of the plant's clock at ``t_s`` (s): obey the commands waiting on the port, then send what is due
         (GOV_EFI every :data:`GOV_EFI_PERIOD_S`, HEARTBEAT every :data:`HEARTBEAT_PERIOD_S`) from ``plant_state``
-        (a :class:`sitl.plant.PlantState` or :class:`GensetTruth`; default the source's truth). Returns the latest
-        command (None before the first)."""
+        (a :class:`sitl.plant.PlantState` or :class:`GensetTruth`; default the source's truth). The port is read
+        every :data:`READ_PERIOD_S`. Returns the latest command (None before the first)."""
         self.open()
         t_s = float(t_s)
-        for m in self._read():
-            self._handle(t_s, m)
-        if self.next_heartbeat_s is None or t_s >= self.next_heartbeat_s:
+        if self.next_read_s is None or t_s >= self.next_read_s - _EPS_S:
+            for m in self._read():
+                self._handle(t_s, m)
+            self.next_read_s = _next(self.next_read_s, t_s, READ_PERIOD_S)
+        if self.next_heartbeat_s is None or t_s >= self.next_heartbeat_s - _EPS_S:
             self._write(self._mav.heartbeat_encode(self._mod.MAV_TYPE_GCS, self._mod.MAV_AUTOPILOT_INVALID, 0, 0, 0))
             self.counters.heartbeats_sent += 1
             self.next_heartbeat_s = _next(self.next_heartbeat_s, t_s, HEARTBEAT_PERIOD_S)
-        if self.next_gov_efi_s is None or t_s >= self.next_gov_efi_s:
+        if self.next_gov_efi_s is None or t_s >= self.next_gov_efi_s - _EPS_S:
             truth = self._truth(plant_state)
             if truth is not None:
                 self._send_gov_efi(t_s, truth)
@@ -289,7 +300,12 @@ class LoweheiserDevice:
 
     def _truth(self, plant_state) -> GensetTruth | None:
         if plant_state is None:
-            return None if self.source is None else self.source.truth()
+            src = self.source
+            if src is None:
+                return None
+            if hasattr(src, "truth"):
+                return src.truth()
+            plant_state = src.state
         if isinstance(plant_state, GensetTruth):
             return plant_state
         return GensetTruth.from_plant_state(plant_state)
@@ -341,8 +357,12 @@ class LoweheiserDevice:
         if self.keep_history and (self.last_command is None or _changed(self.last_command, cmd)):
             self.received.append(cmd)
         self.last_command = cmd
-        if self.source is not None:
-            self.source.command_engine(cmd.engine, cmd.governor_rpm)
+        src = self.source
+        if src is not None:
+            if hasattr(src, "command_engine"):
+                src.command_engine(cmd.engine, cmd.governor_rpm)
+            else:
+                src.set_engine(cmd.engine, cmd.governor_rpm)
 
 
 def _is_flag(x: float) -> bool:
@@ -355,6 +375,6 @@ def _changed(a: GensetCommand, b: GensetCommand) -> bool:
 
 def _next(prev: float | None, t_s: float, period_s: float) -> float:
     """The next due time: one period after the last due time, or after now when the clock jumped past it."""
-    if prev is None or t_s - prev >= period_s:
+    if prev is None or t_s - prev >= period_s - _EPS_S:
         return t_s + period_s
     return prev + period_s

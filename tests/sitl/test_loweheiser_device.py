@@ -175,6 +175,43 @@ def test_set_state_commands_reach_the_engine_and_are_acknowledged(rig):
     assert cmd.engine == "run" and dev.counters.commands_denied == 1 and dev.counters.not_for_us == 1
 
 
+def test_device_rides_the_json_physics_frames():
+    """Attached to the JSON physics server (its frames the clock), the device sends from the frame's state and its
+    commands reach the server's engine mode."""
+    from sitl.json_physics import JSONPhysics
+
+    master, path = open_pty()
+    drv = Driver(path)
+    try:
+        physics = JSONPhysics(seed=0)
+        dev = LoweheiserDevice(master, physics)
+        physics.attach(dev)
+        states = {}
+
+        class Recorder:
+            def on_frame(self, t_s, state):
+                states[round(t_s, 9)] = state
+        physics.attach(Recorder())
+        pwm = [1000] * 16                              # motors off: on the ground, avionics load only
+        for k in range(400):                           # 1 s at 400 frames/s
+            physics.frame(pwm, 400, k)
+        efi = [m for m in drv.read() if m.get_type() == "LOWEHEISER_GOV_EFI"]
+        assert len(efi) == 5                           # 1 s / 0.2 s, on the frames' clock
+        for m, rec in zip(efi, dev.sent):
+            s = states[round(rec["time_s"], 9)]                # the frame it was sent in
+            assert m.volt_batt == pytest.approx(s.bus_voltage_v, rel=1e-6)
+            assert m.efi_rpm == pytest.approx(s.engine_rpm, rel=1e-6)
+            assert m.curr_batt == pytest.approx(s.batt_current_a, rel=1e-6, abs=1e-6)
+        assert [round(r["time_s"], 6) for r in dev.sent] == [0.0025, 0.2025, 0.4025, 0.6025, 0.8025]
+        drv.set_state(0, 0)
+        for k in range(400, 440):
+            physics.frame(pwm, 400, k)
+        assert physics.engine_mode == "stop" and dev.last_command.engine == "stop"
+    finally:
+        drv.close()
+        os.close(master)
+
+
 def test_device_opens_a_path_and_sends_nothing_without_a_state(tmp_path):
     master, path = open_pty()
     drv_end = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
