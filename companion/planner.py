@@ -471,9 +471,11 @@ class Profile(NamedTuple):
     fuel_gen_only_kg: float     # generator following the load, on the plant's steady map
 
 
-def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float = 2.0) -> Profile:
+def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float = 2.0,
+                    accel_limit_m_s2: float = PlanLimits.accel_m_s2) -> Profile:
     """The load the mission's reference makes, at 0.1 s and averaged to 1 s: the reference velocity, its
     acceleration smoothed over ``response_s`` (the position cascade does not follow a step at once), the mean wind,
+    its horizontal size within the autopilot's acceleration limit,
     the heading facing the reference velocity (drag in the heading frame, as the plant), the mass falling with the
     fuel burnt (generator following the load) and the payload drop."""
     ap = params.airframe
@@ -483,6 +485,10 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
     k = max(1, int(round(response_s / FINE_DT_S)))
     ker = np.ones(k) / k
     acc = np.column_stack([np.convolve(acc[:, j], ker, mode="same") for j in range(3)])
+    # the cascade's target shaping limits the horizontal acceleration (WPNAV_ACCEL, sitl.autopilot)
+    a_h = np.hypot(acc[:, 0], acc[:, 1])
+    over = a_h > accel_limit_m_s2
+    acc[over, :2] *= (accel_limit_m_s2 / a_h[over])[:, None]
     wind = np.asarray(mission.wind.mean_ned_m_s, float)
     m = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
     release = ms.payload_release_time_s(mission)

@@ -1,0 +1,131 @@
+"""companion.planner and `companion plan`: the speed DP, the time rule, the genset part, the bound, plan vs flown."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from companion import planner as pl
+from companion.cli import main
+from sitl.model import missions as ms
+from sitl.model import params as P
+from sitl.model.params import WindParams
+from sitl.model.rotor import level_flight_electrical_power_w
+from sitl.model import powertrain as pt
+
+
+def _straight(length_m=600.0, wind=(0.0, 0.0, 0.0)) -> ms.Mission:
+    """Climb, a straight out and back, a hover: small enough for a test, long enough to cruise."""
+    wps = (ms.Waypoint(0.0, 0.0, -10.0, ms.CLIMB_SPEED_M_S, 5.0), ms.Waypoint(length_m, 0.0, -10.0, 10.0, 5.0),
+           ms.Waypoint(0.0, 0.0, -10.0, 10.0, 0.0))
+    m = ms.Mission("T", 0.0, wps, 10.0, WindParams(tuple(wind), 0.0), None, 10.0, 0)
+    return pl.nominal_mission(m)
+
+
+def test_time_free_cruise_is_the_minimum_fuel_per_km_speed():
+    # on a long straight the plan cruises at the speed that minimises F(P(v))/v of the one model (±0.2 m/s: the
+    # grid is 0.1 m/s and the mass falls a little along the leg)
+    p = P.default()
+    m = _straight(1500.0)
+    sp = pl.plan_speeds(m, p)
+    mass = p.airframe.take_off_mass_kg + p.fuel.tank_l * p.fuel.density_kg_l
+    vs = np.arange(4.0, 20.0, 0.05)
+    per_m = [pt.steady_fuel_power_w(level_flight_electrical_power_w(mass, v, p.airframe), p) / v for v in vs]
+    best = vs[int(np.argmin(per_m))]
+    cruise = np.median(sp.speeds_m_s[5:-5])
+    assert abs(cruise - best) < 0.2, (cruise, best)
+    # the speed steps between pieces obey the limits: ≤ 2 m/s and v² changes ≤ 2·a·L
+    lim = pl.PlanLimits()
+    v = sp.speeds_m_s
+    legs = sp.legs
+    for k in range(1, len(v)):
+        if legs[k - 1].hold_s == 0.0 and not (legs[k - 1].fixed or legs[k].fixed):
+            assert abs(v[k] - v[k - 1]) <= lim.step_dv_m_s + 1e-9
+            assert abs(v[k] ** 2 - v[k - 1] ** 2) <= 2 * lim.track_accel_frac * lim.accel_m_s2 * 10.0 + 1e-6
+
+
+def test_deadline_and_price_of_time():
+    p = P.default()
+    m = _straight(600.0)
+    free = pl.plan_speeds(m, p)
+    fastest = pl.plan_speeds(m, p, time_price_l_per_h=1e4)
+    assert fastest.path_time_s < free.path_time_s - 2.0
+    t = 0.5 * (free.path_time_s + fastest.path_time_s)
+    late = pl.plan_speeds(m, p, arrive_by_s=t)
+    assert late.path_time_s <= t + 1e-6                       # the deadline holds
+    assert late.fuel_kg >= free.fuel_kg                       # and costs fuel: free is the minimum
+    assert late.time_price_l_per_h > 0.0
+    paid = pl.plan_speeds(m, p, time_price_l_per_h=late.time_price_l_per_h)
+    assert paid.path_time_s <= free.path_time_s               # a price of time never slows the flight
+    with pytest.raises(pl.PlanError, match="impossible"):
+        pl.plan_speeds(m, p, arrive_by_s=30.0)
+
+
+def test_headwind_leg_flies_at_a_higher_airspeed_than_the_tailwind_leg():
+    # out north into a 5 m/s wind from the north (a headwind), back with it: fuel per ground metre is minimised at a
+    # higher airspeed into the wind than with it (the best-range rule); the difference must be > 1 m/s
+    p = P.default()
+    sp = pl.plan_speeds(_straight(1200.0, wind=(-5.0, 0.0, 0.0)), p)
+    src = np.array([leg.source for leg in sp.legs])
+    out = np.median(sp.speeds_m_s[src == 1])
+    back = np.median(sp.speeds_m_s[src == 2])
+    assert (out + 5.0) - (back - 5.0) > 1.0, (out, back)
+
+
+def test_affine_map_genset_part_saves_nothing_and_the_bound_is_below_the_plan():
+    # affine Willans at fixed speed: the LP dispatch on the planned load saves 0 against generator-only (within
+    # 0.01 %: HiGHS tolerances); on every map the bound is ≤ the plan's predicted fuel
+    m = _straight(600.0)
+    for preset, max_saving in (("affine_map", 0.01), ("variable_speed", None)):
+        p = P.PRESETS[preset]()
+        r = pl.plan(m, p)
+        if max_saving is not None:
+            assert abs(r.predicted_planned["genset_saving_pct"]) < max_saving
+        assert r.bound["gap_pct"] >= -1e-6
+        assert r.bound["gap_pct"] < 2.0
+
+
+def test_planned_vs_flown_within_1_percent_in_process(tmp_path):
+    # M1 (calm, seed 0): the plan's predicted SOC-corrected fuel against the planned flight flown generator-only
+    # on the in-process plant (the issue's 1 %); the plan must save fuel against the nominal flight, and track
+    from companion.plan_table import flown_corrected_l
+    p = P.default()
+    m = ms.get_mission("M1", 0)
+    r = pl.plan(m, p, with_bound=False)
+    flown, rms = flown_corrected_l(r.planned, p)
+    pred = r.predicted_planned["fuel_corrected_l"]
+    assert abs(flown / pred - 1.0) < 0.01, (flown, pred)
+    nominal, _ = flown_corrected_l(r.mission, p)
+    assert flown < 0.9 * nominal                           # ≥ 10 % saved with time free
+    assert rms < 2.0                                       # the planned reference is flyable (nominal: ~4 m)
+    d = pl.plan_to_dict(r)
+    nom2, planned2 = pl.plan_from_dict(json.loads(json.dumps(d)))
+    assert len(planned2.waypoints) == len(r.planned.waypoints)
+    assert planned2.duration_s == r.planned.duration_s
+
+
+def test_cli_plan_writes_json_and_waypoints_and_rejects_bad_input(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    wp = tmp_path / "m.waypoints"
+    mission = tmp_path / "in.waypoints"
+    from companion.cli import wpl_text
+    from companion.mission_plan import mission_wire_items
+    mission.write_text(wpl_text(mission_wire_items(_straight(300.0))))
+    assert main(["plan", "--mission", str(mission), "--no-bound", "-q", "-o", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["format"] == pl.PLAN_FORMAT and d["predicted"]["planned"]["fuel_corrected_l"] > 0
+    assert main(["plan", "--mission", str(mission), "--no-bound", "-q", "--format", "waypoints", "-o", str(wp)]) == 0
+    assert wp.read_text().startswith("QGC WPL 110") and "\t178\t" in wp.read_text()     # DO_CHANGE_SPEED
+    bad = tmp_path / "bad.json"
+    capsys.readouterr()
+    for argv in (["plan", "--mission", str(mission), "--arrive-by", "5", "-o", str(bad)],
+                 ["plan", "--mission", "M9", "-o", str(bad)],
+                 ["plan", "--mission", str(mission), "--wind", "3", "-o", str(bad)],
+                 ["evaluate", "--missions", "M1", "--plan", str(mission), "-o", str(bad)]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err, err
+        assert not bad.exists()
