@@ -7,6 +7,8 @@ and changes the plant's engine; the same frames give the same bytes).
 With the firmware (real ArduCopter SITL on its own physics, ``tests/arducopter.py``): ArduPilot's own
 AP_Generator_Loweheiser finds our device, reports our numbers in GENERATOR_STATUS, passes the aux-function 85
 commands of a client to our engine, and logs LOEG, EFI and the generator battery monitors (17, 18) with them.
+On our plant (the JSON backend, lockstep), with the device attached to the physics server's frames: the driver
+holds the engine's state while the vehicle is armed, and a stop asked for in flight reaches it at the disarm.
 """
 
 from __future__ import annotations
@@ -243,6 +245,7 @@ class Client:
         self.texts: list[str] = []
         self.status: list = []
         self.acks: list = []
+        self.armed = False
         self._hb = 0.0
 
     def pump(self, wait_s=0.01):
@@ -266,6 +269,8 @@ class Client:
                 self.status.append((self.fw_t, m))
             elif t == "COMMAND_ACK" and m.command == 218:
                 self.acks.append(m.result)
+            elif t == "HEARTBEAT" and m.get_srcSystem() == 1 and m.get_srcComponent() == 1:
+                self.armed = bool(m.base_mode & 128)           # MAV_MODE_FLAG_SAFETY_ARMED
 
     def aux(self, position):
         self.conn.mav.command_long_send(1, 1, 218, 0, 85, position, 0, 0, 0, 0, 0)
@@ -400,3 +405,69 @@ def test_arducopter_drives_our_generator_and_logs_our_numbers(tmp_path):
     assert burnt_ml == pytest.approx(want_ml, abs=0.3 + 0.03 * want_ml)
     assert fc[-1] <= fuel_used_l
     assert bat2[-1].RemPct == math.floor(100.0 * (1.0 - burnt_ml / 4000.0))
+
+
+def test_lockstep_on_our_plant_the_driver_holds_the_engine_while_armed(tmp_path):
+    """ArduCopter on our plant (the JSON backend, lockstep: the frames are both clocks) with our device on SERIAL5:
+    the driver's commands reach the server's engine, and, as AP_Generator_Loweheiser::update_runstate says ("don't
+    permit transitions while armed"), a stop asked for while armed waits for the disarm."""
+    from sitl.ardupilot import HOME, PARAMS_DIR, ArduPilotSITL
+    from sitl.json_physics import JSONPhysics, standing_yaw_rad
+    from tests.arducopter import arducopter_binary, kill_firmware
+    from tests.net import free_port
+
+    binary = arducopter_binary()
+    master, slave = open_pty()
+    physics = JSONPhysics(seed=0, yaw_rad=standing_yaw_rad(HOME[3]))
+    dev = LoweheiserDevice(master, physics)
+    physics.attach(dev)
+    port = free_port()
+    client = Client(port)
+    wd = tmp_path / "fw"
+    # lockstep: --speedup only caps the pace (a loaded machine runs slower, the same frames)
+    sitl = ArduPilotSITL(binary, out=f"udp:127.0.0.1:{port}", generator="loweheiser", speedup=10, workdir=wd,
+                         params_files=[PARAMS_DIR / "plant_loweheiser.parm"], physics="plant", plant=physics,
+                         serial_devices={5: f"uart:{slave}:115200"})
+    wall_end = time.monotonic() + WALL_LIMIT_S
+
+    def until(cond, what):
+        while not cond():
+            assert time.monotonic() < wall_end, f"wall limit waiting for {what}"
+            assert sitl.running(), f"the firmware exited waiting for {what}"
+            client.pump()
+
+    def for_s(seconds, what):
+        t_end = (client.fw_t or 0.0) + seconds
+        until(lambda: client.fw_t is not None and client.fw_t >= t_end, what)
+
+    try:
+        sitl.start()
+        until(lambda: dev.last_command is not None and physics.state.engine_rpm == 0.0, "the boot stop")
+        assert physics.engine_mode == "stop"
+        client.aux(2)
+        until(lambda: physics.engine_mode == "run", "run")
+        until(lambda: any("is using GPS" in t for t in client.texts), "the EKF")
+        client.conn.mav.set_mode_send(1, 1, 5)                        # LOITER
+        last_try = -10.0
+        while not client.armed:                                       # pre-arm clears a little after the GPS
+            assert time.monotonic() < wall_end, "wall limit waiting to arm"
+            if client.fw_t - last_try > 2.0:
+                last_try = client.fw_t
+                client.conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            client.pump()
+        client.aux(0)                                                 # stop, while armed
+        until(lambda: any("to (STOP) from (RUN)" in t for t in client.texts), "the driver's new wish")
+        for_s(4.0, "4 s armed")
+        assert client.armed and physics.engine_mode == "run" and dev.last_command.engine == "run"
+        assert physics.state.engine_rpm > 7000.0
+        client.conn.mav.command_long_send(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)     # disarm (forced)
+        t_disarm = client.fw_t
+        until(lambda: physics.engine_mode == "stop", "the stop after the disarm")
+        assert client.fw_t - t_disarm < 2.0                           # the driver's next updates, not a timeout
+    finally:
+        sitl.stop()
+        kill_firmware(wd)
+        os.close(master)
+    modes = [c.engine for k, c in enumerate(dev.received) if k == 0 or dev.received[k - 1].engine != c.engine]
+    assert modes == ["stop", "idle", "run", "stop"]
+    assert dev.counters.commands_denied == 0 and dev.counters.write_dropped == 0
