@@ -16,11 +16,13 @@ and command definitions in MAVLink's ``loweheiser.xml``; docs/loweheiser.md has 
   simulated unit sends one every 0.1 s; the driver needs none: it keeps the channel its first GOV_EFI came on).
 - ``MAV_CMD_LOWEHEISER_SET_STATE``: param2 the engine/EFI power (0 off, 1 on), param3 the governor (0 manual
   throttle, 1 governed), param4 the manual throttle %, param5 the electric starter. On our plant: EFI off → ``stop``;
-  EFI on and governed → ``run`` (the plant's own speed schedule); EFI on, manual throttle → ``idle`` (the plant's
-  idle speed: the driver asks for manual throttle only to idle, warm up, cool down or start; a manual throttle above
-  idle is not modelled). The starter flag is recorded, not obeyed: the plant's restart (cranking energy from the
-  bus, a lump of fuel: ``sitl.model.params.EngineParams``) stands for it, and happens when ``run``/``idle`` meets a
-  stopped engine. Acknowledged with MAV_RESULT_ACCEPTED (the driver's EFI is unhealthy without good acks); a state
+  EFI on and governed → ``run`` (the plant's own speed schedule); EFI on, manual throttle → a speed setpoint of
+  throttle % of the engine's rated speed, as the simulated unit maps 0..100 % to 0..8000 rpm (``update_send``),
+  which is ``idle`` at or below the plant's idle speed (the driver's own idle, warm-up and start throttles,
+  ``GEN_IDLE_TH`` / ``GEN_IDLE_TH_H``, all land there) and ``run`` at that speed above it (a manual throttle channel,
+  ``RCn_OPTION 212``). The starter flag is recorded, not obeyed: the plant's restart (cranking energy from the bus, a
+  lump of fuel: ``sitl.model.params.EngineParams``) stands for it, and happens when ``run``/``idle`` meets a stopped
+  engine. Acknowledged with MAV_RESULT_ACCEPTED (the driver's EFI is unhealthy without good acks); a state
   other than 0/1 is acknowledged MAV_RESULT_DENIED and changes nothing (the simulated unit aborts on one).
 - While the EFI is off (param2 0) the EFI fields are NaN, as the real unit's are (its EFI is unpowered; the driver's
   comments and SIM_Loweheiser), except the engine speed, which is the plant's (a stopped engine coasts down).
@@ -190,14 +192,24 @@ class LoweheiserDevice:
         back from :attr:`last_command`.
     system_id, component_id : the unit's MAVLink ids.
     keep_history : keep every sent GOV_EFI (as decoded floats) and every command in :attr:`sent` / :attr:`received`.
+    engine_params : the engine's :class:`sitl.model.params.EngineParams` (rated and idle speed for a manual
+        throttle); default the source's ``params.engine``, else the default plant's.
     """
 
     def __init__(self, fd_or_path, plant_source: GensetPlant | None = None, system_id: int = SYSTEM_ID,
-                 component_id: int = COMPONENT_ID, keep_history: bool = True):
+                 component_id: int = COMPONENT_ID, keep_history: bool = True, engine_params=None):
         self._target = fd_or_path
         self.source = plant_source
         self.system_id, self.component_id = int(system_id), int(component_id)
         self.keep_history = bool(keep_history)
+        if engine_params is None:
+            params = getattr(plant_source, "params", None)
+            if params is None:
+                from sitl.model.params import default
+                params = default()
+            engine_params = params.engine
+        self.rated_rpm = float(engine_params.rated_rpm)
+        self.idle_rpm = float(engine_params.idle_rpm)
         self.fd: int | None = fd_or_path if isinstance(fd_or_path, int) else None
         self._owns_fd = False
         self._mav = None
@@ -350,9 +362,10 @@ class LoweheiserDevice:
             return
         self.counters.commands += 1
         efi_on, governed, starter = int(p2) == 1, int(p3) == 1, int(p5) == 1
-        engine = "stop" if not efi_on else ("run" if governed else "idle")
-        cmd = GensetCommand(time_s=t_s, efi_on=efi_on, governed=governed, throttle_pct=float(m.param4),
-                            starter=starter, engine=engine, governor_rpm=None)
+        throttle = float(m.param4)
+        engine, rpm = self.engine_mode(efi_on, governed, throttle)
+        cmd = GensetCommand(time_s=t_s, efi_on=efi_on, governed=governed, throttle_pct=throttle,
+                            starter=starter, engine=engine, governor_rpm=rpm)
         self.efi_on = efi_on
         if self.keep_history and (self.last_command is None or _changed(self.last_command, cmd)):
             self.received.append(cmd)
@@ -363,6 +376,19 @@ class LoweheiserDevice:
                 src.command_engine(cmd.engine, cmd.governor_rpm)
             else:
                 src.set_engine(cmd.engine, cmd.governor_rpm)
+
+
+    def engine_mode(self, efi_on: bool, governed: bool, throttle_pct: float) -> tuple[str, float | None]:
+        """The plant's engine mode and speed setpoint (rpm, None = its schedule) for one SET_STATE (module
+        docstring): manual throttle is a speed of throttle % of the rated speed, idle at or below idle speed."""
+        if not efi_on:
+            return "stop", None
+        if governed:
+            return "run", None
+        rpm = min(max(throttle_pct, 0.0), 100.0) / 100.0 * self.rated_rpm
+        if rpm <= self.idle_rpm:
+            return "idle", None
+        return "run", rpm
 
 
 def _is_flag(x: float) -> bool:

@@ -165,7 +165,16 @@ def test_set_state_commands_reach_the_engine_and_are_acknowledged(rig):
     run(plant, cmd, dev, 20.0)
     assert cmd.engine == "run" and plant.state.engine_rpm > plant.params.engine.idle_rpm + 1000.0
     assert plant.state.gen_current_a > 20.0
-    assert [c.engine for c in dev.received] == ["stop", "idle", "run"]
+    # manual throttle above idle: a speed of throttle % of the rated speed (the simulated unit's 0..100 % → 0..8000)
+    drv.set_state(1, 0, 80.0, 0)
+    run(plant, cmd, dev, 6.0)
+    want = 0.8 * plant.params.engine.rated_rpm
+    assert cmd.engine == "run" and cmd.governor_rpm == pytest.approx(want)
+    assert plant.state.engine_rpm == pytest.approx(want, abs=50.0)
+    drv.set_state(1, 1)
+    run(plant, cmd, dev, 0.1)
+    assert cmd.engine == "run" and cmd.governor_rpm is None
+    assert [c.engine for c in dev.received] == ["stop", "idle", "run", "run", "run"]
     assert dev.received[1].starter and dev.received[1].throttle_pct == 25.0
     drv.read()
     # a state that is neither 0 nor 1 is denied and changes nothing; a command for another unit is not answered
