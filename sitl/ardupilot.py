@@ -32,6 +32,9 @@ ITS network namespace, so the command that enters the namespace is a small launc
 brings the namespace's loopback up, binds that UDP port there, hands the socket to this process over an inherited
 Unix socket (SCM_RIGHTS), and then becomes the firmware (``exec``). The physics thread serves the socket; no port
 of the machine's own network is opened. ``ardupilot/params/plant.parm`` is loaded after the generator's file.
+With the plant, ``generator="loweheiser"`` is OUR generator: :class:`sitl.loweheiser.LoweheiserDevice` on a
+pseudo-terminal as SERIAL5 (in place of ArduPilot's ``sim:loweheiser``, whose numbers are fixed), attached to the
+plant, with ``plant_loweheiser.parm`` after ``loweheiser.parm``; ArduPilot's driver then commands our engine.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ GENERATORS = {
 }
 PHYSICS = ("builtin", "plant")
 PLANT_PARAMS = "plant.parm"
+PLANT_GENERATOR_PARAMS = {"loweheiser": "plant_loweheiser.parm"}   # our generator device on the plant
 TRUTH_FILE = "plant_truth.csv"
 OUT_SERIALS = (0, 1, 2)
 UART_BAUD = 921600
@@ -324,6 +328,14 @@ class ArduPilotSITL:
         self._physics_thread: threading.Thread | None = None
         self._json_sock: socket.socket | None = None
         self._battery_pty: tuple | None = None      # (master fd, slave path, slave fd)
+        # our generator device on the plant (generator "loweheiser" unless SERIAL5 was given another device)
+        self.own_generator = (physics == "plant" and generator in PLANT_GENERATOR_PARAMS
+                              and 5 not in (serial_devices or {}))
+        self.generator_device = None
+        self._generator_fd: int | None = None
+        if physics == "plant" and PLANT_BATTERY_SERIAL in self.serial_devices:
+            raise ArduPilotError(f"SERIAL{PLANT_BATTERY_SERIAL} carries the plant's battery with --physics plant; "
+                                 f"give the device another port")
         self.truth_path: Path | None = None
         self.workdir = None if workdir is None else Path(workdir)
         self.proc: subprocess.Popen | None = None
@@ -362,6 +374,8 @@ class ArduPilotSITL:
     def command(self) -> list[str]:
         """The firmware's command line (the pseudo-terminals must exist: after :meth:`start` made them)."""
         files, _ = GENERATORS[self.generator]
+        if self.own_generator:
+            files = files + (PLANT_GENERATOR_PARAMS[self.generator],)
         if self.physics == "plant":
             files = files + (PLANT_PARAMS,)
         defaults = [PARAMS_DIR / f for f in BASE_PARAMS + files] + self.params_files + [self.workdir / "run.parm"]
@@ -401,6 +415,12 @@ class ArduPilotSITL:
             os.set_blocking(master, False)
             self._battery_pty = (master, os.ttyname(slave), slave)
             self.plant.battery_fd = master
+        if self.own_generator and self.generator_device is None:
+            from sitl.loweheiser import LoweheiserDevice, open_pty
+            self._generator_fd, path = open_pty()
+            self.generator_device = LoweheiserDevice(self._generator_fd, plant_source=self.plant)
+            self.plant.attach(self.generator_device)
+            self.serial_devices[5] = f"uart:{path}:115200"
         command, pass_fds, chan = self.command(), (), None
         if self.physics == "plant":
             chan, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -613,6 +633,12 @@ class ArduPilotSITL:
                 except OSError:
                     pass
             self._battery_pty = None
+        if self._generator_fd is not None:
+            try:
+                os.close(self._generator_fd)
+            except OSError:
+                pass
+            self._generator_fd = None
 
     def __enter__(self):
         return self.start()

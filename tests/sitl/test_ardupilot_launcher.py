@@ -101,16 +101,18 @@ def test_ardupilot_starts_with_mission_script_and_log(tmp_path):
 
 
 def test_plant_physics_command_line(tmp_path):
-    """--physics plant: the JSON model, the frame rate, plant.parm after the generator's, the battery's serial port
-    and the launcher that enters the namespace; bad choices are one line, exit 2."""
+    """--physics plant: the JSON model, the frame rate, plant.parm after the generator's files (ours for the
+    Loweheiser: plant_loweheiser.parm and our device, not ArduPilot's simulation); bad choices are one line,
+    exit 2."""
     from sitl.ardupilot import ArduPilotError, ArduPilotSITL, PARAMS_DIR
     sim = ArduPilotSITL(arducopter_binary(), generator="loweheiser", physics="plant", workdir=tmp_path / "w")
     sim.workdir.mkdir()
     cmd = sim.command()
     assert cmd[cmd.index("--model") + 1] == "JSON:127.0.0.1" and cmd[cmd.index("--rate") + 1] == "800"
     defaults = cmd[cmd.index("--defaults") + 1].split(",")
-    assert defaults.index(str(PARAMS_DIR / "plant.parm")) == defaults.index(str(PARAMS_DIR / "loweheiser.parm")) + 1
-    assert sim.plant is not None and sim.plant.frames == 0
+    order = [defaults.index(str(PARAMS_DIR / f)) for f in ("loweheiser.parm", "plant_loweheiser.parm", "plant.parm")]
+    assert order == sorted(order) and order[-1] < defaults.index(str(sim.workdir / "run.parm"))
+    assert sim.plant is not None and sim.plant.frames == 0 and sim.own_generator
     builtin = ArduPilotSITL(arducopter_binary(), workdir=tmp_path / "b")
     builtin.workdir.mkdir()
     cmd = builtin.command()
