@@ -137,6 +137,10 @@ class PlantGenset:
         self.plant = plant
         self.command = command
 
+    @property
+    def params(self):
+        return self.plant.params
+
     def truth(self) -> GensetTruth:
         return GensetTruth.from_plant_state(self.plant.state)
 

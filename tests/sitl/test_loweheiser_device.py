@@ -166,6 +166,7 @@ def test_set_state_commands_reach_the_engine_and_are_acknowledged(rig):
     assert cmd.engine == "run" and plant.state.engine_rpm > plant.params.engine.idle_rpm + 1000.0
     assert plant.state.gen_current_a > 20.0
     # manual throttle above idle: a speed of throttle % of the rated speed (the simulated unit's 0..100 % → 0..8000)
+    assert dev.rated_rpm == plant.params.engine.rated_rpm and dev.idle_rpm == plant.params.engine.idle_rpm
     drv.set_state(1, 0, 80.0, 0)
     run(plant, cmd, dev, 6.0)
     want = 0.8 * plant.params.engine.rated_rpm
