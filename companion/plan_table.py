@@ -44,16 +44,22 @@ def must_show_rows(params: HybridParams, missions=("M1", "M2", "M3", "M4", "M5")
             m = ms.get_mission(name, seed)
             free = pl.plan(m, params, soc0)
             t_nom = ms.path_time_s(m)
-            same = pl.plan(m, params, soc0, arrive_by_s=t_nom, with_bound=False)
+            try:
+                same = pl.plan(m, params, soc0, arrive_by_s=t_nom, with_bound=False)
+            except pl.PlanError:             # the mission as given is faster than the limits allow (M5)
+                same = None
             nom_l, nom_rms = flown_corrected_l(free.mission, params, soc0)
             free_l, free_rms = flown_corrected_l(free.planned, params, soc0)
-            same_l, same_rms = flown_corrected_l(same.planned, params, soc0)
+            same_l, same_rms = (flown_corrected_l(same.planned, params, soc0) if same is not None
+                                else (float("nan"), float("nan")))
+            nan = float("nan")
             rows.append(dict(mission=name, seed=seed, nominal_l=nom_l, nominal_s=t_nom,
                              free_l=free_l, free_s=ms.path_time_s(free.planned),
                              free_pred_l=free.predicted_planned["fuel_corrected_l"],
                              bound_l=free.bound["fuel_l"], gap_pct=free.bound["gap_pct"],
-                             same_l=same_l, same_s=ms.path_time_s(same.planned),
-                             same_pred_l=same.predicted_planned["fuel_corrected_l"],
+                             same_l=same_l, same_s=ms.path_time_s(same.planned) if same else nan,
+                             same_pred_l=same.predicted_planned["fuel_corrected_l"] if same else nan,
+                             nominal_pred_l=free.predicted_nominal["fuel_gen_only_l"],
                              genset_pct=free.predicted_planned["genset_saving_pct"],
                              rms=(nom_rms, free_rms, same_rms)))
             if progress:
@@ -70,10 +76,11 @@ def must_show_markdown(rows, title: str) -> str:
         sv_f = 100.0 * (1.0 - r["free_l"] / r["nominal_l"])
         sv_s = 100.0 * (1.0 - r["same_l"] / r["nominal_l"])
         err = 100.0 * (r["free_l"] / r["free_pred_l"] - 1.0)
+        same = (f"{1e3 * r['same_l']:.1f} / {r['same_s']:.0f}, {sv_s:.1f}" if math.isfinite(r["same_l"])
+                else "impossible within the limits")
         out.append(f"| {r['mission']} | {r['seed']} | {1e3 * r['nominal_l']:.1f} / {r['nominal_s']:.0f} | "
                    f"{1e3 * r['free_l']:.1f} / {r['free_s']:.0f}, {sv_f:.1f} | {1e3 * r['free_pred_l']:.1f} "
-                   f"({err:+.2f}) | {1e3 * r['bound_l']:.1f}, {r['gap_pct']:.2f} | {1e3 * r['same_l']:.1f} / "
-                   f"{r['same_s']:.0f}, {sv_s:.1f} | {r['genset_pct']:.3f} | "
+                   f"({err:+.2f}) | {1e3 * r['bound_l']:.1f}, {r['gap_pct']:.2f} | {same} | {r['genset_pct']:.3f} | "
                    + " / ".join(f"{x:.1f}" for x in r["rms"]) + " |")
     m2 = [r for r in rows if r["mission"] == "M2"]
     if len(m2) > 1:

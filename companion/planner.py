@@ -101,7 +101,7 @@ class PlanLimits:
     segment_m: float = 10.0              # distance step: legs longer than this get a speed per step
     step_dv_m_s: float = 2.0             # largest speed step between consecutive pieces (the reference jumps by it)
     track_accel_frac: float = 0.8        # speed changes at ≤ this × accel_m_s2 (the cascade keeps up)
-    bound_step_m_s: float = 0.025        # the bound's (finer) grid
+    bound_step_m_s: float = 0.05         # the bound's (finer) grid
 
 
 class Leg(NamedTuple):
@@ -199,6 +199,16 @@ class _Tables(NamedTuple):
     mass_kg: np.ndarray       # (legs,)
 
 
+def _geometry_key(leg: Leg, mass_kg: float, windy: bool):
+    """What a piece's load and limits depend on (pieces alike in it share one computation): its turns, lengths,
+    slope, place in its leg, the mass to 0.05 kg and, in a wind, its heading."""
+    return (round(leg.turn_in_rad, 5), round(leg.turn_out_rad, 5), round(leg.length_m, 3),
+            round(leg.leg_length_m, 3), round(leg.turn_len_in_m, 3), round(leg.turn_len_out_m, 3),
+            round(leg.climb_m / leg.length_m if leg.length_m > 0 else 0.0, 5), leg.first, leg.last, leg.fixed,
+            round(leg.nominal_m_s, 6) if leg.fixed else None, round(mass_kg * 20.0),
+            round(leg.heading_rad, 4) if windy and math.isfinite(leg.heading_rad) else None)
+
+
 def _tables(legs, params, wind, limits, gust, masses, step):
     ap = params.airframe
     bat = opt.planning_battery(params, 0.8)
@@ -211,10 +221,11 @@ def _tables(legs, params, wind, limits, gust, masses, step):
     # each free piece's fastest allowed speed joins the grid (rounded down to 0.01 m/s): where a limit binds the
     # optimum sits on it, and a grid step below it would cost up to a step's worth of speed
     # (pieces of one leg share its geometry: computed once per leg and end-piece kind, at the leg's first mass)
+    windy = bool(np.any(np.abs(wind) > 0.0))
     tops = set()
     seen = set()
     for k, leg in enumerate(legs):
-        key = (leg.source, leg.first, leg.last)
+        key = _geometry_key(leg, masses[k], windy)
         if leg.fixed or leg.length_m <= 1e-9 or key in seen:
             continue
         seen.add(key)
@@ -241,7 +252,7 @@ def _tables(legs, params, wind, limits, gust, masses, step):
             j = int(np.argmin(np.abs(grid - leg.nominal_m_s)))
             fuel[k, j], time_s[k, j] = hover, leg.hold_s
             continue
-        key = (leg.source, leg.first, leg.last)
+        key = _geometry_key(leg, m, windy)
         if key not in cache:
             idx = [int(np.argmin(np.abs(grid - leg.nominal_m_s)))] if leg.fixed else range(g)
             p = np.full(g, np.nan)
