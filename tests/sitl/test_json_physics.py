@@ -2,8 +2,9 @@
 
 Without the firmware: the servo datagram's layout, the reply's compact form, the battery line, the script's
 setpoint servo, a resent frame not stepped twice, a seed giving the same frames. With the firmware (one short real
-ArduCopter flight on our plant): arm, NAV_TAKEOFF 10 m and hover there, a GUIDED velocity leg, LAND; the EKF on GPS,
-the truth file written, BAT in the DataFlash log equal to the plant's battery.
+ArduCopter flight on our plant, our generator on ArduPilot's Loweheiser driver): arm, NAV_TAKEOFF 10 m and hover
+there, a GUIDED velocity leg, LAND; the EKF on GPS, the truth file written, BAT in the DataFlash log equal to the
+plant's battery, LOEG to the plant's bus voltage, generator current and fuel flow.
 """
 
 from __future__ import annotations
@@ -143,6 +144,9 @@ HOVER_TOL_M = 0.3       # ArduCopter's position controller holds our calm-air ho
 #                         rest is the EKF's baro/GPS height noise it flies on (SITL's sensors), with margin
 VELOCITY_TOL_M_S = 0.3  # a GUIDED 3 m/s leg: ArduCopter tracked ±0.02 m/s on its own model
 BAT_TOL_V = 0.05        # BAT vs the plant: the scripting monitor has no sensor noise; the line is ≤ 20 ms old
+#: LOEG vs the plant (median over the flight): the unit reports every 0.2 s and the truth is sampled every 0.1 s, so
+#: a manoeuvre's transient shows; the median is the steady agreement (measured on M1: 0.03 V, 0.14 A, 0.005 l/h)
+LOEG_TOL = {"VB": ("bus_voltage_v", 0.1), "CG": ("gen_current_a", 0.5), "FF": ("fuel_flow_l_h", 0.02)}
 
 
 def _velocity_leg(c, vn, seconds):
@@ -163,14 +167,16 @@ def test_arducopter_flies_our_plant(tmp_path):
     from tests.net import free_port
 
     port = free_port()
-    sim = ArduPilotSITL(arducopter_binary(), out=f"udp:127.0.0.1:{port}", generator="none", speedup=SPEEDUP,
+    sim = ArduPilotSITL(arducopter_binary(), out=f"udp:127.0.0.1:{port}", generator="loweheiser", speedup=SPEEDUP,
                         workdir=tmp_path / "run", physics="plant")
+    assert sim.own_generator
     c = Client(port, SPEEDUP)
     try:
         sim.start()
         c.wait(lambda m: m.get_type() == "HEARTBEAT", 30.0, "the first HEARTBEAT", wall_s=30.0)
         for msg_id, hz in ((MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10), (MAV.MAVLINK_MSG_ID_SYS_STATUS, 2)):
             c.interval(msg_id, hz)
+        assert c.command(MAV.MAV_CMD_DO_AUX_FUNCTION, 85, 2).result == MAV.MAV_RESULT_ACCEPTED   # generator: run
         c.wait(lambda m: m.get_type() == "SYS_STATUS"
                and m.onboard_control_sensors_health & MAV.MAV_SYS_STATUS_PREARM_CHECK, 120.0, "the pre-arm checks")
         assert c.set_mode("GUIDED") == MAV.MAV_RESULT_ACCEPTED
@@ -203,11 +209,22 @@ def test_arducopter_flies_our_plant(tmp_path):
     assert truth["z_m"][-1] == 0.0 and truth["x_m"][-1] > 15.0    # landed after the leg north
     # ArduPilot's own log: its flight battery is the plant's
     m = mavutil.mavlink_connection(str(log))
-    bat = []
-    while (x := m.recv_match(type="BAT")) is not None:
-        if x.Inst == 0:
+    bat, loeg, efi = [], [], 0
+    while (x := m.recv_match(type=["BAT", "LOEG", "EFI"])) is not None:
+        if x.get_type() == "BAT" and x.Inst == 0:
             bat.append((x.TimeUS * 1e-6, x.Volt, x.Curr))
+        elif x.get_type() == "LOEG":
+            loeg.append(x)
+        elif x.get_type() == "EFI":
+            efi += 1
     bat = np.array(bat)
+    assert efi > 50
+    air = [x for x in loeg if t_hover < x.TimeUS * 1e-6 < t_leg_end]
+    assert len(air) > 50
+    tl = np.array([x.TimeUS * 1e-6 for x in air])
+    for field, (col, tol) in LOEG_TOL.items():
+        d = np.array([getattr(x, field) for x in air]) - np.interp(tl, t, truth[col])
+        assert np.median(np.abs(d)) < tol, (field, np.median(np.abs(d)))
     flying = (bat[:, 0] > t_hover) & (bat[:, 0] < t_leg_end)
     assert flying.sum() > 100
     v_truth = np.interp(bat[flying, 0], t, truth["batt_voltage_v"])
