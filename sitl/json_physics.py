@@ -190,7 +190,15 @@ class JSONPhysics:
         self.wall_s = 0.0                # wall time spent between the first and the last frame
         self._wall0: float | None = None
         self._sim0 = 0.0
-        self.state = self._frame_state()
+        self._state = self._frame_state()
+        self._state_frame = 0
+
+    @property
+    def state(self) -> FrameState:
+        """The plant after the last frame."""
+        if self._state_frame != self.frames:
+            self._state, self._state_frame = self._frame_state(), self.frames
+        return self._state
 
     # ------------------------------------------------------------------------------------------- the hooks
     def attach(self, device) -> None:
@@ -250,7 +258,7 @@ class JSONPhysics:
             self._next_battery_t += self.battery_every_s
             self._send_battery(out)
         if self.devices or self.t >= self._next_record_t - 1e-9:
-            self.state = s = self._frame_state()
+            s = self.state
             for d in self.devices:
                 d.on_frame(self.t, s)
             if self.t >= self._next_record_t - 1e-9:
