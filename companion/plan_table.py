@@ -2,8 +2,7 @@
 
 For each mission (M2 over 5 wind seeds): the nominal flight, the plan with time free and the plan arriving by the
 nominal flight's own path time (same arrival: the honest comparison), each flown on the in-process plant with the
-generator following the load (:func:`companion.evaluate.fly`, SOC-corrected at the clairvoyant LP's λ of its own
-load); the plan's predicted fuel, its bound and gap. Then fuel against arrival time for one mission (plans at a
+passive battery (:func:`companion.evaluate.fly`, SOC-corrected at the clairvoyant LP's λ of its own load); the plan's predicted fuel, its bound and gap. Then fuel against arrival time for one mission (plans at a
 sweep of deadlines): a markdown table and a PNG (matplotlib, Agg).
 """
 
@@ -25,9 +24,12 @@ from sitl.model.params import HybridParams
 __all__ = ["flown_corrected_l", "must_show_rows", "pareto_rows", "table_cmd"]
 
 
-def flown_corrected_l(mission: ms.Mission, params: HybridParams, soc0: float = 0.8) -> tuple[float, float]:
-    """(SOC-corrected fuel L, tracking RMS m) of ``mission`` flown generator-only in-process."""
-    f = ev.fly(mission, params, dp.GenOnly(), soc0)
+def flown_corrected_l(mission: ms.Mission, params: HybridParams, soc0: float = 0.8,
+                      policy: str = "passive") -> tuple[float, float]:
+    """(SOC-corrected fuel L, tracking RMS m) of ``mission`` flown in-process with a dispatch policy (default the
+    passive battery: the bus with no EMS; on a variable-speed genset its buffer lets the governor follow the schedule,
+    where generator-only must keep a torque reserve)."""
+    f = ev.fly(mission, params, dp.make_policy(policy), soc0)
     try:
         lam, lam_s = opt.end_energy_prices(f.trace["load_w"], 1.0, params, soc0)
     except ValueError:
@@ -96,7 +98,7 @@ def pareto_rows(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, n:
     free = pl.plan_speeds(mission, params)
     fast = pl.plan_speeds(mission, params, time_price_l_per_h=1e4)
     rows = []
-    for t in np.linspace(fast.path_time_s, free.path_time_s, n):
+    for t in np.linspace(fast.path_time_s + 1.0, free.path_time_s, n):
         sp = free if t >= free.path_time_s - 1e-6 else pl.plan_speeds(mission, params, arrive_by_s=float(t) + 1e-6)
         prof = pl.predict_profile(pl.planned_mission(mission, sp.legs, sp.speeds_m_s), params)
         rows.append(dict(deadline_s=float(t), path_time_s=sp.path_time_s,
@@ -155,13 +157,16 @@ def table_cmd(args, out: pathlib.Path) -> int:
             sys.stderr.write(f"companion plan --table: {m} seed {s} done\n")
     try:
         rows = must_show_rows(params, names, progress=progress)
+        first = must_show_markdown(rows, f"companion plan --table, params {args.plant_params}")
+        if not args.quiet:
+            sys.stdout.write(first + "\n")
+            sys.stdout.flush()
         front = pareto_rows(ms.get_mission(front_name, args.seed), params)
     except pl.PlanError as exc:
         raise UsageError(f"--table: {exc}") from None
-    text = must_show_markdown(rows, f"companion plan --table, params {args.plant_params}") + "\n" + \
-        pareto_markdown(front, front_name)
+    text = first + "\n" + pareto_markdown(front, front_name)
     plot_pareto(front, out.with_suffix(".png"), front_name)
     write_text(out, text)
     if not args.quiet:
-        sys.stdout.write(text)
+        sys.stdout.write(pareto_markdown(front, front_name))
     return 0

@@ -99,7 +99,7 @@ class PlanLimits:
     descent_m_s: float = 1.5             # WPNAV_SPEED_DN
     speed_step_m_s: float = 0.1          # the planner's grid
     segment_m: float = 10.0              # distance step: legs longer than this get a speed per step
-    step_dv_m_s: float = 2.0             # largest speed step between consecutive pieces (the reference jumps by it)
+    step_dv_m_s: float = 4.0             # largest step of the reference velocity (a vector) between pieces
     track_accel_frac: float = 0.8        # speed changes at ≤ this × accel_m_s2 (the cascade keeps up)
     bound_step_m_s: float = 0.05         # the bound's (finer) grid
 
@@ -126,9 +126,10 @@ class Leg(NamedTuple):
     turn_len_out_m: float
 
 
-def legs_of(mission: ms.Mission, segment_m: float | None = None) -> list[Leg]:
+def legs_of(mission: ms.Mission, segment_m: float | None = None, limits: PlanLimits | None = None) -> list[Leg]:
     """The mission's legs (leg k ends at waypoint k; leg 0 starts at the origin on the ground), each free leg longer
-    than ``segment_m`` cut into equal distance steps no longer than it (the planner's speed profile along a leg)."""
+    than ``segment_m`` cut into equal distance steps no longer than it (the planner's speed profile along a leg).
+    With ``limits``, a vertical leg's kept speed is within the climb / descent rate (the autopilot's)."""
     pts = [np.zeros(3)] + [np.array([w.north_m, w.east_m, w.down_m]) for w in mission.waypoints]
     raw = []
     for k, w in enumerate(mission.waypoints):
@@ -150,6 +151,9 @@ def legs_of(mission: ms.Mission, segment_m: float | None = None) -> list[Leg]:
         l_in = min(length, raw[k - 1][0]) if k > 0 else length
         l_out = min(length, raw[k + 1][0]) if k + 1 < len(raw) else length
         fixed = length <= 1e-9 or abs(climb) > horiz
+        if fixed and limits is not None and length > 1e-9 and abs(climb) > 1e-9:
+            rate = limits.climb_m_s if climb > 0 else limits.descent_m_s
+            v = min(v, rate * length / abs(climb))
         n_pieces = 1
         if segment_m is not None and not fixed and length > segment_m:
             n_pieces = int(math.ceil(length / segment_m))
@@ -209,7 +213,7 @@ def _geometry_key(leg: Leg, mass_kg: float, windy: bool):
             round(leg.heading_rad, 4) if windy and math.isfinite(leg.heading_rad) else None)
 
 
-def _tables(legs, params, wind, limits, gust, masses, step):
+def _tables(legs, params, wind, limits, gust, masses, step, gust_pts=None):
     ap = params.airframe
     bat = opt.planning_battery(params, 0.8)
     rating = params.generator.rated_power_w
@@ -259,8 +263,12 @@ def _tables(legs, params, wind, limits, gust, masses, step):
             for j in idx:
                 v = float(grid[j])
                 pw, _ = _leg_power_w(leg, v, m, wind, params)
+                if gust_pts is not None:         # the expected load in the turbulence (gust_points_ned)
+                    pw_mean = float(np.mean([_leg_power_w(leg, v, m, wind + g, params)[0] for g in gust_pts]))
+                else:
+                    pw_mean = pw
                 if leg.fixed or _allowed(leg, v, m, wind, params, limits, gust, tan_max, pw, bat):
-                    p[j] = pw
+                    p[j] = pw_mean
             cache[key] = p
         p = cache[key]
         good = np.isfinite(p)
@@ -334,15 +342,23 @@ def _dp(legs, tab: _Tables, price_kg_s: float, limits: PlanLimits, eta_motor: fl
             s = np.where(d >= 0.0, tab.slope[k][None, :], tab.slope[k - 1][:, None])
             trans = s * d
             ok = _feasible_step(vg, vh, prev.length_m, leg.length_m, limits.track_accel_frac * limits.accel_m_s2)
-            ok &= np.abs(vh - vg) <= limits.step_dv_m_s + 1e-9
+            # the reference velocity (a vector) never jumps by more than step_dv: at a turn of θ the step is
+            # |v₂u₂ − v₁u₁|² = v₁² + v₂² − 2v₁v₂cos θ (the position cascade then lags by ≈ step²/(2a) only)
+            theta = prev.turn_out_rad if prev.last else 0.0
+            ok &= vg * vg + vh * vh - 2.0 * vg * vh * math.cos(theta) <= limits.step_dv_m_s ** 2 + 1e-9
             ok |= prev.fixed | leg.fixed
         total = val[:, None] + np.where(ok, trans, np.inf)
         total[~np.isfinite(val), :] = np.inf
         arg = np.argmin(total, axis=0)
         val = total[arg, np.arange(g)] + cost[k]
         back[k] = arg
-    # end: hover after the last waypoint, kinetic energy returned on the last leg
+    # end: hover after the last waypoint (a stop, within the same limits), kinetic energy returned on the last leg
     val = val - tab.slope[-1] * tab.mass_kg[-1] * ke / eta_motor
+    last = legs[-1]
+    if not last.fixed and last.length_m > 1e-9:
+        a_t = limits.track_accel_frac * limits.accel_m_s2
+        val = np.where((grid <= limits.step_dv_m_s + 1e-9) & (grid * grid <= 2.0 * a_t * last.length_m + 1e-9),
+                       val, np.inf)
     j = int(np.argmin(val))
     if not math.isfinite(val[j]):
         raise PlanError("no speed profile satisfies the limits (every speed of some leg is forbidden, or the "
@@ -394,7 +410,7 @@ def plan_speeds(mission: ms.Mission, params: HybridParams, limits: PlanLimits | 
     limits = PlanLimits() if limits is None else limits
     if arrive_by_s is not None and time_price_l_per_h is not None:
         raise PlanError("a deadline or a price of time, not both")
-    legs = legs_of(mission, limits.segment_m)
+    legs = legs_of(mission, limits.segment_m, limits)
     wind = np.asarray(mission.wind.mean_ned_m_s, float)
     gust = gust_margin_m_s(mission, limits)
     step = limits.speed_step_m_s if step_m_s is None else step_m_s
@@ -403,7 +419,8 @@ def plan_speeds(mission: ms.Mission, params: HybridParams, limits: PlanLimits | 
     speeds = np.array([l.nominal_m_s for l in legs])
     tab = None
     for _ in range(2):                        # masses from the nominal flight, then from the first plan
-        tab = _tables(legs, params, wind, limits, gust, _masses(legs, mission, params, speeds), step)
+        tab = _tables(legs, params, wind, limits, gust, _masses(legs, mission, params, speeds), step,
+                      gust_points_ned(mission))
         price = 0.0 if time_price_l_per_h is None else time_price_l_per_h * rho / L_H_PER_KG_S
         if time_price_l_per_h is not None and time_price_l_per_h < 0:
             raise PlanError(f"time price {time_price_l_per_h} L/h must be ≥ 0")
@@ -411,7 +428,7 @@ def plan_speeds(mission: ms.Mission, params: HybridParams, limits: PlanLimits | 
         if arrive_by_s is not None and t > arrive_by_s:
             lo, hi = 0.0, 1e-4                 # kg/s; 1e-4 kg/s = 486 L/h
             idx_hi, fuel_hi, t_hi = _dp(legs, tab, hi, limits, eta)
-            while t_hi > arrive_by_s and hi < 1.0:
+            while t_hi > arrive_by_s and hi < 10.0:
                 hi *= 4.0
                 idx_hi, fuel_hi, t_hi = _dp(legs, tab, hi, limits, eta)
             if t_hi > arrive_by_s:
@@ -482,13 +499,30 @@ class Profile(NamedTuple):
     fuel_gen_only_kg: float     # generator following the load, on the plant's steady map
 
 
+def gust_points_ned(mission: ms.Mission):
+    """The 8 points (±σ_u, ±σ_v, ±σ_w) of the Dryden turbulence at the mission's altitude (u along the mean wind,
+    north if calm; CAM §3.6), NED m/s, or None when calm: equal-weight points whose mean of a function is exact for
+    its terms up to second order in the gusts (the convexity of the rotor power in the airspeed is what a mean
+    wind misses)."""
+    if mission.wind.w20_kt <= 0.0:
+        return None
+    _, _, _, su, sv, sw = dryden_scales(mission.altitude_m, mission.wind.w20_kt)
+    w = np.asarray(mission.wind.mean_ned_m_s, float)
+    h = math.hypot(w[0], w[1])
+    u = np.array([w[0] / h, w[1] / h, 0.0]) if h > 1e-9 else np.array([1.0, 0.0, 0.0])
+    v = np.array([-u[1], u[0], 0.0])
+    d = np.array([0.0, 0.0, 1.0])
+    return [a * su * u + b * sv * v + c * sw * d for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]
+
+
 def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float = 2.0,
-                    accel_limit_m_s2: float = PlanLimits.accel_m_s2) -> Profile:
+                    accel_limit_m_s2: float = PlanLimits.accel_m_s2, expect_gusts: bool = True) -> Profile:
     """The load the mission's reference makes, at 0.1 s and averaged to 1 s: the reference velocity, its
     acceleration smoothed over ``response_s`` (the position cascade does not follow a step at once), the mean wind,
     its horizontal size within the autopilot's acceleration limit,
     the heading facing the reference velocity (drag in the heading frame, as the plant), the mass falling with the
-    fuel burnt (generator following the load) and the payload drop."""
+    fuel burnt (generator following the load) and the payload drop; in turbulence the load is its mean over the
+    gust points of :func:`gust_points_ned`."""
     ap = params.airframe
     n = int(round(mission.duration_s / FINE_DT_S))
     vel = np.array([ms.reference(mission, k * FINE_DT_S)[1] for k in range(n)])
@@ -501,6 +535,7 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
     over = a_h > accel_limit_m_s2
     acc[over, :2] *= (accel_limit_m_s2 / a_h[over])[:, None]
     wind = np.asarray(mission.wind.mean_ned_m_s, float)
+    gusts = gust_points_ned(mission) if expect_gusts else None
     m = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
     release = ms.payload_release_time_s(mission)
     lhv = params.fuel.lhv_j_kg
@@ -521,8 +556,15 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
         c, s = math.cos(yaw), math.sin(yaw)
         va = v - wind
         a = acc[i]
-        load[i] = load_power_w(m, (c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]),
-                               (c * a[0] + s * a[1], -s * a[0] + c * a[1], a[2]), ap)
+        ab = (c * a[0] + s * a[1], -s * a[0] + c * a[1], a[2])
+        if gusts is None:
+            load[i] = load_power_w(m, (c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]), ab, ap)
+        else:
+            tot = 0.0
+            for g in gusts:
+                vg = va - g
+                tot += load_power_w(m, (c * vg[0] + s * vg[1], -s * vg[0] + c * vg[1], vg[2]), ab, ap)
+            load[i] = tot / len(gusts)
         burn = float(np.interp(load[i], xs, fs)) * FINE_DT_S / lhv
         fuel += burn
         m -= burn
