@@ -69,8 +69,12 @@ def _add_plan_parser(sub) -> None:
     q.add_argument("--params", default=None, metavar="params.json",
                    help="identified model (`logtools identify --model hybrid`): the airframe the plan is made on")
     q.add_argument("--seed", type=int, default=0, help="the mission's wind seed (M2: the mean wind's direction)")
-    q.add_argument("--wind", default=None, metavar="N,E", help="mean wind forecast, m/s north,east (default the "
+    w = q.add_mutually_exclusive_group()
+    w.add_argument("--wind", default=None, metavar="N,E", help="mean wind forecast, m/s north,east (default the "
                                                                "mission's)")
+    w.add_argument("--wind-from-log", default=None, metavar="DATASET",
+                   help="the mean wind a flown dataset (`logtools ingest` Parquet) implies: its steady samples' "
+                        "attitude against the airframe's drag")
     g = q.add_mutually_exclusive_group()
     g.add_argument("--arrive-by", type=float, default=None, metavar="S",
                    help="deadline: at the last waypoint within S seconds of take-off")
@@ -279,6 +283,30 @@ def wpl_text(items) -> str:
     return "\n".join(out) + "\n"
 
 
+def _wind_from_log(path: str, params) -> tuple[float, float]:
+    """--wind-from-log: the dataset's columns through :func:`companion.planner.mean_wind_from_log`."""
+    import numpy as np
+    import pandas as pd
+
+    from companion import planner as pl
+    cols = ["time_s", "vx_m_s", "vy_m_s", "vz_m_s", "roll_rad", "pitch_rad", "yaw_rad"]
+    try:
+        df = pd.read_parquet(path, columns=cols)
+    except (OSError, ValueError, KeyError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise UsageError(f"--wind-from-log {path}: not a dataset with {', '.join(cols)} ({first})") from None
+    except Exception as exc:                    # pyarrow's own errors (not a Parquet file)
+        raise UsageError(f"--wind-from-log {path}: not a Parquet dataset ({type(exc).__name__})") from None
+    try:
+        n, e, _ = pl.mean_wind_from_log(df["time_s"].to_numpy(float),
+                                        df[["vx_m_s", "vy_m_s", "vz_m_s"]].to_numpy(float),
+                                        df["roll_rad"].to_numpy(float), df["pitch_rad"].to_numpy(float),
+                                        np.unwrap(df["yaw_rad"].to_numpy(float)), params)
+    except ValueError as exc:
+        raise UsageError(f"--wind-from-log {path}: {exc}") from None
+    return n, e
+
+
 def _plan_mission(args):
     from companion import evaluate as ev
     from companion.mission_plan import MissionError, mission_from_items
@@ -307,6 +335,8 @@ def _plan_mission(args):
                                          payload_kg=params.airframe.payload_kg)
         except MissionError as exc:
             raise UsageError(f"--mission {args.mission}: {exc}") from None
+    if args.wind_from_log is not None:
+        args.wind = "%.3f,%.3f" % _wind_from_log(args.wind_from_log, params)
     if args.wind is not None:
         try:
             n, e = (float(x) for x in args.wind.split(","))
@@ -344,7 +374,8 @@ def plan_cmd(args) -> int:
         return table_cmd(args, out)
     mission, params = _plan_mission(args)
     inputs = dict(mission=args.mission, plant_params=args.plant_params, params=args.params, seed=args.seed,
-                  wind=args.wind, arrive_by_s=args.arrive_by, time_price_l_per_h=args.time_price, soc0=args.soc0)
+                  wind=args.wind, wind_from_log=args.wind_from_log, arrive_by_s=args.arrive_by,
+                  time_price_l_per_h=args.time_price, soc0=args.soc0)
     try:
         p = pl.plan(mission, params, args.soc0, arrive_by_s=args.arrive_by, time_price_l_per_h=args.time_price,
                     inputs=inputs, with_bound=not args.no_bound)

@@ -72,7 +72,8 @@ from sitl.model.wind import dryden_scales
 
 __all__ = ["PlanLimits", "PlanError", "Leg", "legs_of", "SpeedPlan", "plan_speeds", "predict_profile",
            "Profile", "genset_schedule", "lower_fuel_pwl", "plan", "Plan", "planned_mission", "plan_to_dict",
-           "plan_from_dict", "nominal_mission", "PLAN_FORMAT", "gust_margin_m_s"]
+           "plan_from_dict", "nominal_mission", "PLAN_FORMAT", "gust_margin_m_s", "mean_wind_from_log",
+           "gust_points_ned", "waypoint_sources"]
 
 PLAN_FORMAT = "hybrid-uav-plan/1"
 PROFILE_DT_S = 1.0
@@ -805,3 +806,45 @@ def plan_from_dict(d: dict, where: str = "plan.json") -> tuple[ms.Mission, ms.Mi
     nominal = _mission_of(d.get("mission"), where, "mission")
     planned = _mission_of(d.get("planned_mission"), where, "planned_mission")
     return nominal, planned
+
+
+# ------------------------------------------------------------------------------------------- wind from a log
+def mean_wind_from_log(time_s, vel_ned_m_s, roll_rad, pitch_rad, yaw_rad, params: HybridParams,
+                       max_accel_m_s2: float = 0.5) -> tuple[float, float, int]:
+    """The mean horizontal wind (north, east, m/s) a flown log implies, and the samples used: where the vehicle
+    flies steadily (horizontal acceleration below ``max_accel_m_s2``), the thrust's horizontal part (its attitude,
+    the vertical balance at the take-off mass) equals the airframe's drag at the air velocity
+    (:func:`sitl.model.airframe.drag_axis_n` in the heading frame, as the plant); inverting the drag per axis gives
+    the air velocity, and the wind is the ground velocity minus it, averaged. ValueError if no sample qualifies."""
+    from sitl.model.airframe import drag_axis_n_array
+    ap = params.airframe
+    t = np.asarray(time_s, float)
+    v = np.asarray(vel_ned_m_s, float)
+    r, p, y = (np.asarray(a, float) for a in (roll_rad, pitch_rad, yaw_rad))
+    good = np.isfinite(t) & np.all(np.isfinite(v), axis=1) & np.isfinite(r) & np.isfinite(p) & np.isfinite(y)
+    t, v, r, p, y = t[good], v[good], r[good], p[good], y[good]
+    if t.size < 3:
+        raise ValueError("fewer than 3 samples with velocity and attitude")
+    acc = np.gradient(v, t, axis=0)
+    m = ap.take_off_mass_kg + params.fuel.tank_l * params.fuel.density_kg_l
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    zx, zy, zz = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr       # body z in NED
+    thrust = m * (GRAVITY_M_S2 - acc[:, 2]) / zz
+    drag_n = -thrust * zx - m * acc[:, 0]                                      # T_h − m a_h = D_h(v_air)
+    drag_e = -thrust * zy - m * acc[:, 1]
+    d_f, d_r = cy * drag_n + sy * drag_e, -sy * drag_n + cy * drag_e           # heading frame
+    steady = (np.hypot(acc[:, 0], acc[:, 1]) < max_accel_m_s2) & (zz > 0.5)
+    if not np.any(steady):
+        raise ValueError(f"no steady sample (horizontal acceleration < {max_accel_m_s2} m/s²)")
+    grid = np.linspace(-40.0, 40.0, 8001)                                      # the drag is odd and increasing
+    f_x = drag_axis_n_array(grid, ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3, ap.drag_blend_lo_m_s,
+                            ap.drag_blend_hi_m_s)
+    f_y = drag_axis_n_array(grid, ap.drag_b_y_n_s_m, ap.drag_cda_y_m2, ap.air_density_kg_m3, ap.drag_blend_lo_m_s,
+                            ap.drag_blend_hi_m_s)
+    va_f = np.interp(d_f[steady], f_x, grid)
+    va_r = np.interp(d_r[steady], f_y, grid)
+    c, s = cy[steady], sy[steady]
+    va_n, va_e = c * va_f - s * va_r, s * va_f + c * va_r
+    w_n = v[steady, 0] - va_n
+    w_e = v[steady, 1] - va_e
+    return float(np.mean(w_n)), float(np.mean(w_e)), int(np.count_nonzero(steady))

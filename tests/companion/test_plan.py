@@ -129,3 +129,41 @@ def test_cli_plan_writes_json_and_waypoints_and_rejects_bad_input(tmp_path, caps
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "Traceback" not in err, err
         assert not bad.exists()
+
+
+def test_wind_from_log_recovers_the_plants_wind(tmp_path):
+    # a hover then a 5 m/s cruise north in a steady (3, −4) m/s wind on the in-process plant, logged as the canonical
+    # dataset's columns: the estimate is within 0.2 m/s per axis (the mass is the take-off mass, the flight's
+    # fuel burn and the position loop's small accelerations are the error), and `companion plan` plans in it
+    import pandas as pd
+
+    from sitl.autopilot import Autopilot
+    from sitl.plant import Command, Plant
+    p = P.default()
+    plant = Plant(p, seed=0, wind=WindParams((3.0, -4.0, 0.0), 0.0), soc0=0.8)
+    ap = Autopilot()
+    st = plant.state
+    rows = []
+    for k in range(900):
+        t = k * 0.1
+        tgt = np.array([5.0 * max(0.0, t - 30.0), 0.0, -10.0])
+        vel = np.array([5.0 if t > 30.0 else 0.0, 0.0, 0.0])
+        acc = ap.position_control(st, tgt, vel_ff_m_s=vel, dt_s=0.1, speed_xy_m_s=12.0)
+        st = plant.step(Command(acc, 0.0, None, "run", None, False), 0.1)
+        if k >= 200:
+            rows.append(dict(time_s=t, vx_m_s=st.vel_ned_m_s[0], vy_m_s=st.vel_ned_m_s[1], vz_m_s=st.vel_ned_m_s[2],
+                             roll_rad=st.roll_rad, pitch_rad=st.pitch_rad, yaw_rad=st.yaw_rad))
+    df = pd.DataFrame(rows)
+    n, e, used = pl.mean_wind_from_log(df["time_s"], df[["vx_m_s", "vy_m_s", "vz_m_s"]].to_numpy(), df["roll_rad"],
+                                       df["pitch_rad"], df["yaw_rad"], p)
+    assert abs(n - 3.0) < 0.2 and abs(e + 4.0) < 0.2 and used > 300, (n, e, used)
+    path = tmp_path / "flight.parquet"
+    df.to_parquet(path)
+    out = tmp_path / "plan.json"
+    assert main(["plan", "--mission", "M4", "--wind-from-log", str(path), "--no-bound", "-q", "-o", str(out)]) == 0
+    wind = json.loads(out.read_text())["mission"]["wind_mean_ned_m_s"]
+    assert abs(wind[0] - 3.0) < 0.2 and abs(wind[1] + 4.0) < 0.2
+    (tmp_path / "bad.parquet").write_text("not parquet")
+    assert main(["plan", "--mission", "M4", "--wind-from-log", str(tmp_path / "bad.parquet"), "-o",
+                 str(tmp_path / "x.json")]) == 2
+    assert not (tmp_path / "x.json").exists()
