@@ -143,7 +143,9 @@ class Telemetry:
                 # GENERATOR_STATUS's float current is the better one; the centiamperes only until it comes
                 if not math.isfinite(self.gen_power_w) and msg.current_battery != -1:
                     self.batt_current_a = msg.current_battery * 1e-2
-                self.batt_consumed_ah = msg.current_consumed * 1e-3 if msg.current_consumed >= 0 else math.nan
+                # -1 is "not provided"; any other negative count is real: a hybrid's generator charges the pack
+                # past what it had drawn (ArduPilot's monitor counts down then, and the wire field is signed)
+                self.batt_consumed_ah = msg.current_consumed * 1e-3 if msg.current_consumed != -1 else math.nan
                 self.batt_remaining = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
             elif msg.id == 2:
                 self.fuel_frac = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan

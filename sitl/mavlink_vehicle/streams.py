@@ -329,7 +329,8 @@ class MessageBuilder:
     def battery(self, instance: int):
         """BATTERY_STATUS ``instance`` as ArduPilot's GCS_Common ``send_battery_status`` fills it for each monitor:
         function and type UNKNOWN (ArduPilot sends those for every monitor), temperature INT16_MAX (none), the
-        total voltage in the first cell slot (split over the slots above 65.5 V), current in cA, consumed mAh,
+        total voltage in the first cell slot (split over the slots above 65.5 V), current in cA, consumed mAh
+        (signed, as ArduPilot casts its float count: a generator charging the pack past what it drew makes it < 0),
         remaining % (-1 without a capacity), charge state OK.
 
         0: the flight pack (BATT_MONITOR 4). 1: generator electrical (BATT2_MONITOR 17: bus volts, generator amps,
@@ -360,7 +361,7 @@ class MessageBuilder:
             k += 1
         return m.battery_status_encode(instance, M.MAV_BATTERY_FUNCTION_UNKNOWN, M.MAV_BATTERY_TYPE_UNKNOWN,
                                        INT16_MAX, cells, wire_int(curr_a * 100, -32767, 32767),
-                                       wire_int(used_mah, -1, 2**31 - 1) if math.isfinite(used_mah) else -1,
+                                       wire_int(used_mah, -2**31, 2**31 - 1) if math.isfinite(used_mah) else -1,
                                        energy, wire_int(pct, -1, 100), 0, M.MAV_BATTERY_CHARGE_STATE_OK)
 
     def generator(self):
