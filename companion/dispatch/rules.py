@@ -1,5 +1,6 @@
 """The dispatch policies that follow a rule each period, without a plan or a price: ``passive`` (B0),
-``gen-only`` (B1) and ``decentralized`` (D2, the aggregator's support request).
+``gen-only`` (B1) and ``decentralized`` (D2, the aggregator's support request); and ``excitation``, the battery of
+an identification flight.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import numpy as np
 
 from companion.dispatch.base import DispatchPolicy, governor_rpm_for, soc_limits_w
 
-__all__ = ["Passive", "GenOnly", "Decentralized"]
+__all__ = ["Passive", "GenOnly", "Decentralized", "Excitation"]
 
 
 class Passive(DispatchPolicy):
@@ -78,3 +79,40 @@ class Decentralized(DispatchPolicy):
         p_sup = self.support_request_w(obs)
         eta = self.params.bus.converter_eff
         return p_sup / eta if p_sup >= 0.0 else p_sup * eta
+
+
+class Excitation(DispatchPolicy):
+    """An identification flight's battery, not a fuel saver: the DC-DC setpoint steps to a new seeded value,
+    uniform in ``±amplitude_w``, every ``hold_s``, so that the battery power is an input independent of the load
+    (on a passive bus it follows the load, and the fuel map's γ cannot be told from the rotor power's speed
+    dependence: docs/logtools.md). Each step's sign is turned toward ``SOC0`` when the SOC has left ``SOC0 ±
+    soc_band``, and the setpoint stays within the pack's limits. As the steps of the own-vehicle identification
+    test (tests/logtools/test_identify_hybrid.py), so a log of it identifies to the same tolerances."""
+
+    name = "excitation"
+
+    def __init__(self, amplitude_w: float = 500.0, hold_s: float = 15.0, start_s: float = 20.0,
+                 soc_band: float = 0.05, seed: int = 1):
+        self.amplitude_w, self.hold_s, self.start_s = float(amplitude_w), float(hold_s), float(start_s)
+        self.soc_band, self.seed = float(soc_band), int(seed)
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        self.rng = np.random.default_rng(self.seed)
+        self.k = -1
+        self.setpoint_w = 0.0
+
+    def dispatch(self, obs):
+        if obs.t_s < self.start_s:
+            return 0.0
+        k = int((obs.t_s - self.start_s) // self.hold_s)
+        while self.k < k:                   # one draw per hold, whatever the control rate
+            self.k += 1
+            w = float(self.rng.uniform(-self.amplitude_w, self.amplitude_w))
+            if obs.soc < self.soc0 - self.soc_band:
+                w = -abs(w)                 # low: charge
+            elif obs.soc > self.soc0 + self.soc_band:
+                w = abs(w)
+            self.setpoint_w = w
+        charge_max, discharge_max = soc_limits_w(obs.soc, self.params)
+        return float(min(max(self.setpoint_w, -charge_max), discharge_max))

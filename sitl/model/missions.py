@@ -1,4 +1,5 @@
-"""Benchmark missions M1..M5 of CONTROL_AND_MODEL §6 as data, and their position/velocity reference.
+"""Benchmark missions M1..M5 of CONTROL_AND_MODEL §6 as data (and ``ID``, an identification flight), and their
+position/velocity reference.
 
 A mission starts landed at the origin (NED, down = 0). Leg k runs from waypoint k−1 (the origin for k = 0) to
 waypoint k in a straight line at ``waypoints[k].speed_m_s``, then holds there ``hold_s``. Turns and loops are
@@ -112,13 +113,27 @@ def _m5_waypoints() -> list[Waypoint]:
     return wps
 
 
+def _id_waypoints(alt: float, seed: int, n_legs: int = 24) -> list[Waypoint]:
+    """An identification flight (not a benchmark): slow legs (1-3.5 m/s, near hover power, where the fuel map's
+    secant is taken) between seeded random points within ±40 m of home, so both horizontal axes see a spread of
+    speeds and accelerations; as the own-vehicle identification test flies (tests/logtools/test_identify_hybrid.py).
+    Fly it with a fixed heading (``companion run --yaw 0``) and the battery stepped (``--policy excitation``)."""
+    rng = np.random.default_rng(10_000 + seed)
+    d = -alt
+    wps = [Waypoint(0.0, 0.0, d, CLIMB_SPEED_M_S, 5.0)]
+    wps += [Waypoint(float(rng.uniform(-40.0, 40.0)), float(rng.uniform(-40.0, 40.0)), d, float(rng.uniform(1.0, 3.5)))
+            for _ in range(n_legs)]
+    return wps + [Waypoint(0.0, 0.0, d, 2.0)]
+
+
 def _wind_direction(seed: int) -> float:
     return float(np.random.default_rng(seed).uniform(0.0, 2.0 * math.pi))
 
 
 def get_mission(name: str, seed: int = 0) -> Mission:
     """Mission ``M1``..``M5`` (CONTROL_AND_MODEL §6), deterministic for a seed (the seed sets the mean-wind
-    direction of M2 and is stored for the Dryden generator)."""
+    direction of M2 and is stored for the Dryden generator); ``ID``, an identification flight (its points from the
+    seed: :func:`_id_waypoints`)."""
     name = name.upper()
     if name == "M1":
         wps = _m1_waypoints(10.0)
@@ -137,7 +152,10 @@ def get_mission(name: str, seed: int = 0) -> Mission:
                                seed))
     if name == "M5":
         return _finish(Mission("M5", 0.0, tuple(_m5_waypoints()), 100.0, WindParams.calm(), None, 13.0, seed))
-    raise ValueError(f"unknown mission '{name}' (known: M1, M2, M3, M4, M5)")
+    if name == "ID":
+        return _finish(Mission("ID", 0.0, tuple(_id_waypoints(10.0, seed)), 10.0, WindParams.calm(), None, 2.25,
+                               seed))
+    raise ValueError(f"unknown mission '{name}' (known: M1, M2, M3, M4, M5, ID)")
 
 
 def _finish(m: Mission) -> Mission:

@@ -24,7 +24,7 @@ def forecast(n=600, seed=0):
     return np.clip(1500.0 + 250.0 * rng.standard_normal(n), 300.0, 2400.0)
 
 
-ONLINE = ("gen-only", "distributed", "decentralized", "ecms", "ecms-const", "mpc", "engine-off")
+ONLINE = ("gen-only", "distributed", "decentralized", "ecms", "ecms-const", "mpc", "engine-off", "excitation")
 
 
 @pytest.mark.parametrize("name", ONLINE)
@@ -184,3 +184,26 @@ def test_planned_replay_follows_the_plans_generator_power():
     pol.reset(p, 0.8)
     sp = pol.dispatch(obs(load_w=1700.0, soc=0.8, t_s=3.2))
     assert sp * p.bus.converter_eff == pytest.approx(500.0, abs=1e-6)
+
+
+def test_excitation_steps_are_seeded_held_and_turned_back_toward_soc0():
+    """The identification flight's battery: one seeded draw in ±500 W per 15 s (whatever the control rate), 0 before
+    20 s, charging when the SOC has fallen 0.05 below SOC0 and discharging when it is 0.05 above (its sign flipped,
+    the draw's size kept), inside the pack's limits."""
+    p = P.default()
+
+    def run(dt_s, soc_of_t=lambda t: 0.8):
+        pol = dp.make_policy("excitation")
+        pol.reset(p, 0.8)
+        return [pol.dispatch(obs(t_s=k * dt_s, dt_s=dt_s, soc=soc_of_t(k * dt_s))) for k in range(int(200 / dt_s))]
+
+    a, b = run(0.1), run(0.5)
+    assert a[::5] == b and all(v == 0.0 for v in a[:200])               # the same steps at 10 Hz and 2 Hz
+    steps = a[200::150]                                                  # one per hold: (200 - 20) / 15 = 12
+    assert len(steps) == 12 and all(len(set(a[200 + 150 * i:350 + 150 * i])) == 1 for i in range(12))
+    chg, dis = dp.soc_limits_w(0.8, p)
+    assert min(steps) >= -chg - 1e-9 and max(steps) <= 500.0 and max(steps) > 250.0
+    assert any(v == -chg for v in steps)                                 # a charge draw beyond 1C is clamped
+    low = run(0.1, lambda t: 0.74)[200:]
+    high = run(0.1, lambda t: 0.86)[200:]
+    assert all(v < 0 for v in low) and all(v > 0 for v in high)

@@ -333,6 +333,11 @@ def test_missions_deterministic_and_shaped():
     assert m4.payload_drop == (1, 3.0) and m4.waypoints[1].north_m == 2000.0
     m5 = missions.get_mission("M5")
     assert m5.waypoints[0].down_m == -100.0 and m5.waypoints[0].speed_m_s == 3.0
+    idm = missions.get_mission("ID", seed=0)                     # the identification flight: slow, within 40 m
+    assert idm == missions.get_mission("id", seed=0) and idm != missions.get_mission("ID", seed=1)
+    legs = idm.waypoints[1:-1]
+    assert all(1.0 <= w.speed_m_s <= 3.5 and max(abs(w.north_m), abs(w.east_m)) <= 40.0 for w in legs)
+    assert idm.wind == missions.WindParams.calm() and 300.0 <= idm.duration_s <= 600.0
     with pytest.raises(ValueError):
         missions.get_mission("M9")
 
