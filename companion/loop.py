@@ -165,6 +165,9 @@ class RunConfig:
     design_source: str | None = None
     plan_load: str = "plant"             # "identified": the dispatch's load forecast from design_params' load
     #                                      model (companion.evaluate.forecast_from_load_model), as evaluate does
+    yaw_deg: float | None = None         # the heading to hold, degrees from north; None: face the reference's
+    #                                      travel (as companion evaluate flies). A fixed heading keeps the airframe's
+    #                                      drag axes on north/east: an identification flight (docs/logtools.md)
 
 
 @dataclass
@@ -475,7 +478,8 @@ class _Flight:
     def _lateral_target(self, t: float, pos_ref, vel_ref):
         """Send this period's lateral setpoint (the lockstep tick); returns what was sent."""
         link = self.link
-        self.yaw = yaw_for(vel_ref, self.yaw)
+        cfg_yaw = self.cfg.yaw_deg
+        self.yaw = yaw_for(vel_ref, self.yaw) if cfg_yaw is None else math.radians(cfg_yaw)
         if self.lateral is None or self._on_ground():
             return link.send_position_target(pos_ref, vel_ref, None, self.yaw)
         tel = link.tel

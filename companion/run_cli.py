@@ -75,6 +75,9 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                         "operator to arm the vehicle in GUIDED; the reference then flies the climb)")
     r.add_argument("--duration", type=float, default=None, metavar="S",
                    help="reference seconds to fly (default: the mission's duration)")
+    r.add_argument("--yaw", default="travel", metavar="travel|DEG",
+                   help="heading: face the reference's travel (default, as companion evaluate flies) or hold DEG "
+                        "degrees from north (an identification flight: the drag axes stay on north/east)")
     r.add_argument("--summary", default=None, metavar="F.json", help="write the summary here")
     r.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex)")
     from companion.link import BATTERY_TRANSPORTS
@@ -159,6 +162,15 @@ def _validate(args):
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
         raise UsageError(f"--connect-timeout must be > 0 s, got {args.connect_timeout}")
+    if args.yaw.strip().lower() == "travel":
+        args.yaw_deg = None
+    else:
+        try:
+            args.yaw_deg = float(args.yaw)
+        except ValueError:
+            args.yaw_deg = math.nan
+        if not (math.isfinite(args.yaw_deg) and -360.0 <= args.yaw_deg <= 360.0):
+            raise UsageError(f"--yaw must be 'travel' or degrees in [-360, 360], got {args.yaw!r}")
     from companion.mission_plan import VEHICLE_MISSION
     from sitl.model.missions import get_mission
     if args.mission.lower() == VEHICLE_MISSION:
@@ -229,7 +241,7 @@ def run_cmd(args) -> int:
                          lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
                          connect_timeout_s=args.connect_timeout, stale_periods=args.stale_periods, label=label,
                          design_params=args.design_params, design_source=args.design_source,
-                         plan_load=args.plan_load)
+                         plan_load=args.plan_load, yaw_deg=args.yaw_deg)
 
     link = Link(args.connect, signing_key=key, battery_transport=args.battery_transport)
     with stop_signals() as guard:   # the cleanup inside: a signal then does not cut the recording short

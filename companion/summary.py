@@ -127,6 +127,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                                      if lateral_law_flown else None),
                lateral_design_source=cfg.design_source,
                dispatch_plan_load=cfg.plan_load,
+               yaw="travel" if getattr(cfg, "yaw_deg", None) is None else float(cfg.yaw_deg),
                mission_source="vehicle" if mission.name == VEHICLE_MISSION else "named",
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,

@@ -328,6 +328,8 @@ def test_a_plan_that_does_not_fit_the_period_leaves_the_last_good_one_in_force(p
      "--signing-key"),
     (["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--mission", "M9"], "--mission"),
     (["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--params", "nope"], "--params nope"),
+    (["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--yaw", "north"], "--yaw"),
+    (["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--yaw", "nan"], "--yaw"),
 ])
 def test_bad_input_exits_2_one_line(argv, says, capsys, tmp_path):
     from companion.run_cli import main
