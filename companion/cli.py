@@ -82,7 +82,8 @@ def _add_plan_parser(sub) -> None:
                    help="price of time in litres of fuel per hour")
     q.add_argument("--soc0", type=float, default=0.8, help="initial SOC (default 0.8)")
     q.add_argument("--format", choices=("json", "waypoints"), default="json",
-                   help="json: plan.json; waypoints: the planned mission as QGC WPL 110 (DO_CHANGE_SPEED per leg)")
+                   help="json: plan.json; waypoints: the mission as QGC WPL 110 with a DO_CHANGE_SPEED per leg (its "
+                        "planned cruise; the autopilot ramps between legs itself)")
     q.add_argument("--no-bound", action="store_true", help="skip the bound (faster)")
     q.add_argument("--table", action="store_true",
                    help="print the must-show table instead (M1..M5, time free and at the nominal duration, "
@@ -383,7 +384,7 @@ def plan_cmd(args) -> int:
         raise UsageError(f"plan {args.mission}: {exc}") from None
     from companion.results import write_text
     if args.format == "waypoints":
-        write_text(out, wpl_text(mission_wire_items(p.planned)))
+        write_text(out, wpl_text(mission_wire_items(pl.leg_speed_mission(p.mission, p.planned))))
     else:
         write_text(out, json.dumps(pl.plan_to_dict(p), indent=1) + "\n")
     if not args.quiet:

@@ -33,7 +33,8 @@ from sitl.model.params import HybridParams, WindParams
 from sitl.model.rotor import hover_electrical_power_w
 from sitl.plant import Command, Plant
 
-__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "evaluate_plan", "evaluate_sets", "ROW_FIELDS", "check_feasible", "EvaluationError",
+__all__ = ["Flight", "fly", "evaluate_group", "evaluate", "evaluate_plan", "evaluate_sets", "ROW_FIELDS",
+           "check_feasible", "EvaluationError",
            "design_params_from_identified", "has_load_model", "forecast_from_load_model"]
 
 CONTROL_DT_S = 0.1

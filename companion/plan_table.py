@@ -2,7 +2,8 @@
 
 For each mission (M2 over 5 wind seeds): the nominal flight, the plan with time free and the plan arriving by the
 nominal flight's own path time (same arrival: the honest comparison), each flown on the in-process plant with the
-passive battery (:func:`companion.evaluate.fly`, SOC-corrected at the clairvoyant LP's λ of its own load); the plan's predicted fuel, its bound and gap. Then fuel against arrival time for one mission (plans at a
+passive battery (:func:`companion.evaluate.fly`, SOC-corrected at the clairvoyant LP's λ of its own load); the
+plan's predicted fuel, its bound and gap. Then fuel against arrival time for one mission (plans at a
 sweep of deadlines): a markdown table and a PNG (matplotlib, Agg).
 """
 
@@ -71,7 +72,8 @@ def must_show_rows(params: HybridParams, missions=("M1", "M2", "M3", "M4", "M5")
 
 def must_show_markdown(rows, title: str) -> str:
     out = [f"**{title}**", "",
-           "| mission | seed | nominal mL / s | time free: flown mL / s, saved % | predicted mL (flown − predicted %) | "
+           "| mission | seed | nominal mL / s | time free: flown mL / s, saved % | "
+           "predicted mL (flown − predicted %) | "
            "bound mL, gap % | same arrival: flown mL / s, saved % | genset part % | tracking RMS m nom/free/same |",
            "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

@@ -322,8 +322,8 @@ def _dp(legs, tab: _Tables, price_kg_s: float, limits: PlanLimits, eta_motor: fl
     grid = tab.grid
     n, g = tab.fuel_kg.shape
     ke = 0.5 * grid * grid                     # per kg
-    cost = np.where(np.isfinite(tab.fuel_kg), tab.fuel_kg + price_kg_s * np.where(np.isfinite(tab.time_s), tab.time_s, 0.0),
-                    np.inf)
+    t_finite = np.where(np.isfinite(tab.time_s), tab.time_s, 0.0)
+    cost = np.where(np.isfinite(tab.fuel_kg), tab.fuel_kg + price_kg_s * t_finite, np.inf)
     # start from rest: the first leg pays its kinetic energy at its own marginal price
     val = cost[0] + tab.slope[0] * tab.mass_kg[0] * ke / eta_motor
     back = np.zeros((n, g), dtype=np.int32)
@@ -472,6 +472,19 @@ def planned_mission(mission: ms.Mission, legs, speeds_m_s) -> ms.Mission:
     return _until_end(m)
 
 
+def leg_speed_mission(mission: ms.Mission, planned: ms.Mission) -> ms.Mission:
+    """The mission's own waypoints at one speed per leg, its pieces' fastest (the leg's cruise): what a
+    DO_CHANGE_SPEED per leg expresses for ArduCopter's AUTO, which ramps between speeds and slows for corners by
+    itself (WPNAV_ACCEL, its S-curves). The time-parameterised reference of :mod:`sitl.model.missions` needs the
+    pieces (``planned``); an autopilot flying waypoints needs only this, and it fits its mission store."""
+    src = waypoint_sources(mission, planned)
+    top = [0.0] * len(mission.waypoints)
+    for k, w in zip(src, planned.waypoints):
+        top[k] = max(top[k], w.speed_m_s)
+    wps = tuple(dataclasses.replace(w, speed_m_s=v if v > 0 else w.speed_m_s) for w, v in zip(mission.waypoints, top))
+    return _until_end(dataclasses.replace(mission, waypoints=wps, cruise_speed_m_s=max(w.speed_m_s for w in wps)))
+
+
 def waypoint_sources(mission: ms.Mission, planned: ms.Mission) -> list[int]:
     """Per planned waypoint, the mission waypoint its leg ends at (the planned path is the mission's, cut)."""
     out, k = [], 0
@@ -608,7 +621,8 @@ def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict
 def _lower_hull(xs, ys):
     pts = []
     for x, y in zip(xs, ys):
-        while len(pts) >= 2 and (pts[-1][1] - pts[-2][1]) * (x - pts[-2][0]) >= (y - pts[-2][1]) * (pts[-1][0] - pts[-2][0]):
+        while len(pts) >= 2 and ((pts[-1][1] - pts[-2][1]) * (x - pts[-2][0])
+                                 >= (y - pts[-2][1]) * (pts[-1][0] - pts[-2][0])):
             pts.pop()
         pts.append((x, y))
     hx, hy = zip(*pts)
@@ -757,6 +771,7 @@ def plan_to_dict(p: Plan) -> dict:
     return {"format": PLAN_FORMAT,
             "mission": _mission_dict(p.mission),
             "planned_mission": _mission_dict(p.planned, p.sources),
+            "leg_speeds_m_s": [round(w.speed_m_s, 4) for w in leg_speed_mission(p.mission, p.planned).waypoints],
             "time_rule": p.time_rule,
             "predicted": {"nominal": {k: _r(v) for k, v in p.predicted_nominal.items()},
                           "planned": {k: _r(v) for k, v in p.predicted_planned.items()}},
