@@ -167,3 +167,16 @@ def test_wind_from_log_recovers_the_plants_wind(tmp_path):
     assert main(["plan", "--mission", "M4", "--wind-from-log", str(tmp_path / "bad.parquet"), "-o",
                  str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_no_flown_policy_beats_the_bound_on_variable_speed():
+    # the bound (engine-speed envelope, lossless battery) below what the plant burns with its real governor: the
+    # planned flight flown with three policies on the variable-speed genset lands at least 0.1 % above the bound's
+    # fuel (the margin), whatever the governor's transients do
+    from companion.plan_table import flown_corrected_l
+    p = P.variable_speed()
+    r = pl.plan(_straight(600.0), p)
+    bound = r.bound["fuel_l"]
+    for policy in ("passive", "gen-only", "ecms"):
+        flown, _ = flown_corrected_l(r.planned, p, policy=policy)
+        assert flown > bound * (1.0 - 0.001), (policy, flown, bound)
