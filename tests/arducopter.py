@@ -51,3 +51,22 @@ def kill_firmware(workdir) -> list[int]:
         except ProcessLookupError:
             pass
     return pids
+
+
+def newest_log(workdir) -> pathlib.Path:
+    """The DataFlash log ArduPilot wrote last in ``workdir/logs``."""
+    logs = sorted((pathlib.Path(workdir) / "logs").glob("*.BIN"))
+    assert logs, f"no DataFlash log in {pathlib.Path(workdir) / 'logs'}"
+    return logs[-1]
+
+
+def log_records(path, types) -> dict:
+    """{type: [records]} of a DataFlash log, read with pymavlink's reader."""
+    from pymavlink import mavutil
+    m = mavutil.mavlink_connection(str(path))
+    out = {t: [] for t in types}
+    while True:
+        x = m.recv_match(type=list(types))
+        if x is None:
+            return out
+        out[x.get_type()].append(x)

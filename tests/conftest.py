@@ -53,3 +53,14 @@ def external_cluster():
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=5)
+
+
+@pytest.fixture
+def firmware_cleanup():
+    """A list a test appends its ArduCopter SITL working folders to; whatever still runs there is killed at the end
+    (tests/arducopter.py)."""
+    from tests.arducopter import kill_firmware
+    folders = []
+    yield folders
+    for wd in folders:
+        kill_firmware(wd)

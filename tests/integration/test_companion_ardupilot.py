@@ -21,9 +21,8 @@ import os
 import time
 
 import numpy as np
-import pytest
 
-from tests.arducopter import arducopter_binary, kill_firmware
+from tests.arducopter import arducopter_binary, kill_firmware, log_records, newest_log
 from tests.integration.flights import Proc
 from tests.net import free_port
 
@@ -47,31 +46,6 @@ def ardupilot_cmd(port: int, workdir, *extra) -> list[str]:
 def companion_cmd(port: int, summary, *extra) -> list[str]:
     return ["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--mission", "M1", "--takeoff",
             "--policy", "decentralized", "--summary", str(summary), "--connect-timeout", "90", *extra]
-
-
-@pytest.fixture
-def firmware_cleanup():
-    folders = []
-    yield folders
-    for wd in folders:
-        kill_firmware(wd)
-
-
-def _log_of(workdir):
-    logs = sorted((workdir / "logs").glob("*.BIN"))
-    assert logs, f"no DataFlash log in {workdir / 'logs'}"
-    return logs[-1]
-
-
-def _records(path, types):
-    from pymavlink import mavutil
-    m = mavutil.mavlink_connection(str(path))
-    out = {t: [] for t in types}
-    while True:
-        x = m.recv_match(type=list(types))
-        if x is None:
-            return out
-        out[x.get_type()].append(x)
 
 
 def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, procs, firmware_cleanup):
@@ -109,7 +83,7 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     assert s1["battery_transport"] == "named-value" and s1["engine_transport"] == "aux"
     assert 4.0 < s1["vehicle_clock_ratio"] < 6.0                 # paced on the firmware's --speedup 5
     sitl.wait(30)
-    log1 = _log_of(wd1)
+    log1 = newest_log(wd1)
 
     # its log: ingest (forces from attitude with our plant's take-off mass) and identify
     ds = tmp_path / "flight1.parquet"
@@ -150,7 +124,7 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     assert s2["link_counters"].get("statustext", 0) > 0
     sitl.p.send_signal(2)                                          # Ctrl-C: the firmware stopped, the log kept
     assert sitl.wait(60) == 130
-    rec = _records(_log_of(wd2), ("RCOU", "NVF", "ARM"))
+    rec = log_records(newest_log(wd2), ("RCOU", "NVF", "ARM"))
     armed = [m for m in rec["RCOU"] if m.C1 > 1100]               # motors running
     pwm = np.array([m.C10 for m in armed], float)                  # SERVO10 = Script1: the converter's input
     active = pwm[pwm != 1000]
