@@ -165,6 +165,8 @@ class RunConfig:
     design_source: str | None = None
     plan_load: str = "plant"             # "identified": the dispatch's load forecast from design_params' load
     #                                      model (companion.evaluate.forecast_from_load_model), as evaluate does
+    plan: dict | None = None             # companion plan's plan.json: cfg.mission is then its planned mission
+    #                                      (the reference the loop flies) and the summary compares its prediction
     yaw_deg: float | None = None         # the heading to hold, degrees from north; None: face the reference's
     #                                      travel (as companion evaluate flies). A fixed heading keeps the airframe's
     #                                      drag axes on north/east: an identification flight (docs/logtools.md)

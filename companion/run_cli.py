@@ -65,8 +65,11 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
                    help="plant parameters (a preset name or a .toml file; default 'default') and/or an identified "
                         "model (params.json of logtools identify --model hybrid) the lateral laws are designed on; "
                         "may be given twice")
-    r.add_argument("--mission", default="M1",
-                   help="mission M1..M5 (default M1), or 'vehicle': download the vehicle's mission and fly that")
+    r.add_argument("--mission", default=None,
+                   help="mission M1..M5 or ID (default M1), or 'vehicle': download the vehicle's mission and fly that")
+    r.add_argument("--plan", default=None, metavar="plan.json",
+                   help="fly companion plan's speed plan: its planned mission is the reference (GUIDED), and the "
+                        "summary compares the flown fuel with the plan's prediction")
     r.add_argument("--seed", type=int, default=0, help="mission seed, as given to sitl run (default 0)")
     r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
     r.add_argument("--lockstep", action="store_true", help="the vehicle is in lockstep: each setpoint is a tick")
@@ -173,7 +176,14 @@ def _validate(args):
             raise UsageError(f"--yaw must be 'travel' or degrees in [-360, 360], got {args.yaw!r}")
     from companion.mission_plan import VEHICLE_MISSION
     from sitl.model.missions import get_mission
-    if args.mission.lower() == VEHICLE_MISSION:
+    args.plan_data = None
+    if args.plan is not None:
+        args.mission = _load_plan(args)
+    elif args.mission is None:
+        args.mission = "M1"
+    if not isinstance(args.mission, str):
+        pass                                    # the plan's mission, checked by its loader
+    elif args.mission.lower() == VEHICLE_MISSION:
         args.mission = VEHICLE_MISSION
     else:
         try:
@@ -202,6 +212,31 @@ def _validate(args):
         if not folder.is_dir():
             raise UsageError(f"--summary {args.summary}: no folder {folder}")
     return params, key
+
+
+def _load_plan(args):
+    """The planned mission of ``--plan`` (its nominal mission must be the one ``--mission``/``--seed`` name, when
+    given); the plan's content kept for the summary."""
+    import json
+
+    from companion import planner as pl
+    try:
+        data = json.loads(pathlib.Path(args.plan).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(f"--plan {args.plan}: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UsageError(f"--plan {args.plan}: not JSON ({exc})") from None
+    try:
+        nominal, planned = pl.plan_from_dict(data, args.plan)
+    except pl.PlanError as exc:
+        raise UsageError(f"--plan {exc}") from None
+    if args.mission is not None and args.mission.upper() != nominal.name.upper():
+        raise UsageError(f"--plan {args.plan} plans mission {nominal.name}, not --mission {args.mission}")
+    if args.seed not in (0, nominal.seed):
+        raise UsageError(f"--plan {args.plan} plans seed {nominal.seed}, not --seed {args.seed}")
+    args.seed = nominal.seed
+    args.plan_data = data
+    return planned
 
 
 def _dashboard(args):
@@ -241,7 +276,7 @@ def run_cmd(args) -> int:
                          lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
                          connect_timeout_s=args.connect_timeout, stale_periods=args.stale_periods, label=label,
                          design_params=args.design_params, design_source=args.design_source,
-                         plan_load=args.plan_load, yaw_deg=args.yaw_deg)
+                         plan_load=args.plan_load, yaw_deg=args.yaw_deg, plan=args.plan_data)
 
     link = Link(args.connect, signing_key=key, battery_transport=args.battery_transport)
     with stop_signals() as guard:   # the cleanup inside: a signal then does not cut the recording short
@@ -276,7 +311,8 @@ def _fly_all(args, link, dash, cfg) -> int:
     def started(policy):
         def say():
             design = f"; lateral law designed on {args.design_source}" if args.design_source else ""
-            sys.stderr.write(f"companion run: flying {policy} on {args.mission}{design}\n")
+            where = f"{args.mission.name}, planned ({args.plan})" if args.plan_data is not None else args.mission
+            sys.stderr.write(f"companion run: flying {policy} on {where}{design}\n")
             sys.stderr.flush()
         return say
 
@@ -286,7 +322,7 @@ def _fly_all(args, link, dash, cfg) -> int:
         try:
             return fly_link(link, cfg(policy, label=label), dash, on_start=started(policy))
         except MissionError as exc:
-            raise UsageError(f"--mission {args.mission}: {exc}") from None
+            raise UsageError(f"--mission {getattr(args.mission, 'name', args.mission)}: {exc}") from None
 
     # dashboard run names: the flight "policy", the --compare flight "baseline" (overlaid in every panel)
     try:

@@ -78,6 +78,19 @@ def _json_ready(out: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 
+def _plan_keys(plan: dict | None, corrected_l: float) -> dict:
+    """A flight of ``companion run --plan``: what the plan predicted (SOC-corrected fuel, path time) and how far the
+    flown corrected fuel is from it, %."""
+    if plan is None:
+        return {}
+    pred = (plan.get("predicted") or {}).get("planned") or {}
+    want = pred.get("fuel_corrected_l")
+    want = float(want) if isinstance(want, (int, float)) else math.nan
+    off = 100.0 * (corrected_l - want) / want if math.isfinite(corrected_l) and want > 0 else math.nan
+    return dict(plan_predicted_fuel_corrected_l=want, plan_path_time_s=pred.get("path_time_s"),
+                plan_flown_vs_predicted_pct=off, plan_time_rule=(plan.get("time_rule") or {}).get("kind"))
+
+
 def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, reason: str, duration_s: float, period_s: float,
                    stats: FlightStats, link, estimator, params, fuel0_l: float, soc_start: float, soc_end: float,
                    prices: tuple[float, float] | None, lateral_law_flown: bool, flown_s: float, wall_s: float,
@@ -128,7 +141,9 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                lateral_design_source=cfg.design_source,
                dispatch_plan_load=cfg.plan_load,
                yaw="travel" if getattr(cfg, "yaw_deg", None) is None else float(cfg.yaw_deg),
-               mission_source="vehicle" if mission.name == VEHICLE_MISSION else "named",
+               mission_source=("vehicle" if mission.name == VEHICLE_MISSION
+                               else "plan" if getattr(cfg, "plan", None) is not None else "named"),
+               **_plan_keys(getattr(cfg, "plan", None), corrected),
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,
                vehicle_clock_ratio=clock_ratio, battery_transport=link.battery_transport,

@@ -1,0 +1,101 @@
+"""Issue 17's flight over MAVLink: ``companion plan`` writes plan.json, ``companion run --plan`` flies its planned
+mission as the GUIDED reference against a vehicle, and the summary compares the flown SOC-corrected fuel with the
+plan's prediction (the issue: within 2 % over MAVLink). On our vehicle in lockstep (``sitl run --lockstep``, M1 at
+the plan's speeds and as given); on real ArduCopter SITL flying our plant, in tests that need its binary.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from tests.arducopter import arducopter_binary
+from tests.integration.flights import Proc
+from tests.logpaths import REPO
+from tests.net import free_port
+
+#: flown SOC-corrected fuel against the plan's prediction, %: the issue's bound over MAVLink. Measured: -0.59 on our
+#: vehicle, -0.21 on ArduCopter flying our plant (the prediction is a static map over the planned speed profile; the
+#: flight adds the tracking's accelerations and the governor's transients)
+PLAN_TOL_PCT = 2.0
+
+
+def _plan(tmp_path, mission="M1") -> tuple[dict, object]:
+    out = tmp_path / "plan.json"
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "plan", "--mission", mission, "-o", str(out), "-q"],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return json.loads(out.read_text()), out
+
+
+def _fly_ours(tmp_path, procs, name, *extra) -> dict:
+    port = free_port()
+    sitl = Proc(["-m", "sitl.cli", "run", "--mission", "M1", "--lockstep", "--out", f"udp:127.0.0.1:{port}",
+                 "--duration", "700", "--wall-timeout", "120"], "sitl run")
+    procs.append(sitl)
+    summary = tmp_path / f"{name}.json"
+    comp = Proc(["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--lockstep", "--takeoff",
+                 "--policy", "passive", "--summary", str(summary), "--connect-timeout", "20", *extra], "companion")
+    procs.append(comp)
+    rc = comp.wait(180)
+    s = json.loads(summary.read_text())
+    assert rc == 0, (name, s.get("reason"), comp.stderr[-2000:])
+    assert s["reason"] == "mission complete", s["reason"]
+    return s
+
+
+def test_plan_flown_over_mavlink_on_our_vehicle_matches_its_prediction_and_saves(tmp_path, procs):
+    plan, path = _plan(tmp_path)
+    pred = plan["predicted"]["planned"]
+    s = _fly_ours(tmp_path, procs, "planned", "--plan", str(path))
+    assert s["mission_source"] == "plan" and s["mission"] == "M1"
+    assert abs(s["flown_s"] - pred["duration_s"]) <= 0.2                       # the planned mission's length
+    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_l"]
+    assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
+    nominal = _fly_ours(tmp_path, procs, "nominal", "--mission", "M1")
+    saved = 100.0 * (1.0 - s["fuel_used_corrected_l"] / nominal["fuel_used_corrected_l"])
+    assert saved >= 10.0, saved                                                  # the issue's goal, time free
+    print(json.dumps({"ours_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
+                      "ours_saved_vs_nominal_pct": saved, "ours_planned_tracking_m": s["tracking_rms_m"]}))
+
+
+def test_plan_refused_with_one_line(tmp_path, capsys):
+    from companion.run_cli import main
+    plan, path = _plan(tmp_path)
+    summary = tmp_path / "s.json"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "something else"}))
+    for argv, says in ((["--plan", str(tmp_path / "none.json")], "--plan"),
+                       (["--plan", str(bad)], "not a plan"),
+                       (["--plan", str(path), "--mission", "M4"], "plans mission M1")):
+        assert main(["--connect", "udpin:127.0.0.1:14550", "--policy", "passive", "--summary", str(summary),
+                     *argv]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and says in err and "Traceback" not in err, err
+        assert not summary.exists()
+
+
+def test_plan_flown_through_arducopter_on_our_plant(tmp_path, procs, firmware_cleanup):
+    plan, path = _plan(tmp_path)
+    port = free_port()
+    wd = tmp_path / "firmware"
+    firmware_cleanup.append(wd)
+    sitl = Proc(["-m", "sitl.cli", "ardupilot", "--bin", str(arducopter_binary()), "--physics", "plant",
+                 "--generator", "loweheiser", "--mission", "M1", "--out", f"udp:127.0.0.1:{port}", "--speedup", "10",
+                 "--workdir", str(wd)], "sitl ardupilot")
+    procs.append(sitl)
+    summary = tmp_path / "arducopter.json"
+    comp = Proc(["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--takeoff", "--policy",
+                 "passive", "--plan", str(path), "--summary", str(summary), "--connect-timeout", "90"], "companion")
+    procs.append(comp)
+    rc = comp.wait(400)
+    s = json.loads(summary.read_text())
+    assert rc == 0, (s.get("reason"), comp.stderr[-2000:], sitl.stderr[-2000:])
+    assert s["reason"] == "mission complete" and s["mission_source"] == "plan"
+    assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
+    assert s["tracking_rms_m"] <= 2.0, s["tracking_rms_m"]                    # measured 1.41 m (16 m/s legs)
+    sitl.p.send_signal(2)
+    assert sitl.wait(60) == 130
+    print(json.dumps({"arducopter_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
+                      "arducopter_planned_tracking_m": s["tracking_rms_m"]}))
