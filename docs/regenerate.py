@@ -145,6 +145,9 @@ POLICY_TEXT = {
                "and through its co-state, the better kept",
     "optimal-engine-off": "the DP over SOC and engine on/off (restart fuel, cranking energy, SOC-dependent OCV, "
                           "R·I², undervoltage limit), or the engine-on optimum if that flies better",
+    "excitation": "not a fuel saver: an identification flight's battery, a seeded step in ±{amplitude_w:g} W every "
+                  "{hold_s:g} s, turned back toward SOC0 outside ±{soc_band:g} (`companion run --mission ID "
+                  "--policy excitation --yaw 0`; not flown by default)",
 }
 
 
