@@ -21,7 +21,7 @@ import pathlib
 import shutil
 import sys
 
-from infra.cli import EXIT_USAGE, Stopped, UsageError, UsageParser, load_params, stop_signals
+from infra.cli import EXIT_USAGE, Stopped, UsageError, UsageParser, load_params, read_json_option, stop_signals
 from infra.errors import LogError
 from infra.files import install, new_temp_dir
 
@@ -122,13 +122,7 @@ def evaluate_cmd(args) -> int:
     sweep = len(specs) > 1
     model = None
     if args.model:
-        import json
-        try:
-            model = json.loads(pathlib.Path(args.model).read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise UsageError(f"--model {args.model}: {exc.strerror}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise UsageError(f"--model {args.model}: not JSON ({exc})") from None
+        model = read_json_option(args.model, "--model")
     sets = []
     for spec in specs:                          # every set checked before anything flies
         params = load_params(spec)
@@ -200,20 +194,14 @@ def evaluate_cmd(args) -> int:
 
 def _evaluate_plan(args, missions, policies, sets, out) -> int:
     """``evaluate --plan``: the plan's nominal and planned flights (its mission and seed), one parameter set."""
-    import json
-
     from companion import evaluate as ev
     from companion import planner as pl
     from companion import results as res
     if len(sets) != 1:
         raise UsageError("--plan flies one parameter set (--params with one name)")
+    data = read_json_option(args.plan, "--plan")
     try:
-        data = json.loads(pathlib.Path(args.plan).read_text(encoding="utf-8"))
         nominal, planned = pl.plan_from_dict(data, args.plan)
-    except OSError as exc:
-        raise UsageError(f"--plan {args.plan}: {exc.strerror}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UsageError(f"--plan {args.plan}: not JSON ({exc})") from None
     except pl.PlanError as exc:
         raise UsageError(str(exc)) from None
     if nominal.name in ("M1", "M2", "M3", "M4", "M5") and nominal.name not in missions:
@@ -317,13 +305,7 @@ def _plan_mission(args):
         raise UsageError("plan: --mission is required (M1..M5 or a mission file)")
     params = load_params(args.plant_params, "--plant-params")
     if args.params:
-        import json
-        try:
-            model = json.loads(pathlib.Path(args.params).read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise UsageError(f"--params {args.params}: {exc.strerror}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise UsageError(f"--params {args.params}: not JSON ({exc})") from None
+        model = read_json_option(args.params, "--params")
         try:
             params = ev.design_params_from_identified(model, params, args.params)
         except ev.EvaluationError as exc:

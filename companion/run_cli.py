@@ -43,12 +43,12 @@ LOITER asked, the summary and the recording written), 1 a bug.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import pathlib
 import sys
 
-from infra.cli import EXIT_DONE, EXIT_USAGE, Stopped, UsageError, UsageParser, load_params, stop_signals
+from infra.cli import (EXIT_DONE, EXIT_USAGE, Stopped, UsageError, UsageParser, load_params, read_json_option,
+                       stop_signals)
 
 __all__ = ["add_run_parser", "run_cmd"]
 
@@ -119,16 +119,7 @@ def _is_identified(spec: str) -> bool:
 
 def _load_design(spec: str, params):
     from companion import evaluate as ev
-    try:
-        text = pathlib.Path(spec).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise UsageError(f"--params {spec}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise UsageError(f"--params {spec}: not a JSON text file") from None
-    try:
-        model = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UsageError(f"--params {spec}: not JSON ({exc})") from None
+    model = read_json_option(spec, "--params")
     try:
         return ev.design_params_from_identified(model, params, spec), ev.has_load_model(model)
     except ev.EvaluationError as exc:
@@ -217,15 +208,8 @@ def _validate(args):
 def _load_plan(args):
     """The planned mission of ``--plan`` (its nominal mission must be the one ``--mission``/``--seed`` name, when
     given); the plan's content kept for the summary."""
-    import json
-
     from companion import planner as pl
-    try:
-        data = json.loads(pathlib.Path(args.plan).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UsageError(f"--plan {args.plan}: {exc.strerror or exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UsageError(f"--plan {args.plan}: not JSON ({exc})") from None
+    data = read_json_option(args.plan, "--plan")
     try:
         nominal, planned = pl.plan_from_dict(data, args.plan)
     except pl.PlanError as exc:

@@ -25,6 +25,21 @@ class UsageError(Exception):
         self.prog = prog
 
 
+def read_json_option(path, flag: str):
+    """The JSON content of a file an option names (``--model``, ``--plan``, ``--params``), or :class:`UsageError`:
+    one line naming the flag, the file and the problem (missing, unreadable, not UTF-8, not JSON)."""
+    import json
+    import pathlib
+    try:
+        return json.loads(pathlib.Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UsageError(f"{flag} {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"{flag} {path}: not a JSON text file") from None
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"{flag} {path}: not JSON ({exc})") from None
+
+
 class UsageParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors raise :class:`UsageError` (one line, exit 2) instead of printing usage."""
 
