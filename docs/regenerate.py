@@ -364,10 +364,12 @@ def demo_table() -> str:
            _table(["policy", "fuel mL", "corrected fuel mL", "end SOC", "tracking RMS m", "violations s"], rows), "",
            f"Its flight log: {s['duration_s']:.0f} s, {s['distance_m']:.0f} m, {1e3 * s['fuel_used_l']:.1f} mL of "
            f"fuel, SOC {s['soc_start']:.2f} to {s['soc_end']:.2f}, mean generator power "
-           f"{s['mean_gen_power_w']:.0f} W; ingested to {s['rows']} rows. Identified (hybrid model):", ""]
+           f"{s['mean_gen_power_w']:.0f} W; ingested to {s['rows']} rows. Identified (hybrid model) from the "
+           f"identification flight ({s['identification_flight']['flown_s']:.0f} s of mission ID), the plant's own "
+           f"value after each:", ""]
     for k, v in s["identified"].items():
         if v.get("value") is not None:
-            out.append(f"- `{k}` = {v['value']:.4g} ± {v['std']:.2g} {v['unit']}")
+            out.append(f"- `{k}` = {v['value']:.4g} ± {v['std']:.2g} {v['unit']} (the plant: {s['truth'][k]:.4g})")
     if s["not_identifiable"]:
         out.append(f"- not identifiable from this flight: {', '.join(s['not_identifiable'])}")
     if s["timescale"]:

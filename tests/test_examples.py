@@ -15,13 +15,14 @@ def test_demo_flies_the_closed_loop_logs_ingests_and_identifies(tmp_path):
     assert f["rrd"] and (tmp_path / "m1.rrd").stat().st_size > 10_000
     # M1 is the ~10-minute thesis-like mission; fuel ~0.17 l (1.2 l/h hover-ish burn for 10 min).
     assert 590 < s["duration_s"] < 620 and 0.1 < s["fuel_used_l"] < 0.3
-    # b_x: the plant's 1.9 N s/m, identified from forces rebuilt from attitude. Within 3 of the identification's own
-    # std (0.03 N s/m on this flight) or 6 % of the truth (0.11 N s/m), whichever is larger: the rebuilt force (the
-    # plant's attitude lags the command, its vertical acceleration is a differentiated vz) and the resampling bias b
-    # by a few per cent, which no std shows (test_identify_hybrid.py's SITL end-to-end test holds b to the same 6 %).
-    # Seen: 1.974 ± 0.028.
-    b_x = s["identified"]["b_x"]
-    assert abs(b_x["value"] - 1.9) < max(3.0 * b_x["std"], 0.06 * 1.9), b_x
+    # The identification flight (mission ID, the battery stepped, the heading held) identifies the plant within the
+    # own-vehicle end-to-end tolerances (test_identify_hybrid.py, with their reasons: b from forces rebuilt from a
+    # lagging attitude, γ as the hover secant of a nonlinear map). Seen: b_x 1.916, b_y 0.718, γ 1.19e-7.
+    for k, tol in (("b_x", 0.06), ("b_y", 0.06), ("gamma", 0.15)):
+        got, want = s["identified"][k]["value"], s["truth"][k]
+        assert abs(got - want) <= tol * want, (k, got, want)
+    assert s["identification_flight"]["policy"] == "excitation" and s["identification_flight"]["yaw"] == 0.0
+    assert f["lateral_design_model"] == "identified"               # M1 flown on the identified model
     assert "m_dry" in s["not_identifiable"]
     assert s["real_log"]["rows"] > 100 and s["real_log"]["vendor"] == "ArduPilot"
     assert np.isfinite(s["mean_gen_power_w"]) and s["mean_gen_power_w"] > 500
