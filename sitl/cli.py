@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sitl", description="Simulated hybrid multirotor over MAVLink.")
     sub = p.add_subparsers(dest="command")
     r = sub.add_parser("run", help="serve the simulated vehicle")
-    r.add_argument("--mission", help="mission name (M1..M5) to preload")
+    r.add_argument("--mission", help="mission name (M1..M5, or ID: an identification flight) to preload")
     r.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
                    help="send to a listening GCS/companion (repeatable); default udp:127.0.0.1:14550")
     clock = r.add_mutually_exclusive_group()
@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--bin", metavar="PATH", help="the ArduCopter SITL binary (default: $ARDUPILOT_SITL)")
     a.add_argument("--generator", default="loweheiser", choices=("loweheiser", "richenpower", "none"),
                    help="the simulated hybrid device (default loweheiser)")
-    a.add_argument("--mission", help="mission name (M1..M5) to upload before any client talks")
+    a.add_argument("--mission", help="mission name (M1..M5, or ID) to upload before any client talks")
     a.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
                    help="where its MAVLink goes (SERIAL0, then SERIAL1, SERIAL2; repeatable; default "
                         "udp:127.0.0.1:14550)")
