@@ -18,7 +18,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     from companion import optimal as opt

@@ -20,7 +20,7 @@ import sys
 
 BENCHES = ["bench.bench_ingest", "bench.bench_startup", "bench.bench_tlog", "bench.bench_memory", "bench.bench_dataflash_writer",
            "bench.bench_sitl", "bench.bench_identify", "bench.bench_dispatch",
-           "bench.bench_companion_loop", "bench.bench_fleet"]
+           "bench.bench_companion_loop", "bench.bench_fleet", "bench.bench_json_physics", "bench.bench_plan"]
 DOC = pathlib.Path(__file__).resolve().parent.parent / "docs" / "benchmarks.md"
 
 
