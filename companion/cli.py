@@ -236,40 +236,15 @@ def _evaluate_plan(args, missions, policies, sets, out) -> int:
 
 
 def read_wpl(path: str):
-    """A QGC WPL 110 mission file as :class:`infra.mavlink.mission.MissionWireItem` s (UsageError naming the line)."""
-    from infra.mavlink.mission import MissionWireItem
+    """A QGC WPL 110 mission file as :class:`infra.mavlink.mission.MissionWireItem` s (UsageError naming the file
+    and the problem): :func:`infra.mavlink.mission.read_wpl`."""
+    from infra.mavlink.mission import read_wpl as read
     try:
-        lines = pathlib.Path(path).read_text(encoding="utf-8").splitlines()
+        return read(path)
     except OSError as exc:
         raise UsageError(f"--mission {path}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise UsageError(f"--mission {path}: not a text file") from None
-    if not lines or not lines[0].startswith("QGC WPL 110"):
-        raise UsageError(f"--mission {path}: not a mission (first line must be 'QGC WPL 110')")
-    items = []
-    for n, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        f = line.split()
-        try:
-            if len(f) != 12:
-                raise ValueError
-            items.append(MissionWireItem(int(f[0]), int(f[2]), int(f[3]), *(float(x) for x in f[4:11]),
-                                         current=int(f[1]), autocontinue=int(f[11])))
-        except ValueError:
-            raise UsageError(f"--mission {path}: line {n}: expected 12 fields (seq current frame command p1..p4 x y "
-                             f"z autocontinue)") from None
-    return items
-
-
-def wpl_text(items) -> str:
-    """QGC WPL 110 text of wire items (the format ground stations and ArduPilot's tools load)."""
-    out = ["QGC WPL 110"]
-    for it in items:
-        out.append("\t".join([str(it.seq), str(it.current), str(it.frame), str(it.command)]
-                              + [f"{v:.8f}" for v in (it.param1, it.param2, it.param3, it.param4)]
-                              + [f"{it.x:.8f}", f"{it.y:.8f}", f"{it.z:.6f}", str(it.autocontinue)]))
-    return "\n".join(out) + "\n"
+    except ValueError as exc:
+        raise UsageError(f"--mission {path}: {exc}") from None
 
 
 def _wind_from_log(path: str, params) -> tuple[float, float]:
@@ -366,6 +341,7 @@ def plan_cmd(args) -> int:
         raise UsageError(f"plan {args.mission}: {exc}") from None
     from companion.results import write_text
     if args.format == "waypoints":
+        from infra.mavlink.mission import wpl_text
         write_text(out, wpl_text(mission_wire_items(pl.leg_speed_mission(p.mission, p.planned))))
     else:
         write_text(out, json.dumps(pl.plan_to_dict(p), indent=1) + "\n")

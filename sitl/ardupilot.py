@@ -254,7 +254,8 @@ class ArduPilotSITL:
     binary : the SITL binary (:func:`find_binary` checks it).
     out : ``udp:127.0.0.1:PORT`` or a list of them (SERIAL0, SERIAL1, SERIAL2).
     generator : "loweheiser", "richenpower" or "none".
-    mission : None or a mission name (M1..M5) to upload before the bridge starts; ``seed`` its wind seed.
+    mission : None, a mission name (M1..M5, ID) or a QGC WPL 110 file to upload before the bridge starts; ``seed``
+        the named mission's wind seed.
     speedup : ArduPilot's ``--speedup`` (simulated seconds per wall second, when the machine keeps up).
     workdir : the working folder (made; must be empty if it exists); default a new folder under the system's temp.
     params : ``{NAME: value}`` loaded last (after ``params_files``); params_files : more ``.parm`` files.
@@ -284,7 +285,16 @@ class ArduPilotSITL:
         self.generator = generator
         self.mission_name, self.seed = mission, int(seed)
         self.mission = None
-        if mission is not None:
+        self.mission_wire = None         # a QGC WPL 110 file's items, uploaded as they are
+        if mission is not None and Path(mission).is_file():
+            from infra.mavlink.mission import read_wpl
+            try:
+                self.mission_wire = read_wpl(mission)
+            except OSError as exc:
+                raise ArduPilotError(f"--mission {mission}: {exc.strerror}") from None
+            except ValueError as exc:
+                raise ArduPilotError(f"--mission {mission}: {exc}") from None
+        elif mission is not None:
             from sitl.model.missions import get_mission
             try:
                 self.mission = get_mission(mission, self.seed)
@@ -443,7 +453,7 @@ class ArduPilotSITL:
             if chan is not None:
                 self._start_physics(chan, timeout_s)
             self._first_heartbeat(timeout_s)
-            if self.mission is not None:
+            if self.mission is not None or self.mission_wire is not None:
                 self._upload_mission(timeout_s)
         except BaseException:
             self.stop()
@@ -514,8 +524,9 @@ class ArduPilotSITL:
         """MISSION_COUNT, then each MISSION_ITEM_INT the firmware asks for, until its MISSION_ACK."""
         from infra.mavlink.mission import mission_items_from_waypoints, wire_items
         m = self.mission
-        items = wire_items(mission_items_from_waypoints(m.waypoints, getattr(m, "altitude_m", None),
-                                                        getattr(m, "payload_drop", None)), self.home[:3])
+        items = self.mission_wire if m is None else wire_items(
+            mission_items_from_waypoints(m.waypoints, getattr(m, "altitude_m", None),
+                                         getattr(m, "payload_drop", None)), self.home[:3])
         mod, mav = self._mav()
         target = int(self.params.get("MAV_SYSID", self.params.get("SYSID_THISMAV", self.instance + 1)))
         master = self.bridges[0].master

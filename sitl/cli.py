@@ -41,6 +41,7 @@ import argparse
 import importlib
 import math
 import os
+import pathlib
 import signal
 import sys
 import time
@@ -73,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sitl", description="Simulated hybrid multirotor over MAVLink.")
     sub = p.add_subparsers(dest="command")
     r = sub.add_parser("run", help="serve the simulated vehicle")
-    r.add_argument("--mission", help="mission name (M1..M5, or ID: an identification flight) to preload")
+    r.add_argument("--mission", help="mission to preload: a name (M1..M5, or ID: an identification flight) or a QGC "
+                                     "WPL 110 file (companion plan --format waypoints)")
     r.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
                    help="send to a listening GCS/companion (repeatable); default udp:127.0.0.1:14550")
     clock = r.add_mutually_exclusive_group()
@@ -97,7 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--bin", metavar="PATH", help="the ArduCopter SITL binary (default: $ARDUPILOT_SITL)")
     a.add_argument("--generator", default="loweheiser", choices=("loweheiser", "richenpower", "none"),
                    help="the simulated hybrid device (default loweheiser)")
-    a.add_argument("--mission", help="mission name (M1..M5, or ID) to upload before any client talks")
+    a.add_argument("--mission", help="mission to upload before any client talks: a name (M1..M5, or ID) or a QGC "
+                                     "WPL 110 file")
     a.add_argument("--out", action="append", default=[], metavar="udp:HOST:PORT",
                    help="where its MAVLink goes (SERIAL0, then SERIAL1, SERIAL2; repeatable; default "
                         "udp:127.0.0.1:14550)")
@@ -188,7 +191,18 @@ def run(args) -> int:
         else:
             raise UsageError(f"--params {path}: expected a .parm (vehicle) or .toml (plant) file")
     mission = None
-    if args.mission:
+    file_items = None
+    if args.mission and pathlib.Path(args.mission).is_file():
+        # a QGC WPL 110 file (companion plan --format waypoints, a ground station's save): flown as uploaded
+        from infra.mavlink.frames import HOME
+        from infra.mavlink.mission import local_item_from_wire, read_wpl
+        try:
+            file_items = [local_item_from_wire(w, HOME, 0.0) for w in read_wpl(args.mission)]
+        except OSError as exc:
+            raise UsageError(f"--mission {args.mission}: {exc.strerror}") from None
+        except ValueError as exc:
+            raise UsageError(f"--mission {args.mission}: {exc}") from None
+    elif args.mission:
         try:
             from sitl.model.missions import get_mission
         except ImportError:
@@ -206,7 +220,7 @@ def run(args) -> int:
     if mission is not None and getattr(mission, "wind", None) is not None:
         kw["wind"] = mission.wind
     plant = plant_cls(**kw)
-    items = None
+    items = file_items
     if mission is not None:
         items = mission_items_from_waypoints(mission.waypoints, getattr(mission, "altitude_m", None),
                                              getattr(mission, "payload_drop", None))

@@ -1,17 +1,21 @@
 """Missions as both ends of a link hold them: :class:`MissionItem` (NED about home, what the autopilot flies),
 :class:`MissionWireItem` (what MISSION_ITEM_INT carries, scalings undone), and :func:`mission_items_from_waypoints`
-(a ``sitl.model.missions`` waypoint list as the items a ground station would upload), and :func:`wire_items` (those
-items in the wire form ArduPilot stores and a download returns).
+(a ``sitl.model.missions`` waypoint list as the items a ground station would upload), :func:`wire_items` (those
+items in the wire form ArduPilot stores and a download returns) and :func:`local_item_from_wire` (the way back, as a
+vehicle takes an upload); :func:`read_wpl` / :func:`wpl_text`, the QGC WPL 110 mission file ground stations and
+ArduPilot's tools load and save.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
-from infra.mavlink.commands import CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT
-from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_MISSION, LOCAL_FRAMES,
-                                  latlon_from_ne)
+from infra.mavlink.commands import (CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_LAND, CMD_NAV_LOITER_TIME,
+                                    CMD_NAV_LOITER_UNLIM, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT)
+from infra.mavlink.frames import (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED, FRAME_MISSION,
+                                  GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES, latlon_from_ne, ne_from_latlon)
 
 MAX_MISSION_ITEMS = 700   # what our vehicle stores (ArduCopter's limit depends on its storage; 700 on SITL)
 
@@ -130,3 +134,74 @@ def wire_items(items, home, home_down_m: float = 0.0) -> list[MissionWireItem]:
                 lat, lon = latlon_from_ne(it.north_m, it.east_m, lat0, lon0)   # ArduPilot's flat earth
                 add(FRAME_GLOBAL_RELATIVE_ALT_INT, it.command, p1=it.hold_s, x=lat, y=lon, z=home_down_m - it.down_m)
     return out
+
+
+def local_item_from_wire(w: MissionWireItem, home, home_down_m: float = 0.0) -> MissionItem:
+    """One wire item as the vehicle flies it: NED about home (``home`` = lat deg, lon deg, alt m MSL; ``home_down_m``
+    home's own down coordinate), ArduPilot's rules: a global item at lat = lon = 0 is "here", NAV_TAKEOFF's altitude
+    above home, a hold from param1 of NAV_WAYPOINT / NAV_LOITER_TIME, DO_CHANGE_SPEED's speed from param2 (≤ 0: no
+    change). ValueError for a frame the vehicle does not fly (the inverse of :func:`wire_items`)."""
+    cmd, frame, p1, p2 = w.command, w.frame, w.param1, w.param2
+    if cmd == CMD_DO_CHANGE_SPEED:
+        return MissionItem(cmd, speed_m_s=p2 if math.isfinite(p2) and p2 > 0 else None)
+    if cmd == CMD_DO_GRIPPER:
+        return MissionItem(cmd, hold_s=p2)
+    if cmd == CMD_NAV_RETURN_TO_LAUNCH or frame == FRAME_MISSION:
+        return MissionItem(cmd, relative=False)
+    if frame == FRAME_LOCAL_NED:
+        n, e, d = w.x, w.y, w.z
+    elif frame in GLOBAL_FRAMES:
+        if w.x == 0 and w.y == 0:           # ArduPilot: no position = here
+            n = e = math.nan
+        else:
+            n, e = ne_from_latlon(w.x, w.y, home[0], home[1])
+        d = -(w.z - home[2]) if frame in GLOBAL_MSL_FRAMES else home_down_m - w.z
+    else:
+        raise ValueError(f"frame {frame}")
+    hold = p1 if cmd in (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TIME) and math.isfinite(p1) and p1 > 0 else 0.0
+    here = not (math.isfinite(n) and math.isfinite(e))
+    if cmd == CMD_NAV_TAKEOFF:
+        return MissionItem(cmd, down_m=home_down_m - abs(w.z) if frame != FRAME_LOCAL_NED else d, relative=False)
+    if cmd in (CMD_NAV_LAND, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER_TIME) and here:
+        return MissionItem(cmd, down_m=d, hold_s=hold, relative=False)
+    if here:
+        n, e = 0.0, 0.0
+    return MissionItem(cmd, n, e, d, hold_s=hold)
+
+
+def read_wpl(path) -> list[MissionWireItem]:
+    """A QGC WPL 110 mission file (tab-separated: seq current frame command p1 p2 p3 p4 x y z autocontinue; seq 0 is
+    home) as wire items. ValueError naming the problem (and the line) when it is not one."""
+    import pathlib
+    try:
+        lines = pathlib.Path(path).read_text(encoding="utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise ValueError("not a text file") from None
+    if not lines or not lines[0].startswith("QGC WPL 110"):
+        raise ValueError("not a mission (first line must be 'QGC WPL 110')")
+    items = []
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        f = line.split()
+        try:
+            if len(f) != 12:
+                raise ValueError
+            items.append(MissionWireItem(int(f[0]), int(f[2]), int(f[3]), *(float(x) for x in f[4:11]),
+                                         current=int(f[1]), autocontinue=int(f[11])))
+        except ValueError:
+            raise ValueError(f"line {n}: expected 12 fields (seq current frame command p1..p4 x y z "
+                             f"autocontinue)") from None
+    if not items:
+        raise ValueError("no items")
+    return items
+
+
+def wpl_text(items) -> str:
+    """QGC WPL 110 text of wire items (the format ground stations and ArduPilot's tools load)."""
+    out = ["QGC WPL 110"]
+    for it in items:
+        out.append("\t".join([str(it.seq), str(it.current), str(it.frame), str(it.command)]
+                              + [f"{v:.8f}" for v in (it.param1, it.param2, it.param3, it.param4)]
+                              + [f"{it.x:.8f}", f"{it.y:.8f}", f"{it.z:.6f}", str(it.autocontinue)]))
+    return "\n".join(out) + "\n"

@@ -12,11 +12,8 @@ from __future__ import annotations
 import math
 import time
 
-from infra.mavlink.commands import (CMD_DO_CHANGE_SPEED, CMD_DO_GRIPPER, CMD_NAV_LAND, CMD_NAV_LOITER_TIME,
-                                    CMD_NAV_LOITER_UNLIM, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT)
-from infra.mavlink.frames import (FRAME_LOCAL_NED, FRAME_MISSION, GLOBAL_FRAMES, GLOBAL_MSL_FRAMES, LOCAL_FRAMES,
-                                  ne_from_latlon)
-from infra.mavlink.mission import MAX_MISSION_ITEMS, MissionItem, wire_items
+from infra.mavlink.frames import LOCAL_FRAMES
+from infra.mavlink.mission import MAX_MISSION_ITEMS, MissionItem, MissionWireItem, local_item_from_wire, wire_items
 from sitl.mavlink_vehicle.fields import int32, text_field
 from sitl.vehicle_params import INT_RANGES, PARAMS, plant_params
 
@@ -230,34 +227,11 @@ class MissionServer:
         self._on_mission_item_int(link, msg, scale=1.0)
 
     def _to_item(self, raw) -> MissionItem:
-        """One uploaded item → local :class:`MissionItem` (NED about the home position)."""
-        seq, frame, cmd, _auto, p1, p2, _p3, _p4, x, y, z = raw
-        if cmd == CMD_DO_CHANGE_SPEED:
-            return MissionItem(cmd, speed_m_s=p2 if math.isfinite(p2) and p2 > 0 else None)
-        if cmd == CMD_DO_GRIPPER:
-            return MissionItem(cmd, hold_s=p2)
-        if cmd == CMD_NAV_RETURN_TO_LAUNCH or frame == FRAME_MISSION:
-            return MissionItem(cmd, relative=False)
-        home_down = float(self.ep.vehicle.ms.home_ned_m[2])
-        if frame == FRAME_LOCAL_NED:
-            n, e, d = x, y, z
-        elif frame in GLOBAL_FRAMES:
-            if x == 0 and y == 0:  # ArduPilot: no position = here
-                n = e = math.nan
-            else:
-                n, e = ne_from_latlon(x, y, self.ep.home[0], self.ep.home[1])
-            d = -(z - self.ep.home[2]) if frame in GLOBAL_MSL_FRAMES else home_down - z
-        else:
-            raise ValueError(f"frame {frame}")
-        hold = p1 if cmd in (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TIME) and math.isfinite(p1) and p1 > 0 else 0.0
-        here = not (math.isfinite(n) and math.isfinite(e))
-        if cmd == CMD_NAV_TAKEOFF:
-            return MissionItem(cmd, down_m=home_down - abs(z) if frame != FRAME_LOCAL_NED else d, relative=False)
-        if cmd in (CMD_NAV_LAND, CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER_TIME) and here:
-            return MissionItem(cmd, down_m=d, hold_s=hold, relative=False)
-        if here:
-            n, e = 0.0, 0.0
-        return MissionItem(cmd, n, e, d, hold_s=hold)
+        """One uploaded item → local :class:`MissionItem` (NED about the home position):
+        :func:`infra.mavlink.mission.local_item_from_wire`."""
+        seq, frame, cmd, auto, p1, p2, p3, p4, x, y, z = raw
+        return local_item_from_wire(MissionWireItem(seq, frame, cmd, p1, p2, p3, p4, x, y, z, autocontinue=auto),
+                                    self.ep.home, float(self.ep.vehicle.ms.home_ned_m[2]))
 
     def _raw_from_items(self, items) -> list[tuple]:
         """A preloaded mission (``sitl run --mission``) in the wire form a download returns, as ArduPilot stores

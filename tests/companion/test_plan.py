@@ -111,7 +111,7 @@ def test_cli_plan_writes_json_and_waypoints_and_rejects_bad_input(tmp_path, caps
     out = tmp_path / "plan.json"
     wp = tmp_path / "m.waypoints"
     mission = tmp_path / "in.waypoints"
-    from companion.cli import wpl_text
+    from infra.mavlink.mission import wpl_text
     from companion.mission_plan import mission_wire_items
     mission.write_text(wpl_text(mission_wire_items(_straight(300.0))))
     assert main(["plan", "--mission", str(mission), "--no-bound", "-q", "-o", str(out)]) == 0

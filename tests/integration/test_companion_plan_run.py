@@ -99,3 +99,60 @@ def test_plan_flown_through_arducopter_on_our_plant(tmp_path, procs, firmware_cl
     assert sitl.wait(60) == 130
     print(json.dumps({"arducopter_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
                       "arducopter_planned_tracking_m": s["tracking_rms_m"]}))
+
+
+def _waypoints_plan(tmp_path):
+    out = tmp_path / "m1.waypoints"
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "plan", "--mission", "M1", "--format", "waypoints",
+                        "--no-bound", "-o", str(out), "-q"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    from infra.mavlink.mission import read_wpl
+    return out, read_wpl(out)
+
+
+def _download(port: int):
+    from companion.link import Link
+    link = Link(f"udpin:127.0.0.1:{port}").open()
+    try:
+        assert link.wait_heartbeat(60.0)
+        return link.download_mission(timeout_s=2.0, retries=5)
+    finally:
+        link.close()
+
+
+def _speeds(items):
+    from infra.mavlink.commands import CMD_DO_CHANGE_SPEED
+    return [round(w.param2, 3) for w in items if w.command == CMD_DO_CHANGE_SPEED]
+
+
+def test_the_plan_as_a_mission_file_loads_into_our_vehicle(tmp_path, procs):
+    """``companion plan --format waypoints`` → ``sitl run --mission FILE``: a download gives the file's items back
+    (the same commands, DO_CHANGE_SPEED speeds the plan's per leg)."""
+    path, items = _waypoints_plan(tmp_path)
+    port = free_port()
+    procs.append(Proc(["-m", "sitl.cli", "run", "--mission", str(path), "--lockstep", "--out", f"udp:127.0.0.1:{port}",
+                       "--duration", "30", "--wall-timeout", "60"], "sitl run"))
+    got = _download(port)
+    assert [w.command for w in got] == [w.command for w in items]
+    assert _speeds(got) == _speeds(items) and max(_speeds(items)) > 10.0       # the plan's 16 m/s straights
+    bad = tmp_path / "bad.waypoints"
+    bad.write_text("QGC WPL 110\n0\t1\t0\t16\n")
+    r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--mission", str(bad), "--duration", "1"], cwd=REPO,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "line 2" in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_the_plan_as_a_mission_file_loads_into_arducopter(tmp_path, firmware_cleanup):
+    """The same file uploaded to real ArduCopter SITL by ``sitl ardupilot --mission FILE``, and downloaded back."""
+    from sitl.ardupilot import ArduPilotSITL
+    path, items = _waypoints_plan(tmp_path)
+    port = free_port()
+    wd = tmp_path / "firmware"
+    firmware_cleanup.append(wd)
+    sitl = ArduPilotSITL(arducopter_binary(), out=f"udp:127.0.0.1:{port}", mission=str(path), speedup=5,
+                         workdir=wd)
+    with sitl:
+        assert sitl.mission_items == len(items)
+        got = _download(port)
+    assert [w.command for w in got] == [w.command for w in items]
+    assert _speeds(got) == _speeds(items)
