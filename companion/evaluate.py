@@ -564,12 +564,8 @@ def forecast_from_load_model(mission: ms.Mission, params: HybridParams, dt_s: fl
 
     ap = params.airframe
     fine = CONTROL_DT_S
-    n = int(round(mission.duration_s / fine))
-    vel = np.array([ms.reference(mission, k * fine)[1] for k in range(n)])
-    acc = np.gradient(vel, fine, axis=0)
-    k = max(1, int(round(response_s / fine)))
-    ker = np.ones(k) / k
-    acc = np.column_stack([np.convolve(acc[:, j], ker, mode="same") for j in range(3)])
+    vel, acc = ms.reference_motion(mission, fine, response_s)
+    n = len(vel)
     wind = np.asarray(mission.wind.mean_ned_m_s, float)
     m0 = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
     release = ms.payload_release_time_s(mission)

@@ -538,12 +538,8 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
     fuel burnt (generator following the load) and the payload drop; in turbulence the load is its mean over the
     gust points of :func:`gust_points_ned`."""
     ap = params.airframe
-    n = int(round(mission.duration_s / FINE_DT_S))
-    vel = np.array([ms.reference(mission, k * FINE_DT_S)[1] for k in range(n)])
-    acc = np.gradient(vel, FINE_DT_S, axis=0)
-    k = max(1, int(round(response_s / FINE_DT_S)))
-    ker = np.ones(k) / k
-    acc = np.column_stack([np.convolve(acc[:, j], ker, mode="same") for j in range(3)])
+    vel, acc = ms.reference_motion(mission, FINE_DT_S, response_s)
+    n = len(vel)
     # the cascade's target shaping limits the horizontal acceleration (WPNAV_ACCEL, sitl.autopilot)
     a_h = np.hypot(acc[:, 0], acc[:, 1])
     over = a_h > accel_limit_m_s2

@@ -228,3 +228,16 @@ def payload_release_time_s(mission: Mission) -> float | None:
     k = mission.payload_drop[0]
     _, arrive, depart, _, _ = _timeline(mission.waypoints)
     return float(0.5 * (arrive[k] + depart[k]))
+
+
+def reference_motion(mission: Mission, dt_s: float, response_s: float = 2.0):
+    """The reference sampled every ``dt_s`` over the mission: its velocity (n, 3) and its acceleration smoothed by a
+    moving mean over ``response_s`` (a position cascade does not follow a step of the reference velocity at once),
+    m/s and m/s², NED. What a load forecast along the reference is built on (companion.evaluate, companion.planner)."""
+    n = int(round(mission.duration_s / dt_s))
+    vel = np.array([reference(mission, k * dt_s)[1] for k in range(n)])
+    acc = np.gradient(vel, dt_s, axis=0)
+    ker = np.ones(max(1, int(round(response_s / dt_s))))
+    ker /= ker.size
+    acc = np.column_stack([np.convolve(acc[:, j], ker, mode="same") for j in range(3)])
+    return vel, acc
