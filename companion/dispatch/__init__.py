@@ -23,6 +23,8 @@ Policies (CONTROL_AND_MODEL §4, §5.3-5.5, §6; LIMITS "Policies"):
 ``engine-off``     E3+, a mission-end window sized from the forecast and the charge acceptance: pre-charge for it,
                    land on the battery; on long missions also a thermostat with minimum on/off times.
 ``optimal``        the clairvoyant plan (:func:`companion.optimal.optimal_dispatch_lp`) replayed step by step.
+``genset-plan``    the LP planned on the mission-plan forecast with the governor's engine-speed schedule
+                   (:mod:`companion.genset_plan`), both replayed by time (``Command.governor_rpm``).
 ``excitation``     not a fuel saver: seeded ±500 W battery steps every 15 s, the input of an identification flight
                    (``companion run --policy excitation --yaw 0``; docs/logtools.md).
 
@@ -38,11 +40,12 @@ from typing import Callable
 
 from companion.dispatch.base import DispatchPolicy, Observation, governor_rpm_for, soc_limits_w, soc_on_plan
 from companion.dispatch.ecms import Ecms, EngineOff, Mpc, PlannedCostate
-from companion.dispatch.plans import Distributed, EngineOffPlanner, Planned, PlannedOnOff
+from companion.dispatch.plans import Distributed, EngineOffPlanner, GensetPlanned, Planned, PlannedOnOff
 from companion.dispatch.rules import Decentralized, Excitation, GenOnly, Passive
 
 __all__ = ["Observation", "DispatchPolicy", "Passive", "GenOnly", "Distributed", "Decentralized", "Excitation", "Ecms",
-           "Mpc", "EngineOff", "EngineOffPlanner", "Planned", "PlannedCostate", "PlannedOnOff", "make_policy",
+           "Mpc", "EngineOff", "EngineOffPlanner", "GensetPlanned", "Planned", "PlannedCostate", "PlannedOnOff",
+           "make_policy",
            "POLICY_NAMES", "EXTRA_POLICY_NAMES", "DISPATCH_POLICIES",
            "governor_rpm_for", "soc_limits_w", "soc_on_plan"]
 
@@ -57,6 +60,7 @@ DISPATCH_POLICIES: dict[str, Callable[[], DispatchPolicy]] = {
     "engine-off": EngineOffPlanner,
     "engine-off-rule": EngineOff,
     "excitation": Excitation,
+    "genset-plan": GensetPlanned,
 }
 
 #: Every policy name ``companion evaluate`` knows (the lateral laws and the clairvoyant bounds included).
@@ -65,7 +69,7 @@ POLICY_NAMES = ("passive", "gen-only", "lqr-blind", "lqr-aware", "distributed", 
 
 
 #: Policies ``companion evaluate --policies`` also accepts but does not fly by default.
-EXTRA_POLICY_NAMES = ("engine-off-rule", "excitation")
+EXTRA_POLICY_NAMES = ("engine-off-rule", "excitation", "genset-plan")
 
 
 def make_policy(name: str) -> DispatchPolicy:

@@ -1,6 +1,8 @@
 """The dispatch policies that follow a plan: ``distributed`` (D1, the thesis's LP planned once on the forecast),
 :class:`Planned` / :class:`PlannedOnOff` (a clairvoyant plan replayed, the harness's ``optimal`` and
-``optimal-engine-off``) and ``engine-off`` (the on/off DP re-planned on the forecast from the measured SOC).
+``optimal-engine-off``), ``engine-off`` (the on/off DP re-planned on the forecast from the measured SOC) and
+``genset-plan`` (:class:`GensetPlanned`: the battery dispatch and the governor's speed schedule of
+:mod:`companion.genset_plan` replayed by time).
 """
 
 from __future__ import annotations
@@ -9,10 +11,11 @@ import math
 
 import numpy as np
 
+from companion import genset_plan as gs
 from companion import optimal as opt
 from companion.dispatch.base import DispatchPolicy, soc_limits_w, soc_on_plan
 
-__all__ = ["Distributed", "Planned", "PlannedOnOff", "EngineOffPlanner"]
+__all__ = ["Distributed", "Planned", "PlannedOnOff", "EngineOffPlanner", "GensetPlanned"]
 
 
 class Distributed(DispatchPolicy):
@@ -168,3 +171,36 @@ class EngineOffPlanner(DispatchPolicy):
         bus = obs.load_w - pg + self.k_soc_w * (obs.soc - soc_want)
         chg_max, dis_max = soc_limits_w(obs.soc, self.params)
         return float(min(max(bus / eta if bus >= 0.0 else bus * eta, -chg_max), dis_max))
+
+
+class GensetPlanned(DispatchPolicy):
+    """``genset-plan``: the genset plan of :func:`companion.genset_plan.genset_plan` replayed by time through
+    :func:`companion.genset_plan.replay_command` (the function its prediction flies): the battery takes the load
+    beyond the planned generator power (with a pull to the plan's SOC), the governor gets the plan's speed set point
+    (``Command.governor_rpm``; None on a fixed-speed genset, where it is the plain generator-power replay). Given no
+    plan, it makes one at :meth:`reset` on the mission-plan forecast (the harness's, or ``companion run``'s)."""
+
+    name = "genset-plan"
+
+    def __init__(self, plan: "gs.GensetPlan | None" = None, rule: "gs.ScheduleRule | None" = None):
+        self.given = plan
+        self.rule = gs.ScheduleRule() if rule is None else rule
+
+    def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
+        super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        if self.given is not None:
+            self.plan = self.given
+            return
+        if forecast_w is None:
+            raise ValueError("genset-plan: needs the mission-plan load forecast (or a plan)")
+        f = np.asarray(forecast_w, float)
+        if duration_s is not None:
+            f = f[:max(1, int(math.ceil(duration_s / forecast_dt_s)))]
+        cap = params.generator.rated_power_w + self.bat.pd_max_bus_w - 1.0
+        self.plan = gs.genset_plan(np.clip(f, 0.0, cap), params, soc0, forecast_dt_s, self.rule)
+
+    def engine_command(self, obs):
+        return "run", gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params)[1]
+
+    def dispatch(self, obs):
+        return gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params)[0]

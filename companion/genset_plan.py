@@ -1,0 +1,291 @@
+"""The genset plan of a variable-speed engine: the battery dispatch, the governor's engine-speed schedule that goes
+with it, and the plan's fuel predicted through the plant's own powertrain (its governor transients included).
+
+Pure functions (numpy/scipy, no I/O). Every equation is :mod:`sitl.model.powertrain`'s, the sub-steps
+:class:`sitl.plant.Powertrain`'s; nothing is re-derived here.
+
+**Why a schedule.** Left to itself, the variable-speed governor sets its speed from the shaft load it sees
+(:func:`sitl.model.powertrain.speed_schedule_rad_s`: the lowest speed at 85 % of the WOT torque, where the
+full-load enrichment starts). That point is the cheapest steady one (the lower envelope of fuel over every speed
+sits on it below the rating), but it leaves no torque reserve: every rise of the load first pulls the speed down,
+the PI governor opens the throttle past 85 % and the enrichment (+25 % fuel at WOT) pays for the transient. Measured
+on the planned M1 (seed 0, ``--plant-params variable_speed``) with the clairvoyant generator-power plan replayed:
+6.3 mL of enrichment on 130.8 mL flown, 229 s of 471 s above 85 % torque, nearly all of it with the engine below
+its set point (M2 seed 0: 17.2 of 153.7 mL). The schedule here commands the set point instead
+(``Command.governor_rpm``): per second of the plan, the lowest speed making the planned generator power at
+``torque_frac`` of the WOT torque (a reserve below the enrichment knee for what the 0.1-s load does inside the
+plan's second), raised ``lead_s`` ahead of a load rise and reached on a ramp of at most ``ramp_rpm_s`` (below the
+set point's 2000 rpm/s slew, so the acceleration torque J ω dω/dt stays inside the reserve and the PI tracks the
+ramp: the set point leads, the speed is there when the load comes). The battery replays the plan as a
+generator-power plan (it takes what the load asks beyond the planned generator power, with a proportional pull
+to the plan's SOC), so the engine sees the planned, smooth power.
+
+**The prediction.** :func:`predict` runs :class:`sitl.plant.Powertrain` (the plant's sub-step code: bus, governor
+with its slew, throttle lag and anti-windup, engine inertia, enrichment, battery ECM) on the plan's 1-s load with
+the commands :func:`replay_command` gives every control period (the same function the dispatch policy
+``genset-plan`` flies, :class:`companion.dispatch.plans.GensetPlanned`), and SOC-corrects its fuel at the LP's λ.
+It is a prediction on the planned load: what the flown load adds inside the second (turbulence, tracking) it does
+not see.
+
+**The bound** (:func:`companion.planner.bound_fuel_kg`) needs no change to stay a bound with the transients
+included: the plant burns ``engine_fuel_power_w(T, ω) ≥ (Tω + P_loss(ω))/e`` at every sub-step whatever the
+governor does; the lower envelope over speed covers every steady point, and a transient's extra shaft power (the
+engine's kinetic energy, at most ½ J (ω_idle² − ω_floor²) ≈ 0.1 kJ returned from the start at idle) and its
+enrichment only add fuel. Its secants are replaced by :func:`lower_envelope_pwl`'s supporting lines, which lie on
+or below the envelope's convex hull without the 8 secants' uniform shift (that shift, set by the steep
+enrichment segment at the rating, put the whole curve ≈ 0.4 % below the envelope at cruise power).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from companion import optimal as opt
+from sitl.model import powertrain as pt
+from sitl.model.params import HybridParams, RPM_TO_RAD_S
+
+__all__ = ["GensetPlan", "ScheduleRule", "generator_shaft_w", "speed_setpoints_rpm", "genset_plan", "replay_command",
+           "predict", "Prediction", "envelope_samples", "lower_envelope_pwl"]
+
+CONTROL_DT_S = 0.1          # the dispatch period the plan is replayed at (companion.evaluate's)
+SUB_DT_S = 0.01             # the plant's sub-step (sitl.plant.Plant.internal_dt_s)
+
+
+class ScheduleRule(NamedTuple):
+    """How the speed set point is laid along the planned generator power (defaults: measured best of 0.70-0.85
+    torque, 0-2 s lead on M1 and M2 seed 0, module docstring)."""
+
+    torque_frac: float = 0.80        # planned shaft torque / WOT torque at the set point
+    lead_s: int = 2                  # the set point for the next lead_s seconds' highest power
+    ramp_rpm_s: float = 500.0        # the set point rises no faster than this (≤ the plant's 2000 rpm/s slew)
+    k_soc_w: float = 20000.0         # W per unit SOC pulling the battery back to the plan's SOC
+    start_ramp_w_s: float = 1000.0   # from the start at idle the generator's share rises no faster (the battery
+                                     # covers what the engine cannot yet give while it spins up)
+
+
+class GensetPlan(NamedTuple):
+    dt_s: float
+    load_w: np.ndarray           # per step, the load planned on
+    generator_w: np.ndarray      # per step, the planned generator electrical power
+    battery_w: np.ndarray        # per step, battery terminal power (> 0 discharging) on the planned load
+    soc: np.ndarray              # n + 1 step boundaries
+    rpm: np.ndarray | None       # per step, the governor set point; None on a fixed-speed genset
+    lam: float                   # the LP's end-energy price, fuel J per chemical J
+    fuel_lp_kg: float            # the LP's fuel on its PWL map (static)
+    rule: ScheduleRule
+
+
+def generator_shaft_w(p_gen_w: float, omega: float, params: HybridParams) -> float:
+    """Shaft power the generator needs to deliver ``p_gen_w`` at ``omega`` (droop generator, P_0g ∝ ω)."""
+    ep, gp = params.engine, params.generator
+    if p_gen_w <= 0.0:
+        return pt.generator_loss_w(0.0, omega, ep, gp)
+    _, i = pt.steady_generator(p_gen_w, pt.generator_emf_v(omega, ep, gp), gp)
+    return p_gen_w + pt.generator_loss_w(i, omega, ep, gp)
+
+
+def _steady_speed_rad_s(p_gen_w: float, params: HybridParams, torque_frac: float) -> float:
+    """The lowest speed (floor..rated) at which the shaft power for ``p_gen_w`` is ``torque_frac`` × WOT torque."""
+    ep = params.engine
+    lo, hi = ep.speed_floor_rpm * RPM_TO_RAD_S, ep.rated_rad_s
+    w = hi
+    for _ in range(4):            # P_0g ∝ ω: a fixed point, as steady_fuel_power_w's
+        w = min(max(generator_shaft_w(p_gen_w, w, params) / (torque_frac * ep.wot_torque_nm), lo), hi)
+    return w
+
+
+def speed_setpoints_rpm(generator_w, params: HybridParams, dt_s: float = 1.0,
+                        rule: ScheduleRule = ScheduleRule()) -> np.ndarray | None:
+    """The governor set point per step along the planned generator power, rpm (module docstring); None on a
+    fixed-speed genset (its governor holds the rated speed: nothing to schedule)."""
+    if params.engine.speed_mode == "fixed":
+        return None
+    g = np.asarray(generator_w, float)
+    n = g.size
+    w = np.array([_steady_speed_rad_s(float(p), params, rule.torque_frac) for p in g])
+    lead = max(int(round(rule.lead_s / dt_s)), 0)
+    if lead:
+        w = np.array([w[k:min(n, k + lead + 1)].max() for k in range(n)])
+    drop = rule.ramp_rpm_s * RPM_TO_RAD_S * dt_s
+    for k in range(n - 2, -1, -1):          # reach a rise on the ramp: start early enough
+        w[k] = max(w[k], w[k + 1] - drop)
+    return w / RPM_TO_RAD_S
+
+
+def genset_plan(load_w, params: HybridParams, soc0: float, dt_s: float = 1.0,
+                rule: ScheduleRule = ScheduleRule()) -> GensetPlan:
+    """On a planned load (W per step): the clairvoyant LP's generator and battery power and SOC
+    (:func:`companion.optimal.optimal_dispatch_lp`, charge sustaining) and the speed set points along its generator
+    power. ValueError (the LP's) if the load cannot be served."""
+    lp = opt.optimal_dispatch_lp(np.asarray(load_w, float), dt_s, params, soc0)
+    lam = lp.lam if math.isfinite(lp.lam) else opt.default_equivalence(params, soc_ref=soc0)
+    return GensetPlan(float(dt_s), np.asarray(load_w, float), np.asarray(lp.generator_power_w, float),
+                      np.asarray(lp.battery_power_w, float),
+                      np.asarray(lp.soc, float), speed_setpoints_rpm(lp.generator_power_w, params, dt_s, rule),
+                      float(lam), float(lp.fuel_kg), rule)
+
+
+def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
+                   params: HybridParams) -> tuple[float, float | None]:
+    """(battery terminal power setpoint W, governor rpm or None) at ``t_s``: the battery takes the load beyond the
+    planned generator power (its step means interpolated between step centres, so the engine sees no step at a
+    boundary; from the start at idle no faster than ``start_ramp_w_s``) plus ``k_soc_w`` × (SOC − the plan's SOC);
+    the set point is the plan's for the step. ``load_w`` is the last period's mean load; in the first step, before
+    the take-off load has been seen, the planned one if larger."""
+    n = plan.generator_w.size
+    dt = plan.dt_s
+    x = t_s / dt - 0.5
+    i = int(min(max(math.floor(x), 0), n - 1))
+    w = min(max(x - i, 0.0), 1.0)
+    pg = plan.generator_w[i] + w * (plan.generator_w[min(i + 1, n - 1)] - plan.generator_w[i])
+    pg = min(pg, plan.rule.start_ramp_w_s * t_s)
+    if t_s < dt:
+        load_w = max(load_w, float(plan.load_w[0]))
+    xs = t_s / dt
+    k = int(min(max(math.floor(xs), 0), n - 1))
+    f = min(max(xs - k, 0.0), 1.0)
+    soc_want = plan.soc[k] + f * (plan.soc[k + 1] - plan.soc[k])
+    bus = load_w - pg + plan.rule.k_soc_w * (soc - soc_want)
+    eta = params.bus.converter_eff
+    rpm = None if plan.rpm is None else float(plan.rpm[k])
+    return float(bus / eta if bus >= 0.0 else bus * eta), rpm
+
+
+class Prediction(NamedTuple):
+    fuel_kg: float               # raw fuel burnt
+    soc_end: float
+    fuel_corrected_kg: float     # SOC-corrected at the plan's λ
+    rpm: np.ndarray              # per step means
+    torque_frac: np.ndarray      # per step means, brake torque / WOT torque
+    enrichment_kg: float         # the fuel the full-load enrichment added
+
+
+def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> Prediction:
+    """The plan flown by :class:`sitl.plant.Powertrain` on the planned load (the step means interpolated between
+    step centres at every 0.01-s sub-step: a flown load has no steps),
+    the commands of :func:`replay_command` every 0.1 s (from the last period's mean load and the SOC, as a policy
+    sees them), the engine started at idle as the plant does."""
+    from sitl.plant import Powertrain
+    load = np.asarray(load_w, float)
+    ep = params.engine
+    trn = Powertrain(params, soc0)
+    per = int(round(plan.dt_s / CONTROL_DT_S))
+    subs = int(round(CONTROL_DT_S / SUB_DT_S))
+    h = CONTROL_DT_S / subs
+    n = load.size
+    rpm = np.zeros(n)
+    tq = np.zeros(n)
+    enr = 0.0
+    lhv = params.fuel.lhv_j_kg
+    seen = 0.0
+    centres = (np.arange(n) + 0.5) * plan.dt_s
+    for k in range(n):
+        for j in range(per):
+            t = (k * per + j) * CONTROL_DT_S
+            batt, gov = replay_command(plan, t, seen, trn.soc, params)
+            co = trn.substeps(batt, "run", gov, h)
+            next(co)
+            fine = np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
+            for i in range(subs):
+                co.send(float(fine[i]))
+                tf = trn.gov.torque_nm / ep.wot_torque_nm
+                f_w = pt.engine_fuel_power_w(trn.gov.torque_nm, trn.omega, ep)
+                enr += f_w * (1.0 - 1.0 / pt.enrichment_factor(tf, ep)) * h / lhv
+            try:
+                co.send(None)
+            except StopIteration:
+                pass
+            seen = trn.last.load_power_w
+            rpm[k] += trn.omega / RPM_TO_RAD_S / per
+            tq[k] += trn.throttle_pct / 100.0 / per
+    corr = opt.corrected_fuel_kg(trn.fuel_used_kg, soc0, trn.soc, params, plan.lam)
+    return Prediction(float(trn.fuel_used_kg), float(trn.soc), float(corr), rpm, tq, float(enr))
+
+
+# ------------------------------------------------------------------------------------------------ the bound's map
+def envelope_samples(params: HybridParams, n_points: int = 401, n_speeds: int = 121) -> tuple[np.ndarray, np.ndarray]:
+    """The lower envelope over speed of the engine's fuel power, W, at ``n_points`` generator powers 0..rating, and
+    its lower convex hull: :func:`sitl.model.powertrain.engine_fuel_power_w` at the shaft power the generator needs
+    (droop generator, P_0g ∝ ω) at every speed the genset can run at (fixed: rated only; variable: ``n_speeds``
+    floor..rated) and at the governor's scheduled speed, torque ≤ WOT. Returns ``(powers, hull)``. ValueError if
+    some power cannot be made at any speed."""
+    ep, gp = params.engine, params.generator
+    xs = np.linspace(0.0, gp.rated_power_w, n_points)
+    if ep.speed_mode == "fixed":
+        omegas = np.array([ep.rated_rad_s])
+    else:
+        omegas = np.linspace(ep.speed_floor_rpm * RPM_TO_RAD_S, ep.rated_rad_s, n_speeds)
+    env = np.full(n_points, np.inf)
+    for w in omegas:
+        emf = pt.generator_emf_v(float(w), ep, gp)
+        for j, p in enumerate(xs):
+            if emf * emf < 4.0 * gp.r_droop_ohm * p:
+                continue                          # the generator cannot make it at this speed
+            t = generator_shaft_w(float(p), float(w), params) / float(w)
+            if t > ep.wot_torque_nm:
+                continue
+            env[j] = min(env[j], pt.engine_fuel_power_w(t, float(w), ep))
+    # the governor's own point (85 % torque: the enrichment knee, where the minimum over speed sits) falls between
+    # the grid's speeds; up to ≈ 4 W of fuel below them near the rating
+    for j, p in enumerate(xs):
+        env[j] = min(env[j], pt.steady_fuel_power_w(float(p), params))
+    if not np.all(np.isfinite(env)):
+        raise ValueError("lower fuel map: some generator power up to the rating cannot be made at any speed")
+    return xs, _lower_hull(xs, env)
+
+
+def _lower_hull(xs, ys):
+    pts = []
+    for x, y in zip(xs, ys):
+        while len(pts) >= 2 and ((pts[-1][1] - pts[-2][1]) * (x - pts[-2][0])
+                                 >= (y - pts[-2][1]) * (pts[-1][0] - pts[-2][0])):
+            pts.pop()
+        pts.append((x, y))
+    hx, hy = zip(*pts)
+    return np.interp(xs, hx, hy)
+
+
+def lower_envelope_pwl(params: HybridParams, n_lines: int = 12, n_points: int = 401, n_speeds: int = 121):
+    """A convex piecewise-linear curve on or below the engine's fuel power at every speed it can run at, W per W
+    of generator electrical power, in the LP's filling form ``(breakpoints, slopes, intercepts)``: ``n_lines`` of
+    the supporting lines of :func:`envelope_samples`' hull, chosen greedily where the curve so far lies furthest
+    below the hull. A supporting line of a convex curve lies on or below it everywhere: no shift is needed."""
+    xs, hull = envelope_samples(params, n_points, n_speeds)
+    seg_a = np.diff(hull) / np.diff(xs)
+    seg_b = hull[:-1] - seg_a * xs[:-1]
+    chosen = {0, seg_a.size - 1}
+    while len(chosen) < n_lines:
+        s = np.array(sorted(chosen))
+        gap = hull - np.max(xs[:, None] * seg_a[None, s] + seg_b[None, s], axis=1)
+        j = int(np.argmax(gap))
+        if gap[j] <= 1e-9:
+            break
+        chosen.add(min(j, seg_a.size - 1))
+    s = np.array(sorted(chosen))
+    a, b = seg_a[s], seg_b[s]
+    ka, kb = [a[0]], [b[0]]                    # slopes rise with the index (convex hull); merge equal slopes
+    for ai, bi in zip(a[1:], b[1:]):
+        if ai <= ka[-1] + 1e-12:
+            kb[-1] = max(kb[-1], bi)
+            continue
+        ka.append(ai)
+        kb.append(bi)
+    ka, kb = np.array(ka), np.array(kb)
+    # breakpoints where consecutive lines cross; a line whose crossings are out of order never attains the max
+    while ka.size > 1:
+        cross = (kb[:-1] - kb[1:]) / (ka[1:] - ka[:-1])
+        bad = np.nonzero(np.diff(cross) <= 0.0)[0]
+        if bad.size == 0:
+            break
+        ka, kb = np.delete(ka, bad[0] + 1), np.delete(kb, bad[0] + 1)
+    cross = (kb[:-1] - kb[1:]) / (ka[1:] - ka[:-1])
+    # lines crossing outside [0, rating] never attain the max inside it: drop them
+    first = int(np.sum(cross <= xs[0]))
+    last = ka.size - int(np.sum(cross >= xs[-1]))
+    ka, kb = ka[first:last], kb[first:last]
+    cross = cross[first:last - 1] if last - 1 > first else np.array([])
+    bps = np.concatenate([[xs[0]], cross, [xs[-1]]])
+    return bps, ka, kb
