@@ -148,6 +148,10 @@ POLICY_TEXT = {
     "excitation": "not a fuel saver: an identification flight's battery, a seeded step in ±{amplitude_w:g} W every "
                   "{hold_s:g} s, turned back toward SOC0 outside ±{soc_band:g} (`companion run --mission ID "
                   "--policy excitation --yaw 0`; not flown by default)",
+    "genset-plan": "the LP planned on the mission-plan forecast, replayed as a generator-power plan with the "
+                   "governor's engine-speed set points of `companion.genset_plan` (on a variable-speed genset: "
+                   "80 % of the WOT torque, raised ahead of a load rise on a ramp; none at fixed speed; not "
+                   "flown by default)",
 }
 
 
