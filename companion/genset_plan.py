@@ -133,7 +133,8 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     """(battery terminal power setpoint W, governor rpm or None) at ``t_s``: the battery takes the load beyond the
     planned generator power (its step means interpolated between step centres, so the engine sees no step at a
     boundary; from the start at idle no faster than ``start_ramp_w_s``) plus ``k_soc_w`` × (SOC − the plan's SOC);
-    the set point is the plan's for the step. ``load_w`` is the last period's mean load; in the first step, before
+    the set point is the plan's for the step, or the one for the generator's planned power plus that pull when the
+    battery is below its plan (the generator then makes more than planned and needs the speed for it). ``load_w`` is the last period's mean load; in the first step, before
     the take-off load has been seen, the planned one if larger."""
     n = plan.generator_w.size
     dt = plan.dt_s
@@ -148,9 +149,14 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     k = int(min(max(math.floor(xs), 0), n - 1))
     f = min(max(xs - k, 0.0), 1.0)
     soc_want = plan.soc[k] + f * (plan.soc[k + 1] - plan.soc[k])
-    bus = load_w - pg + plan.rule.k_soc_w * (soc - soc_want)
+    pull = plan.rule.k_soc_w * (soc_want - soc)          # > 0: the generator makes up a battery below its plan
+    bus = load_w - pg - pull
     eta = params.bus.converter_eff
-    rpm = None if plan.rpm is None else float(plan.rpm[k])
+    rpm = None
+    if plan.rpm is not None:
+        rpm = float(plan.rpm[k])
+        if pull > 0.0:                                    # the set point for what the generator is now asked
+            rpm = max(rpm, _steady_speed_rad_s(pg + pull, params, plan.rule.torque_frac) / RPM_TO_RAD_S)
     return float(bus / eta if bus >= 0.0 else bus * eta), rpm
 
 
