@@ -1,0 +1,59 @@
+"""sitl.model.tracking: the translational half of the plant flown by a controller matches sitl.plant.Plant."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sitl.model import params
+from sitl.model.params import WindParams
+from sitl.model.tracking import follow_reference
+from sitl.plant import Command, Plant
+
+DT = 0.1
+
+
+def _target(t):
+    """Take off to 10 m, then 12 m/s north from 10 s, a turn to east at 25 s, stop at 40 s (hard steps: the attitude
+    lag, the tilt limit and the drag all matter)."""
+    if t < 10.0:
+        return np.array([0.0, 0.0, -10.0]), np.zeros(3)
+    if t < 25.0:
+        return np.array([12.0 * (t - 10.0), 0.0, -10.0]), np.array([12.0, 0.0, 0.0])
+    if t < 40.0:
+        return np.array([180.0, 12.0 * (t - 25.0), -10.0]), np.array([0.0, 12.0, 0.0])
+    return np.array([180.0, 180.0, -10.0]), np.zeros(3)
+
+
+def _law(t, pos, vel):
+    pos_ref, vel_ref = _target(t)
+    acc = 0.8 * (pos_ref - pos) + 1.8 * (vel_ref - vel)
+    yaw = math.atan2(vel_ref[1], vel_ref[0]) if np.hypot(vel_ref[0], vel_ref[1]) > 1.0 else 0.0
+    return acc, yaw
+
+
+def test_follow_reference_flies_as_the_plant():
+    # the same law on the plant (10 ms steps, its mass falling with the fuel) and on the model (25 ms substeps, the
+    # take-off mass held): velocity within 0.05 m/s RMS and 0.3 m/s at worst over 55 s of steps of 12 m/s, turns
+    # and stops (the substep size and the 0.02 % mass change are the difference), in a 4 m/s steady wind
+    p = params.default()
+    wind = (2.0, -3.0, 0.0)
+    plant = Plant(p, seed=0, wind=WindParams(wind, 0.0), soc0=0.8)
+    n = 550
+    v_plant, a_plant, yaw_plant = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+    st = plant.state
+    for k in range(n):
+        acc, yaw = _law(k * DT, st.pos_ned_m, st.vel_ned_m_s)
+        st = plant.step(Command(acc, yaw, None, "run", None, False), DT)
+        v_plant[k], a_plant[k], yaw_plant[k] = st.vel_ned_m_s, st.accel_ned_m_s2, st.yaw_rad
+    ap = p.airframe
+    m0 = ap.dry_mass_kg + ap.payload_kg + p.fuel.tank_l * p.fuel.density_kg_l
+    vel, acc, yaw = follow_reference(_law, n, DT, ap, m0, wind)
+    err = np.linalg.norm(vel - v_plant, axis=1)
+    assert float(np.sqrt(np.mean(err ** 2))) < 0.05 and float(err.max()) < 0.3, (np.sqrt(np.mean(err ** 2)), err.max())
+    assert np.max(np.abs(np.angle(np.exp(1j * (yaw - yaw_plant))))) < 0.02          # rad
+    # both accelerations are the period's last substep's (measured 0.04 m/s² RMS; the attitude lag left out gives
+    # 0.9, the drag's b_y taken for b_x 0.13 and 0.13 m/s in velocity)
+    assert float(np.sqrt(np.mean(np.sum((acc - a_plant) ** 2, axis=1)))) < 0.1
+    assert np.max(np.abs(vel[-1])) < 0.1                                             # stopped at the end
