@@ -55,12 +55,13 @@ SUB_DT_S = 0.01             # the plant's sub-step (sitl.plant.Plant.internal_dt
 
 
 class ScheduleRule(NamedTuple):
-    """How the speed set point is laid along the planned generator power (defaults: measured best of 0.70-0.85
-    torque, 0-2 s lead on M1 and M2 seed 0, module docstring)."""
+    """How the speed set point is laid along the planned generator power. Defaults: the best flown of a sweep of
+    torque 0.80-0.85, lead 0-3 s and ramp 250-1000 rpm/s on the planned M1 and M2 (seed 0): less reserve saves
+    friction on the calm M1 and costs enrichment in M2's gusts, no lead costs 1-2 % on both."""
 
-    torque_frac: float = 0.80        # planned shaft torque / WOT torque at the set point
+    torque_frac: float = 0.82        # planned shaft torque / WOT torque at the set point
     lead_s: int = 2                  # the set point for the next lead_s seconds' highest power
-    ramp_rpm_s: float = 500.0        # the set point rises no faster than this (≤ the plant's 2000 rpm/s slew)
+    ramp_rpm_s: float = 250.0        # the set point rises no faster than this (≤ the plant's 2000 rpm/s slew)
     k_soc_w: float = 20000.0         # W per unit SOC pulling the battery back to the plan's SOC
     start_ramp_w_s: float = 1000.0   # from the start at idle the generator's share rises no faster (the battery
                                      # covers what the engine cannot yet give while it spins up)

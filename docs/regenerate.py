@@ -150,7 +150,7 @@ POLICY_TEXT = {
                   "--policy excitation --yaw 0`; not flown by default)",
     "genset-plan": "the LP planned on the mission-plan forecast, replayed as a generator-power plan with the "
                    "governor's engine-speed set points of `companion.genset_plan` (on a variable-speed genset: "
-                   "80 % of the WOT torque, raised ahead of a load rise on a ramp; none at fixed speed; not "
+                   "82 % of the WOT torque, raised ahead of a load rise on a ramp; none at fixed speed; not "
                    "flown by default)",
 }
 
