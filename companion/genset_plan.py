@@ -255,7 +255,7 @@ def _lower_hull(xs, ys):
     return np.interp(xs, hx, hy)
 
 
-def lower_envelope_pwl(params: HybridParams, n_lines: int = 12, n_points: int = 401, n_speeds: int = 121):
+def lower_envelope_pwl(params: HybridParams, n_lines: int = 8, n_points: int = 401, n_speeds: int = 121):
     """A convex piecewise-linear curve on or below the engine's fuel power at every speed it can run at, W per W
     of generator electrical power, in the LP's filling form ``(breakpoints, slopes, intercepts)``: ``n_lines`` of
     the supporting lines of :func:`envelope_samples`' hull, chosen greedily where the curve so far lies furthest
