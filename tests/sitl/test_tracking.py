@@ -34,9 +34,10 @@ def _law(t, pos, vel):
 
 
 def test_follow_reference_flies_as_the_plant():
-    # the same law on the plant (10 ms steps, its mass falling with the fuel) and on the model (25 ms substeps, the
-    # take-off mass held): velocity within 0.05 m/s RMS and 0.3 m/s at worst over 55 s of steps of 12 m/s, turns
-    # and stops (the substep size and the 0.02 % mass change are the difference), in a 4 m/s steady wind
+    # the same law on the plant (10 ms steps, its mass falling with the fuel) and on the model (the take-off mass
+    # held) over 55 s of steps of 12 m/s, turns and stops in a 4 m/s steady wind. At the plant's 10 ms the two are
+    # the same equations: velocity within 0.002 m/s (measured 0.0003; the 0.02 % mass change is the difference).
+    # At the default 25 ms substeps within 0.05 m/s RMS and 0.3 m/s at worst (measured 0.04 and 0.15)
     p = params.default()
     wind = (2.0, -3.0, 0.0)
     plant = Plant(p, seed=0, wind=WindParams(wind, 0.0), soc0=0.8)
@@ -49,6 +50,8 @@ def test_follow_reference_flies_as_the_plant():
         v_plant[k], a_plant[k], yaw_plant[k] = st.vel_ned_m_s, st.accel_ned_m_s2, st.yaw_rad
     ap = p.airframe
     m0 = ap.dry_mass_kg + ap.payload_kg + p.fuel.tank_l * p.fuel.density_kg_l
+    exact, _, _ = follow_reference(_law, n, DT, ap, m0, wind, substep_s=Plant.internal_dt_s)
+    assert float(np.max(np.linalg.norm(exact - v_plant, axis=1))) < 0.002
     vel, acc, yaw = follow_reference(_law, n, DT, ap, m0, wind)
     err = np.linalg.norm(vel - v_plant, axis=1)
     assert float(np.sqrt(np.mean(err ** 2))) < 0.05 and float(err.max()) < 0.3, (np.sqrt(np.mean(err ** 2)), err.max())
