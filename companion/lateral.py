@@ -45,6 +45,14 @@ Blind versus aware
 
 Both send ``(F_ff − G x − Σ_i G_i w_i)/m`` (the sum for the aware law only) clipped in norm to the autopilot's
 horizontal acceleration limit (AutopilotParams.accel_xy_max_m_s2) and the airframe's tilt limit g·tan(max_tilt).
+That is the force per unit mass: what a vehicle that turns the acceleration target into a lean angle flies (ours,
+the harness's plant). ArduCopter's GUIDED acceleration target is a motion instead: the firmware integrates it into
+velocity and position targets and holds the vehicle on them with its own loops, which add the drag's thrust
+themselves (ArduCopter/mode_guided.cpp accel_control_run, AC_PosControl::input_accel_NE_cm). So with
+``output = "motion"`` the law sends the acceleration its force gives against the model's drag at the measured
+velocity, ``(F − D(v − w))/m``, clipped to the autopilot's limit: the same closed loop on the model. Sent as force
+per unit mass, the cruise drag feed-forward is integrated as motion and pushes the firmware's targets ahead, held
+back only by the position gain (M1 on ArduCopter's physics: 2.1 m ahead on average, 2.45 m RMS; as motion 0.78 m).
 G is the composite gain; the preview gains G_i are those of the full-order sampled LQR on the same axis
 (companion.preview.preview_gain, period cost sampled exactly but without its small state-input cross term), so
 the feed-forward is the optimal one for the optimal feedback, applied next to the composite feedback.
@@ -254,6 +262,11 @@ class CompositeLqrLateral:
         self._alpha = 0.0
         self._a_max = 0.0
         self._k = 0
+        #: "thrust" (default): the commanded force per unit mass, as a vehicle that turns acceleration into lean
+        #: angles flies it (our vehicle, the harness); "motion": the acceleration that force gives against the
+        #: model's drag at the present velocity, (F − D(v − w))/m, for a vehicle that integrates acceleration
+        #: targets into a trajectory it holds with its own loops (ArduCopter's GUIDED; module docstring)
+        self.output = "thrust"
 
     @property
     def epsilon(self) -> tuple[float, float] | None:
@@ -332,10 +345,16 @@ class CompositeLqrLateral:
             ff = self._preview_force(t_s, p_r, v_r, w_now, f_ff, yaw, axes, a)
             force = force + ff
         self.last_feedforward_n = ff
-        acc = force / m
+        if self.output == "motion":
+            d_now, _ = _drag_ned(np.asarray(state.vel_ned_m_s, float)[:2] - w_now, yaw, a)
+            acc = (force - d_now) / m
+            a_max = self.autopilot_params.accel_xy_max_m_s2
+        else:
+            acc = force / m
+            a_max = self._a_max
         n = float(np.hypot(acc[0], acc[1]))
-        if n > self._a_max:
-            acc = acc * (self._a_max / n)
+        if n > a_max:
+            acc = acc * (a_max / n)
         return acc
 
     def _preview_force(self, t_s, p_r0, v_r0, w_now, f_ff, yaw, axes, a) -> np.ndarray:

@@ -36,13 +36,15 @@ State estimate
     on the corrected model :mod:`sitl.model.hybrid`) takes the new LOCAL_POSITION_NED (north/east position and
     velocity), the horizontal force from ATTITUDE and the mass (down acceleration from the change of ``vz``), the
     battery power and the EFI fuel used; it steps on the vehicle's clock (no new LOCAL_POSITION_NED: no step).
-    The lateral law (``lqr-*``) gets the filtered north/east velocity with the raw position
-    (``RunConfig.lateral_state`` ``"filtered-velocity"``, the default): measured in process on 300 s of M1 with
-    lqr-aware, that tracks as well as the raw telemetry (0.8855 m against 0.8860 m clean; 0.884 against 0.887 m
-    with 0.5 m / 0.1 m/s of white noise), while the filtered position made it worse (0.887 clean, 0.892 noisy: its
-    lag is not white, the telemetry's float32 error is nil). ``"filtered"`` (position too) and ``"raw"`` are there to
-    compare. The vertical axis, the vehicle's own cascade (``--lateral vehicle``) and the tracking score stay on the
-    raw telemetry (the truth the vehicle reports).
+    The lateral law (``lqr-*``) gets the raw telemetry (``RunConfig.lateral_state`` ``"raw"``, the default;
+    ``"filtered-velocity"``, the estimator's north/east velocity with the raw position, and ``"filtered"``, both,
+    are there to compare). Measured: in process on 300 s of M1 with lqr-aware the filtered velocity tracked as well
+    as the raw one (0.8855 against 0.8860 m clean; 0.884 against 0.887 m with 0.5 m / 0.1 m/s of white noise), the
+    filtered position worse (0.887 clean, 0.892 noisy: its lag is not white); on ArduCopter's own physics, whose
+    airframe the model fits only roughly, the estimator's gate rejected 83 % of the velocity updates and the law,
+    following the model's prediction instead, fell 4.3 m behind on M1 (4.93 m RMS against 0.78 m raw). The vertical
+    axis, the vehicle's own cascade (``--lateral vehicle``) and the tracking score stay on the raw telemetry (the
+    truth the vehicle reports).
 
 Mission from the vehicle (``RunConfig.mission = "vehicle"``): before anything else the loop waits for the heartbeat,
 asks for HOME_POSITION and downloads the vehicle's mission (:meth:`companion.link.Link.download_mission`), and
@@ -159,8 +161,8 @@ class RunConfig:
     label: str | None = None             # the run's name for the dashboard and the summary (default: the policy)
     lateral: str | None = None           # "lqr-blind" / "lqr-aware": the lateral law beside a dispatch policy;
     #                                      None: the vehicle's own position controller tracks the reference
-    lateral_state: str = "filtered-velocity"   # what the lqr-* law sees: the estimator's velocity + raw position,
-    #                                            "filtered" (both from the estimator) or "raw" telemetry
+    lateral_state: str = "raw"           # what the lqr-* law sees: the raw telemetry, "filtered-velocity" (the
+    #                                      estimator's velocity + raw position) or "filtered" (both estimated)
     design_params: object | None = None
     design_source: str | None = None
     plan_load: str = "plant"             # "identified": the dispatch's load forecast from design_params' load
@@ -279,6 +281,8 @@ class _Flight:
         self.soc_initial = self.soc_start = self.soc = tel.batt_remaining
         self.consumed0 = tel.batt_consumed_ah
         self._make_policy()           # the forecast flight takes a second or two: before the vehicle is armed
+        if self.lateral is not None and self.vehicle_holds_accel:
+            self.lateral.output = "motion"
         if cfg.lockstep:
             link.poll(0.05)
             if tel.time_boot_s > t_still + 1e-6:  # a lockstep vehicle's clock stands still until it is ticked
@@ -507,13 +511,22 @@ class _Flight:
         sent = link.send_battery_setpoint(setpoint, self.soc)
         return sent
 
-    def _account(self, t_ref: float, pos_ref, sent_batt: float, latency_ms: float) -> None:
-        """Score the period that ended (tracking error against the reference the setpoint was made for,
-        violations) and feed the dashboard."""
+    def _account(self, t_ref: float, pos_ref, sent_batt: float, latency_ms: float, vel_ref=None) -> None:
+        """Score the period that ended (tracking error against the reference the setpoint was made for, and its
+        horizontal part along and across the reference's travel; violations) and feed the dashboard."""
         tel, p, s = self.link.tel, self.params, self.stats
         e = tel.pos_ned_m - pos_ref
         s.err2 += float(e @ e)
         s.n_err += 1
+        if vel_ref is not None:
+            speed = math.hypot(float(vel_ref[0]), float(vel_ref[1]))
+            if speed > 0.5:
+                along = (float(e[0]) * float(vel_ref[0]) + float(e[1]) * float(vel_ref[1])) / speed
+                cross = (float(e[1]) * float(vel_ref[0]) - float(e[0]) * float(vel_ref[1])) / speed
+                s.along_sum += along
+                s.along2 += along * along
+                s.cross2 += cross * cross
+                s.n_moving += 1
         s.wind_sum_ne += tel.wind_ned_m_s[:2]
         bp, gp = p.battery, p.generator
         on_ground = self._on_ground()
@@ -626,7 +639,7 @@ class _Flight:
             self._soc_lockstep()
             s.steps += 1
             self.last_t = t_ref + self.period
-            self._account(t_ref, pos_ref, sent_batt, latency_ms)
+            self._account(t_ref, pos_ref, sent_batt, latency_ms, vel_ref)
 
     # -------------------------------------------------------------------------------------------- real time
     def run_realtime(self) -> None:
@@ -681,7 +694,7 @@ class _Flight:
                 s.batt_sent_w.append(sent_batt)
                 s.steps += 1
                 self.last_t = t_ref
-                self._account(t_ref, pos_ref, sent_batt, latency_ms)
+                self._account(t_ref, pos_ref, sent_batt, latency_ms, vel_ref)
                 end = time.monotonic()
                 if end > t_next + wall_period:
                     s.record_overrun(t_s=round(t_ref, 4), monotonic_s=round(t_next, 4),

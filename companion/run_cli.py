@@ -81,6 +81,9 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--yaw", default="travel", metavar="travel|DEG",
                    help="heading: face the reference's travel (default, as companion evaluate flies) or hold DEG "
                         "degrees from north (an identification flight: the drag axes stay on north/east)")
+    r.add_argument("--lateral-state", default="raw", choices=("raw", "filtered-velocity", "filtered"),
+                   help="what the lqr-* law sees: the raw telemetry (default), the estimator's velocity with the raw "
+                        "position, or both from the estimator")
     r.add_argument("--summary", default=None, metavar="F.json", help="write the summary here")
     r.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex)")
     from companion.link import BATTERY_TRANSPORTS
@@ -260,7 +263,8 @@ def run_cmd(args) -> int:
                          lockstep=args.lockstep, takeoff=args.takeoff, duration_s=args.duration,
                          connect_timeout_s=args.connect_timeout, stale_periods=args.stale_periods, label=label,
                          design_params=args.design_params, design_source=args.design_source,
-                         plan_load=args.plan_load, yaw_deg=args.yaw_deg, plan=args.plan_data)
+                         plan_load=args.plan_load, yaw_deg=args.yaw_deg, plan=args.plan_data,
+                         lateral_state=args.lateral_state)
 
     link = Link(args.connect, signing_key=key, battery_transport=args.battery_transport)
     with stop_signals() as guard:   # the cleanup inside: a signal then does not cut the recording short

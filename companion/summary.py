@@ -6,7 +6,9 @@
 Keys of :func:`flight_summary`: fuel_used_l (EFI_STATUS, from the mission start), fuel_used_corrected_l
 (:func:`companion.optimal.corrected_fuel_kg` at the plan's end-energy prices, ``lambda`` / ``lambda_surplus``),
 soc_start/soc_end (the loop's estimate), soc_reported_end (the pack's own), tracking_rms_m (position after each
-period against the reference the setpoint was made for, as the harness scores it), wind_mean_ne_m_s (the mean of the
+period against the reference the setpoint was made for, as the harness scores it), tracking_along_mean_m /
+tracking_along_rms_m / tracking_cross_rms_m (its horizontal part along the reference's travel, > 0 ahead, and across
+it, over the periods the reference moves faster than 0.5 m/s: a mean along-track error is a lag), wind_mean_ne_m_s (the mean of the
 WIND the vehicle sent, north/east: what the aware law's preview was given), violations_s (the harness's flags that
 telemetry can see: thrust saturation it cannot) and violations (each flag), loop_overruns (a period whose work ended
 after the next period's deadline) and overruns (the first :data:`OVERRUN_LOG_MAX` of them: reference time, the
@@ -49,6 +51,10 @@ class FlightStats:
 
     err2: float = 0.0                 # sum of squared tracking errors, m^2
     n_err: int = 0
+    along_sum: float = 0.0            # horizontal error along the reference's travel (> 0: ahead), m, moving only
+    along2: float = 0.0
+    cross2: float = 0.0               # and across it, squared, m^2
+    n_moving: int = 0                 # periods with a reference ground speed above 0.5 m/s
     wind_sum_ne: np.ndarray = field(default_factory=lambda: np.zeros(2))   # the WIND the aware law was given
     latencies_ms: list = field(default_factory=list)
     rtts_ms: list = field(default_factory=list)
@@ -120,6 +126,9 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                fuel_used_l=fuel_l, fuel_used_corrected_l=corrected,
                soc_start=soc_start, soc_end=soc_end, soc_reported_end=tel.batt_remaining,
                tracking_rms_m=math.sqrt(s.err2 / s.n_err) if s.n_err else math.nan,
+               tracking_along_mean_m=s.along_sum / s.n_moving if s.n_moving else math.nan,
+               tracking_along_rms_m=math.sqrt(s.along2 / s.n_moving) if s.n_moving else math.nan,
+               tracking_cross_rms_m=math.sqrt(s.cross2 / s.n_moving) if s.n_moving else math.nan,
                wind_mean_ne_m_s=[float(w) for w in s.wind_sum_ne / s.n_err] if s.n_err else None,
                violations_s=s.viol["violations_s"], violations=dict(s.viol),
                loop_overruns=s.overruns, overruns=s.overrun_log, plan_late=s.plan_late,

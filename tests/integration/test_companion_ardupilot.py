@@ -29,12 +29,10 @@ from tests.net import free_port
 os.environ.setdefault("MAVLINK20", "1")
 
 SPEEDUP = 5
-#: the lqr-aware law designed on the model identified from ArduCopter's own log tracks M1 within this. The issue's
-#: goal is 2 m; measured here 2.5-3.3 m over repeated runs (5-5.5 m designed on our plant's model instead): the
-#: north legs carry a slowly varying error of ±2 m that is no time lag (the best-aligned delay is < 0.2 s), which
-#: we put down to ArduCopter holding its own position loop around the trajectory it integrates from our
-#: acceleration targets (its GUIDED accel submode). 4 m: the worst seen plus the spread of a loaded 2-core machine.
-TRACKING_IDENTIFIED_M = 4.0
+#: the lqr-aware law designed on the model identified from ArduCopter's own log tracks M1 within the issue's goal,
+#: 2 m. Measured 0.75-0.78 m (the law sending the motion its force gives, (F − D)/m, which ArduCopter's GUIDED
+#: integrates, and seeing the raw telemetry); before, as force per unit mass, 2.4-3.3 m with a mean lead of 2.1 m.
+TRACKING_IDENTIFIED_M = 2.0
 
 
 def ardupilot_cmd(port: int, workdir, *extra) -> list[str]:
