@@ -184,6 +184,29 @@ def test_on_a_steady_reference_the_command_is_the_drag(name):
     np.testing.assert_allclose(law.last_feedforward_n, 0.0, atol=1e-9)
 
 
+@pytest.mark.parametrize("name", LAW_NAMES)
+def test_motion_output_is_the_force_less_the_drag_at_the_measured_velocity(name):
+    # ArduCopter's GUIDED integrates an acceleration target as motion: output "motion" sends (F - D(v - w))/m.
+    # On the steady 10 m/s straight, on the reference, that is zero (the force is the drag); 1 m/s too fast and
+    # 2 m behind, it is the thrust output less the drag at the measured 11 m/s, per kilogram.
+    mission, params = get_mission("M1"), default()
+    a = params.airframe
+    t = 20.0
+    p, v = reference(mission, t)
+    out = {}
+    for output in ("thrust", "motion"):
+        law = CompositeLqrLateral(aware=(name == "lqr-aware"), horizon_s=3.0)
+        law.output = output
+        law.reset(mission, params, DT_S)
+        out[output, "on"] = law.accel_xy(_state(p, v), t)
+        out[output, "off"] = law.accel_xy(_state(p - np.array([2.0, 0.0, 0.0]), v + np.array([1.0, 0.0, 0.0])), t)
+    np.testing.assert_allclose(out["motion", "on"], 0.0, atol=1e-9)
+    drag_11 = drag_axis_n(11.0, a.drag_b_x_n_s_m, a.drag_cda_x_m2, a.air_density_kg_m3, a.drag_blend_lo_m_s,
+                          a.drag_blend_hi_m_s)
+    assert np.hypot(*out["thrust", "off"]) < AutopilotParams().accel_xy_max_m_s2     # neither clipped here
+    np.testing.assert_allclose(out["motion", "off"], out["thrust", "off"] - [drag_11 / 18.0, 0.0], atol=1e-9)
+
+
 def test_aware_compensates_measured_wind_blind_does_not():
     mission, params = get_mission("M1"), default()
     t = 20.0
