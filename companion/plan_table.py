@@ -59,6 +59,7 @@ def must_show_rows(params: HybridParams, missions=("M1", "M2", "M3", "M4", "M5")
             rows.append(dict(mission=name, seed=seed, nominal_l=nom_l, nominal_s=t_nom,
                              free_l=free_l, free_s=ms.path_time_s(free.planned),
                              free_pred_l=free.predicted_planned["fuel_corrected_l"],
+                             free_pred_sd_l=free.predicted_planned["fuel_turbulence_sd_l"],
                              bound_l=free.bound["fuel_l"], gap_pct=free.bound["gap_pct"],
                              same_l=same_l, same_s=ms.path_time_s(same.planned) if same else nan,
                              same_pred_l=same.predicted_planned["fuel_corrected_l"] if same else nan,
@@ -73,7 +74,7 @@ def must_show_rows(params: HybridParams, missions=("M1", "M2", "M3", "M4", "M5")
 def must_show_markdown(rows, title: str) -> str:
     out = [f"**{title}**", "",
            "| mission | seed | nominal mL / s | time free: flown mL / s, saved % | "
-           "predicted mL (flown − predicted %) | "
+           "predicted mL ± turbulence sd (flown − predicted %) | "
            "bound mL, gap % | same arrival: flown mL / s, saved % | genset part % | tracking RMS m nom/free/same |",
            "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -83,15 +84,18 @@ def must_show_markdown(rows, title: str) -> str:
         same = (f"{1e3 * r['same_l']:.1f} / {r['same_s']:.0f}, {sv_s:.1f}" if math.isfinite(r["same_l"])
                 else "impossible within the limits")
         out.append(f"| {r['mission']} | {r['seed']} | {1e3 * r['nominal_l']:.1f} / {r['nominal_s']:.0f} | "
-                   f"{1e3 * r['free_l']:.1f} / {r['free_s']:.0f}, {sv_f:.1f} | {1e3 * r['free_pred_l']:.1f} "
-                   f"({err:+.2f}) | {1e3 * r['bound_l']:.1f}, {r['gap_pct']:.2f} | {same} | {r['genset_pct']:.3f} | "
+                   f"{1e3 * r['free_l']:.1f} / {r['free_s']:.0f}, {sv_f:.1f} | {1e3 * r['free_pred_l']:.1f} ± "
+                   f"{1e3 * r['free_pred_sd_l']:.1f} ({err:+.2f}) | {1e3 * r['bound_l']:.1f}, {r['gap_pct']:.2f} | "
+                   f"{same} | {r['genset_pct']:.3f} | "
                    + " / ".join(f"{x:.1f}" for x in r["rms"]) + " |")
     m2 = [r for r in rows if r["mission"] == "M2"]
     if len(m2) > 1:
         f = np.array([100.0 * (1.0 - r["free_l"] / r["nominal_l"]) for r in m2])
         s = np.array([100.0 * (1.0 - r["same_l"] / r["nominal_l"]) for r in m2])
+        e = np.array([100.0 * (r["free_l"] / r["free_pred_l"] - 1.0) for r in m2])
         out += ["", f"M2 over {len(m2)} seeds: saved {f.mean():.1f} ± {f.std(ddof=1):.1f} % time free, "
-                    f"{s.mean():.1f} ± {s.std(ddof=1):.1f} % at the same arrival."]
+                    f"{s.mean():.1f} ± {s.std(ddof=1):.1f} % at the same arrival; flown − predicted "
+                    f"{e.mean():+.2f} ± {e.std(ddof=1):.2f} % (each flight one draw of the turbulence)."]
     return "\n".join(out) + "\n"
 
 

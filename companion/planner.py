@@ -15,7 +15,14 @@ turns its drag with the nose, which faces the leg: :mod:`companion.evaluate`'s y
 acceleration of the leg's end turns. Fuel power is :func:`sitl.model.powertrain.steady_fuel_power_w` of that load
 (generator follows the load: the battery idles in the speed plan). A change of speed at a waypoint costs (or, when
 slowing, returns) the kinetic energy ½m(v₂² − v₁²) through the motors (η_motor+ESC) at the marginal fuel price F'
-of the leg it happens on: the rotor model's thrust-work term T⃗·v⃗ (CAM §3.2) above the shaft floor.
+of the leg it happens on: the rotor model's thrust-work term T⃗·v⃗ (CAM §3.2) above the shaft floor. In turbulence
+the load is the mean over six Dryden gust points (:func:`gust_points_ned`).
+
+**The prediction** (:func:`predict_profile`) takes the same load on the motion the vehicle makes: ArduCopter's
+cascade flying the planned reference on the plant's translational dynamics (:func:`tracked_motion`), whose lag,
+catch-up and overshoot the reference's own motion misses (M3's calm flight drew 1.9 % more than that). Above the
+generator's rating the battery gives the rest (:func:`_fuel_table`). One flight in turbulence is a random draw
+about the prediction; :func:`turbulence_fuel_sd_kg` estimates its spread (M2: 1.3-1.6 %).
 
 **Method: dynamic programming over legs × speed.** The decision is one speed per leg from a grid (0.25 m/s, plus
 each leg's nominal speed), the stage is the leg, the state the speed the previous leg was flown at: the coupling
@@ -62,22 +69,27 @@ from typing import NamedTuple
 import numpy as np
 
 from companion import optimal as opt
+from sitl.autopilot import Autopilot
 from sitl.model import missions as ms
 from sitl.model import powertrain as pt
 from sitl.model.airframe import drag_axis_n
 from sitl.model.constants import GRAVITY_M_S2
 from sitl.model.params import HybridParams
 from sitl.model.rotor import load_power_w
+from sitl.model.tracking import follow_reference
 from sitl.model.wind import dryden_scales
 
 __all__ = ["PlanLimits", "PlanError", "Leg", "legs_of", "SpeedPlan", "plan_speeds", "predict_profile",
            "Profile", "genset_schedule", "lower_fuel_pwl", "plan", "Plan", "planned_mission", "plan_to_dict",
            "plan_from_dict", "nominal_mission", "PLAN_FORMAT", "gust_margin_m_s", "mean_wind_from_log",
-           "gust_points_ned", "waypoint_sources"]
+           "gust_points_ned", "waypoint_sources", "tracked_motion", "reference_speed_limit_m_s",
+           "turbulence_fuel_sd_kg"]
 
 PLAN_FORMAT = "hybrid-uav-plan/1"
 PROFILE_DT_S = 1.0
 FINE_DT_S = 0.1
+TRACK_SUBSTEP_S = 0.05      # the tracked motion's integration step; at the plant's 0.01 s the predicted fuel
+                            # moves 0.02 % on M1 and M3, 0.12 % on M5, and M3's profile costs 0.5 s more
 END_HOVER_S = 10.0          # as sitl.model.missions: the flight ends 10 s after its last waypoint
 L_H_PER_KG_S = 3600.0
 
@@ -175,8 +187,19 @@ def gust_margin_m_s(mission: ms.Mission, limits: PlanLimits) -> float:
 
 # ------------------------------------------------------------------------------------------------- leg model
 def _fuel_table(params: HybridParams, p_max_w: float, n: int = 601):
+    """Fuel power against the bus load, W, up to ``p_max_w``: the plant's steady map (generator following the load)
+    up to the generator's rating; above it the generator stays at its rating and the battery gives the rest, which
+    the generator puts back later at the map's marginal price at the rating through the planning battery's round
+    trip (:func:`companion.optimal.planning_battery`): F(P_r) + F'(P_r) (P − P_r) / (η_dis η_chg). The steady map
+    itself runs the engine past its rating there (its slope jumps from 5.5 to 14.5 W/W at 2.5 kW), which no flight
+    does: on the passive bus the battery takes a peak."""
     xs = np.linspace(0.0, p_max_w, n)
-    fs = np.array([pt.steady_fuel_power_w(float(x), params) for x in xs])
+    rating = params.generator.rated_power_w
+    f_r = pt.steady_fuel_power_w(rating, params)
+    slope = (f_r - pt.steady_fuel_power_w(rating - 10.0, params)) / 10.0
+    bat = opt.planning_battery(params, 0.8)
+    fs = np.array([pt.steady_fuel_power_w(float(x), params) if x <= rating
+                   else f_r + slope * (float(x) - rating) / (bat.eta_dis * bat.eta_chg) for x in xs])
     return xs, fs
 
 
@@ -511,13 +534,17 @@ class Profile(NamedTuple):
     speed_m_s: np.ndarray       # reference ground speed (horizontal), 1-s mean
     mass_kg: np.ndarray
     fuel_gen_only_kg: float     # generator following the load, on the plant's steady map
+    fuel_sd_kg: float = 0.0     # one flight's spread about it from the turbulence (:func:`turbulence_fuel_sd_kg`)
 
 
 def gust_points_ned(mission: ms.Mission):
-    """The 8 points (±σ_u, ±σ_v, ±σ_w) of the Dryden turbulence at the mission's altitude (u along the mean wind,
-    north if calm; CAM §3.6), NED m/s, or None when calm: equal-weight points whose mean of a function is exact for
-    its terms up to second order in the gusts (the convexity of the rotor power in the airspeed is what a mean
-    wind misses)."""
+    """The 6 points ±√3 σ_u, ±√3 σ_v, ±√3 σ_w of the Dryden turbulence at the mission's altitude (u along the mean
+    wind, north if calm; CAM §3.6), NED m/s, or None when calm. Their equal-weight mean of a function is the
+    expectation over independent Gaussian gust components exactly for its terms up to third order and for each
+    component's own fourth-order term (the unscented rule with κ = 0: (√3 σ)⁴ / 3 = E[x⁴] = 3σ⁴): the convexity of
+    the rotor power in the airspeed is what a mean wind misses. Against a 7³-point Gauss-Hermite expectation of
+    :func:`sitl.model.rotor.load_power_w` in M2's turbulence (σ_u 2.9, σ_w 1.5 m/s) it is within 3 W from 6 to
+    22 m/s airspeed, 10 W at 2 m/s (the ±σ corners it replaces: 20 W at 6 m/s)."""
     if mission.wind.w20_kt <= 0.0:
         return None
     _, _, _, su, sv, sw = dryden_scales(mission.altitude_m, mission.wind.w20_kt)
@@ -526,24 +553,72 @@ def gust_points_ned(mission: ms.Mission):
     u = np.array([w[0] / h, w[1] / h, 0.0]) if h > 1e-9 else np.array([1.0, 0.0, 0.0])
     v = np.array([-u[1], u[0], 0.0])
     d = np.array([0.0, 0.0, 1.0])
-    return [a * su * u + b * sv * v + c * sw * d for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]
+    r3 = math.sqrt(3.0)
+    return [sign * r3 * sigma * axis for sigma, axis in ((su, u), (sv, v), (sw, d)) for sign in (-1.0, 1.0)]
+
+
+def reference_speed_limit_m_s(mission: ms.Mission) -> float:
+    """The horizontal speed the tracking cascade may use, as the in-process flight gives it
+    (:func:`companion.evaluate.reference_speed_limit_m_s`, a test holds the two equal): the legs' fastest plus room
+    to make up lag."""
+    return 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0
+
+
+def tracked_motion(mission: ms.Mission, params: HybridParams, dt_s: float = FINE_DT_S,
+                   substep_s: float = TRACK_SUBSTEP_S):
+    """The motion the vehicle makes flying the mission's reference in its mean wind: ArduCopter's position cascade
+    (:class:`sitl.autopilot.Autopilot`, the reference's position and velocity as the in-process flight feeds it,
+    the yaw facing the reference velocity above 1 m/s) on the plant's translational dynamics
+    (:func:`sitl.model.tracking.follow_reference`). Returns (vel (n, 3), accel (n, 3), yaw (n,), the reference
+    velocity (n, 3)) every ``dt_s``."""
+    ap = params.airframe
+    auto = Autopilot()
+    speed = reference_speed_limit_m_s(mission)
+    state = _Kinematic(np.zeros(3), np.zeros(3))
+    yaw = [0.0]
+    refs = []
+
+    def control(t, pos, vel):
+        pos_ref, vel_ref = ms.reference(mission, t)
+        refs.append(vel_ref)
+        state.pos_ned_m, state.vel_ned_m_s = pos, vel
+        acc = auto.position_control(state, pos_ref, vel_ff_m_s=vel_ref, dt_s=dt_s, speed_xy_m_s=speed)
+        if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
+            yaw[0] = math.atan2(vel_ref[1], vel_ref[0])
+        return acc, yaw[0]
+    m0 = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
+    n = int(round(mission.duration_s / dt_s))
+    vel, acc, yaws = follow_reference(control, n, dt_s, ap, m0, mission.wind.mean_ned_m_s, substep_s)
+    return vel, acc, yaws, np.array(refs).reshape(n, 3)
+
+
+@dataclass
+class _Kinematic:
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
 
 
 def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float = 2.0,
-                    accel_limit_m_s2: float = PlanLimits.accel_m_s2, expect_gusts: bool = True) -> Profile:
-    """The load the mission's reference makes, at 0.1 s and averaged to 1 s: the reference velocity, its
-    acceleration smoothed over ``response_s`` (the position cascade does not follow a step at once), the mean wind,
-    its horizontal size within the autopilot's acceleration limit,
-    the heading facing the reference velocity (drag in the heading frame, as the plant), the mass falling with the
-    fuel burnt (generator following the load) and the payload drop; in turbulence the load is its mean over the
-    gust points of :func:`gust_points_ned`."""
+                    accel_limit_m_s2: float = PlanLimits.accel_m_s2, expect_gusts: bool = True,
+                    tracked: bool = True) -> Profile:
+    """The load the mission's flight draws, at 0.1 s and averaged to 1 s. The motion is :func:`tracked_motion`'s
+    (the position cascade flying the reference: its lag, catch-up and overshoot, the yaw's lag); with
+    ``tracked=False`` it is the reference's own velocity with its acceleration smoothed over ``response_s``, its
+    horizontal size within ``accel_limit_m_s2``, the heading facing the reference velocity. The drag is in the
+    heading frame, as the plant; the mass falls with the fuel burnt (generator following the load) and the payload
+    drop; in turbulence the load is its mean over the gust points of :func:`gust_points_ned`."""
     ap = params.airframe
-    vel, acc = ms.reference_motion(mission, FINE_DT_S, response_s)
+    if tracked:
+        vel, acc, yaws, vel_ref = tracked_motion(mission, params, FINE_DT_S)
+    else:
+        vel, acc = ms.reference_motion(mission, FINE_DT_S, response_s)
+        vel_ref = vel
+        # the cascade's target shaping limits the horizontal acceleration (WPNAV_ACCEL, sitl.autopilot)
+        a_h = np.hypot(acc[:, 0], acc[:, 1])
+        over = a_h > accel_limit_m_s2
+        acc[over, :2] *= (accel_limit_m_s2 / a_h[over])[:, None]
+        yaws = None
     n = len(vel)
-    # the cascade's target shaping limits the horizontal acceleration (WPNAV_ACCEL, sitl.autopilot)
-    a_h = np.hypot(acc[:, 0], acc[:, 1])
-    over = a_h > accel_limit_m_s2
-    acc[over, :2] *= (accel_limit_m_s2 / a_h[over])[:, None]
     wind = np.asarray(mission.wind.mean_ned_m_s, float)
     gusts = gust_points_ned(mission) if expect_gusts else None
     m = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
@@ -551,8 +626,12 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
     lhv = params.fuel.lhv_j_kg
     rating = params.generator.rated_power_w
     xs, fs = _fuel_table(params, 2.0 * rating)
+    dfs = np.gradient(fs, xs)
     load = np.empty(n)
     mass = np.empty(n)
+    sens = np.zeros((3, n))
+    airspeed = np.zeros(n)
+    gust_r = [float(np.linalg.norm(g)) for g in gusts[1::2]] if gusts is not None else None       # √3 σ_k
     yaw = 0.0
     fuel = 0.0
     dropped = False
@@ -561,7 +640,9 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
             m -= ap.payload_kg if mission.payload_drop is None else float(mission.payload_drop[1])
             dropped = True
         v = vel[i]
-        if math.hypot(v[0], v[1]) > 1.0:
+        if yaws is not None:
+            yaw = float(yaws[i])
+        elif math.hypot(v[0], v[1]) > 1.0:
             yaw = math.atan2(v[1], v[0])
         c, s = math.cos(yaw), math.sin(yaw)
         va = v - wind
@@ -570,11 +651,16 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
         if gusts is None:
             load[i] = load_power_w(m, (c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]), ab, ap)
         else:
-            tot = 0.0
+            pts = []
             for g in gusts:
                 vg = va - g
-                tot += load_power_w(m, (c * vg[0] + s * vg[1], -s * vg[0] + c * vg[1], vg[2]), ab, ap)
-            load[i] = tot / len(gusts)
+                pts.append(load_power_w(m, (c * vg[0] + s * vg[1], -s * vg[0] + c * vg[1], vg[2]), ab, ap))
+            load[i] = sum(pts) / len(pts)
+            # the load's slope in each gust component (the points are ∓√3σ along u, v, w), fuel kg per m/s
+            f_slope = float(np.interp(load[i], xs, dfs)) * FINE_DT_S / lhv
+            for k in range(3):
+                sens[k, i] = f_slope * (pts[2 * k + 1] - pts[2 * k]) / (2.0 * gust_r[k])
+            airspeed[i] = math.sqrt(va[0] * va[0] + va[1] * va[1] + va[2] * va[2])
         burn = float(np.interp(load[i], xs, fs)) * FINE_DT_S / lhv
         fuel += burn
         m -= burn
@@ -585,8 +671,34 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
 
     def mean(x):
         return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]).reshape(n_out, per, *x.shape[1:]).mean(axis=1)
-    return Profile(np.arange(n_out) * PROFILE_DT_S, mean(load), mean(np.hypot(vel[:, 0], vel[:, 1])), mean(mass),
-                   fuel)
+    sd = 0.0 if gusts is None else turbulence_fuel_sd_kg(sens, airspeed, mission, FINE_DT_S)
+    return Profile(np.arange(n_out) * PROFILE_DT_S, mean(load), mean(np.hypot(vel_ref[:, 0], vel_ref[:, 1])),
+                   mean(mass), fuel, sd)
+
+
+def turbulence_fuel_sd_kg(sens_kg_per_m_s, airspeed_m_s, mission: ms.Mission, dt_s: float) -> float:
+    """One flight's standard deviation of fuel about the expectation from the turbulence it meets, kg: the first-order
+    term Σ_i x_ik g_k(t_i) of the fuel in each gust component k (``sens_kg_per_m_s`` (3, n): the fuel's slope in it
+    at each step, :func:`predict_profile`), whose mean over a flight of minutes does not vanish, with the gust's
+    correlation of the plant's Dryden process (CAM §3.6, :class:`sitl.model.wind.DrydenWind`): u an AR(1) with
+    a_i = exp(−V_i Δt / L_u) at the step's airspeed V_i = max(|v_a|, |w̄|, 1 m/s), Cov(g_i, g_j) = σ² Π a; v and w
+    (second-order filters, whose autocorrelation integrates to half of u's for the same scale) as an AR(1) of half
+    their scale. Var = σ² (Σ x_i² + 2 Σ_j x_j a_j c_(j−1)), c_j = a_j c_(j−1) + x_j."""
+    if mission.wind.w20_kt <= 0.0:
+        return 0.0
+    l_u, l_v, l_w, su, sv, sw = dryden_scales(mission.altitude_m, mission.wind.w20_kt)
+    v = np.maximum(np.asarray(airspeed_m_s, float),
+                   max(float(np.linalg.norm(mission.wind.mean_ned_m_s)), mission.wind.min_airspeed_m_s))
+    var = 0.0
+    for x, sigma, scale in zip(np.asarray(sens_kg_per_m_s, float), (su, sv, sw), (l_u, 0.5 * l_v, 0.5 * l_w)):
+        a = np.exp(-v * dt_s / scale)
+        c = 0.0
+        cross = 0.0
+        for xj, aj in zip(x.tolist(), a.tolist()):
+            cross += xj * aj * c
+            c = aj * c + xj
+        var += sigma * sigma * (float(np.dot(x, x)) + 2.0 * cross)
+    return math.sqrt(max(var, 0.0))
 
 
 # ---------------------------------------------------------------------------------------- genset schedule
@@ -691,6 +803,7 @@ def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
     prof = predict_profile(mission, params)
     out = dict(path_time_s=ms.path_time_s(mission), duration_s=mission.duration_s,
                fuel_gen_only_l=prof.fuel_gen_only_kg / params.fuel.density_kg_l,
+               fuel_turbulence_sd_l=prof.fuel_sd_kg / params.fuel.density_kg_l,
                load_energy_wh=float(np.sum(prof.load_w) * PROFILE_DT_S / 3600.0))
     sched = None
     if schedule:

@@ -76,14 +76,17 @@ def test_headwind_leg_flies_at_a_higher_airspeed_than_the_tailwind_leg():
 
 
 def test_affine_map_genset_part_saves_nothing_and_the_bound_is_below_the_plan():
-    # affine Willans at fixed speed: the LP dispatch on the planned load saves 0 against generator-only (within
-    # 0.01 %: HiGHS tolerances); on every map the bound is ≤ the plan's predicted fuel
+    # affine Willans at fixed speed: the LP dispatch on the planned load saves nothing against generator-only
+    # (at most 0.01 %: HiGHS tolerances). It may lose a little: the take-off's first second draws 2.8 kW (the
+    # cascade's climb kick, flown 2.79 kW on M1), above the 2.5 kW rating, which the LP must take from the battery
+    # and put back through its round trip, where generator-only runs past the rating (measured -0.013 %: the round
+    # trip's 8 % on the 0.37 kJ above the rating; -0.03 % allows twice that). On every map the bound is ≤ the plan.
     m = _straight(600.0)
     for preset, max_saving in (("affine_map", 0.01), ("variable_speed", None)):
         p = P.PRESETS[preset]()
         r = pl.plan(m, p)
         if max_saving is not None:
-            assert abs(r.predicted_planned["genset_saving_pct"]) < max_saving
+            assert -0.03 < r.predicted_planned["genset_saving_pct"] < max_saving
         assert r.bound["gap_pct"] >= -1e-6
         assert r.bound["gap_pct"] < 2.0
 
@@ -105,6 +108,69 @@ def test_planned_vs_flown_within_1_percent_in_process(tmp_path):
     nom2, planned2 = pl.plan_from_dict(json.loads(json.dumps(d)))
     assert len(planned2.waypoints) == len(r.planned.waypoints)
     assert planned2.duration_s == r.planned.duration_s
+
+
+def _square(side_m=120.0, laps=3, wind=(-4.0, 3.0, 0.0), w20_kt=0.0) -> ms.Mission:
+    """Laps of a square at 10 m/s in a mean wind: every heading to the wind, turns, a climb and a stop."""
+    wps = [ms.Waypoint(0.0, 0.0, -10.0, ms.CLIMB_SPEED_M_S, 2.0)]
+    for _ in range(laps):
+        for n, e in ((side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)):
+            wps.append(ms.Waypoint(n, e, -10.0, 10.0, 0.0))
+    wps.append(ms.Waypoint(0.0, 0.0, -10.0, 10.0, 2.0))
+    return pl.nominal_mission(ms.Mission("S", 0.0, tuple(wps), 10.0, WindParams(tuple(wind), w20_kt), None, 10.0, 0))
+
+
+def test_prediction_is_within_1_percent_of_the_flights_calm_and_in_gusts():
+    # calm: the planned square in a 5 m/s mean wind, predicted against the flight (measured -0.51 %; the reference's
+    # own motion, which misses the cascade's lag and overshoot, gave -1.9 % on M3's plan). In M2's moderate
+    # turbulence one flight is a random draw: over the same path the flown fuel spreads by 1.6 % (one sd, 24
+    # turbulence seeds; the gusts' first-order term does not average out over a few minutes), so the 1 % is asserted
+    # on the mean of 24 flights, whose standard error is 0.33 % (measured mean -0.60 %)
+    import dataclasses
+
+    from companion.plan_table import flown_corrected_l
+    p = P.default()
+    calm = pl.plan(_square(), p, with_bound=False)
+    flown, _ = flown_corrected_l(calm.planned, p)
+    assert abs(flown / calm.predicted_planned["fuel_corrected_l"] - 1.0) < 0.01
+    gusty = pl.plan(_square(w20_kt=WindParams.moderate((1.0, 0.0, 0.0)).w20_kt), p, with_bound=False)
+    pred = gusty.predicted_planned["fuel_corrected_l"]
+    errs = np.array([flown_corrected_l(dataclasses.replace(gusty.planned, seed=s), p)[0] / pred - 1.0
+                     for s in range(24)])
+    assert abs(errs.mean()) < 0.01, errs
+    # the spread is real (measured 1.61 %), and the planner's estimate of it (the fuel's first-order response to each
+    # gust component over the Dryden correlation) is within 40 % of it: predicted 2.03 %, the sd of 24 draws has a
+    # 15 % standard error, and the estimate leaves out how the vehicle gives way to a gust
+    sd = errs.std(ddof=1)
+    prof = pl.predict_profile(gusty.planned, p)
+    assert sd > 0.005 and abs(prof.fuel_sd_kg / prof.fuel_gen_only_kg / sd - 1.0) < 0.4, (sd, prof.fuel_sd_kg)
+
+
+def test_gust_points_and_the_tracking_speed_limit():
+    # the 6 gust points' mean of the rotor load against a 7³-point Gauss-Hermite expectation over the Dryden gusts
+    # of M2 (σ_u = σ_v 2.9, σ_w 1.5 m/s): within 12 W (1 %) from hover to 22 m/s airspeed (the 8 ±σ corners it
+    # replaced were off by 20 W at 6 m/s); the tracked motion's speed limit is the in-process flight's
+    from companion.evaluate import reference_speed_limit_m_s
+    from sitl.model.rotor import load_power_w
+    p = P.default()
+    m2 = ms.get_mission("M2", 0)
+    pts = pl.gust_points_ned(m2)
+    assert len(pts) == 6 and pl.gust_points_ned(ms.get_mission("M1", 0)) is None
+    from sitl.model.wind import dryden_scales
+    _, _, _, su, sv, sw = dryden_scales(m2.altitude_m, m2.wind.w20_kt)
+    w = np.asarray(m2.wind.mean_ned_m_s) / np.linalg.norm(m2.wind.mean_ned_m_s)
+    axes = (su * w, sv * np.array([-w[1], w[0], 0.0]), sw * np.array([0.0, 0.0, 1.0]))
+    x, wt = np.polynomial.hermite_e.hermegauss(7)
+    wt = wt / wt.sum()
+    for v in (0.0, 2.0, 6.0, 10.0, 16.0, 22.0):
+        va = np.array([v, 0.0, 0.0])
+        f = lambda g: load_power_w(20.0, va - g, (0.0, 0.0, 0.0), p.airframe)
+        gh = sum(a * b * c * f(xa * axes[0] + xb * axes[1] + xc * axes[2])
+                 for xa, a in zip(x, wt) for xb, b in zip(x, wt) for xc, c in zip(x, wt))
+        assert abs(np.mean([f(g) for g in pts]) - gh) < 12.0, v
+    for name in ("M1", "M3", "M5"):
+        m = ms.get_mission(name, 0)
+        assert pl.reference_speed_limit_m_s(m) == reference_speed_limit_m_s(m)
 
 
 def test_cli_plan_writes_json_and_waypoints_and_rejects_bad_input(tmp_path, capsys):
