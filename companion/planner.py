@@ -48,15 +48,18 @@ duration constraint, exact up to the duality gap of the grid, which shows as a p
 
 **The bound.** A lower bound on the fuel of any flight over the same decisions, by a second method: a finer speed
 DP (0.05 m/s) on the same leg model, then on its 1-s load profile the LP with (a) the lower envelope of the engine's
-fuel over every speed the genset can run at (fixed: rated only; variable: floor..rated), as a convex piecewise-linear
-curve shifted down to lie on or below it everywhere, (b) a lossless battery (converter and cell efficiency 1).
+fuel over every speed the genset can run at (fixed: rated only; variable: floor..rated), as the supporting lines of
+its convex hull, on or below it everywhere (:func:`companion.genset_plan.lower_envelope_pwl`), (b) a lossless battery
+(converter and cell efficiency 1).
 Why it bounds the governor's transients: at every instant the plant burns ``engine_fuel_power_w(T, ω)``, which is
 ≥ the envelope at the shaft power Tω whatever the speed the governor is at; the shaft energy exceeds the electrical
 one by the generator's losses (in the envelope) plus the engine's kinetic energy change (≤ ½Jω_n² ≈ 1 kJ); the
 envelope is convex, so the 1-s means the LP plans on understate the fuel (Jensen); the lossless battery makes every
 dispatch cheaper than the plant's. What it is not: a bound over load models other than this one (it is the same
 load model as the planner's; the flown load differs by the tracking transients, ≈ +1 % on M1), nor jointly over
-speed and dispatch (the speeds are the fine DP's). The gap = planner's predicted fuel over the bound − 1.
+speed and dispatch (the speeds are the fine DP's). The gap = planner's predicted fuel over the bound − 1; on a
+variable-speed genset the predicted fuel is the plan flown through the plant's powertrain with the governor's
+planned set points (:mod:`companion.genset_plan`), not the static map.
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from companion import genset_plan as gsp
 from companion import optimal as opt
 from sitl.autopilot import Autopilot
 from sitl.model import missions as ms
@@ -704,66 +708,45 @@ def turbulence_fuel_sd_kg(sens_kg_per_m_s, airspeed_m_s, mission: ms.Mission, dt
 # ---------------------------------------------------------------------------------------- genset schedule
 def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict:
     """On the 1-s load: the clairvoyant LP's generator and battery power and SOC (charge sustaining), and the
-    engine speed and torque the governor schedule gives for that generator power (:mod:`sitl.model.powertrain`)."""
+    engine speed and torque: the governor's own schedule for that generator power on a fixed-speed genset, the
+    planned set points of :mod:`companion.genset_plan` on a variable-speed one, whose fuel is then also predicted
+    through the plant's powertrain (``fuel_dynamic_corrected_kg``: the governor's transients included)."""
     try:
-        lp = opt.optimal_dispatch_lp(profile.load_w, PROFILE_DT_S, params, soc0)
+        lp = gsp.genset_plan(profile.load_w, params, soc0, PROFILE_DT_S)
     except ValueError as exc:
         raise PlanError(f"genset schedule: {exc}") from None
-    ep, gp = params.engine, params.generator
+    ep = params.engine
     rpm, torque = [], []
-    for p_g in lp.generator_power_w:
-        w = ep.rated_rad_s
-        for _ in range(3):                       # P_0g ∝ ω: the schedule's fixed point, as steady_fuel_power_w
-            _, i = pt.steady_generator(float(p_g), pt.generator_emf_v(w, ep, gp), gp)
-            p_mech = float(p_g) + pt.generator_loss_w(i, w, ep, gp)
-            w = pt.speed_schedule_rad_s(p_mech, ep)
+    for k, p_g in enumerate(lp.generator_w):
+        if lp.rpm is None:
+            w = ep.rated_rad_s
+            for _ in range(3):                   # P_0g ∝ ω: the schedule's fixed point, as steady_fuel_power_w
+                w = pt.speed_schedule_rad_s(gsp.generator_shaft_w(float(p_g), w, params), ep)
+        else:
+            w = float(lp.rpm[k]) * 2.0 * math.pi / 60.0
         rpm.append(w * 60.0 / (2.0 * math.pi))
-        torque.append(p_mech / w)
+        torque.append(gsp.generator_shaft_w(float(p_g), w, params) / w)
     gen_only = opt.generator_only_fuel_kg(profile.load_w, PROFILE_DT_S, params)
-    return dict(generator_w=lp.generator_power_w, battery_w=lp.battery_power_w, soc=lp.soc[1:],
-                engine_rpm=np.array(rpm), engine_torque_nm=np.array(torque), fuel_kg=lp.fuel_kg,
-                fuel_gen_only_pwl_kg=gen_only, lam=lp.lam)
+    out = dict(generator_w=lp.generator_w, battery_w=lp.battery_w, soc=lp.soc[1:],
+               engine_rpm=np.array(rpm), engine_torque_nm=np.array(torque), fuel_kg=lp.fuel_lp_kg,
+               fuel_gen_only_pwl_kg=gen_only, lam=lp.lam)
+    if lp.rpm is not None:
+        pred = gsp.predict(profile.load_w, lp, params, soc0)
+        out.update(fuel_dynamic_corrected_kg=pred.fuel_corrected_kg, enrichment_kg=pred.enrichment_kg)
+    return out
 
 
 # ------------------------------------------------------------------------------------------------ the bound
-def _lower_hull(xs, ys):
-    pts = []
-    for x, y in zip(xs, ys):
-        while len(pts) >= 2 and ((pts[-1][1] - pts[-2][1]) * (x - pts[-2][0])
-                                 >= (y - pts[-2][1]) * (pts[-1][0] - pts[-2][0])):
-            pts.pop()
-        pts.append((x, y))
-    hx, hy = zip(*pts)
-    return np.interp(xs, hx, hy)
-
-
 def lower_fuel_pwl(params: HybridParams, n_segments: int = 8, n_points: int = 401, n_speeds: int = 121):
     """A convex piecewise-linear curve on or below the engine's fuel power at every speed it can run at, W per W of
     generator electrical power (the filling form of :func:`companion.optimal.fuel_map_pwl`): the lower envelope
     over speed of :func:`sitl.model.powertrain.engine_fuel_power_w` at the shaft power the generator needs, its
     lower convex hull, 8 secants shifted down by their largest excess over the hull."""
-    ep, gp = params.engine, params.generator
-    p_max = gp.rated_power_w
-    xs = np.linspace(0.0, p_max, n_points)
-    if ep.speed_mode == "fixed":
-        omegas = np.array([ep.rated_rad_s])
-    else:
-        omegas = np.linspace(ep.speed_floor_rpm * 2.0 * math.pi / 60.0, ep.rated_rad_s, n_speeds)
-    env = np.full(n_points, np.inf)
-    for w in omegas:
-        emf = pt.generator_emf_v(float(w), ep, gp)
-        for j, p in enumerate(xs):
-            v, i = pt.steady_generator(float(p), emf, gp)
-            if emf * emf < 4.0 * gp.r_droop_ohm * p:
-                continue                          # the generator cannot make it at this speed
-            p_mech = float(p) + pt.generator_loss_w(i, float(w), ep, gp)
-            t = p_mech / float(w)
-            if t > ep.wot_torque_nm:
-                continue
-            env[j] = min(env[j], pt.engine_fuel_power_w(t, float(w), ep))
-    if not np.all(np.isfinite(env)):
-        raise PlanError("lower fuel map: some generator power up to the rating cannot be made at any speed")
-    hull = _lower_hull(xs, env)
+    p_max = params.generator.rated_power_w
+    try:
+        xs, hull = gsp.envelope_samples(params, n_points, n_speeds)
+    except ValueError as exc:
+        raise PlanError(str(exc)) from None
     bps = np.linspace(0.0, p_max, n_segments + 1)
     fb = np.interp(bps, xs, hull)
     slopes = np.diff(fb) / np.diff(bps)
@@ -774,12 +757,12 @@ def lower_fuel_pwl(params: HybridParams, n_segments: int = 8, n_points: int = 40
 
 
 def bound_fuel_kg(profile: Profile, params: HybridParams, soc0: float) -> float:
-    """The LP on ``profile`` with :func:`lower_fuel_pwl` and a lossless battery: below the fuel of any dispatch and
-    governor on that load (module docstring), kg."""
+    """The LP on ``profile`` with :func:`companion.genset_plan.lower_envelope_pwl` (the envelope's supporting lines)
+    and a lossless battery: below the fuel of any dispatch and governor on that load (module docstring), kg."""
     lossless = dataclasses.replace(params, bus=dataclasses.replace(params.bus, converter_eff=1.0))
     try:
-        r = opt.optimal_dispatch_lp(profile.load_w, PROFILE_DT_S, lossless, soc0, pwl=lower_fuel_pwl(params),
-                                    eta_batt=1.0)
+        pwl = gsp.lower_envelope_pwl(params)
+        r = opt.optimal_dispatch_lp(profile.load_w, PROFILE_DT_S, lossless, soc0, pwl=pwl, eta_batt=1.0)
     except ValueError as exc:
         raise PlanError(f"bound: {exc}") from None
     return r.fuel_kg
@@ -812,6 +795,11 @@ def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
         saving = 1.0 - sched["fuel_kg"] / sched["fuel_gen_only_pwl_kg"]
         out["fuel_corrected_l"] = out["fuel_gen_only_l"] * (1.0 - saving)
         out["genset_saving_pct"] = 100.0 * saving
+        if "fuel_dynamic_corrected_kg" in sched:
+            # variable speed: the plan flown through the plant's powertrain, its governor transients included
+            out["fuel_corrected_static_l"] = out["fuel_corrected_l"]
+            out["fuel_corrected_l"] = sched["fuel_dynamic_corrected_kg"] / params.fuel.density_kg_l
+            out["enrichment_l"] = sched["enrichment_kg"] / params.fuel.density_kg_l
     return out, prof, sched
 
 
@@ -837,7 +825,8 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
         bound = dict(fuel_l=b_kg / rho, fuel_fine_dp_l=b / rho, fuel_on_plan_speeds_l=b_own / rho,
                      fine_dp_path_time_s=fine.path_time_s, fine_dp_leg_fuel_l=fine.fuel_kg / rho,
                      planner_leg_fuel_l=sp.fuel_kg / rho,
-                     gap_pct=100.0 * (sched["fuel_kg"] - b_kg) / b_kg)
+                     gap_pct=100.0 * (planned["fuel_corrected_l"] * rho - b_kg) / b_kg
+                     if "fuel_dynamic_corrected_kg" in sched else 100.0 * (sched["fuel_kg"] - b_kg) / b_kg)
     rule = dict(kind="deadline" if arrive_by_s is not None else ("price" if time_price_l_per_h is not None else "free"),
                 arrive_by_s=arrive_by_s, time_price_l_per_h=time_price_l_per_h,
                 multiplier_l_per_h=sp.time_price_l_per_h)

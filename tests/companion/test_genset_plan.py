@@ -1,0 +1,143 @@
+"""companion.genset_plan: the engine-speed schedule, its prediction through the plant's powertrain, the replaying
+policy (``genset-plan``) and the bound's supporting-line map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion import dispatch as dp
+from companion import evaluate as ev
+from companion import genset_plan as gs
+from companion import optimal as opt
+from companion import planner as pl
+from sitl.model import missions as ms
+from sitl.model import params as P
+from sitl.model import powertrain as pt
+from sitl.model.params import WindParams
+
+
+def _straight(length_m=600.0) -> ms.Mission:
+    """Climb, out and back at 10 m/s, a hover: the planner's test mission (tests/companion/test_plan.py)."""
+    wps = (ms.Waypoint(0.0, 0.0, -10.0, ms.CLIMB_SPEED_M_S, 5.0), ms.Waypoint(length_m, 0.0, -10.0, 10.0, 5.0),
+           ms.Waypoint(0.0, 0.0, -10.0, 10.0, 0.0))
+    return pl.nominal_mission(ms.Mission("T", 0.0, wps, 10.0, WindParams((0.0, 0.0, 0.0), 0.0), None, 10.0, 0))
+
+
+def _corrected_l(f, params, lam):
+    return opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, params, lam) / params.fuel.density_kg_l
+
+
+@pytest.fixture(scope="module")
+def planned_flight():
+    """The variable-speed plan of the short mission, its genset plan on the plan's own 1-s load, that plan's
+    prediction and the plan flown by the ``genset-plan`` policy."""
+    p = P.variable_speed()
+    r = pl.plan(_straight(), p)
+    load = np.asarray(r.schedule["load_w"], float)
+    g = gs.genset_plan(load, p, 0.8)
+    pred = gs.predict(load, g, p, 0.8)
+    forecast = ev.forecast_load(r.planned, p)
+    flown = ev.fly(r.planned, p, dp.GensetPlanned(plan=g), 0.8, forecast)
+    return p, r, g, pred, forecast, flown
+
+
+def test_the_replayed_schedule_lands_on_its_prediction(planned_flight):
+    # the plan flown on the plant (calm air) against its prediction through the powertrain: on the flown 1-s load
+    # within 1 % (what is left is the sub-second load the 1-s means smooth); on the planned load within the load
+    # model's own error (the flown load energy over the planned one, +1.4 % here: tracking transients) plus that 1 %
+    p, r, g, pred, _, flown = planned_flight
+    got = _corrected_l(flown, p, g.lam)
+    on_flown = gs.predict(flown.trace["load_w"], g, p, 0.8).fuel_corrected_kg / p.fuel.density_kg_l
+    assert abs(got / on_flown - 1.0) < 0.01, (got, on_flown)
+    want = pred.fuel_corrected_kg / p.fuel.density_kg_l
+    load_err = flown.load_energy_j / (float(np.sum(g.load_w)) * g.dt_s) - 1.0
+    assert abs(got / want - 1.0) < abs(load_err) + 0.01, (got, want, load_err)
+    # the governor followed the plan's set points: the flown 1-s rpm within 150 rpm of them once off idle (the PI
+    # tracks the ramps; 150 rpm ≈ 3 % of the speed), on the cruise seconds
+    rpm = flown.trace["engine_rpm"][10:len(g.rpm) - 10]
+    assert np.median(np.abs(rpm - g.rpm[10:len(g.rpm) - 10])) < 150.0
+    # plan.json's prediction is this one (the same functions on the same load)
+    assert abs(r.predicted_planned["fuel_corrected_l"] - want) < 1e-9
+    assert r.predicted_planned["fuel_corrected_static_l"] < r.predicted_planned["fuel_corrected_l"]
+
+
+def test_the_schedule_saves_the_governors_transients(planned_flight):
+    # on the same load and battery plan, the governor's own schedule (85 % torque, no lead) burns more through the
+    # powertrain than the planned set points: its enrichment is the transient cost the static map misses
+    p, r, g, pred, _, _ = planned_flight
+    load = g.load_w
+    plain = gs.genset_plan(load, p, 0.8, rule=gs.ScheduleRule(torque_frac=0.85, lead_s=0, ramp_rpm_s=1e9))
+    plain_pred = gs.predict(load, plain, p, 0.8)
+    assert plain_pred.enrichment_kg > 2.0 * pred.enrichment_kg
+    assert plain_pred.fuel_corrected_kg > pred.fuel_corrected_kg
+
+
+def test_no_policy_flown_beats_the_bound(planned_flight):
+    # the bound (supporting lines of the engine-speed envelope, lossless battery) below the planned genset flown
+    # with its schedule and below the online policies on the same flight (the issue's 0.1 % margin)
+    p, r, g, _, forecast, flown = planned_flight
+    bound = r.bound["fuel_l"]
+    assert _corrected_l(flown, p, g.lam) > bound * (1.0 - 0.001)
+    f = ev.fly(r.planned, p, dp.make_policy("genset-plan"), 0.8, forecast)     # planned on the forecast itself
+    lam, lam_s = opt.end_energy_prices(f.trace["load_w"], 1.0, p, 0.8)
+    c = opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, p, lam, lam_s) / p.fuel.density_kg_l
+    assert c > bound * (1.0 - 0.001), (c, bound)
+
+
+def test_the_set_points_lead_a_load_rise_on_the_ramp():
+    p = P.variable_speed()
+    gen = np.concatenate([np.full(20, 900.0), np.full(20, 2200.0)])
+    rule = gs.ScheduleRule()
+    rpm = gs.speed_setpoints_rpm(gen, p, 1.0, rule)
+    low, high = rpm[0], rpm[-1]
+    assert high > low + 1500.0                                  # 2.2 kW needs well above the floor
+    # at the rise the set point is already at the high speed, reached on ≤ 500 rpm/s from lead_s + its ramp before
+    assert rpm[20 - rule.lead_s] == pytest.approx(high)
+    assert np.all(np.diff(rpm[:20]) <= rule.ramp_rpm_s + 1e-9)
+    first = int(np.argmax(rpm > low + 1e-6))
+    assert first <= 20 - rule.lead_s - int((high - low) // rule.ramp_rpm_s)
+    # at the set point the planned shaft torque is the rule's fraction of WOT (the reserve below the 85 % knee)
+    w = high * P.RPM_TO_RAD_S
+    assert gs.generator_shaft_w(2200.0, w, p) / w / p.engine.wot_torque_nm == pytest.approx(rule.torque_frac,
+                                                                                              abs=1e-3)
+
+
+@pytest.mark.parametrize("preset", ["default", "affine_map"])
+def test_a_fixed_speed_genset_is_unaffected(preset):
+    # no set points (the governor holds its rated speed), the policy commands none, the plan's prediction stays the
+    # static one and its schedule's rpm is the rated speed
+    p = P.PRESETS[preset]()
+    assert gs.speed_setpoints_rpm(np.full(5, 1500.0), p) is None
+    load = np.full(30, 1800.0)
+    g = gs.genset_plan(load, p, 0.8)
+    assert g.rpm is None
+    pol = dp.GensetPlanned(plan=g)
+    pol.reset(p, 0.8, load)
+    obs = dp.Observation(3.0, 0.1, 1800.0, 1800.0, 0.0, 0.8, 48.0, 48.0, 8000.0, True, 1.0, 20.0)
+    assert pol.engine_command(obs) == ("run", None)
+    sched = pl.genset_schedule(pl.Profile(np.arange(30.0), load, np.zeros(30), np.full(30, 20.0), 0.0), p, 0.8)
+    assert "fuel_dynamic_corrected_kg" not in sched
+    assert np.allclose(sched["engine_rpm"], p.engine.rated_rpm)
+
+
+@pytest.mark.parametrize("preset", ["variable_speed", "default"])
+def test_the_bound_map_lies_under_the_plant_and_hugs_the_envelope(preset):
+    # the supporting lines never exceed the steady fuel power at any speed the genset runs at (checked on the
+    # plant's own scheduled map and on the envelope's hull); 8 of them (the LP's size as before) sit within 25 W of
+    # the hull everywhere and 5 W on average at cruise power, 0.9-2.3 kW (the old 8 secants, shifted by their
+    # largest excess, sat ~39 W under it there on the variable-speed genset: 0.4 % of the fuel)
+    p = P.PRESETS[preset]()
+    bps, slopes, intercepts = gs.lower_envelope_pwl(p)
+    assert slopes.size == 8
+    assert np.all(np.diff(slopes) > 0.0) and bps[0] == 0.0 and bps[-1] == p.generator.rated_power_w
+    xs, hull = gs.envelope_samples(p)
+    f = opt.pwl_fuel_power_w(xs, (bps, slopes, intercepts))
+    assert np.all(f <= hull + 1e-6)
+    steady = np.array([pt.steady_fuel_power_w(float(x), p) for x in xs])
+    assert np.all(f <= steady + 1e-6)
+    cruise = (xs > 900.0) & (xs < 2300.0)
+    assert float(np.max(hull - f)) < 25.0 and float(np.mean((hull - f)[cruise])) < 5.0
+    # the LP's filling form (breakpoint values joined) is the same curve as the lines' maximum
+    fb = np.interp(xs, bps, np.concatenate([slopes * bps[:-1] + intercepts, [slopes[-1] * bps[-1] + intercepts[-1]]]))
+    assert np.allclose(fb, f, atol=1e-6)
