@@ -80,7 +80,9 @@ def test_affine_map_genset_part_saves_nothing_and_the_bound_is_below_the_plan():
     # (at most 0.01 %: HiGHS tolerances). It may lose a little: the take-off's first second draws 2.8 kW (the
     # cascade's climb kick, flown 2.79 kW on M1), above the 2.5 kW rating, which the LP must take from the battery
     # and put back through its round trip, where generator-only runs past the rating (measured -0.013 %: the round
-    # trip's 8 % on the 0.37 kJ above the rating; -0.03 % allows twice that). On every map the bound is ≤ the plan.
+    # trip's 8 % on the 0.37 kJ above the rating; -0.03 % allows twice that). On every map the bound is ≤ the plan;
+    # on variable_speed the plan's fuel is flown through the powertrain (companion.genset_plan: the governor's
+    # transients and its torque reserve, which the static bound does not charge; 2.4 % measured), so 3 % there.
     m = _straight(600.0)
     for preset, max_saving in (("affine_map", 0.01), ("variable_speed", None)):
         p = P.PRESETS[preset]()
@@ -88,7 +90,7 @@ def test_affine_map_genset_part_saves_nothing_and_the_bound_is_below_the_plan():
         if max_saving is not None:
             assert -0.03 < r.predicted_planned["genset_saving_pct"] < max_saving
         assert r.bound["gap_pct"] >= -1e-6
-        assert r.bound["gap_pct"] < 2.0
+        assert r.bound["gap_pct"] < (2.0 if max_saving is not None else 3.0)
 
 
 def test_planned_vs_flown_within_1_percent_in_process(tmp_path):
