@@ -56,7 +56,8 @@ Why it bounds the governor's transients: at every instant the plant burns ``engi
 one by the generator's losses (in the envelope) plus the engine's kinetic energy change (≤ ½Jω_n² ≈ 1 kJ); the
 envelope is convex, so the 1-s means the LP plans on understate the fuel (Jensen); the lossless battery makes every
 dispatch cheaper than the plant's. What it is not: a bound over load models other than this one (it is the same
-load model as the planner's; the flown load differs by the tracking transients, ≈ +1 % on M1), nor jointly over
+load model as the planner's: the load of the cascade flying the fine DP's reference, so a bound for flights of this
+cascade, with the turbulence as its expectation, which one gusty flight can land below), nor jointly over
 speed and dispatch (the speeds are the fine DP's). The gap = planner's predicted fuel over the bound − 1; on a
 variable-speed genset the predicted fuel is the plan flown through the plant's powertrain with the governor's
 planned set points (:mod:`companion.genset_plan`), not the static map.
