@@ -123,11 +123,11 @@ def _square(side_m=120.0, laps=3, wind=(-4.0, 3.0, 0.0), w20_kt=0.0) -> ms.Missi
 
 
 def test_prediction_is_within_1_percent_of_the_flights_calm_and_in_gusts():
-    # calm: the planned square in a 5 m/s mean wind, predicted against the flight (measured -0.51 %; the reference's
-    # own motion, which misses the cascade's lag and overshoot, gave -1.9 % on M3's plan). In M2's moderate
-    # turbulence one flight is a random draw: over the same path the flown fuel spreads by 1.6 % (one sd, 24
+    # calm: the planned square in a 5 m/s mean wind, predicted against the flight (measured -0.55 %; on the
+    # reference's own motion, which misses the cascade's lag, catch-up and overshoot at the corners, +4.5 %). In M2's
+    # moderate turbulence one flight is a random draw: over the same path the flown fuel spreads by 1.6 % (one sd, 24
     # turbulence seeds; the gusts' first-order term does not average out over a few minutes), so the 1 % is asserted
-    # on the mean of 24 flights, whose standard error is 0.33 % (measured mean -0.60 %)
+    # on the mean of 24 flights, whose standard error is 0.33 % (measured mean -0.69 %)
     import dataclasses
 
     from companion.plan_table import flown_corrected_l
@@ -141,7 +141,7 @@ def test_prediction_is_within_1_percent_of_the_flights_calm_and_in_gusts():
                      for s in range(24)])
     assert abs(errs.mean()) < 0.01, errs
     # the spread is real (measured 1.61 %), and the planner's estimate of it (the fuel's first-order response to each
-    # gust component over the Dryden correlation) is within 40 % of it: predicted 2.03 %, the sd of 24 draws has a
+    # gust component over the Dryden correlation) is within 40 % of it: predicted 2.04 %, the sd of 24 draws has a
     # 15 % standard error, and the estimate leaves out how the vehicle gives way to a gust
     sd = errs.std(ddof=1)
     prof = pl.predict_profile(gusty.planned, p)
