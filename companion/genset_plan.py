@@ -27,6 +27,16 @@ the commands :func:`replay_command` gives every control period (the same functio
 It is a prediction on the planned load: what the flown load adds inside the second (turbulence, tracking) it does
 not see.
 
+**Measured** (seed 0, ``companion plan --mission Mk --plant-params variable_speed`` then ``companion evaluate
+--missions Mk --params variable_speed --plan plan.json --policies ...,genset-plan``): flown by ``genset-plan``
+against this prediction, M1 127.0 / 126.1 mL (+0.7 %), M3 +1.2 %, M5 +0.5 %; in M2's gusts +4.8 % (a gust's 0.1-s
+load step reaches the engine before the battery's next command, and its enrichment is not in the 1-s load), on M4
++3.2 % (the planned speed alternates 13.4 / 14.5 m/s second by second after the drop: ±500 W load swings). Every
+other policy flown on the same planned flights burns more on M1, M2, M3 and M5 (M2: 151.2 mL at best, against
+144.2). The plan's gap to the bound is 1.9-3.2 % (static prediction: 0.4-0.7 %): the bound charges neither the
+reserve's friction nor the governor's transients on the planned load, which no schedule tried here avoids (a sweep's
+floor: +1.2 % over the static fuel on M1).
+
 **The bound** (:func:`companion.planner.bound_fuel_kg`) needs no change to stay a bound with the transients
 included: the plant burns ``engine_fuel_power_w(T, ω) ≥ (Tω + P_loss(ω))/e`` at every sub-step whatever the
 governor does; the lower envelope over speed covers every steady point, and a transient's extra shaft power (the
@@ -135,8 +145,9 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     planned generator power (its step means interpolated between step centres, so the engine sees no step at a
     boundary; from the start at idle no faster than ``start_ramp_w_s``) plus ``k_soc_w`` × (SOC − the plan's SOC);
     the set point is the plan's for the step, or the one for the generator's planned power plus that pull when the
-    battery is below its plan (the generator then makes more than planned and needs the speed for it). ``load_w`` is the last period's mean load; in the first step, before
-    the take-off load has been seen, the planned one if larger."""
+    battery is below its plan (the generator then makes more than planned and needs the speed for it). ``load_w`` is
+    the last period's mean load; in the first step, before the take-off load has been seen, the planned one if
+    larger."""
     n = plan.generator_w.size
     dt = plan.dt_s
     x = t_s / dt - 0.5
