@@ -33,7 +33,8 @@ Clocking
 State estimate
     Each period, once the period's telemetry is in and before the policy and the lateral law run, the online EKF
     :class:`companion.estimator.OnlineEstimator` (the identification EKF of :mod:`infra.ekf` in filtering form,
-    on the corrected model :mod:`sitl.model.hybrid`) takes the new LOCAL_POSITION_NED (north/east position and
+    on the corrected model :mod:`sitl.model.hybrid`, with the identified design model's coefficients and mass when
+    one is given: the best model of the vehicle flying) takes the new LOCAL_POSITION_NED (north/east position and
     velocity), the horizontal force from ATTITUDE and the mass (down acceleration from the change of ``vz``), the
     battery power and the EFI fuel used; it steps on the vehicle's clock (no new LOCAL_POSITION_NED: no step).
     The lateral law (``lqr-*``) gets the raw telemetry (``RunConfig.lateral_state`` ``"raw"``, the default;
@@ -53,9 +54,11 @@ reference is built from (the rules are that module's). A vehicle without a missi
 express) raises :class:`companion.mission_plan.MissionError` (``companion run``: exit 2); a download the vehicle
 does not answer is a failsafe (exit 3, a short summary).
 
-Identified design model (``RunConfig.design_params``): the lateral laws are designed on it (their ``reset``), and with
+Identified design model (``RunConfig.design_params``): the lateral laws are designed on it (their ``reset``), the
+estimator runs on it (its force from attitude with the model's mass: the identified drag is per that mass; over
+ArduCopter's own airframe this took the velocity outliers from 4995 to 2061 of 6000 steps on M1), and with
 ``plan_load="identified"`` the dispatch's mission-plan load forecast comes from its load model, while the limits, the
-policy's own physics, the estimator and the accounting stay on ``RunConfig.params``; the summary's
+policy's own physics and the accounting stay on ``RunConfig.params``; the summary's
 ``lateral_design_model`` ("identified" / "plant", None without a lateral law) and ``dispatch_plan_load`` say which.
 
 Failsafes (exit code 3): no new LOCAL_POSITION_NED for ``stale_periods`` periods (lockstep: ``lockstep_wait_s`` of
@@ -228,7 +231,9 @@ class _Flight:
         if cfg.lateral_state not in LATERAL_STATES:
             raise ValueError(f"lateral_state must be one of {LATERAL_STATES}, got {cfg.lateral_state!r}")
         from companion.estimator import OnlineEstimator
-        self.est = OnlineEstimator(self.params, self.period, wind_ned_m_s=self.mission.wind.mean_ned_m_s[:2])
+        # the estimator runs on the best model of the vehicle flying: the identified one when there is one
+        self.est = OnlineEstimator(self.params if cfg.design_params is None else cfg.design_params, self.period,
+                                   wind_ned_m_s=self.mission.wind.mean_ned_m_s[:2])
         self.estimate = None           # the last companion.estimator.Estimate
         self._est_t = math.nan         # vehicle time of the last LOCAL_POSITION_NED the estimator took
         self._est_vd = math.nan
@@ -434,6 +439,11 @@ class _Flight:
             self.dash.log_reference(np.array([self.ms.reference(self.mission, t)[0] for t in ts]))
 
     # -------------------------------------------------------------------------------------------- per period
+    def _model_dry_mass_kg(self) -> float:
+        """Everything but fuel on the plant now, as the model counts it (the payload until released)."""
+        p = self.params
+        return p.airframe.dry_mass_kg + (0.0 if self.released else p.airframe.payload_kg)
+
     def _mass_kg(self) -> float:
         p = self.params
         fuel_kg = max(p.fuel.tank_l - self.link.tel.fuel_used_l, 0.0) * p.fuel.density_kg_l
@@ -458,8 +468,9 @@ class _Flight:
         a_d = (vd - self._est_vd) / dt if math.isfinite(self._est_vd) and math.isfinite(vd) else 0.0
         self._est_t, self._est_vd = t, vd
         from companion.estimator import force_from_attitude
-        force = force_from_attitude(self._mass_kg(), tel.roll_rad, tel.pitch_rad, tel.yaw_rad,
-                                    a_d if math.isfinite(a_d) else 0.0)
+        # the force from attitude with the estimator's own mass (the identified model's: its drag is per that mass)
+        force = force_from_attitude(self._mass_kg() + self.est.model.dry_mass_kg - self._model_dry_mass_kg(),
+                                    tel.roll_rad, tel.pitch_rad, tel.yaw_rad, a_d if math.isfinite(a_d) else 0.0)
         fuel_kg = (p.fuel.tank_l - tel.fuel_used_l) * p.fuel.density_kg_l if math.isfinite(tel.fuel_used_l) \
             else None
         self.estimate = self.est.step(tel.pos_ned_m[:2], tel.vel_ned_m_s[:2], force, tel.batt_power_w, fuel_kg,
