@@ -14,8 +14,13 @@ wind w has the air velocity v u − w; its electrical load is :func:`sitl.model.
 turns its drag with the nose, which faces the leg: :mod:`companion.evaluate`'s yaw rule), with the mean centripetal
 acceleration of the leg's end turns. Fuel power is :func:`sitl.model.powertrain.steady_fuel_power_w` of that load
 (generator follows the load: the battery idles in the speed plan). A change of speed at a waypoint costs (or, when
-slowing, returns) the kinetic energy ½m(v₂² − v₁²) through the motors (η_motor+ESC) at the marginal fuel price F'
-of the leg it happens on: the rotor model's thrust-work term T⃗·v⃗ (CAM §3.2) above the shaft floor. In turbulence
+slowing, returns) the kinetic energy ½m(v₂² − v₁²) through the motors (η_motor+ESC): the rotor model's thrust-work
+term T⃗·v⃗ (CAM §3.2) above the shaft floor. It is bought at the dearer of the two pieces' marginal fuel prices F' and
+sold back at the cheaper one: the load while speeding up lies above both pieces' steady loads and while slowing
+below both, so on a convex map that is the side the true price lies on. Priced at one piece's own F' (as before),
+a speed cycle over pieces of different load stored energy between them for free, a lossless battery the leg model
+does not have: on a variable-speed genset (its map is more curved) M4's plan after the drop alternated 14.3 / 14.6
+/ 13.2 m/s piece by piece, ±500 W of load, and its predicted fuel was 3 % above the smooth plan's. In turbulence
 the load is the mean over six Dryden gust points (:func:`gust_points_ned`).
 
 **The prediction** (:func:`predict_profile`) takes the same load on the motion the vehicle makes: ArduCopter's
@@ -24,8 +29,8 @@ catch-up and overshoot the reference's own motion misses (M3's calm flight drew 
 generator's rating the battery gives the rest (:func:`_fuel_table`). One flight in turbulence is a random draw
 about the prediction; :func:`turbulence_fuel_sd_kg` estimates its spread (M2: 1.3-1.6 %).
 
-**Method: dynamic programming over legs × speed.** The decision is one speed per leg from a grid (0.25 m/s, plus
-each leg's nominal speed), the stage is the leg, the state the speed the previous leg was flown at: the coupling
+**Method: dynamic programming over legs × speed.** The decision is one speed per piece from a grid (0.1 m/s, plus
+each piece's fastest allowed speed and the kept speeds), the stage is the leg, the state the speed the previous leg was flown at: the coupling
 between legs (kinetic energy, the acceleration limit between consecutive speeds) is first order in the previous
 speed, so the layered shortest path over (leg, speed) is the exact optimum on the grid, O(legs × grid²)
 (Bellman; the per-leg structure is why DP and not a generic NLP: the constraint set is a chain, the cost
@@ -88,7 +93,7 @@ __all__ = ["PlanLimits", "PlanError", "Leg", "legs_of", "SpeedPlan", "plan_speed
            "Profile", "genset_schedule", "lower_fuel_pwl", "plan", "Plan", "planned_mission", "plan_to_dict",
            "plan_from_dict", "nominal_mission", "PLAN_FORMAT", "gust_margin_m_s", "mean_wind_from_log",
            "gust_points_ned", "waypoint_sources", "tracked_motion", "reference_speed_limit_m_s",
-           "turbulence_fuel_sd_kg"]
+           "turbulence_fuel_sd_kg", "same_window"]
 
 PLAN_FORMAT = "hybrid-uav-plan/1"
 PROFILE_DT_S = 1.0
@@ -356,6 +361,9 @@ def _dp(legs, tab: _Tables, price_kg_s: float, limits: PlanLimits, eta_motor: fl
     val = cost[0] + tab.slope[0] * tab.mass_kg[0] * ke / eta_motor
     back = np.zeros((n, g), dtype=np.int32)
     vg, vh = grid[:, None], grid[None, :]
+    dke = 0.5 * (vh * vh - vg * vg)            # per kg, from the previous piece's speed (rows) to this one's
+    speeding_up = dke >= 0.0
+    ok_cache: dict = {}                        # the step limits depend on the two pieces' lengths and turn only
     for k in range(1, n):
         prev, leg = legs[k - 1], legs[k]
         m = tab.mass_kg[k]
@@ -367,15 +375,22 @@ def _dp(legs, tab: _Tables, price_kg_s: float, limits: PlanLimits, eta_motor: fl
             stop_ok = lambda v, l: (v <= limits.step_dv_m_s + 1e-9) & (v * v <= 2.0 * a_t * l + 1e-9)
             ok = ((stop_ok(vg, prev.length_m) | prev.fixed) & (stop_ok(vh, leg.length_m) | leg.fixed))
         else:
-            d = (vh * vh - vg * vg) * 0.5 * m / eta_motor
-            s = np.where(d >= 0.0, tab.slope[k][None, :], tab.slope[k - 1][:, None])
-            trans = s * d
-            ok = _feasible_step(vg, vh, prev.length_m, leg.length_m, limits.track_accel_frac * limits.accel_m_s2)
-            # the reference velocity (a vector) never jumps by more than step_dv: at a turn of θ the step is
-            # |v₂u₂ − v₁u₁|² = v₁² + v₂² − 2v₁v₂cos θ (the position cascade then lags by ≈ step²/(2a) only)
+            # bought at the dearer of the two pieces' marginal prices, sold back at the cheaper one (module
+            # docstring): a speed cycle can then not store energy between pieces of different load for free
+            s_prev, s_this = tab.slope[k - 1][:, None], tab.slope[k][None, :]
+            trans = np.where(speeding_up, np.maximum(s_prev, s_this), np.minimum(s_prev, s_this)) * dke
+            trans *= m / eta_motor
             theta = prev.turn_out_rad if prev.last else 0.0
-            ok &= vg * vg + vh * vh - 2.0 * vg * vh * math.cos(theta) <= limits.step_dv_m_s ** 2 + 1e-9
-            ok |= prev.fixed | leg.fixed
+            key = (prev.length_m, leg.length_m, theta, prev.fixed, leg.fixed)
+            ok = ok_cache.get(key)
+            if ok is None:
+                ok = _feasible_step(vg, vh, prev.length_m, leg.length_m,
+                                    limits.track_accel_frac * limits.accel_m_s2)
+                # the reference velocity (a vector) never jumps by more than step_dv: at a turn of θ the step is
+                # |v₂u₂ − v₁u₁|² = v₁² + v₂² − 2v₁v₂cos θ (the position cascade then lags by ≈ step²/(2a) only)
+                ok &= vg * vg + vh * vh - 2.0 * vg * vh * math.cos(theta) <= limits.step_dv_m_s ** 2 + 1e-9
+                ok |= prev.fixed | leg.fixed
+                ok_cache[key] = ok
         total = val[:, None] + np.where(ok, trans, np.inf)
         total[~np.isfinite(val), :] = np.inf
         arg = np.argmin(total, axis=0)
@@ -526,6 +541,16 @@ def waypoint_sources(mission: ms.Mission, planned: ms.Mission) -> list[int]:
 
 def _until_end(m: ms.Mission) -> ms.Mission:
     return dataclasses.replace(m, duration_s=float(math.ceil(ms.path_time_s(m) + END_HOVER_S)))
+
+
+def same_window(mission: ms.Mission, other: ms.Mission) -> ms.Mission:
+    """``mission`` lasting as long as ``other`` when it arrives at its last waypoint at least ``END_HOVER_S`` − 1 s
+    before ``other`` ends (else as it is). Fuel is compared over one time window: each flight lasts until 10 s after
+    its arrival rounded up to a whole second, so two flights arriving a fraction of a second apart can differ by a
+    whole second of hover (M5: 0.3 mL, 0.24 % of the flight)."""
+    if ms.path_time_s(mission) <= other.duration_s - END_HOVER_S + 1.0:
+        return dataclasses.replace(mission, duration_s=other.duration_s)
+    return mission
 
 
 def nominal_mission(mission: ms.Mission) -> ms.Mission:
@@ -819,7 +844,7 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
     bound = {}
     if with_bound:
         fine = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h, step_m_s=limits.bound_step_m_s)
-        b_prof = predict_profile(planned_mission(mission, fine.legs, fine.speeds_m_s), params)
+        b_prof = predict_profile(same_window(planned_mission(mission, fine.legs, fine.speeds_m_s), pl_m), params)
         b = bound_fuel_kg(b_prof, params, soc0)
         b_own = bound_fuel_kg(prof, params, soc0)     # the planner's own speeds, as a check of the fine DP
         b_kg = min(b, b_own)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -248,3 +249,35 @@ def test_no_flown_policy_beats_the_bound_on_variable_speed():
     for policy in ("passive", "gen-only", "ecms"):
         flown, _ = flown_corrected_l(r.planned, p, policy=policy)
         assert flown > bound * (1.0 - 0.001), (policy, flown, bound)
+
+
+def test_speed_cycles_store_no_energy_between_pieces():
+    # the kinetic energy is bought at the dearer of two pieces' marginal prices and sold at the cheaper one: priced
+    # at one piece's own price, M4's plan on the variable-speed genset (whose map is more curved) alternated 14.3 /
+    # 14.6 / 13.2 m/s piece by piece after the drop (a lossless store between pieces of different load, ±500 W of
+    # load, 3 % more predicted fuel than the smooth plan). On every free leg the speed now rises, holds and falls:
+    # at most one change from slowing to speeding up per leg (none: the count measured)
+    m = ms.get_mission("M4", 0)
+    for preset in ("default", "variable_speed"):
+        sp = pl.plan_speeds(m, P.PRESETS[preset]())
+        src = np.array([leg.source for leg in sp.legs])
+        for k in np.unique(src):
+            dv = np.diff(sp.speeds_m_s[src == k])
+            dv = dv[np.abs(dv) > 1e-9]
+            rises_after_a_fall = int(np.sum((dv[1:] > 0) & (dv[:-1] < 0)))
+            assert rises_after_a_fall == 0, (preset, int(k), sp.speeds_m_s[src == k])
+
+
+def test_the_gap_to_the_bound_compares_one_time_window():
+    # each flight lasts until 10 s after its arrival, rounded up to a second: M5's plan arrives 0.22 s after the
+    # bound's fine DP and got a whole second more of hover (0.3 mL, 0.24 % of its fuel), which was most of its
+    # 0.54 % gap. Over one window the gap is the issue's ≤ 0.5 % (0.31 % measured)
+    m = ms.get_mission("M5", 0)
+    a = pl.nominal_mission(m)
+    b = dataclasses.replace(a, duration_s=a.duration_s + 1.0)
+    assert pl.same_window(a, b).duration_s == b.duration_s
+    assert pl.same_window(b, a).duration_s == a.duration_s
+    far = dataclasses.replace(a, duration_s=a.duration_s - 20.0)
+    assert pl.same_window(a, far).duration_s == a.duration_s       # it has not arrived by then: its own window
+    r = pl.plan(m, P.default())
+    assert 0.0 <= r.bound["gap_pct"] <= 0.5, r.bound
