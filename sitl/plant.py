@@ -29,10 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.model import powertrain as pt
-from sitl.model.airframe import drag_axis_n
-from sitl.model.constants import GRAVITY_M_S2
+from sitl.model import tracking
 from sitl.model.params import HybridParams, RPM_TO_RAD_S, WindParams, default
-from sitl.model.rotor import shaft_power_w
 from sitl.model.wind import DrydenWind
 
 __all__ = ["Command", "PlantState", "Plant", "Powertrain", "PowertrainOutput"]
@@ -49,6 +47,19 @@ class Command:
     engine: str = "run"                   # "run" | "idle" | "stop"
     governor_rpm: float | None = None     # engine speed setpoint; None = the governor's schedule
     release_payload: bool = False
+
+
+class _MassOf:
+    """The powertrain generator seen by :func:`sitl.model.tracking.substeps`: each substep's electrical power in, the
+    vehicle's mass for the next substep out (everything but fuel, plus the fuel left)."""
+
+    __slots__ = ("power", "m_other")
+
+    def __init__(self, power, m_other: float):
+        self.power, self.m_other = power, m_other
+
+    def send(self, electrical_w: float) -> float:
+        return self.m_other + self.power.send(electrical_w)
 
 
 @dataclass(frozen=True)
@@ -81,10 +92,6 @@ class PlantState:
     fuel_capacity_l: float
     wind_ned_m_s: np.ndarray
     payload_kg: float
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % _TWO_PI - math.pi
 
 
 @dataclass(frozen=True)
@@ -331,7 +338,6 @@ class Plant:
         ap = p.airframe
         n = max(1, int(math.ceil(dt_s / self.internal_dt_s - 1e-9)))
         h = dt_s / n
-        g = GRAVITY_M_S2
 
         # --- once per call: wind, payload, engine mode, desired attitude
         airspeed = math.sqrt((self.vn - self.wind_ned[0]) ** 2 + (self.ve - self.wind_ned[1]) ** 2
@@ -343,92 +349,21 @@ class Plant:
         power = self.powertrain.substeps(cmd.batt_power_setpoint_w, cmd.engine, cmd.governor_rpm, h)
         fuel_kg = next(power)                           # the engine mode applies now (a restart's fuel lump)
 
-        ax_c, ay_c, az_c = (float(v) for v in cmd.accel_ned_m_s2)
-        fz = az_c - g                                   # specific thrust needed, down component (< 0 = up)
-        if fz > -1e-6:
-            fz, fx, fy, idle_rotors = 0.0, 0.0, 0.0, True
-        else:
-            idle_rotors = False
-            fx, fy = ax_c, ay_c
-            fh = math.hypot(fx, fy)
-            fh_max = -fz * math.tan(ap.max_tilt_rad)
-            if fh > fh_max:                             # tilt limit: keep the vertical, cut the horizontal
-                fx, fy = fx * fh_max / fh, fy * fh_max / fh
-        cy0, sy0 = math.cos(self.yaw), math.sin(self.yaw)
-        f_fwd, f_rgt = cy0 * fx + sy0 * fy, -sy0 * fx + cy0 * fy
-        if idle_rotors:
-            pitch_d = roll_d = 0.0
-        else:
-            pitch_d = math.atan2(-f_fwd, -fz)
-            roll_d = math.atan2(f_rgt * math.cos(pitch_d), -fz)
-        k_att = 1.0 - math.exp(-h / ap.attitude_time_constant_s)
-        k_yaw = 1.0 - math.exp(-h / ap.yaw_time_constant_s)
-        yaw_c = float(cmd.yaw_rad)
-
-        m_dry = ap.dry_mass_kg
-        bx, by, bz = ap.drag_b_x_n_s_m, ap.drag_b_y_n_s_m, ap.drag_b_z_n_s_m
-        cdx, cdy, rho = ap.drag_cda_x_m2, ap.drag_cda_y_m2, ap.air_density_kg_m3
-        vlo, vhi = ap.drag_blend_lo_m_s, ap.drag_blend_hi_m_s
-        t_max = ap.max_thrust_n
-
-        pn, pe, pd, vn, ve, vd = self.pn, self.pe, self.pd, self.vn, self.ve, self.vd
-        roll, pitch, yaw = self.roll, self.pitch, self.yaw
-        on_ground = self.on_ground
-        an = ae = adn = 0.0
-        thrust = 0.0
-        for _ in range(n):
-            m = m_dry + self.payload_kg + fuel_kg
-            # attitude: first-order response (AirframeParams.attitude_time_constant_s)
-            roll += k_att * (roll_d - roll)
-            pitch += k_att * (pitch_d - pitch)
-            yaw = _wrap(yaw + k_yaw * _wrap(yaw_c - yaw))
-            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            tilt_c = cr * cp
-            thrust = 0.0 if idle_rotors else m * (-fz) / tilt_c      # hold the commanded vertical
-            if thrust > t_max:
-                thrust = t_max
-            # body z in NED (third column of R_ZYX), thrust along −z: as airframe.horizontal_force_from_attitude
-            zx = cy * sp * cr + sy * sr
-            zy = sy * sp * cr - cy * sr
-            ftn, fte, ftd = -thrust * zx, -thrust * zy, -thrust * tilt_c
-            van, vae, vad = vn - wn, ve - we, vd - wd
-            vf, vr = cy * van + sy * vae, -sy * van + cy * vae           # drag acts in the heading frame
-            dfw = drag_axis_n(vf, bx, cdx, rho, vlo, vhi)
-            drt = drag_axis_n(vr, by, cdy, rho, vlo, vhi)
-            an = (ftn - (cy * dfw - sy * drt)) / m
-            ae = (fte - (sy * dfw + cy * drt)) / m
-            adn = (ftd - bz * vad) / m + g
-            if on_ground:
-                if -ftd > m * g:
-                    on_ground = False
-                else:
-                    an = ae = adn = 0.0
-                    vn = ve = vd = 0.0
-            if not on_ground:
-                vn += an * h
-                ve += ae * h
-                vd += adn * h
-                pn += vn * h
-                pe += ve * h
-                pd += vd * h
-                if pd > 0.0 and vd >= 0.0:                                # touchdown
-                    pd = 0.0
-                    vn = ve = vd = 0.0
-                    on_ground = True
-            # rotor power at the current mass and air-relative velocity (CAM §3.2)
-            work = ftn * van + fte * vae + ftd * vad
-            shaft = shaft_power_w(thrust, math.sqrt(van * van + vae * vae), work, ap) if thrust > 0.0 else 0.0
-            fuel_kg = power.send(shaft / ap.eta_motor_esc + ap.avionics_power_w)
+        fz, idle_rotors, roll_d, pitch_d = tracking.attitude_command(cmd.accel_ned_m_s2, self.yaw,
+                                                                     math.tan(ap.max_tilt_rad))
+        m_other = ap.dry_mass_kg + self.payload_kg
+        mass = _MassOf(power, m_other)
+        s = tracking.substeps(tracking.Motion(self.pn, self.pe, self.pd, self.vn, self.ve, self.vd, self.roll,
+                                              self.pitch, self.yaw, self.on_ground),
+                              fz, idle_rotors, roll_d, pitch_d, float(cmd.yaw_rad), n, h, ap, (wn, we, wd),
+                              m_other + fuel_kg, mass)
         try:
             power.send(None)
         except StopIteration:
             pass
 
-        self.pn, self.pe, self.pd, self.vn, self.ve, self.vd = pn, pe, pd, vn, ve, vd
-        self.an, self.ae, self.ad = an, ae, adn
-        self.roll, self.pitch, self.yaw, self.thrust = roll, pitch, yaw, thrust
-        self.on_ground = on_ground
+        (self.pn, self.pe, self.pd, self.vn, self.ve, self.vd, self.roll, self.pitch, self.yaw, self.on_ground,
+         self.an, self.ae, self.ad, self.thrust) = s
         self.t += dt_s
         self._state = self._make_state()
         return self._state
