@@ -77,6 +77,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from companion import genset_bound as gsb
 from companion import genset_plan as gsp
 from companion import optimal as opt
 from sitl.autopilot import Autopilot
@@ -853,6 +854,14 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
                      planner_leg_fuel_l=sp.fuel_kg / rho,
                      gap_pct=100.0 * (planned["fuel_corrected_l"] * rho - b_kg) / b_kg
                      if "fuel_dynamic_corrected_kg" in sched else 100.0 * (sched["fuel_kg"] - b_kg) / b_kg)
+        if params.engine.speed_mode != "fixed":
+            # the DP bound over time × engine speed (companion.genset_bound) on the plan's own load, beside the LP's
+            try:
+                d = gsb.dual_bound(prof.load_w, params, PROFILE_DT_S)
+            except ValueError as exc:
+                raise PlanError(f"genset bound: {exc}") from None
+            bound.update(dp_fuel_l=d.fuel_kg / rho, dp_lam=d.lam, dp_flywheel_l=d.flywheel_kg / rho,
+                         dp_gap_pct=100.0 * (planned["fuel_corrected_l"] * rho - d.fuel_kg) / d.fuel_kg)
     rule = dict(kind="deadline" if arrive_by_s is not None else ("price" if time_price_l_per_h is not None else "free"),
                 arrive_by_s=arrive_by_s, time_price_l_per_h=time_price_l_per_h,
                 multiplier_l_per_h=sp.time_price_l_per_h)

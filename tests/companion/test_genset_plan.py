@@ -83,6 +83,15 @@ def test_no_policy_flown_beats_the_bound(planned_flight):
     lam, lam_s = opt.end_energy_prices(f.trace["load_w"], 1.0, p, 0.8)
     c = opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, p, lam, lam_s) / p.fuel.density_kg_l
     assert c > bound * (1.0 - 0.001), (c, bound)
+    # the DP bound over time × engine speed (companion.genset_bound), beside the LP's: below both flights at its own
+    # λ (weak duality, no margin), within 1 % of the LP's (it prices the R0 loss and the flywheel, not the SOC window)
+    dp_l = r.bound["dp_fuel_l"]
+    rho = p.fuel.density_kg_l
+    for fl in (flown, f):
+        e = opt.battery_chem_energy_j(fl.soc_end, fl.soc_start, p)
+        assert fl.fuel_used_kg / rho + r.bound["dp_lam"] * e / p.fuel.lhv_j_kg / rho > dp_l
+    assert abs(dp_l / bound - 1.0) < 0.01, (dp_l, bound)
+    assert r.bound["dp_gap_pct"] > 0.0
 
 
 def test_the_set_points_lead_a_load_rise_on_the_ramp():
