@@ -58,7 +58,7 @@ from sitl.model import powertrain as pt
 from sitl.model.params import HybridParams, RPM_TO_RAD_S
 
 __all__ = ["GensetPlan", "ScheduleRule", "generator_shaft_w", "speed_setpoints_rpm", "genset_plan", "replay_command",
-           "predict", "Prediction", "envelope_samples", "lower_envelope_pwl"]
+           "predict", "Prediction", "FuelTerms", "fuel_terms", "envelope_samples", "lower_envelope_pwl"]
 
 CONTROL_DT_S = 0.1          # the dispatch period the plan is replayed at (companion.evaluate's)
 SUB_DT_S = 0.01             # the plant's sub-step (sitl.plant.Plant.internal_dt_s)
@@ -221,6 +221,67 @@ def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> Pred
             tq[k] += trn.throttle_pct / 100.0 / per
     corr = opt.corrected_fuel_kg(trn.fuel_used_kg, soc0, trn.soc, params, plan.lam)
     return Prediction(float(trn.fuel_used_kg), float(trn.soc), float(corr), rpm, tq, float(enr))
+
+
+class FuelTerms(NamedTuple):
+    """The fuel of :func:`fuel_terms`' flight split by where it goes, kg (they add up to ``fuel_kg``)."""
+
+    fuel_kg: float
+    static_kg: float        # the Willans line at the static optimum's speed for each sub-step's generator output
+    speed_kg: float         # friction and P_0g from running at another speed than that optimum (the reserve, the lead)
+    kinetic_kg: float       # J ω dω/dt: spinning the engine up (≈ its end minus start kinetic energy / e)
+    enrichment_kg: float    # the full-load enrichment
+    closed_kg: float        # closed throttle: the Willans line's negative part not burnt (≤ 0)
+    corrected_kg: float     # fuel_kg SOC-corrected at the plan's λ
+
+
+def fuel_terms(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> FuelTerms:
+    """The flight of :func:`predict` (same load, commands and plant code), one :meth:`sitl.plant.Powertrain.step`
+    per 0.01-s sub-step so that every sub-step's torque, speed and generator output are seen, its fuel split into
+    :class:`FuelTerms`. The static optimum: for the sub-step's generator output ``G = P_el + R_g I²``, the speed
+    ``clip(G / (s T_max − P_0g,n/ω_n), floor, rated)`` (the enrichment knee, :func:`sitl.model.powertrain.
+    speed_schedule_rad_s`'s point; the lower envelope of fuel over speed sits on it) and its Willans line."""
+    from sitl.plant import Powertrain
+    load = np.asarray(load_w, float)
+    ep, gp = params.engine, params.generator
+    trn = Powertrain(params, soc0)
+    per = int(round(plan.dt_s / CONTROL_DT_S))
+    subs = int(round(CONTROL_DT_S / SUB_DT_S))
+    h = CONTROL_DT_S / subs
+    n = load.size
+    lhv, e = params.fuel.lhv_j_kg, ep.willans_e
+    a = gp.no_load_loss_w / ep.rated_rad_s
+    lo, hi = ep.speed_floor_rpm * RPM_TO_RAD_S, ep.rated_rad_s
+    knee = ep.enrichment_start_frac * ep.wot_torque_nm - a
+    tot = np.zeros(5)                          # static, speed, kinetic, enrichment, closed (J of fuel)
+    seen = 0.0
+    centres = (np.arange(n) + 0.5) * plan.dt_s
+    for k in range(n):
+        for j in range(per):
+            t = (k * per + j) * CONTROL_DT_S
+            batt, gov = replay_command(plan, t, seen, trn.soc, params)
+            fine = np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
+            acc = 0.0
+            for i in range(subs):
+                w = trn.omega
+                out = trn.step(float(fine[i]), h, batt, "run", gov)
+                acc += out.load_power_w
+                if not trn.engine_on:
+                    continue
+                torque = trn.gov.torque_nm
+                f = pt.engine_fuel_power_w(torque, w, ep)
+                g = out.gen_power_w + gp.r_loss_ohm * out.gen_current_a ** 2
+                shaft = g + pt.generator_loss_w(0.0, w, ep, gp)
+                ws = min(max(g / knee, lo), hi)
+                static = (g + a * ws + pt.engine_friction_w(ws, ep)) / e
+                speed = (a * (w - ws) + pt.engine_friction_w(w, ep) - pt.engine_friction_w(ws, ep)) / e
+                kinetic = (torque * w - shaft) / e
+                willans = f / pt.enrichment_factor(torque / ep.wot_torque_nm, ep)
+                tot += h * np.array([static, speed, kinetic, f - willans, willans - static - speed - kinetic])
+            seen = acc / subs
+    corr = opt.corrected_fuel_kg(trn.fuel_used_kg, soc0, trn.soc, params, plan.lam)
+    parts = tot / lhv
+    return FuelTerms(float(trn.fuel_used_kg), *map(float, parts), float(corr))
 
 
 # ------------------------------------------------------------------------------------------------ the bound's map

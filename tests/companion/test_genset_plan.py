@@ -150,3 +150,18 @@ def test_the_bound_map_lies_under_the_plant_and_hugs_the_envelope(preset):
     # the LP's filling form (breakpoint values joined) is the same curve as the lines' maximum
     fb = np.interp(xs, bps, np.concatenate([slopes * bps[:-1] + intercepts, [slopes[-1] * bps[-1] + intercepts[-1]]]))
     assert np.allclose(fb, f, atol=1e-6)
+
+
+def test_the_fuel_terms_add_up_to_the_predicted_flight():
+    # fuel_terms flies predict's flight one sub-step at a time: the same fuel (the plant's own code), and its terms
+    # add up to it exactly; the 82 %-torque reserve runs the engine faster than the static optimum (speed term > 0)
+    p = P.variable_speed()
+    load = np.concatenate([np.full(15, 1400.0), np.full(10, 2200.0), np.full(15, 1000.0), np.full(10, 1600.0)])
+    g = gs.genset_plan(load, p, 0.8)
+    pred = gs.predict(load, g, p, 0.8)
+    ft = gs.fuel_terms(load, g, p, 0.8)
+    assert ft.fuel_kg == pytest.approx(pred.fuel_kg, rel=1e-9)
+    assert ft.static_kg + ft.speed_kg + ft.kinetic_kg + ft.enrichment_kg + ft.closed_kg == pytest.approx(ft.fuel_kg,
+                                                                                                         rel=1e-9)
+    assert ft.speed_kg > 0.002 * ft.fuel_kg and ft.enrichment_kg >= 0.0 and ft.closed_kg <= 1e-12
+    assert abs(ft.kinetic_kg) < 0.002 * ft.fuel_kg      # the engine ends near where it started: ½Jω² ≈ 0.4 kJ
