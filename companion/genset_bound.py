@@ -33,7 +33,9 @@ closed throttle's deceleration limit are relaxed (not imposed): dropping a const
 ``P_b ≤ (OCV − V1 − R0 I) I`` (an active bus's converter only takes more), so ``OCV·I ≥ P_b + R0 I² + V1 I`` with
 ``|I| ≥ |P_b| / V_cap`` (``V_cap``: 1.1 × (OCV at 100 % + R0 at the charge limit)); the RC branch's
 ``∫V1 I dt = ½C1 V1_end² + ∫V1²/R1 ≥ 0`` from rest. So ``E_chem ≥ Σ c(L_k − P̄_k)`` with ``c(p) = p + (R0/V_cap²)
-p²`` (convex: Jensen again). The SOC window and the C-rates are relaxed.
+p²`` (convex: Jensen again). The SOC window and the C-rates are relaxed. Behind the active bus's DC-DC (every
+policy that commands the battery) the converter's ``η`` is exact and can be priced too (``converter=True``: a
+tighter bound for those flights, not for the passive bus).
 
 **The DP.** For a fixed λ ≥ 0, ``F + λ E_chem ≥ g(λ)``: the minimum over the engine's path of Σ [R + λ c] + the
 restarts (λ × the cranking energy, less the new interval's ½Jω_idle²/e) + ``−½Jω_idle²/e``. The path's state at
@@ -139,12 +141,18 @@ def band_traverse_s(params: HybridParams) -> tuple[float, float]:
     return run(q.lo, True), run(q.hi, False)
 
 
-def battery_chem_lower_w(p_bus_w, params: HybridParams):
+def battery_chem_lower_w(p_bus_w, params: HybridParams, converter: bool = False):
     """c(p) = p + (R0/V_cap²) p², W: a convex lower bound on the battery's chemical power when it gives the bus
-    ``p_bus_w`` (> 0 discharging; module docstring)."""
+    ``p_bus_w`` (> 0 discharging; module docstring). ``converter``: behind the active bus's DC-DC (every policy
+    that commands the battery; not the passive bus), whose terminal power is ``p/η`` discharging and ``η p``
+    charging (:func:`sitl.model.powertrain.active_bus`), in place of p (convex: an increasing convex function of
+    a convex one)."""
     bp = params.battery
     v_cap = 1.1 * (pt.ocv_v(1.0, bp) + bp.r0_ohm * bp.max_charge_a)
     p = np.asarray(p_bus_w, float)
+    if converter:
+        eta = params.bus.converter_eff
+        p = np.maximum(p / eta, p * eta)
     return p + (bp.r0_ohm / (v_cap * v_cap)) * p * p
 
 
@@ -202,7 +210,8 @@ def _grids(params: HybridParams, n_cells: int, n_p: int, n_k: int, dt_s: float) 
 
 
 def dual_value(load_w, params: HybridParams, lam: float, dt_s: float = 1.0, n_cells: int = 161, n_p: int = 81,
-               n_k: int = 321, grids: _Grids | None = None, flywheel: bool = True) -> tuple[float, float]:
+               n_k: int = 321, grids: _Grids | None = None, flywheel: bool = True,
+               converter: bool = False) -> tuple[float, float]:
     """``(g(λ) in J of fuel, stopped seconds of its minimiser)`` (module docstring). ``flywheel=False``: every step
     at k = 0 (the same bound with the engine's kinetic energy held: for comparison, not a bound)."""
     g = _grids(params, n_cells, n_p, n_k, dt_s) if grids is None else grids
@@ -211,7 +220,7 @@ def dual_value(load_w, params: HybridParams, lam: float, dt_s: float = 1.0, n_ce
     n = load.size
     kin = 0.5 * ep.inertia_kg_m2 * (ep.idle_rpm * RPM_TO_RAD_S) ** 2 / ep.willans_e
     restart = lam * ep.cranking_energy_j - kin
-    off_w = lam * battery_chem_lower_w(load, params)
+    off_w = lam * battery_chem_lower_w(load, params, converter)
     if not flywheel:
         g = g._replace(k=np.array([0.0]), r=step_fuel_lower_w(g.p[None, :], 0.0, params),
                        edge_k=np.zeros_like(g.edge_k))
@@ -220,7 +229,7 @@ def dual_value(load_w, params: HybridParams, lam: float, dt_s: float = 1.0, n_ce
     chunk = max(1, 200000 // (g.k.size * g.p.size))
     for s0 in range(0, n, chunk):
         ld = load[s0:s0 + chunk]
-        f = g.r[None, :, :] + lam * battery_chem_lower_w(ld[:, None, None] - g.p[None, None, :], params)
+        f = g.r[None, :, :] + lam * battery_chem_lower_w(ld[:, None, None] - g.p[None, None, :], params, converter)
         step[s0:s0 + chunk] = _convex_min_lower(f)
     run = np.full(n_cells, math.inf)
     run[g.idle_cell] = -kin
@@ -268,7 +277,7 @@ def _maximise(f, lo: float, hi: float, tol: float):
 
 
 def dual_bound(load_w, params: HybridParams, dt_s: float = 1.0, n_cells: int = 161, n_p: int = 81, n_k: int = 321,
-               lam_range=(0.0, 15.0), lam_tol: float = 0.01) -> DualBound:
+               lam_range=(0.0, 15.0), lam_tol: float = 0.01, converter: bool = False) -> DualBound:
     """The dual bound (module docstring), kg: λ is the maximiser of the same bound with the speed state dropped
     (k ≡ 0: cheap, and the two differ by the flywheel's small term, so their maximisers nearly agree); the DP is then
     solved once at that λ, which is a valid bound at any λ (weak duality), short of the maximum by second order in
@@ -280,7 +289,7 @@ def dual_bound(load_w, params: HybridParams, dt_s: float = 1.0, n_cells: int = 1
         raise ValueError("genset bound: a fixed-speed genset has no speed band (use the static bound)")
     g = _grids(params, n_cells, n_p, n_k, dt_s)
     lhv = params.fuel.lhv_j_kg
-    lam, g0 = _maximise(lambda x: dual_value(load, params, x, dt_s, n_cells, grids=g, flywheel=False)[0],
-                        *lam_range, tol=lam_tol)
-    best, stopped = dual_value(load, params, lam, dt_s, n_cells, grids=g)
+    lam, g0 = _maximise(lambda x: dual_value(load, params, x, dt_s, n_cells, grids=g, flywheel=False,
+                                             converter=converter)[0], *lam_range, tol=lam_tol)
+    best, stopped = dual_value(load, params, lam, dt_s, n_cells, grids=g, converter=converter)
     return DualBound(best / lhv, lam, stopped, (best - g0) / lhv, n_cells)

@@ -37,13 +37,13 @@ other policy flown on the same planned flights burns more on M1, M2, M3 and M5 (
 reserve's friction nor the governor's transients on the planned load, which no schedule tried here avoids (a sweep's
 floor: +1.2 % over the static fuel on M1).
 
-**The bound** (:func:`companion.planner.bound_fuel_kg`) needs no change to stay a bound with the transients
-included: the plant burns ``engine_fuel_power_w(T, ω) ≥ (Tω + P_loss(ω))/e`` at every sub-step whatever the
-governor does; the lower envelope over speed covers every steady point, and a transient's extra shaft power (the
-engine's kinetic energy, at most ½ J (ω_idle² − ω_floor²) ≈ 0.1 kJ returned from the start at idle) and its
-enrichment only add fuel. Its secants are replaced by :func:`lower_envelope_pwl`'s supporting lines, which lie on
-or below the envelope's convex hull without the 8 secants' uniform shift (that shift, set by the steep
-enrichment segment at the rating, put the whole curve ≈ 0.4 % below the envelope at cruise power).
+**The bound** (:func:`companion.planner.bound_fuel_kg`): the LP on the lower envelope of fuel over speed, lossless
+battery; its secants are :func:`lower_envelope_pwl`'s supporting lines, on or below the envelope's convex hull. Its
+envelope holds the enrichment at steady torque; in a transient a decelerating engine gives the generator more than
+its brake power, so that argument alone does not cover the flywheel. :mod:`companion.genset_bound` proves the bound
+with the transients (a DP over time × engine speed on the Lagrangian dual of the end SOC): it lands within 0.3 % of
+this one (the flywheel's ≈ 0.2 % is all it finds: the engine crosses its band in 0.3 s), and :func:`fuel_terms`
+splits a predicted flight's fuel against it.
 """
 
 from __future__ import annotations

@@ -115,6 +115,12 @@ def test_no_flight_lands_below_the_bound(bound):
     flights["engine-off"] = _fly(load, p, stop)
     margins = {k: 100.0 * ((f + b.lam * e / lhv) / b.fuel_kg - 1.0) for k, (f, e) in flights.items()}
     assert min(margins.values()) > 0.0, margins
+    # behind the DC-DC (every flight but the passive bus's) the converter's loss is priced too: a tighter bound
+    act = gb.dual_bound(load, p, converter=True)
+    assert act.fuel_kg > b.fuel_kg
+    m_act = {k: 100.0 * ((f + act.lam * e / lhv) / act.fuel_kg - 1.0) for k, (f, e) in flights.items()
+             if k != "passive"}
+    assert min(m_act.values()) > 0.0, m_act
     # the plan's schedule comes closest (3.1 % on this harsh load: 1-s steps of up to 1.5 kW)
     assert margins["genset-plan"] == min(margins.values()) and margins["genset-plan"] < 5.0, margins
 
