@@ -6,8 +6,9 @@ is said here, and nothing is rounded in the optimiser's favour but on the safe s
 
 **What is bounded.** Any flight of the 1-s load ``L_k`` (the plan's profile) through :class:`sitl.plant.Powertrain`,
 passive or active bus, any battery command, any governor set point, the engine running or stopped (``engine-off``),
-provided that (assumption A) the engine's speed stays in its band floor..rated while it runs (every policy's set
-point is inside it; flown and predicted, the 1-s mean speed stays ≥ 4600 rpm against the 4000-rpm floor). Its fuel
+provided that (assumption A) the engine's speed stays in a band while it runs: from half the governor's floor to
+the rated speed (every policy's set point is at or above the floor; the governor's own schedule lets the speed sag
+to ≈ 3500 rpm in M2's gusts, the genset plan to ≈ 4500 rpm; above rated only friction grows). Its fuel
 corrected at a price λ (fuel J per chemical J, :func:`companion.optimal.corrected_fuel_kg`) is ``F + λ ΔE_chem``.
 
 **The instant.** Brake power ``u = Tω ≤ T_max ω`` is what the generator takes plus what spins the engine up:
@@ -58,6 +59,7 @@ command) and by the plan's dispatch, not by the plant's physics.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import NamedTuple
 
@@ -277,16 +279,23 @@ def _maximise(f, lo: float, hi: float, tol: float):
 
 
 def dual_bound(load_w, params: HybridParams, dt_s: float = 1.0, n_cells: int = 161, n_p: int = 81, n_k: int = 321,
-               lam_range=(0.0, 15.0), lam_tol: float = 0.01, converter: bool = False) -> DualBound:
+               lam_range=(0.0, 15.0), lam_tol: float = 0.01, converter: bool = False,
+               floor_rpm: float | None = None) -> DualBound:
     """The dual bound (module docstring), kg: λ is the maximiser of the same bound with the speed state dropped
     (k ≡ 0: cheap, and the two differ by the flywheel's small term, so their maximisers nearly agree); the DP is then
     solved once at that λ, which is a valid bound at any λ (weak duality), short of the maximum by second order in
-    the maximisers' distance. ValueError on an empty load or a fixed-speed genset."""
+    the maximisers' distance. ``floor_rpm``: the band's floor of assumption A (default half the governor's). ValueError on an empty load or a fixed-speed genset."""
     load = np.asarray(load_w, float)
     if load.size == 0:
         raise ValueError("genset bound: empty load profile")
     if params.engine.speed_mode == "fixed":
         raise ValueError("genset bound: a fixed-speed genset has no speed band (use the static bound)")
+    if floor_rpm is None:
+        floor_rpm = 0.5 * params.engine.speed_floor_rpm
+    # assumption A's band for the bound only: from half the governor's floor (a sagging governor's 1-s mean speed
+    # stays far above it: ≥ 3500 rpm flown in M2's gusts), which costs the bound < 0.01 % (the enrichment knee's
+    # speed at cruise power is above the floor anyway)
+    params = dataclasses.replace(params, engine=dataclasses.replace(params.engine, speed_floor_rpm=floor_rpm))
     g = _grids(params, n_cells, n_p, n_k, dt_s)
     lhv = params.fuel.lhv_j_kg
     lam, g0 = _maximise(lambda x: dual_value(load, params, x, dt_s, n_cells, grids=g, flywheel=False,
