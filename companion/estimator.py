@@ -17,7 +17,12 @@ Noise, by the rules of :mod:`logtools.identify.common`: R = var(Δ²y)/6 per mea
 clipped at 4 σ of the present estimate, so an outlier barely moves it), floored at ``r_floor``; or fixed (``r_var`` given). Q per step: position ``r·1e-4`` (identify's rule) plus the
 position part of the unmodelled acceleration; velocity ``(σ_a dt)²`` with σ_a = ``accel_noise_m_s2``, the model's
 one-step velocity residual (drag applied in the heading frame by the plant, attitude lag, the vertical coupling);
-fuel ``(σ_ṁ dt)²``; battery energy ``(σ_P dt)²`` (the input's own noise).
+fuel ``(σ_ṁ dt)²``; battery energy ``(σ_P dt)²`` (the input's own noise). σ_a is matched to the vehicle: an
+airframe the model fits only roughly (ArduCopter's own, flown on the model identified from its log) makes the
+velocity innovations larger than P⁻ + R says, and a fixed σ_a would gate most of them; so the velocity rows' process
+variance grows by ``dt / r_window_s`` of that excess each step and falls back (never below ``accel_noise_m_s2``)
+when the innovations shrink (covariance matching; the fuel row's σ_ṁ likewise, for a fuel model that fits the
+engine only roughly; ``match_accel_noise=False`` keeps both fixed).
 
 Robustness: a non-finite or missing measurement group is left out of the update (all missing: predict only); a
 non-finite input is replaced by the last good one. Each group's innovation is gated by its Mahalanobis distance
@@ -144,7 +149,10 @@ class OnlineEstimator:
     dt_s : nominal period, s (a step may pass its own ``dt_s``, e.g. the telemetry time difference).
     r_var : (5,) fixed measurement variances [x, y, vx, vy, m_f] (SI); None: the running Δ² rule, starting from
         ``DEFAULT_R_VAR`` (or ``r_var0``).
-    accel_noise_m_s2 : σ of the model's unmodelled horizontal acceleration (process noise of the velocity rows).
+    accel_noise_m_s2 : σ of the model's unmodelled horizontal acceleration (process noise of the velocity rows): the
+        floor of the matched σ (``match_accel_noise``).
+    match_accel_noise : raise σ_a (and σ_ṁ) while the velocity (fuel) innovations are larger than the filter
+        predicts (module docstring); False: both fixed at ``accel_noise_m_s2`` and ``fuel_rate_noise_kg_s``.
     fuel_rate_noise_kg_s, batt_power_noise_w : σ of the fuel row's and the battery-power input's errors.
     wind_ned_m_s : mean wind the model's drag sees (default: the params' mean wind).
     gate : chi-square probability of the innovation gate (0.999); None disables gating.
@@ -158,7 +166,7 @@ class OnlineEstimator:
                  r_var=None, r_var0=DEFAULT_R_VAR, r_floor=DEFAULT_R_FLOOR, r_window_s: float = 20.0,
                  accel_noise_m_s2: float = 0.3, fuel_rate_noise_kg_s: float = 1e-4, batt_power_noise_w: float = 5.0,
                  wind_ned_m_s=None, gate: float | None = 0.999, max_gated: int = 10,
-                 power_is_period_mean: bool = True):
+                 power_is_period_mean: bool = True, match_accel_noise: bool = True):
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         self.params = params
@@ -170,8 +178,11 @@ class OnlineEstimator:
         self.fixed_r = None if r_var is None else np.asarray(r_var, float).copy()
         self.noise = _RunningNoise(r_var0 if r_var is None else r_var, r_floor,
                                    min(1.0, self.dt / max(r_window_s, self.dt)))
-        self.sigma_a = float(accel_noise_m_s2)
-        self.sigma_mdot = float(fuel_rate_noise_kg_s)
+        self.sigma_a0 = float(accel_noise_m_s2)
+        self.match_accel_noise = bool(match_accel_noise)
+        self._q_match = {"vel": 0.0, "fuel": 0.0}   # process variance added per nominal step, (m/s)², kg²
+        self._match_rate = min(1.0, self.dt / max(r_window_s, self.dt))
+        self.sigma_mdot0 = float(fuel_rate_noise_kg_s)
         self.sigma_pb = float(batt_power_noise_w)
         if gate is not None and gate != 0.999:
             raise ValueError("only the 99.9 % gate is tabulated (CHI2_999)")
@@ -221,6 +232,16 @@ class OnlineEstimator:
 
     def r_var(self) -> np.ndarray:
         return self.fixed_r if self.fixed_r is not None else self.noise.var()
+
+    @property
+    def sigma_a(self) -> float:
+        """σ of the unmodelled horizontal acceleration now, m/s²: the floor plus what the innovations asked for."""
+        return math.sqrt(self.sigma_a0 ** 2 + self._q_match["vel"] / (self.dt * self.dt))
+
+    @property
+    def sigma_mdot(self) -> float:
+        """σ of the fuel row's error now, kg/s: the floor plus what the fuel innovations asked for."""
+        return math.sqrt(self.sigma_mdot0 ** 2 + self._q_match["fuel"] / (self.dt * self.dt))
 
     def q_var(self, dt: float, r=None) -> np.ndarray:
         """Process noise variances per step of ``dt``."""
@@ -292,6 +313,8 @@ class OnlineEstimator:
                 if name != "fuel" or np.any(np.isfinite(zi)):
                     self.missing += 1          # (no fuel measurement at all this step is not an error)
                 continue
+            if name in self._q_match and self.match_accel_noise:
+                self._match(name, zi - self.x[ii[0]:ii[-1] + 1], r, ii)
             if self.gate is not None:
                 d2 = _mahalanobis2(zi - self.x[ii[0]:ii[-1] + 1], self.P, r, ii)
                 if not d2 <= CHI2_999[len(ii) - 1]:
@@ -316,6 +339,18 @@ class OnlineEstimator:
             H[np.arange(len(rows)), rows] = 1.0
             self.x, self.P = self._kf_update(self.x, self.P, z_all[rows], np.diag(r[rows]), H)
         return tuple(used), tuple(gated)
+
+    def _match(self, name: str, nu, r, ii) -> None:
+        """Covariance matching on a group's innovations (velocity or fuel, gated or not): the added process variance
+        moves by ``dt / r_window_s`` of the excess of ν² (at most the 1-dof 99.9 % gate's multiple of its variance)
+        over its predicted variance P⁻ + R (mean over the group's rows), never below zero; it settles where the
+        innovations are as large as the filter says."""
+        excess = 0.0
+        for j, i in enumerate(ii):
+            s_ii = self.P[i, i] + r[i]
+            # one gross outlier counts no more than the gate's edge (a glitch must not open the filter for long)
+            excess += (min(float(nu[j]) ** 2, CHI2_999[0] * s_ii) - s_ii) / len(ii)
+        self._q_match[name] = max(0.0, self._q_match[name] + self._match_rate * excess)
 
     def _learn_noise(self, pos, vel, fuel, used) -> None:
         if self.fixed_r is not None:

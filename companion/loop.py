@@ -42,8 +42,11 @@ State estimate
     are there to compare). Measured: in process on 300 s of M1 with lqr-aware the filtered velocity tracked as well
     as the raw one (0.8855 against 0.8860 m clean; 0.884 against 0.887 m with 0.5 m / 0.1 m/s of white noise), the
     filtered position worse (0.887 clean, 0.892 noisy: its lag is not white); on ArduCopter's own physics, whose
-    airframe the model fits only roughly, the estimator's gate rejected 83 % of the velocity updates and the law,
-    following the model's prediction instead, fell 4.3 m behind on M1 (4.93 m RMS against 0.78 m raw). The vertical
+    airframe our plant's model fits badly, the estimator (then on that model, with a fixed σ_a) gated 83 % of the
+    velocity updates and the law, following the model's prediction instead, fell 4.3 m behind on M1 (4.93 m RMS
+    against 0.78 m raw). With the estimator on the identified model and its noise matched to the innovations
+    (:mod:`companion.estimator`) nothing is gated there and the filtered velocity tracks as the raw one (0.77 m);
+    raw stays the default, the choice that needs no model. The vertical
     axis, the vehicle's own cascade (``--lateral vehicle``) and the tracking score stay on the raw telemetry (the
     truth the vehicle reports).
 

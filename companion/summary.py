@@ -19,7 +19,7 @@ LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), wall_s / setup_s / loop_wall
 seconds flown per wall second of the loop, set-up excluded), policy, lateral, mission, seed, run, exit_code, reason,
 lockstep, duration_s, flown_s, steps, link_counters (stale/duplicate packets dropped, ...), estimator_outliers
 (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step time), estimator (its
-other counters), lateral_state, lateral_design_model ("identified" / "plant", None without a lateral law),
+other counters, and the process noise its innovations matched at the end), lateral_state, lateral_design_model ("identified" / "plant", None without a lateral law),
 lateral_design_source, dispatch_plan_load ("plant" / "identified": what the dispatch's load forecast came from),
 mission_source, mission_duration_s, setpoints_sent and battery_setpoints_sent, vehicle_clock_ratio (vehicle seconds
 per wall second the loop was paced by: a SITL's speed-up, 1 in real time), battery_transport / engine_transport (how
@@ -144,7 +144,8 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                estimator_step_ms_p99=est.step_ms_percentile(99.0), lateral_state=cfg.lateral_state,
                estimator=dict(steps=est.steps, missing=est.missing,
                               predict_only=est.predict_only, gate_resets=est.gate_resets,
-                              bad_inputs=est.bad_inputs, outliers_by_group=dict(est.outliers_by_group)),
+                              bad_inputs=est.bad_inputs, outliers_by_group=dict(est.outliers_by_group),
+                              accel_noise_m_s2=est.sigma_a, fuel_rate_noise_kg_s=est.sigma_mdot),
                lateral_design_model=(("identified" if cfg.design_params is not None else "plant")
                                      if lateral_law_flown else None),
                lateral_design_source=cfg.design_source,

@@ -10,6 +10,7 @@ A step takes ~0.1 ms (median).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -185,3 +186,24 @@ def test_payload_release_moves_the_model_mass():
     assert est.model.dry_mass_kg == pytest.approx(m0 - 3.0)
     with pytest.raises(ValueError):
         OnlineEstimator(p, 0.0)
+
+
+def test_a_model_that_fits_roughly_is_matched_not_gated(flight):
+    # the estimator's drag three times the plant's (an airframe the model fits roughly, as ArduCopter's own is fitted
+    # by the identified blend): with σ_a fixed the gate rejects half the velocities and the estimate, the model's
+    # prediction, is worse than the noisy measurement (measured 469 of 900 gated, 0.54 m/s RMS against the
+    # measurement's 0.10); with the innovations matched σ_a grows to ~1.4 m/s² and the estimate beats the
+    # measurement again (4 gated, 0.09 m/s). Bounds with room for the seeded noise.
+    p, rows = flight
+    a = p.airframe
+    wrong = dataclasses.replace(p, airframe=dataclasses.replace(
+        a, drag_b_x_n_s_m=3 * a.drag_b_x_n_s_m, drag_b_y_n_s_m=3 * a.drag_b_y_n_s_m,
+        drag_cda_x_m2=3 * a.drag_cda_x_m2, drag_cda_y_m2=3 * a.drag_cda_y_m2))
+    fixed = _run(wrong, rows, match_accel_noise=False)
+    matched = _run(wrong, rows)
+    n = len(rows)
+    assert fixed["est"].outliers_by_group["vel"] > 0.3 * n and _rms(fixed["ev"]) > 2.0 * _rms(fixed["rv"])
+    assert matched["est"].outliers_by_group["vel"] < 0.02 * n and _rms(matched["ev"]) < _rms(matched["rv"])
+    assert 0.6 < matched["est"].sigma_a < 3.0                 # m/s², up from the 0.3 floor
+    # on the right model the matching leaves σ_a near its floor (measured 0.344 with the test's noise)
+    assert _run(p, rows)["est"].sigma_a < 0.45
