@@ -52,10 +52,11 @@ price whose plan arrives in time, by bisection: the plan's duration is monotone 
 duration constraint, exact up to the duality gap of the grid, which shows as a plan that arrives a little early).
 
 **The bound.** A lower bound on the fuel of any flight over the same decisions, by a second method: a finer speed
-DP (0.05 m/s) on the same leg model, then on its 1-s load profile the LP with (a) the lower envelope of the engine's
-fuel over every speed the genset can run at (fixed: rated only; variable: floor..rated), as the supporting lines of
-its convex hull, on or below it everywhere (:func:`companion.genset_plan.lower_envelope_pwl`), (b) a lossless battery
-(converter and cell efficiency 1).
+DP (0.05 m/s) on the same leg model (its flight counted over the plan's own time window, :func:`same_window`),
+then on its 1-s load profile the LP with (a) the lower envelope of the engine's fuel over every speed the genset can
+run at (fixed: rated only; variable: floor..rated), as the supporting lines of its convex hull, on or below it
+everywhere (:func:`companion.genset_plan.lower_envelope_pwl`), (b) a lossless battery (converter and cell
+efficiency 1).
 Why it bounds the governor's transients: at every instant the plant burns ``engine_fuel_power_w(T, ω)``, which is
 ≥ the envelope at the shaft power Tω whatever the speed the governor is at; the shaft energy exceeds the electrical
 one by the generator's losses (in the envelope) plus the engine's kinetic energy change (≤ ½Jω_n² ≈ 1 kJ); the
