@@ -234,16 +234,23 @@ def evaluate_group(mission_name: str, seed: int, policies: tuple[str, ...], para
         if name in flights:
             continue
         if name == "optimal":
-            # the clairvoyant LP optimum executed two ways, the better one kept: its generator-power plan (the engine
-            # sees the planned power, the battery takes the rest) and its co-state through the Hamiltonian each
-            # period (PMP: the sub-second load is dispatched too). Which one wins depends on the genset: a
-            # variable-speed engine prefers the smooth plan, a fixed-speed one the co-state.
+            # the clairvoyant LP optimum executed two ways (three on a variable-speed genset), the best one kept: its
+            # generator-power plan (the engine sees the planned power, the battery takes the rest) and its co-state
+            # through the Hamiltonian each period (PMP: the sub-second load is dispatched too). Which one wins
+            # depends on the genset: a variable-speed engine prefers the smooth plan, a fixed-speed one the co-state.
             a = fly(mission, params, dp.Planned(lp.generator_power_w, lp.soc, PLAN_DT_S, "optimal"), soc0, forecast)
             b = fly(mission, params, dp.PlannedCostate(lp.costate, lp.soc, PLAN_DT_S, "optimal"), soc0, forecast)
-            ca, cb = (opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, params, lam, lam_surplus)
-                      for f in (a, b))
-            flights[name] = a if ca <= cb else b
-            executions[name] = "plan" if ca <= cb else "costate"
+            runs = {"plan": a, "costate": b}
+            if params.engine.speed_mode == "variable":
+                # on a variable-speed genset also the LP's plan with the engine-speed set points that spare the
+                # governor's transients (companion.genset_plan, made on the same clairvoyant load)
+                runs["genset-plan"] = fly(mission, params, dp.make_policy("genset-plan"), soc0, clair,
+                                          label="optimal")
+            cost = {k: opt.corrected_fuel_kg(f.fuel_used_kg, f.soc_start, f.soc_end, params, lam, lam_surplus)
+                    for k, f in runs.items()}
+            best = min(cost, key=cost.get)
+            flights[name] = runs[best]
+            executions[name] = best
         elif name == "optimal-engine-off":
             try:
                 r = opt.optimal_dispatch_dp_onoff(clair, PLAN_DT_S, params, soc0)
