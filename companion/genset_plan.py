@@ -31,7 +31,7 @@ not see.
 --missions Mk --params variable_speed --plan plan.json --policies ...,genset-plan``): flown by ``genset-plan``
 against this prediction, M1 127.0 / 126.1 mL (+0.7 %), M3 +1.2 %, M5 +0.5 %; in M2's gusts +4.8 % (a gust's 0.1-s
 load step reaches the engine before the battery's next command, and its enrichment is not in the 1-s load), on M4
-+3.2 % (the planned speed alternates 13.4 / 14.5 m/s second by second after the drop: ±500 W load swings). Every
++0.3 % (it was +3.2 % while the speed DP let the planned speed alternate second by second after the drop). Every
 other policy flown on the same planned flights burns more on M1, M2, M3 and M5 (M2: 151.2 mL at best, against
 144.2). The plan's gap to the bound is 1.9-3.2 % (static prediction: 0.4-0.7 %): the bound charges neither the
 reserve's friction nor the governor's transients on the planned load, which no schedule tried here avoids (a sweep's

@@ -57,11 +57,13 @@ then on its 1-s load profile the LP with (a) the lower envelope of the engine's 
 run at (fixed: rated only; variable: floor..rated), as the supporting lines of its convex hull, on or below it
 everywhere (:func:`companion.genset_plan.lower_envelope_pwl`), (b) a lossless battery (converter and cell
 efficiency 1).
-Why it bounds the governor's transients: at every instant the plant burns ``engine_fuel_power_w(T, ω)``, which is
-≥ the envelope at the shaft power Tω whatever the speed the governor is at; the shaft energy exceeds the electrical
-one by the generator's losses (in the envelope) plus the engine's kinetic energy change (≤ ½Jω_n² ≈ 1 kJ); the
-envelope is convex, so the 1-s means the LP plans on understate the fuel (Jensen); the lossless battery makes every
-dispatch cheaper than the plant's. What it is not: a bound over load models other than this one (it is the same
+Why it bounds: at a steady speed the plant burns ``engine_fuel_power_w(T, ω)`` ≥ the envelope at the shaft power
+Tω; the envelope is convex, so the 1-s means the LP plans on understate the fuel (Jensen); the lossless battery makes
+every dispatch cheaper than the plant's. In a transient a decelerating engine lends the generator kinetic energy and
+burns less enrichment than at steady torque, which that argument does not cover on a variable-speed genset:
+:mod:`companion.genset_bound` proves a bound with the transients (a DP over time × engine speed on the Lagrangian
+dual of the end SOC, plan.json ``bound.dp_*``); it lands 0.1-0.2 % below this one (the flywheel is worth ≈ 0.2 %:
+the engine crosses its speed band in ≈ 0.3 s at full throttle). What it is not: a bound over load models other than this one (it is the same
 load model as the planner's: the load of the cascade flying the fine DP's reference, so a bound for flights of this
 cascade, with the turbulence as its expectation, which one gusty flight can land below), nor jointly over
 speed and dispatch (the speeds are the fine DP's). The gap = planner's predicted fuel over the bound − 1; on a

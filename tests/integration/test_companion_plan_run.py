@@ -94,7 +94,8 @@ def test_plan_flown_through_arducopter_on_our_plant(tmp_path, procs, firmware_cl
     assert rc == 0, (s.get("reason"), comp.stderr[-2000:], sitl.stderr[-2000:])
     assert s["reason"] == "mission complete" and s["mission_source"] == "plan"
     assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
-    assert s["tracking_rms_m"] <= 2.0, s["tracking_rms_m"]                    # measured 1.41 m (16 m/s legs)
+    # measured 0.22 m (1.41 m before the law sent ArduCopter motion instead of force per unit mass)
+    assert s["tracking_rms_m"] <= 2.0, s["tracking_rms_m"]
     sitl.p.send_signal(2)
     assert sitl.wait(60) == 130
     print(json.dumps({"arducopter_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
