@@ -181,6 +181,15 @@ class Prediction(NamedTuple):
     enrichment_kg: float         # the fuel the full-load enrichment added
 
 
+def _period(plan: GensetPlan, load, centres, i: int, seen_w: float, soc: float, params: HybridParams, subs: int,
+            h: float):
+    """Control period ``i`` of a replayed flight: its time, the commands :func:`replay_command` gives from the last
+    period's mean load and the SOC, and the planned load at its sub-steps (interpolated between step centres)."""
+    t = i * CONTROL_DT_S
+    batt, gov = replay_command(plan, t, seen_w, soc, params)
+    return t, batt, gov, np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
+
+
 def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> Prediction:
     """The plan flown by :class:`sitl.plant.Powertrain` on the planned load (the step means interpolated between
     step centres at every 0.01-s sub-step: a flown load has no steps),
@@ -202,11 +211,9 @@ def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> Pred
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t = (k * per + j) * CONTROL_DT_S
-            batt, gov = replay_command(plan, t, seen, trn.soc, params)
+            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h)
             co = trn.substeps(batt, "run", gov, h)
             next(co)
-            fine = np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
             for i in range(subs):
                 co.send(float(fine[i]))
                 tf = trn.gov.torque_nm / ep.wot_torque_nm
@@ -258,9 +265,7 @@ def fuel_terms(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> F
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t = (k * per + j) * CONTROL_DT_S
-            batt, gov = replay_command(plan, t, seen, trn.soc, params)
-            fine = np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
+            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h)
             acc = 0.0
             for i in range(subs):
                 w = trn.omega
