@@ -115,6 +115,12 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     assert s2["reason"] == "mission complete" and s2["flown_s"] >= s2["mission_duration_s"] - 1.0
     assert s2["lateral"] == "lqr-aware" and s2["lateral_design_model"] == "identified"
     assert s2["tracking_rms_m"] <= TRACKING_IDENTIFIED_M, s2["tracking_rms_m"]
+    # no lag or lead along the travel: sent as force per unit mass the cruise drag feed-forward put the vehicle 2.1 m
+    # ahead on average; as motion measured -0.23 m (1 m: four times that, well inside the old error)
+    assert abs(s2["tracking_along_mean_m"]) < 1.0, s2["tracking_along_mean_m"]
+    # the estimator on the identified model, its noise matched: ArduCopter's velocities are not gated (measured 0 of
+    # ~6000 steps; 4995 on our plant's model with a fixed noise)
+    assert s2["estimator"]["outliers_by_group"]["vel"] < 0.05 * s2["steps"], s2["estimator"]
     # designed on the model identified from ArduCopter's log, the law tracks better than on our plant's model
     assert s2["tracking_rms_m"] < s1["tracking_rms_m"], (s1["tracking_rms_m"], s2["tracking_rms_m"])
     assert s2["battery_echo_count"] > 100                          # the script answered all flight long
@@ -132,6 +138,7 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     print(json.dumps({"plant_design_tracking_m": s1["tracking_rms_m"], "plant_design_flown_s": s1["flown_s"],
                       "failsafe_after_kill_s": round(failed_after_s, 2), "b_x": model["params"]["b_x"]["value"],
                       "b_y": model["params"]["b_y"]["value"], "identified_design_tracking_m": s2["tracking_rms_m"],
+                      "along_mean_m": s2["tracking_along_mean_m"], "estimator": s2["estimator"],
                       "loop_overruns": s2["loop_overruns"], "clock_ratio": s2["vehicle_clock_ratio"],
                       "echo_count": s2["battery_echo_count"], "servo_active_frac": round(active.size / pwm.size, 3),
                       "wall_s": s2["wall_s"]}))                     # the figures of the issue note (pytest -s)
