@@ -59,9 +59,9 @@ does not answer is a failsafe (exit 3, a short summary).
 
 Identified design model (``RunConfig.design_params``): the lateral laws are designed on it (their ``reset``), the
 estimator runs on it (its force from attitude with the model's mass: the identified drag is per that mass; over
-ArduCopter's own airframe this took the velocity outliers from 4995 to 2061 of 6000 steps on M1), and with
-``plan_load="identified"`` the dispatch's mission-plan load forecast comes from its load model, while the limits, the
-policy's own physics and the accounting stay on ``RunConfig.params``; the summary's
+ArduCopter's own airframe, with its noise matched, the velocity outliers went from 4995 of 6000 steps on M1 to 0),
+and with ``plan_load="identified"`` the dispatch's mission-plan load forecast comes from its load model, while the
+limits, the policy's own physics and the accounting stay on ``RunConfig.params``; the summary's
 ``lateral_design_model`` ("identified" / "plant", None without a lateral law) and ``dispatch_plan_load`` say which.
 
 Failsafes (exit code 3): no new LOCAL_POSITION_NED for ``stale_periods`` periods (lockstep: ``lockstep_wait_s`` of
@@ -449,9 +449,7 @@ class _Flight:
 
     def _mass_kg(self) -> float:
         p = self.params
-        fuel_kg = max(p.fuel.tank_l - self.link.tel.fuel_used_l, 0.0) * p.fuel.density_kg_l
-        payload = 0.0 if self.released else p.airframe.payload_kg
-        return p.airframe.dry_mass_kg + payload + fuel_kg
+        return self._model_dry_mass_kg() + max(p.fuel.tank_l - self.link.tel.fuel_used_l, 0.0) * p.fuel.density_kg_l
 
     def _observation(self, t: float) -> dp.Observation:
         tel, p = self.link.tel, self.params

@@ -94,7 +94,7 @@ from sitl.model.tracking import follow_reference
 from sitl.model.wind import dryden_scales
 
 __all__ = ["PlanLimits", "PlanError", "Leg", "legs_of", "SpeedPlan", "plan_speeds", "predict_profile",
-           "Profile", "genset_schedule", "lower_fuel_pwl", "plan", "Plan", "planned_mission", "plan_to_dict",
+           "Profile", "genset_schedule", "plan", "Plan", "planned_mission", "plan_to_dict",
            "plan_from_dict", "nominal_mission", "PLAN_FORMAT", "gust_margin_m_s", "mean_wind_from_log",
            "gust_points_ned", "waypoint_sources", "tracked_motion", "reference_speed_limit_m_s",
            "turbulence_fuel_sd_kg", "same_window"]
@@ -767,25 +767,6 @@ def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict
 
 
 # ------------------------------------------------------------------------------------------------ the bound
-def lower_fuel_pwl(params: HybridParams, n_segments: int = 8, n_points: int = 401, n_speeds: int = 121):
-    """A convex piecewise-linear curve on or below the engine's fuel power at every speed it can run at, W per W of
-    generator electrical power (the filling form of :func:`companion.optimal.fuel_map_pwl`): the lower envelope
-    over speed of :func:`sitl.model.powertrain.engine_fuel_power_w` at the shaft power the generator needs, its
-    lower convex hull, 8 secants shifted down by their largest excess over the hull."""
-    p_max = params.generator.rated_power_w
-    try:
-        xs, hull = gsp.envelope_samples(params, n_points, n_speeds)
-    except ValueError as exc:
-        raise PlanError(str(exc)) from None
-    bps = np.linspace(0.0, p_max, n_segments + 1)
-    fb = np.interp(bps, xs, hull)
-    slopes = np.diff(fb) / np.diff(bps)
-    intercepts = fb[:-1] - slopes * bps[:-1]
-    pwl = (bps, slopes, intercepts)
-    excess = float(np.max(opt.pwl_fuel_power_w(xs, pwl) - hull))
-    return bps, slopes, intercepts - max(excess, 0.0)
-
-
 def bound_fuel_kg(profile: Profile, params: HybridParams, soc0: float) -> float:
     """The LP on ``profile`` with :func:`companion.genset_plan.lower_envelope_pwl` (the envelope's supporting lines)
     and a lossless battery: below the fuel of any dispatch and governor on that load (module docstring), kg."""

@@ -185,9 +185,11 @@ class GensetPlanned(DispatchPolicy):
     def __init__(self, plan: "gs.GensetPlan | None" = None, rule: "gs.ScheduleRule | None" = None):
         self.given = plan
         self.rule = gs.ScheduleRule() if rule is None else rule
+        self._last = None
 
     def reset(self, params, soc0, forecast_w=None, forecast_dt_s=1.0, duration_s=None):
         super().reset(params, soc0, forecast_w, forecast_dt_s, duration_s)
+        self._last = None
         if self.given is not None:
             self.plan = self.given
             return
@@ -199,8 +201,16 @@ class GensetPlanned(DispatchPolicy):
         cap = params.generator.rated_power_w + self.bat.pd_max_bus_w - 1.0
         self.plan = gs.genset_plan(np.clip(f, 0.0, cap), params, soc0, forecast_dt_s, self.rule)
 
+    def _command(self, obs):
+        """The period's (battery setpoint, governor rpm), computed once: the loop asks for the engine command and
+        the dispatch of the same observation."""
+        key = (obs.t_s, obs.load_w, obs.soc)
+        if self._last is None or self._last[0] != key:
+            self._last = (key, gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params))
+        return self._last[1]
+
     def engine_command(self, obs):
-        return "run", gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params)[1]
+        return "run", self._command(obs)[1]
 
     def dispatch(self, obs):
-        return gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params)[0]
+        return self._command(obs)[0]
