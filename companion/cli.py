@@ -351,6 +351,8 @@ def plan_cmd(args) -> int:
                 f"{nom['path_time_s']:.0f} s, planned {1e3 * pla['fuel_corrected_l']:.1f} mL in "
                 f"{pla['path_time_s']:.0f} s ({100.0 * (1.0 - pla['fuel_corrected_l'] / nom['fuel_gen_only_l']):.1f} "
                 f"% saved)")
+        if pla.get("fuel_seed_corrected_l") is not None:      # turbulence: this wind seed's own gusts replayed
+            line += f"; in seed {mission.seed}'s gusts {1e3 * pla['fuel_seed_corrected_l']:.1f} mL"
         if b:
             line += f", bound {1e3 * b['fuel_l']:.1f} mL (gap {b['gap_pct']:.2f} %)"
             if b.get("dp_fuel_l") is not None:     # variable speed: the bound with the governor's transients too

@@ -182,21 +182,27 @@ class Prediction(NamedTuple):
 
 
 def _period(plan: GensetPlan, load, centres, i: int, seen_w: float, soc: float, params: HybridParams, subs: int,
-            h: float):
+            h: float, flown=None):
     """Control period ``i`` of a replayed flight: its time, the commands :func:`replay_command` gives from the last
-    period's mean load and the SOC, and the planned load at its sub-steps (interpolated between step centres)."""
+    period's mean load and the SOC, and the load at its sub-steps: the planned one interpolated between step
+    centres, or ``flown``'s (one value per sub-step; its last value held past its end)."""
     t = i * CONTROL_DT_S
     batt, gov = replay_command(plan, t, seen_w, soc, params)
+    if flown is not None:
+        j = min(i * subs, flown.size - subs)
+        return t, batt, gov, flown[j:j + subs]
     return t, batt, gov, np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
 
 
-def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> Prediction:
+def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w=None) -> Prediction:
     """The plan flown by :class:`sitl.plant.Powertrain` on the planned load (the step means interpolated between
     step centres at every 0.01-s sub-step: a flown load has no steps),
     the commands of :func:`replay_command` every 0.1 s (from the last period's mean load and the SOC, as a policy
-    sees them), the engine started at idle as the plant does."""
+    sees them), the engine started at idle as the plant does. ``flown_w``: the load per 0.01-s sub-step instead
+    (:func:`companion.planner.gust_replay_load`: what the load does inside the plan's second)."""
     from sitl.plant import Powertrain
     load = np.asarray(load_w, float)
+    flown = None if flown_w is None else np.asarray(flown_w, float)
     ep = params.engine
     trn = Powertrain(params, soc0)
     per = int(round(plan.dt_s / CONTROL_DT_S))
@@ -211,7 +217,7 @@ def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> Pred
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h)
+            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
             co = trn.substeps(batt, "run", gov, h)
             next(co)
             for i in range(subs):

@@ -26,11 +26,13 @@ __all__ = ["flown_corrected_l", "must_show_rows", "pareto_rows", "table_cmd"]
 
 
 def flown_corrected_l(mission: ms.Mission, params: HybridParams, soc0: float = 0.8,
-                      policy: str = "passive") -> tuple[float, float]:
+                      policy: str = "passive", forecast: bool = False) -> tuple[float, float]:
     """(SOC-corrected fuel L, tracking RMS m) of ``mission`` flown in-process with a dispatch policy (default the
     passive battery: the bus with no EMS; on a variable-speed genset its buffer lets the governor follow the schedule,
-    where generator-only must keep a torque reserve)."""
-    f = ev.fly(mission, params, dp.make_policy(policy), soc0)
+    where generator-only must keep a torque reserve). ``forecast``: give the policy the mission-plan load forecast
+    (:func:`companion.evaluate.forecast_load`, as ``companion evaluate`` does; ``genset-plan`` needs it)."""
+    fc = ev.forecast_load(mission, params, soc0) if forecast else None
+    f = ev.fly(mission, params, dp.make_policy(policy), soc0, fc)
     try:
         lam, lam_s = opt.end_energy_prices(f.trace["load_w"], 1.0, params, soc0)
     except ValueError:
@@ -60,6 +62,7 @@ def must_show_rows(params: HybridParams, missions=("M1", "M2", "M3", "M4", "M5")
                              free_l=free_l, free_s=ms.path_time_s(free.planned),
                              free_pred_l=free.predicted_planned["fuel_corrected_l"],
                              free_pred_sd_l=free.predicted_planned["fuel_turbulence_sd_l"],
+                             free_seed_pred_l=free.predicted_planned.get("fuel_seed_corrected_l", float("nan")),
                              bound_l=free.bound["fuel_l"], gap_pct=free.bound["gap_pct"],
                              same_l=same_l, same_s=ms.path_time_s(same.planned) if same else nan,
                              same_pred_l=same.predicted_planned["fuel_corrected_l"] if same else nan,
@@ -74,18 +77,22 @@ def must_show_rows(params: HybridParams, missions=("M1", "M2", "M3", "M4", "M5")
 def must_show_markdown(rows, title: str) -> str:
     out = [f"**{title}**", "",
            "| mission | seed | nominal mL / s | time free: flown mL / s, saved % | "
-           "predicted mL ± turbulence sd (flown − predicted %) | "
+           "predicted mL ± turbulence sd (flown − predicted %) | this seed's gusts: predicted mL (flown − it %) | "
            "bound mL, gap % | same arrival: flown mL / s, saved % | genset part % | tracking RMS m nom/free/same |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         sv_f = 100.0 * (1.0 - r["free_l"] / r["nominal_l"])
         sv_s = 100.0 * (1.0 - r["same_l"] / r["nominal_l"])
         err = 100.0 * (r["free_l"] / r["free_pred_l"] - 1.0)
         same = (f"{1e3 * r['same_l']:.1f} / {r['same_s']:.0f}, {sv_s:.1f}" if math.isfinite(r["same_l"])
                 else "impossible within the limits")
+        seed = r.get("free_seed_pred_l", float("nan"))
+        seed = (f"{1e3 * seed:.1f} ({100.0 * (r['free_l'] / seed - 1.0):+.2f})" if math.isfinite(seed)
+                else "calm: as predicted")
         out.append(f"| {r['mission']} | {r['seed']} | {1e3 * r['nominal_l']:.1f} / {r['nominal_s']:.0f} | "
                    f"{1e3 * r['free_l']:.1f} / {r['free_s']:.0f}, {sv_f:.1f} | {1e3 * r['free_pred_l']:.1f} ± "
-                   f"{1e3 * r['free_pred_sd_l']:.1f} ({err:+.2f}) | {1e3 * r['bound_l']:.1f}, {r['gap_pct']:.2f} | "
+                   f"{1e3 * r['free_pred_sd_l']:.1f} ({err:+.2f}) | {seed} | "
+                   f"{1e3 * r['bound_l']:.1f}, {r['gap_pct']:.2f} | "
                    f"{same} | {r['genset_pct']:.3f} | "
                    + " / ".join(f"{x:.1f}" for x in r["rms"]) + " |")
     m2 = [r for r in rows if r["mission"] == "M2"]
@@ -93,9 +100,11 @@ def must_show_markdown(rows, title: str) -> str:
         f = np.array([100.0 * (1.0 - r["free_l"] / r["nominal_l"]) for r in m2])
         s = np.array([100.0 * (1.0 - r["same_l"] / r["nominal_l"]) for r in m2])
         e = np.array([100.0 * (r["free_l"] / r["free_pred_l"] - 1.0) for r in m2])
+        g = np.array([100.0 * (r["free_l"] / r["free_seed_pred_l"] - 1.0) for r in m2])
         out += ["", f"M2 over {len(m2)} seeds: saved {f.mean():.1f} ± {f.std(ddof=1):.1f} % time free, "
                     f"{s.mean():.1f} ± {s.std(ddof=1):.1f} % at the same arrival; flown − predicted "
-                    f"{e.mean():+.2f} ± {e.std(ddof=1):.2f} % (each flight one draw of the turbulence)."]
+                    f"{e.mean():+.2f} ± {e.std(ddof=1):.2f} % (each flight one draw of the turbulence), "
+                    f"flown − predicted in the seed's own gusts {g.min():+.2f} to {g.max():+.2f} %."]
     return "\n".join(out) + "\n"
 
 

@@ -91,19 +91,20 @@ from sitl.model.constants import GRAVITY_M_S2
 from sitl.model.params import HybridParams
 from sitl.model.rotor import load_power_w
 from sitl.model.tracking import follow_reference
-from sitl.model.wind import dryden_scales
+from sitl.model.wind import DrydenWind, dryden_scales
 
 __all__ = ["PlanLimits", "PlanError", "Leg", "legs_of", "SpeedPlan", "plan_speeds", "predict_profile",
            "Profile", "genset_schedule", "plan", "Plan", "planned_mission", "plan_to_dict",
            "plan_from_dict", "nominal_mission", "PLAN_FORMAT", "gust_margin_m_s", "mean_wind_from_log",
            "gust_points_ned", "waypoint_sources", "tracked_motion", "reference_speed_limit_m_s",
-           "turbulence_fuel_sd_kg", "same_window"]
+           "turbulence_fuel_sd_kg", "same_window", "gust_replay_load"]
 
 PLAN_FORMAT = "hybrid-uav-plan/1"
 PROFILE_DT_S = 1.0
 FINE_DT_S = 0.1
 TRACK_SUBSTEP_S = 0.05      # the tracked motion's integration step; at the plant's 0.01 s the predicted fuel
                             # moves 0.02 % on M1 and M3, 0.12 % on M5, and M3's profile costs 0.5 s more
+REPLAY_SUBSTEP_S = 0.01     # gust_replay_load's: the plant's own (sitl.plant.Plant.internal_dt_s)
 END_HOVER_S = 10.0          # as sitl.model.missions: the flight ends 10 s after its last waypoint
 L_H_PER_KG_S = 3600.0
 
@@ -626,6 +627,62 @@ def tracked_motion(mission: ms.Mission, params: HybridParams, dt_s: float = FINE
     return vel, acc, yaws, np.array(refs).reshape(n, 3)
 
 
+class _Burn:
+    """:func:`sitl.model.tracking.substeps`' power sink for :func:`gust_replay_load`: keeps each sub-step's rotor
+    load and returns the mass for the next, less the fuel of the generator following the load on the steady map."""
+
+    __slots__ = ("mass_kg", "xs", "fs", "k", "loads", "i")
+
+    def __init__(self, m0: float, xs, fs, k_kg_per_j: float, n: int):
+        self.mass_kg, self.xs, self.fs, self.k = m0, xs, fs, k_kg_per_j
+        self.loads = np.zeros(n)
+        self.i = 0
+
+    def send(self, w: float) -> float:
+        self.loads[self.i] = w
+        self.i += 1
+        self.mass_kg -= float(np.interp(w, self.xs, self.fs)) * self.k
+        return self.mass_kg
+
+
+def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float = REPLAY_SUBSTEP_S) -> np.ndarray:
+    """The load of this mission's flight in the gusts the plant will draw for its wind seed, W per sub-step of
+    ``substep_s``: the cascade flies the reference (as :func:`tracked_motion`) through
+    :class:`sitl.model.wind.DrydenWind` seeded with ``mission.seed`` and stepped once per 0.1-s period as
+    :meth:`sitl.plant.Plant.step` steps it (so the draws, the airspeed and altitude they are scaled with, and the
+    vehicle's response to them are the flight's), the load each sub-step's rotor power
+    (:func:`sitl.model.tracking.substeps`, the plant's step), the mass falling with the fuel and the payload drop.
+    Not a forecast: no user knows the gusts ahead. It is the check that the plan's model is the plant's once the
+    weather is known: what is left between it and the flight is the model's error, not the draw
+    (:func:`predict_profile` gives the expectation over draws that the plan optimises)."""
+    ap = params.airframe
+    auto = Autopilot()
+    speed = reference_speed_limit_m_s(mission)
+    state = _Kinematic(np.zeros(3), np.zeros(3))
+    yaw = [0.0]
+    n = int(round(mission.duration_s / FINE_DT_S))
+    subs = max(1, int(math.ceil(FINE_DT_S / substep_s - 1e-9)))
+    xs, fs = _fuel_table(params, 2.0 * params.generator.rated_power_w)
+    burn = _Burn(ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l, xs, fs,
+                 FINE_DT_S / subs / params.fuel.lhv_j_kg, n * subs)
+    release = ms.payload_release_time_s(mission)
+    drop = [release is not None]
+
+    def control(t, pos, vel):
+        if drop[0] and t >= release:
+            burn.mass_kg -= ap.payload_kg if mission.payload_drop is None else float(mission.payload_drop[1])
+            drop[0] = False
+        pos_ref, vel_ref = ms.reference(mission, t)
+        state.pos_ned_m, state.vel_ned_m_s = pos, vel
+        acc = auto.position_control(state, pos_ref, vel_ff_m_s=vel_ref, dt_s=FINE_DT_S, speed_xy_m_s=speed)
+        if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
+            yaw[0] = math.atan2(vel_ref[1], vel_ref[0])
+        return acc, yaw[0]
+    wind = DrydenWind(mission.wind, np.random.default_rng(mission.seed))
+    follow_reference(control, n, FINE_DT_S, ap, burn.mass_kg, substep_s=FINE_DT_S / subs, wind=wind, power=burn)
+    return burn.loads
+
+
 @dataclass
 class _Kinematic:
     pos_ned_m: np.ndarray
@@ -736,7 +793,7 @@ def turbulence_fuel_sd_kg(sens_kg_per_m_s, airspeed_m_s, mission: ms.Mission, dt
 
 
 # ---------------------------------------------------------------------------------------- genset schedule
-def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict:
+def genset_schedule(profile: Profile, params: HybridParams, soc0: float, flown_w=None) -> dict:
     """On the 1-s load: the clairvoyant LP's generator and battery power and SOC (charge sustaining), and the
     engine speed and torque: the governor's own schedule for that generator power on a fixed-speed genset, the
     planned set points of :mod:`companion.genset_plan` on a variable-speed one, whose fuel is then also predicted
@@ -763,6 +820,9 @@ def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict
     if lp.rpm is not None:
         pred = gsp.predict(profile.load_w, lp, params, soc0)
         out.update(fuel_dynamic_corrected_kg=pred.fuel_corrected_kg, enrichment_kg=pred.enrichment_kg)
+        if flown_w is not None:
+            seed = gsp.predict(profile.load_w, lp, params, soc0, flown_w)
+            out.update(fuel_seed_dynamic_corrected_kg=seed.fuel_corrected_kg)
     return out
 
 
@@ -801,16 +861,28 @@ def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
                load_energy_wh=float(np.sum(prof.load_w) * PROFILE_DT_S / 3600.0))
     sched = None
     if schedule:
-        sched = genset_schedule(prof, params, soc0)
+        rho = params.fuel.density_kg_l
+        flown = None
+        if mission.wind.w20_kt > 0.0:
+            # this wind seed's own gusts (gust_replay_load): the model's check once the weather is known
+            flown = gust_replay_load(mission, params)
+            xs, fs = _fuel_table(params, 2.0 * params.generator.rated_power_w)
+            seed_gen_kg = float(np.interp(flown, xs, fs).sum()) * REPLAY_SUBSTEP_S / params.fuel.lhv_j_kg
+        sched = genset_schedule(prof, params, soc0, flown)
         # the LP's saving over generator-only on the same PWL map, applied to the 0.1-s prediction
         saving = 1.0 - sched["fuel_kg"] / sched["fuel_gen_only_pwl_kg"]
         out["fuel_corrected_l"] = out["fuel_gen_only_l"] * (1.0 - saving)
         out["genset_saving_pct"] = 100.0 * saving
+        if flown is not None:
+            out["fuel_seed_gen_only_l"] = seed_gen_kg / rho
+            out["fuel_seed_corrected_l"] = seed_gen_kg * (1.0 - saving) / rho
         if "fuel_dynamic_corrected_kg" in sched:
             # variable speed: the plan flown through the plant's powertrain, its governor transients included
             out["fuel_corrected_static_l"] = out["fuel_corrected_l"]
-            out["fuel_corrected_l"] = sched["fuel_dynamic_corrected_kg"] / params.fuel.density_kg_l
-            out["enrichment_l"] = sched["enrichment_kg"] / params.fuel.density_kg_l
+            out["fuel_corrected_l"] = sched["fuel_dynamic_corrected_kg"] / rho
+            out["enrichment_l"] = sched["enrichment_kg"] / rho
+            if flown is not None:
+                out["fuel_seed_corrected_l"] = sched["fuel_seed_dynamic_corrected_kg"] / rho
     return out, prof, sched
 
 

@@ -12,9 +12,10 @@ a specific force within the airframe's tilt limit (:func:`attitude_command`), th
 with the first-order attitude response (``attitude_time_constant_s``), the yaw its command with
 ``yaw_time_constant_s``, the thrust holds the commanded vertical (within ``max_thrust_n``) along body −z, the drag
 acts in the heading frame (the same acceleration as :func:`sitl.model.rigid.translational_accel_ned`, which
-tests/sitl/test_rigid_body.py holds to it). :func:`follow_reference` flies it with a constant mass and no
-powertrain; the controller is the caller's (``control``: the autopilot's cascade), so this module needs no autopilot.
-A test holds it to the plant's trajectory (tests/sitl/test_tracking.py).
+tests/sitl/test_rigid_body.py holds to it). :func:`follow_reference` flies it with a constant mass in a steady wind,
+or with the caller's power sink in a stepped wind (the plant's own gusts); the controller is the caller's
+(``control``: the autopilot's cascade), so this module needs no autopilot. Tests hold it to the plant's trajectory
+and, in gusts, to the plant's load (tests/sitl/test_tracking.py).
 """
 
 from __future__ import annotations
@@ -145,7 +146,7 @@ def substeps(s: Motion, fz: float, idle: bool, roll_d: float, pitch_d: float, ya
 
 
 def follow_reference(control: Callable, n_steps: int, dt_s: float, ap: AirframeParams, mass_kg: float,
-                     wind_ned_m_s=(0.0, 0.0, 0.0), substep_s: float = 0.025):
+                     wind_ned_m_s=(0.0, 0.0, 0.0), substep_s: float = 0.025, wind=None, power=None):
     """Fly ``n_steps`` control periods of ``dt_s`` from rest on the ground at the origin, heading north.
 
     ``control(t_s, pos_ned, vel_ned) -> (accel_ned_cmd, yaw_cmd_rad)`` is called once per period (gravity excluded
@@ -153,6 +154,12 @@ def follow_reference(control: Callable, n_steps: int, dt_s: float, ap: AirframeP
     ``substep_s`` (the attitude and yaw responses are exact exponentials for a held target). ``mass_kg`` is held
     constant (the cascade commands specific force: the mass only scales the drag's deceleration). ``wind_ned_m_s``:
     the steady wind the drag sees.
+
+    ``wind``: a stepped wind instead (:class:`sitl.model.wind.DrydenWind`'s ``step(dt_s, airspeed_m_s, altitude_m)``),
+    stepped once per period before its substeps with the airspeed against the last period's wind and the altitude,
+    as :meth:`sitl.plant.Plant.step` does: with the plant's generator and seed the gusts are the plant's own.
+    ``power``: passed to :func:`substeps` (each substep's rotor power in, the mass out); each period starts with its
+    ``mass_kg`` attribute (the mass after the last substep, or as the caller changed it: a payload drop).
 
     Returns ``(vel (n, 3) m/s, accel (n, 3) m/s², yaw (n,) rad)``, NED, each at the end of its period: the motion the
     load of the period is evaluated on."""
@@ -163,10 +170,15 @@ def follow_reference(control: Callable, n_steps: int, dt_s: float, ap: AirframeP
     vel_out = np.zeros((n_steps, 3))
     acc_out = np.zeros((n_steps, 3))
     yaw_out = np.zeros(n_steps)
+    w = tuple(float(v) for v in (wind.mean if wind is not None else wind_ned_m_s))
     for k in range(n_steps):
         a_c, yaw_c = control(k * dt_s, np.array(s[0:3]), np.array(s[3:6]))
+        if wind is not None:
+            airspeed = math.sqrt((s.vn - w[0]) ** 2 + (s.ve - w[1]) ** 2 + (s.vd - w[2]) ** 2)
+            w = tuple(float(v) for v in wind.step(dt_s, airspeed, -s.pd))
         fz, idle, roll_d, pitch_d = attitude_command(a_c, s.yaw, tan_max)
-        s = substeps(s, fz, idle, roll_d, pitch_d, float(yaw_c), n_sub, h, ap, wind_ned_m_s, mass_kg)
+        s = substeps(s, fz, idle, roll_d, pitch_d, float(yaw_c), n_sub, h, ap, w,
+                     mass_kg if power is None else power.mass_kg, power)
         vel_out[k] = s[3:6]
         acc_out[k] = (s.an, s.ae, s.ad)
         yaw_out[k] = s.yaw

@@ -149,6 +149,29 @@ def test_prediction_is_within_1_percent_of_the_flights_calm_and_in_gusts():
     assert sd > 0.005 and abs(prof.fuel_sd_kg / prof.fuel_gen_only_kg / sd - 1.0) < 0.4, (sd, prof.fuel_sd_kg)
 
 
+def test_each_gusty_flight_is_predicted_within_1_percent_in_its_own_gusts():
+    # M2's five seeds: the plan's expectation misses one flight by up to 1.6 % (the draw), but the prediction in the
+    # seed's own gusts (the plant's Dryden draws replayed on the cascade's flight, plan.json's
+    # fuel_seed_corrected_l) holds every flight within the issue's 1 % (measured -0.43 to -0.64 %: the passive
+    # battery smooths the 0.1-s gust load the prediction burns on the generator's map). On the variable-speed
+    # genset, where the within-second load goes through the governor, seed 0 flown by genset-plan: 144.4 against
+    # 144.1 mL (the expectation: 137.9 mL, 4.7 % short)
+    from companion.plan_table import flown_corrected_l
+    p = P.default()
+    errs = []
+    for seed in range(5):
+        r = pl.plan(ms.get_mission("M2", seed), p, with_bound=False)
+        flown, _ = flown_corrected_l(r.planned, p)
+        errs.append(flown / r.predicted_planned["fuel_seed_corrected_l"] - 1.0)
+    assert max(abs(e) for e in errs) < 0.01, errs
+    vs = P.variable_speed()
+    r = pl.plan(ms.get_mission("M2", 0), vs, with_bound=False)
+    flown, _ = flown_corrected_l(r.planned, vs, policy="genset-plan", forecast=True)
+    assert abs(flown / r.predicted_planned["fuel_seed_corrected_l"] - 1.0) < 0.01
+    calm = pl.plan(ms.get_mission("M1", 0), p, with_bound=False)
+    assert "fuel_seed_corrected_l" not in calm.predicted_planned          # calm air: the expectation is the flight
+
+
 def test_gust_points_and_the_tracking_speed_limit():
     # the 6 gust points' mean of the rotor load against a 7³-point Gauss-Hermite expectation over the Dryden gusts
     # of M2 (σ_u = σ_v 2.9, σ_w 1.5 m/s): within 12 W (1 %) from hover to 22 m/s airspeed (the 8 ±σ corners it

@@ -60,3 +60,47 @@ def test_follow_reference_flies_as_the_plant():
     # 0.9, the drag's b_y taken for b_x 0.13 and 0.13 m/s in velocity)
     assert float(np.sqrt(np.mean(np.sum((acc - a_plant) ** 2, axis=1)))) < 0.1
     assert np.max(np.abs(vel[-1])) < 0.1                                             # stopped at the end
+
+
+class _Sink:
+    """A power sink for follow_reference: records each substep's load, holds the mass."""
+
+    def __init__(self, mass_kg: float):
+        self.mass_kg = mass_kg
+        self.loads: list[float] = []
+
+    def send(self, w: float) -> float:
+        self.loads.append(w)
+        return self.mass_kg
+
+
+def test_follow_reference_in_the_plants_own_gusts_draws_the_plants_load():
+    # in M2's moderate turbulence, with the plant's generator seeded as the plant seeds it and stepped once per
+    # period, the model meets the plant's gusts and draws its load: per-period load within 3 W RMS of the plant's
+    # (measured 1.0 W on a ~1.5 kW load: the sink holds the take-off mass where the plant's falls with its fuel), the
+    # energy within 0.05 %. Another seed's gusts are off by hundreds of watts (measured 643 W RMS), so the match is
+    # the draws', not the mean wind's
+    from sitl.model.wind import DrydenWind
+    p = params.default()
+    wp = WindParams((2.0, -3.0, 0.0), WindParams.moderate((1.0, 0.0, 0.0)).w20_kt)
+    plant = Plant(p, seed=3, wind=wp, soc0=0.8)
+    n = 550
+    load_plant = np.zeros(n)
+    st = plant.state
+    for k in range(n):
+        acc, yaw = _law(k * DT, st.pos_ned_m, st.vel_ned_m_s)
+        st = plant.step(Command(acc, yaw, None, "run", None, False), DT)
+        load_plant[k] = st.load_power_w
+    ap = p.airframe
+    m0 = ap.dry_mass_kg + ap.payload_kg + p.fuel.tank_l * p.fuel.density_kg_l
+    rms = {}
+    for seed in (3, 4):
+        sink = _Sink(m0)
+        follow_reference(_law, n, DT, ap, m0, substep_s=Plant.internal_dt_s,
+                         wind=DrydenWind(wp, np.random.default_rng(seed)), power=sink)
+        per = np.asarray(sink.loads).reshape(n, -1).mean(axis=1)        # the plant's load: the period's mean
+        rms[seed] = float(np.sqrt(np.mean((per - load_plant) ** 2)))
+        if seed == 3:
+            energy = float(per.sum())
+    assert rms[3] < 3.0 and rms[4] > 100.0, rms
+    assert abs(energy / load_plant.sum() - 1.0) < 5e-4
