@@ -216,6 +216,8 @@ def _evaluate_plan(args, missions, policies, sets, out) -> int:
     for r in rows:
         if r["flight"] == "planned":
             r["plan_fuel_l"] = pred.get("fuel_corrected_l", float("nan"))
+            if "fuel_seed_corrected_l" in pred:           # turbulence: the prediction in this seed's own gusts
+                r["plan_seed_fuel_l"] = pred["fuel_seed_corrected_l"]
             if isinstance(bound, (int, float)):
                 r["plan_bound_l"] = bound
                 r["gap_to_plan_bound_pct"] = 100.0 * (r["fuel_used_corrected_l"] - bound) / bound
@@ -347,9 +349,10 @@ def plan_cmd(args) -> int:
         write_text(out, json.dumps(pl.plan_to_dict(p), indent=1) + "\n")
     if not args.quiet:
         nom, pla, b = p.predicted_nominal, p.predicted_planned, p.bound
-        line = (f"companion plan {mission.name}: nominal {1e3 * nom['fuel_gen_only_l']:.1f} mL in "
+        nom_l = nom.get("fuel_corrected_l", nom["fuel_gen_only_l"])    # variable speed: through the governor too
+        line = (f"companion plan {mission.name}: nominal {1e3 * nom_l:.1f} mL in "
                 f"{nom['path_time_s']:.0f} s, planned {1e3 * pla['fuel_corrected_l']:.1f} mL in "
-                f"{pla['path_time_s']:.0f} s ({100.0 * (1.0 - pla['fuel_corrected_l'] / nom['fuel_gen_only_l']):.1f} "
+                f"{pla['path_time_s']:.0f} s ({100.0 * (1.0 - pla['fuel_corrected_l'] / nom_l):.1f} "
                 f"% saved)")
         if pla.get("fuel_seed_corrected_l") is not None:      # turbulence: this wind seed's own gusts replayed
             line += f"; in seed {mission.seed}'s gusts {1e3 * pla['fuel_seed_corrected_l']:.1f} mL"

@@ -29,8 +29,9 @@ not see.
 
 **Measured** (seed 0, ``companion plan --mission Mk --plant-params variable_speed`` then ``companion evaluate
 --missions Mk --params variable_speed --plan plan.json --policies ...,genset-plan``): flown by ``genset-plan``
-against this prediction, M1 127.0 / 126.1 mL (+0.7 %), M3 +1.2 %, M5 +0.5 %; in M2's gusts +4.8 % (a gust's 0.1-s
-load step reaches the engine before the battery's next command, and its enrichment is not in the 1-s load), on M4
+against this prediction, M1 127.0 / 126.1 mL (+0.7 %), M3 +1.2 %, M5 +0.5 %; in M2's gusts +4.8 % on the 1-s
+load (a gust's 0.1-s load step reaches the engine before the battery's next command, and its enrichment is not in
+the 1-s load; ``flown_w``, the replayed load of :func:`companion.planner.gust_replay_load`, brings it to +0.2 %), on M4
 +0.3 % (it was +3.2 % while the speed DP let the planned speed alternate second by second after the drop). Every
 other policy flown on the same planned flights burns more on M1, M2, M3 and M5 (M2: 151.2 mL at best, against
 144.2). The plan's gap to the bound is 1.9-3.2 % (static prediction: 0.4-0.7 %): the bound charges neither the
@@ -248,14 +249,16 @@ class FuelTerms(NamedTuple):
     corrected_kg: float     # fuel_kg SOC-corrected at the plan's λ
 
 
-def fuel_terms(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> FuelTerms:
+def fuel_terms(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w=None) -> FuelTerms:
     """The flight of :func:`predict` (same load, commands and plant code), one :meth:`sitl.plant.Powertrain.step`
     per 0.01-s sub-step so that every sub-step's torque, speed and generator output are seen, its fuel split into
     :class:`FuelTerms`. The static optimum: for the sub-step's generator output ``G = P_el + R_g I²``, the speed
     ``clip(G / (s T_max − P_0g,n/ω_n), floor, rated)`` (the enrichment knee, :func:`sitl.model.powertrain.
-    speed_schedule_rad_s`'s point; the lower envelope of fuel over speed sits on it) and its Willans line."""
+    speed_schedule_rad_s`'s point; the lower envelope of fuel over speed sits on it) and its Willans line.
+    ``flown_w``: as :func:`predict`'s."""
     from sitl.plant import Powertrain
     load = np.asarray(load_w, float)
+    flown = None if flown_w is None else np.asarray(flown_w, float)
     ep, gp = params.engine, params.generator
     trn = Powertrain(params, soc0)
     per = int(round(plan.dt_s / CONTROL_DT_S))
@@ -271,7 +274,7 @@ def fuel_terms(load_w, plan: GensetPlan, params: HybridParams, soc0: float) -> F
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h)
+            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
             acc = 0.0
             for i in range(subs):
                 w = trn.omega

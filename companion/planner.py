@@ -27,7 +27,10 @@ the load is the mean over six Dryden gust points (:func:`gust_points_ned`).
 cascade flying the planned reference on the plant's translational dynamics (:func:`tracked_motion`), whose lag,
 catch-up and overshoot the reference's own motion misses (M3's calm flight drew 1.9 % more than that). Above the
 generator's rating the battery gives the rest (:func:`_fuel_table`). One flight in turbulence is a random draw
-about the prediction; :func:`turbulence_fuel_sd_kg` estimates its spread (M2: 1.3-1.6 %).
+about the prediction; :func:`turbulence_fuel_sd_kg` estimates its spread (M2: 1.3-1.6 %), and
+:func:`gust_replay_load` replays the in-process plant's own draw for the mission's wind seed (plan.json
+``fuel_seed_corrected_l``: M2's five seeds flown within -0.64 to -0.43 % of it). On a variable-speed genset the
+expectation in turbulence adds the governor's cost of the load inside the second, from three other draws.
 
 **Method: dynamic programming over legs × speed.** The decision is one speed per piece from a grid (0.1 m/s, plus
 each piece's fastest allowed speed and the kept speeds), the stage is the leg, the state the speed the previous leg was flown at: the coupling
@@ -105,6 +108,7 @@ FINE_DT_S = 0.1
 TRACK_SUBSTEP_S = 0.05      # the tracked motion's integration step; at the plant's 0.01 s the predicted fuel
                             # moves 0.02 % on M1 and M3, 0.12 % on M5, and M3's profile costs 0.5 s more
 REPLAY_SUBSTEP_S = 0.01     # gust_replay_load's: the plant's own (sitl.plant.Plant.internal_dt_s)
+GUST_DRAWS = 3              # turbulence draws the variable-speed expectation takes the governor's gust cost over
 END_HOVER_S = 10.0          # as sitl.model.missions: the flight ends 10 s after its last waypoint
 L_H_PER_KG_S = 3600.0
 
@@ -570,6 +574,8 @@ class Profile(NamedTuple):
     mass_kg: np.ndarray
     fuel_gen_only_kg: float     # generator following the load, on the plant's steady map
     fuel_sd_kg: float = 0.0     # one flight's spread about it from the turbulence (:func:`turbulence_fuel_sd_kg`)
+    fuel_points_kg: float = 0.0  # the same, the fuel averaged over the gust points instead of the load (the map's
+                                 # own curvature in the gusts: what a draw burnt on the map sub-step by sub-step has)
 
 
 def gust_points_ned(mission: ms.Mission):
@@ -645,10 +651,12 @@ class _Burn:
         return self.mass_kg
 
 
-def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float = REPLAY_SUBSTEP_S) -> np.ndarray:
+def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float = REPLAY_SUBSTEP_S,
+                     seed=None) -> np.ndarray:
     """The load of this mission's flight in the gusts the plant will draw for its wind seed, W per sub-step of
     ``substep_s``: the cascade flies the reference (as :func:`tracked_motion`) through
-    :class:`sitl.model.wind.DrydenWind` seeded with ``mission.seed`` and stepped once per 0.1-s period as
+    :class:`sitl.model.wind.DrydenWind` seeded with ``mission.seed`` (or ``seed``: any seed
+    ``numpy.random.default_rng`` takes, for another draw) and stepped once per 0.1-s period as
     :meth:`sitl.plant.Plant.step` steps it (so the draws, the airspeed and altitude they are scaled with, and the
     vehicle's response to them are the flight's), the load each sub-step's rotor power
     (:func:`sitl.model.tracking.substeps`, the plant's step), the mass falling with the fuel and the payload drop.
@@ -678,7 +686,7 @@ def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float
         if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
             yaw[0] = math.atan2(vel_ref[1], vel_ref[0])
         return acc, yaw[0]
-    wind = DrydenWind(mission.wind, np.random.default_rng(mission.seed))
+    wind = DrydenWind(mission.wind, np.random.default_rng(mission.seed if seed is None else seed))
     follow_reference(control, n, FINE_DT_S, ap, burn.mass_kg, substep_s=FINE_DT_S / subs, wind=wind, power=burn)
     return burn.loads
 
@@ -725,6 +733,7 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
     gust_r = [float(np.linalg.norm(g)) for g in gusts[1::2]] if gusts is not None else None       # √3 σ_k
     yaw = 0.0
     fuel = 0.0
+    fuel_pts = 0.0
     dropped = False
     for i in range(n):
         if release is not None and not dropped and i * FINE_DT_S >= release:
@@ -747,6 +756,7 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
                 vg = va - g
                 pts.append(load_power_w(m, (c * vg[0] + s * vg[1], -s * vg[0] + c * vg[1], vg[2]), ab, ap))
             load[i] = sum(pts) / len(pts)
+            fuel_pts += float(np.mean(np.interp(pts, xs, fs))) * FINE_DT_S / lhv
             # the load's slope in each gust component (the points are ∓√3σ along u, v, w), fuel kg per m/s
             f_slope = float(np.interp(load[i], xs, dfs)) * FINE_DT_S / lhv
             for k in range(3):
@@ -764,7 +774,7 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
         return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]).reshape(n_out, per, *x.shape[1:]).mean(axis=1)
     sd = 0.0 if gusts is None else turbulence_fuel_sd_kg(sens, airspeed, mission, FINE_DT_S)
     return Profile(np.arange(n_out) * PROFILE_DT_S, mean(load), mean(np.hypot(vel_ref[:, 0], vel_ref[:, 1])),
-                   mean(mass), fuel, sd)
+                   mean(mass), fuel, sd, fuel if gusts is None else fuel_pts)
 
 
 def turbulence_fuel_sd_kg(sens_kg_per_m_s, airspeed_m_s, mission: ms.Mission, dt_s: float) -> float:
@@ -793,7 +803,7 @@ def turbulence_fuel_sd_kg(sens_kg_per_m_s, airspeed_m_s, mission: ms.Mission, dt
 
 
 # ---------------------------------------------------------------------------------------- genset schedule
-def genset_schedule(profile: Profile, params: HybridParams, soc0: float, flown_w=None) -> dict:
+def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict:
     """On the 1-s load: the clairvoyant LP's generator and battery power and SOC (charge sustaining), and the
     engine speed and torque: the governor's own schedule for that generator power on a fixed-speed genset, the
     planned set points of :mod:`companion.genset_plan` on a variable-speed one, whose fuel is then also predicted
@@ -819,10 +829,7 @@ def genset_schedule(profile: Profile, params: HybridParams, soc0: float, flown_w
                fuel_gen_only_pwl_kg=gen_only, lam=lp.lam)
     if lp.rpm is not None:
         pred = gsp.predict(profile.load_w, lp, params, soc0)
-        out.update(fuel_dynamic_corrected_kg=pred.fuel_corrected_kg, enrichment_kg=pred.enrichment_kg)
-        if flown_w is not None:
-            seed = gsp.predict(profile.load_w, lp, params, soc0, flown_w)
-            out.update(fuel_seed_dynamic_corrected_kg=seed.fuel_corrected_kg)
+        out.update(fuel_dynamic_corrected_kg=pred.fuel_corrected_kg, enrichment_kg=pred.enrichment_kg, plan=lp)
     return out
 
 
@@ -862,27 +869,38 @@ def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
     sched = None
     if schedule:
         rho = params.fuel.density_kg_l
-        flown = None
-        if mission.wind.w20_kt > 0.0:
-            # this wind seed's own gusts (gust_replay_load): the model's check once the weather is known
-            flown = gust_replay_load(mission, params)
-            xs, fs = _fuel_table(params, 2.0 * params.generator.rated_power_w)
-            seed_gen_kg = float(np.interp(flown, xs, fs).sum()) * REPLAY_SUBSTEP_S / params.fuel.lhv_j_kg
-        sched = genset_schedule(prof, params, soc0, flown)
+        sched = genset_schedule(prof, params, soc0)
         # the LP's saving over generator-only on the same PWL map, applied to the 0.1-s prediction
         saving = 1.0 - sched["fuel_kg"] / sched["fuel_gen_only_pwl_kg"]
         out["fuel_corrected_l"] = out["fuel_gen_only_l"] * (1.0 - saving)
         out["genset_saving_pct"] = 100.0 * saving
-        if flown is not None:
-            out["fuel_seed_gen_only_l"] = seed_gen_kg / rho
-            out["fuel_seed_corrected_l"] = seed_gen_kg * (1.0 - saving) / rho
-        if "fuel_dynamic_corrected_kg" in sched:
+        lp = sched.get("plan")
+        xs, fs = _fuel_table(params, 2.0 * params.generator.rated_power_w)
+
+        def replayed(seed=None):
+            """(static, dynamic) corrected fuel of one draw's load, kg: on the steady map less the LP's saving, and
+            through the powertrain with the genset-plan commands (variable speed; else the static)."""
+            fine = gust_replay_load(mission, params, seed=seed)
+            static = float(np.interp(fine, xs, fs).sum()) * REPLAY_SUBSTEP_S / params.fuel.lhv_j_kg * (1.0 - saving)
+            return static, (static if lp is None else gsp.predict(prof.load_w, lp, params, soc0, fine).fuel_corrected_kg)
+        windy = mission.wind.w20_kt > 0.0
+        if windy:
+            # this wind seed's own gusts (gust_replay_load): the model's check once the weather is known
+            out["fuel_seed_corrected_l"] = replayed()[1] / rho
+        if lp is not None:
             # variable speed: the plan flown through the plant's powertrain, its governor transients included
             out["fuel_corrected_static_l"] = out["fuel_corrected_l"]
-            out["fuel_corrected_l"] = sched["fuel_dynamic_corrected_kg"] / rho
+            dyn_kg = sched["fuel_dynamic_corrected_kg"]
+            if windy:
+                # in turbulence the governor also pays for the load inside the plan's second, which the 1-s profile
+                # smooths away: the expectation is the static map's, sub-step by sub-step (its mean over the gust
+                # points: the map's curvature in the gusts), plus that cost, the dynamic less the static fuel of
+                # GUST_DRAWS draws of other seeds (a control variate: its spread over draws is a tenth of the fuel's)
+                cost = [d - st for st, d in (replayed([mission.seed, k + 1]) for k in range(GUST_DRAWS))]
+                out["gust_governor_l"] = float(np.mean(cost)) / rho
+                dyn_kg = prof.fuel_points_kg * (1.0 - saving) + float(np.mean(cost))
+            out["fuel_corrected_l"] = dyn_kg / rho
             out["enrichment_l"] = sched["enrichment_kg"] / rho
-            if flown is not None:
-                out["fuel_seed_corrected_l"] = sched["fuel_seed_dynamic_corrected_kg"] / rho
     return out, prof, sched
 
 
@@ -895,7 +913,9 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
     sp = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h)
     nom_m = nominal_mission(mission)
     pl_m = planned_mission(mission, sp.legs, sp.speeds_m_s)
-    nominal, _, _ = _flight_summary(nom_m, params, soc0, False)
+    # on a variable-speed genset the nominal flight is predicted as the plan is (its governor's cost included), so that
+    # the two compare; on a fixed-speed one its generator following the load is the comparison (≤ 0.03 % apart)
+    nominal, _, _ = _flight_summary(nom_m, params, soc0, params.engine.speed_mode != "fixed")
     planned, prof, sched = _flight_summary(pl_m, params, soc0, True)
     rho = params.fuel.density_kg_l
     bound = {}

@@ -154,8 +154,10 @@ def test_each_gusty_flight_is_predicted_within_1_percent_in_its_own_gusts():
     # seed's own gusts (the plant's Dryden draws replayed on the cascade's flight, plan.json's
     # fuel_seed_corrected_l) holds every flight within the 1 % (measured -0.43 to -0.64 %: the passive
     # battery smooths the 0.1-s gust load the prediction burns on the generator's map). On the variable-speed
-    # genset, where the within-second load goes through the governor, seed 0 flown by genset-plan: 144.4 against
-    # 144.1 mL (the expectation: 137.9 mL, 4.7 % short)
+    # genset, where the within-second load goes through the governor, seed 0 flown by genset-plan: 144.39 against
+    # 144.12 mL in its own gusts, and against the expectation 144.38 mL (it was 137.86 on the 1-s profile alone, 4.7 %
+    # short: the governor's cost of the load inside the second is now in it, from three other draws; seeds 0-4 within
+    # -0.16 to +0.71 %)
     from companion.plan_table import flown_corrected_l
     p = P.default()
     errs = []
@@ -168,6 +170,8 @@ def test_each_gusty_flight_is_predicted_within_1_percent_in_its_own_gusts():
     r = pl.plan(ms.get_mission("M2", 0), vs, with_bound=False)
     flown, _ = flown_corrected_l(r.planned, vs, policy="genset-plan", forecast=True)
     assert abs(flown / r.predicted_planned["fuel_seed_corrected_l"] - 1.0) < 0.01
+    assert abs(flown / r.predicted_planned["fuel_corrected_l"] - 1.0) < 0.01
+    assert r.predicted_planned["gust_governor_l"] > 0.02 * r.predicted_planned["fuel_corrected_l"]
     calm = pl.plan(ms.get_mission("M1", 0), p, with_bound=False)
     assert "fuel_seed_corrected_l" not in calm.predicted_planned          # calm air: the expectation is the flight
 
