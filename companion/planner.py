@@ -605,32 +605,47 @@ def reference_speed_limit_m_s(mission: ms.Mission) -> float:
     return 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0
 
 
-def tracked_motion(mission: ms.Mission, params: HybridParams, dt_s: float = FINE_DT_S,
-                   substep_s: float = TRACK_SUBSTEP_S):
-    """The motion the vehicle makes flying the mission's reference in its mean wind: ArduCopter's position cascade
-    (:class:`sitl.autopilot.Autopilot`, the reference's position and velocity as the in-process flight feeds it,
-    the yaw facing the reference velocity above 1 m/s) on the plant's translational dynamics
-    (:func:`sitl.model.tracking.follow_reference`). Returns (vel (n, 3), accel (n, 3), yaw (n,), the reference
-    velocity (n, 3)) every ``dt_s``."""
-    ap = params.airframe
+def _cascade(mission: ms.Mission, dt_s: float, on_period=None):
+    """The in-process flight's control law as :func:`sitl.model.tracking.follow_reference` calls it: ArduCopter's
+    position cascade (:class:`sitl.autopilot.Autopilot`) on the reference's position and velocity, the yaw facing the
+    reference velocity above 1 m/s (:func:`companion.evaluate.yaw_for`). ``on_period(t_s, vel_ref)`` is called first
+    in every period."""
     auto = Autopilot()
     speed = reference_speed_limit_m_s(mission)
     state = _Kinematic(np.zeros(3), np.zeros(3))
     yaw = [0.0]
-    refs = []
 
     def control(t, pos, vel):
         pos_ref, vel_ref = ms.reference(mission, t)
-        refs.append(vel_ref)
+        if on_period is not None:
+            on_period(t, vel_ref)
         state.pos_ned_m, state.vel_ned_m_s = pos, vel
         acc = auto.position_control(state, pos_ref, vel_ff_m_s=vel_ref, dt_s=dt_s, speed_xy_m_s=speed)
         if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
             yaw[0] = math.atan2(vel_ref[1], vel_ref[0])
         return acc, yaw[0]
+    return control
+
+
+def tracked_motion(mission: ms.Mission, params: HybridParams, dt_s: float = FINE_DT_S,
+                   substep_s: float = TRACK_SUBSTEP_S):
+    """The motion the vehicle makes flying the mission's reference in its mean wind: ArduCopter's position cascade
+    (:func:`_cascade`, the reference's position and velocity as the in-process flight feeds it) on the plant's
+    translational dynamics (:func:`sitl.model.tracking.follow_reference`). Returns (vel (n, 3), accel (n, 3), yaw (n,),
+    the reference velocity (n, 3)) every ``dt_s``."""
+    ap = params.airframe
+    refs = []
+    control = _cascade(mission, dt_s, lambda t, vel_ref: refs.append(vel_ref))
     m0 = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
     n = int(round(mission.duration_s / dt_s))
     vel, acc, yaws = follow_reference(control, n, dt_s, ap, m0, mission.wind.mean_ned_m_s, substep_s)
     return vel, acc, yaws, np.array(refs).reshape(n, 3)
+
+
+@dataclass
+class _Kinematic:
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
 
 
 class _Burn:
@@ -664,10 +679,6 @@ def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float
     weather is known: what is left between it and the flight is the model's error, not the draw
     (:func:`predict_profile` gives the expectation over draws that the plan optimises)."""
     ap = params.airframe
-    auto = Autopilot()
-    speed = reference_speed_limit_m_s(mission)
-    state = _Kinematic(np.zeros(3), np.zeros(3))
-    yaw = [0.0]
     n = int(round(mission.duration_s / FINE_DT_S))
     subs = max(1, int(math.ceil(FINE_DT_S / substep_s - 1e-9)))
     xs, fs = _fuel_table(params, 2.0 * params.generator.rated_power_w)
@@ -676,25 +687,14 @@ def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float
     release = ms.payload_release_time_s(mission)
     drop = [release is not None]
 
-    def control(t, pos, vel):
+    def payload(t, vel_ref):
         if drop[0] and t >= release:
             burn.mass_kg -= ap.payload_kg if mission.payload_drop is None else float(mission.payload_drop[1])
             drop[0] = False
-        pos_ref, vel_ref = ms.reference(mission, t)
-        state.pos_ned_m, state.vel_ned_m_s = pos, vel
-        acc = auto.position_control(state, pos_ref, vel_ff_m_s=vel_ref, dt_s=FINE_DT_S, speed_xy_m_s=speed)
-        if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
-            yaw[0] = math.atan2(vel_ref[1], vel_ref[0])
-        return acc, yaw[0]
+    control = _cascade(mission, FINE_DT_S, payload)
     wind = DrydenWind(mission.wind, np.random.default_rng(mission.seed if seed is None else seed))
     follow_reference(control, n, FINE_DT_S, ap, burn.mass_kg, substep_s=FINE_DT_S / subs, wind=wind, power=burn)
     return burn.loads
-
-
-@dataclass
-class _Kinematic:
-    pos_ned_m: np.ndarray
-    vel_ned_m_s: np.ndarray
 
 
 def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float = 2.0,
