@@ -58,7 +58,8 @@ from companion import optimal as opt
 from sitl.model import powertrain as pt
 from sitl.model.params import HybridParams, RPM_TO_RAD_S
 
-__all__ = ["GensetPlan", "ScheduleRule", "generator_shaft_w", "speed_setpoints_rpm", "genset_plan", "replay_command",
+__all__ = ["GensetPlan", "ScheduleRule", "generator_shaft_w", "speed_setpoints_rpm", "smooth_generator", "genset_plan",
+           "replay_command",
            "predict", "Prediction", "FuelTerms", "fuel_terms", "envelope_samples", "lower_envelope_pwl"]
 
 CONTROL_DT_S = 0.1          # the dispatch period the plan is replayed at (companion.evaluate's)
@@ -76,6 +77,8 @@ class ScheduleRule(NamedTuple):
     k_soc_w: float = 20000.0         # W per unit SOC pulling the battery back to the plan's SOC
     start_ramp_w_s: float = 1000.0   # from the start at idle the generator's share rises no faster (the battery
                                      # covers what the engine cannot yet give while it spins up)
+    smooth_s: float = 10.0           # the LP's generator power averaged over this centred window, the battery taking
+                                     # the difference (:func:`smooth_generator`; 0: the LP's own)
 
 
 class GensetPlan(NamedTuple):
@@ -127,16 +130,48 @@ def speed_setpoints_rpm(generator_w, params: HybridParams, dt_s: float = 1.0,
     return w / RPM_TO_RAD_S
 
 
+def smooth_generator(load_w, generator_w, params: HybridParams, soc0: float, dt_s: float, window_s: float):
+    """The generator power averaged over a centred window of ``window_s`` (its ends held), the battery taking the
+    difference on the planning battery (:func:`companion.optimal.planning_battery`) within its C-rates:
+    ``(generator_w, battery_w, soc)``, or None when the window is shorter than two steps or the SOC leaves its
+    window. Why: the static LP follows the load second by second (its map has no cost for a change), but on a
+    variable-speed genset every rise of the generator power is a rise of the set point the governor must follow,
+    paid for in reserve and lead; averaged over 10 s the set point rises earlier and less often. Measured through the
+    plant's powertrain (:func:`predict`): M1 125.79 → 125.32 mL, M4 92.08 → 91.99, M5 105.75 → 104.35, M2 seed 0 in
+    its own gusts 144.12 → 143.75 (torque 0.82 of WOT; 5 and 20 s gave the same within 0.05 mL on M1)."""
+    w = int(round(window_s / dt_s))
+    load, g = np.asarray(load_w, float), np.asarray(generator_w, float)
+    if w < 2 or g.size < w:
+        return None
+    gs = np.convolve(np.pad(g, (w // 2, w - 1 - w // 2), mode="edge"), np.ones(w) / w, mode="valid")
+    bat = opt.planning_battery(params, soc0)
+    gs = np.clip(gs, load - bat.pd_max_bus_w, load + bat.pc_max_bus_w)       # within the battery's C-rates
+    bus = load - gs
+    chem = np.where(bus >= 0.0, bus / bat.eta_dis, bus * bat.eta_chg)
+    soc = soc0 - np.concatenate([[0.0], np.cumsum(chem * dt_s)]) / bat.e_per_soc_j
+    bp = params.battery
+    if soc.min() < bp.soc_min or soc.max() > bp.soc_max:
+        return None
+    terminal = np.where(bus >= 0.0, bus / bat.eta_conv, bus * bat.eta_conv)
+    return gs, terminal, soc
+
+
 def genset_plan(load_w, params: HybridParams, soc0: float, dt_s: float = 1.0,
                 rule: ScheduleRule = ScheduleRule()) -> GensetPlan:
     """On a planned load (W per step): the clairvoyant LP's generator and battery power and SOC
-    (:func:`companion.optimal.optimal_dispatch_lp`, charge sustaining) and the speed set points along its generator
-    power. ValueError (the LP's) if the load cannot be served."""
-    lp = opt.optimal_dispatch_lp(np.asarray(load_w, float), dt_s, params, soc0)
+    (:func:`companion.optimal.optimal_dispatch_lp`, charge sustaining), on a variable-speed genset smoothed
+    (:func:`smooth_generator`), and the speed set points along its generator power. ValueError (the LP's) if the load
+    cannot be served."""
+    load = np.asarray(load_w, float)
+    lp = opt.optimal_dispatch_lp(load, dt_s, params, soc0)
     lam = lp.lam if math.isfinite(lp.lam) else opt.default_equivalence(params, soc_ref=soc0)
-    return GensetPlan(float(dt_s), np.asarray(load_w, float), np.asarray(lp.generator_power_w, float),
-                      np.asarray(lp.battery_power_w, float),
-                      np.asarray(lp.soc, float), speed_setpoints_rpm(lp.generator_power_w, params, dt_s, rule),
+    g, b, soc = (np.asarray(lp.generator_power_w, float), np.asarray(lp.battery_power_w, float),
+                 np.asarray(lp.soc, float))
+    if params.engine.speed_mode != "fixed":
+        smooth = smooth_generator(load, g, params, soc0, dt_s, rule.smooth_s)
+        if smooth is not None:
+            g, b, soc = smooth
+    return GensetPlan(float(dt_s), load, g, b, soc, speed_setpoints_rpm(g, params, dt_s, rule),
                       float(lam), float(lp.fuel_kg), rule)
 
 

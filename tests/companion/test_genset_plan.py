@@ -112,6 +112,27 @@ def test_the_set_points_lead_a_load_rise_on_the_ramp():
                                                                                               abs=1e-3)
 
 
+def test_the_smoothed_generator_power_keeps_the_battery_in_its_limits_and_saves(planned_flight):
+    # the LP's generator power averaged over 10 s, the battery taking the difference: the load is served (bus balance
+    # on the planning battery), the battery within its C-rates and its SOC window, the SOC the planning battery's
+    # integral; through the plant's powertrain it burns less than the LP's own second-by-second power (the set point
+    # rises earlier and less often: measured on this plan 34.72 against 34.94 mL, on M1 125.31 against 125.79 mL)
+    p, r, g, pred, _, _ = planned_flight
+    load = g.load_w
+    lp = opt.optimal_dispatch_lp(load, 1.0, p, 0.8)
+    gs_w, batt_w, soc = gs.smooth_generator(load, lp.generator_power_w, p, 0.8, 1.0, 10.0)
+    bat = opt.planning_battery(p, 0.8)
+    bus = np.where(batt_w >= 0.0, batt_w * bat.eta_conv, batt_w / bat.eta_conv)
+    assert np.allclose(gs_w + bus, load)
+    assert np.all(bus <= bat.pd_max_bus_w + 1e-9) and np.all(-bus <= bat.pc_max_bus_w + 1e-9)
+    assert p.battery.soc_min <= soc.min() and soc.max() <= p.battery.soc_max
+    assert np.array_equal(g.generator_w, gs_w) and np.array_equal(g.soc, soc)        # the plan flies the smoothed one
+    unsmoothed = gs.genset_plan(load, p, 0.8, rule=gs.ScheduleRule(smooth_s=0.0))
+    assert np.array_equal(unsmoothed.generator_w, lp.generator_power_w)
+    assert pred.fuel_corrected_kg < gs.predict(load, unsmoothed, p, 0.8).fuel_corrected_kg
+    assert gs.smooth_generator(load, lp.generator_power_w, p, 0.8, 1.0, 1.0) is None          # a window of one step
+
+
 @pytest.mark.parametrize("preset", ["default", "affine_map"])
 def test_a_fixed_speed_genset_is_unaffected(preset):
     # no set points (the governor holds its rated speed), the policy commands none, the plan's prediction stays the
