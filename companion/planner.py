@@ -650,20 +650,25 @@ class _Kinematic:
 
 class _Burn:
     """:func:`sitl.model.tracking.substeps`' power sink for :func:`gust_replay_load`: keeps each sub-step's rotor
-    load and returns the mass for the next, less the fuel of the generator following the load on the steady map."""
+    load; :meth:`period` takes the last period's fuel (the generator following the load on the steady map) off the
+    mass, once per period (the mass then lags its fuel by one 0.1-s period: ~1e-6 of it)."""
 
-    __slots__ = ("mass_kg", "xs", "fs", "k", "loads", "i")
+    __slots__ = ("mass_kg", "xs", "fs", "k", "loads", "i", "done")
 
     def __init__(self, m0: float, xs, fs, k_kg_per_j: float, n: int):
         self.mass_kg, self.xs, self.fs, self.k = m0, xs, fs, k_kg_per_j
         self.loads = np.zeros(n)
-        self.i = 0
+        self.i = self.done = 0
 
     def send(self, w: float) -> float:
         self.loads[self.i] = w
         self.i += 1
-        self.mass_kg -= float(np.interp(w, self.xs, self.fs)) * self.k
         return self.mass_kg
+
+    def period(self) -> None:
+        if self.i > self.done:
+            self.mass_kg -= float(np.interp(self.loads[self.done:self.i], self.xs, self.fs).sum()) * self.k
+            self.done = self.i
 
 
 def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float = REPLAY_SUBSTEP_S,
@@ -687,11 +692,12 @@ def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float
     release = ms.payload_release_time_s(mission)
     drop = [release is not None]
 
-    def payload(t, vel_ref):
+    def each_period(t, vel_ref):
+        burn.period()
         if drop[0] and t >= release:
             burn.mass_kg -= ap.payload_kg if mission.payload_drop is None else float(mission.payload_drop[1])
             drop[0] = False
-    control = _cascade(mission, FINE_DT_S, payload)
+    control = _cascade(mission, FINE_DT_S, each_period)
     wind = DrydenWind(mission.wind, np.random.default_rng(mission.seed if seed is None else seed))
     follow_reference(control, n, FINE_DT_S, ap, burn.mass_kg, substep_s=FINE_DT_S / subs, wind=wind, power=burn)
     return burn.loads
@@ -730,10 +736,9 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
     mass = np.empty(n)
     sens = np.zeros((3, n))
     airspeed = np.zeros(n)
-    gust_r = [float(np.linalg.norm(g)) for g in gusts[1::2]] if gusts is not None else None       # √3 σ_k
+    pts_w = np.zeros((n, 0 if gusts is None else len(gusts)))
     yaw = 0.0
     fuel = 0.0
-    fuel_pts = 0.0
     dropped = False
     for i in range(n):
         if release is not None and not dropped and i * FINE_DT_S >= release:
@@ -751,16 +756,10 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
         if gusts is None:
             load[i] = load_power_w(m, (c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]), ab, ap)
         else:
-            pts = []
-            for g in gusts:
-                vg = va - g
-                pts.append(load_power_w(m, (c * vg[0] + s * vg[1], -s * vg[0] + c * vg[1], vg[2]), ab, ap))
+            pts = [load_power_w(m, (c * vg[0] + s * vg[1], -s * vg[0] + c * vg[1], vg[2]), ab, ap)
+                   for vg in (va - g for g in gusts)]
+            pts_w[i] = pts
             load[i] = sum(pts) / len(pts)
-            fuel_pts += float(np.mean(np.interp(pts, xs, fs))) * FINE_DT_S / lhv
-            # the load's slope in each gust component (the points are ∓√3σ along u, v, w), fuel kg per m/s
-            f_slope = float(np.interp(load[i], xs, dfs)) * FINE_DT_S / lhv
-            for k in range(3):
-                sens[k, i] = f_slope * (pts[2 * k + 1] - pts[2 * k]) / (2.0 * gust_r[k])
             airspeed[i] = math.sqrt(va[0] * va[0] + va[1] * va[1] + va[2] * va[2])
         burn = float(np.interp(load[i], xs, fs)) * FINE_DT_S / lhv
         fuel += burn
@@ -772,9 +771,17 @@ def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float
 
     def mean(x):
         return np.concatenate([x, np.repeat(x[-1:], pad, axis=0)]).reshape(n_out, per, *x.shape[1:]).mean(axis=1)
-    sd = 0.0 if gusts is None else turbulence_fuel_sd_kg(sens, airspeed, mission, FINE_DT_S)
+    sd, fuel_pts = 0.0, fuel
+    if gusts is not None:
+        # the load's slope in each gust component (the points are ∓√3σ along u, v, w), fuel kg per m/s
+        f_slope = np.interp(load, xs, dfs) * FINE_DT_S / lhv
+        for k in range(3):
+            r3_sigma = float(np.linalg.norm(gusts[2 * k + 1]))                     # √3 σ_k
+            sens[k] = f_slope * (pts_w[:, 2 * k + 1] - pts_w[:, 2 * k]) / (2.0 * r3_sigma)
+        sd = turbulence_fuel_sd_kg(sens, airspeed, mission, FINE_DT_S)
+        fuel_pts = float(np.interp(pts_w, xs, fs).mean(axis=1).sum()) * FINE_DT_S / lhv
     return Profile(np.arange(n_out) * PROFILE_DT_S, mean(load), mean(np.hypot(vel_ref[:, 0], vel_ref[:, 1])),
-                   mean(mass), fuel, sd, fuel if gusts is None else fuel_pts)
+                   mean(mass), fuel, sd, fuel_pts)
 
 
 def turbulence_fuel_sd_kg(sens_kg_per_m_s, airspeed_m_s, mission: ms.Mission, dt_s: float) -> float:
