@@ -223,12 +223,17 @@ def _evaluate_plan(args, missions, policies, sets, out) -> int:
                 r["gap_to_plan_bound_pct"] = 100.0 * (r["fuel_used_corrected_l"] - bound) / bound
     md = [f"**companion evaluate --plan {args.plan}: {nominal.name} seed {nominal.seed}, params {spec}, SOC0 "
           f"{args.soc0}**", "", "| flight | policy | path time s | corrected fuel mL | saved vs nominal % | "
-          "tracking RMS m | gap to the plan's bound % |", "|---|---|---|---|---|---|---|"]
+          "tracking RMS m | gap to the plan's bound % | plan's prediction mL (in this seed's gusts) |",
+          "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         gap = r.get("gap_to_plan_bound_pct")
+        pred_l = r.get("plan_fuel_l")
+        pred = "–" if pred_l is None else f"{1e3 * pred_l:.1f}"
+        if r.get("plan_seed_fuel_l") is not None:
+            pred += f" ({1e3 * r['plan_seed_fuel_l']:.1f})"
         md.append(f"| {r['flight']} | {r['policy']} | {r['path_time_s']:.0f} | {1e3 * r['fuel_used_corrected_l']:.1f} "
                   f"| {r['saving_vs_nominal_pct']:.2f} | {r['tracking_rms_m']:.2f} | "
-                  f"{'–' if gap is None else f'{gap:.2f}'} |")
+                  f"{'–' if gap is None else f'{gap:.2f}'} | {pred} |")
     text = "\n".join(md) + "\n"
     res.write_csv(out, rows)
     res.write_text(out.with_suffix(".md"), text)

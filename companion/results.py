@@ -16,7 +16,8 @@ from companion.evaluate import ROW_FIELDS
 from infra.files import replacing
 
 #: the columns ``companion evaluate --plan`` adds (a ``flight`` column first)
-PLAN_FIELDS = ("path_time_s", "saving_vs_nominal_pct", "plan_fuel_l", "plan_bound_l", "gap_to_plan_bound_pct")
+PLAN_FIELDS = ("path_time_s", "saving_vs_nominal_pct", "plan_fuel_l", "plan_seed_fuel_l", "plan_bound_l",
+               "gap_to_plan_bound_pct")
 
 __all__ = ["write_csv", "read_csv", "summarise", "markdown_table", "write_text", "plot_group",
            "lateral_energy_table", "fuel_per_km_markdown"]
