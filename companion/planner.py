@@ -256,7 +256,12 @@ def _geometry_key(leg: Leg, mass_kg: float, windy: bool):
             round(leg.heading_rad, 4) if windy and math.isfinite(leg.heading_rad) else None)
 
 
-def _tables(legs, params, wind, limits, gust, masses, step, gust_pts=None):
+def _tables(legs, params, wind, limits, gust, masses, step, gust_pts=None, memo=None):
+    """The DP's per-piece fuel, time and marginal price at every grid speed. ``memo``: a dict shared by calls on the
+    same mission, parameters and limits (:func:`plan`'s planner and its bound's finer DP), keyed by the piece's
+    geometry, its mass and the speed: both DPs start from the nominal flight's masses, so a speed on both grids is
+    computed once there."""
+    memo = {} if memo is None else memo
     ap = params.airframe
     bat = opt.planning_battery(params, 0.8)
     rating = params.generator.rated_power_w
@@ -276,15 +281,20 @@ def _tables(legs, params, wind, limits, gust, masses, step, gust_pts=None):
         if leg.fixed or leg.length_m <= 1e-9 or key in seen:
             continue
         seen.add(key)
-        ok = lambda v: _allowed(leg, v, masses[k], wind, params, limits, gust, tan_max,
-                                _leg_power_w(leg, v, masses[k], wind, params)[0], bat)
-        lo, hi = limits.min_speed_m_s, limits.max_speed_m_s
-        if ok(hi) or not ok(lo):
-            continue
-        for _ in range(14):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-        tops.add(math.floor(lo * 100.0) / 100.0)
+        top_key = ("top", key, round(masses[k], 9))
+        if top_key not in memo:
+            ok = lambda v: _allowed(leg, v, masses[k], wind, params, limits, gust, tan_max,
+                                    _leg_power_w(leg, v, masses[k], wind, params)[0], bat)
+            lo, hi = limits.min_speed_m_s, limits.max_speed_m_s
+            top = None
+            if not ok(hi) and ok(lo):
+                for _ in range(14):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+                top = math.floor(lo * 100.0) / 100.0
+            memo[top_key] = top
+        if memo[top_key] is not None:
+            tops.add(memo[top_key])
     grid = np.unique(np.concatenate([np.arange(limits.min_speed_m_s, limits.max_speed_m_s + 1e-9, step),
                                      np.array(nominal), np.array(sorted(tops))]))
     n, g = len(legs), grid.size
@@ -305,13 +315,16 @@ def _tables(legs, params, wind, limits, gust, masses, step, gust_pts=None):
             p = np.full(g, np.nan)
             for j in idx:
                 v = float(grid[j])
-                pw, _ = _leg_power_w(leg, v, m, wind, params)
-                if gust_pts is not None:         # the expected load in the turbulence (gust_points_ned)
-                    pw_mean = float(np.mean([_leg_power_w(leg, v, m, wind + g, params)[0] for g in gust_pts]))
-                else:
-                    pw_mean = pw
-                if leg.fixed or _allowed(leg, v, m, wind, params, limits, gust, tan_max, pw, bat):
-                    p[j] = pw_mean
+                mk = (key, round(m, 9), round(v, 9))
+                if mk not in memo:
+                    pw, _ = _leg_power_w(leg, v, m, wind, params)
+                    if gust_pts is not None:         # the expected load in the turbulence (gust_points_ned)
+                        pw_mean = float(np.mean([_leg_power_w(leg, v, m, wind + g, params)[0] for g in gust_pts]))
+                    else:
+                        pw_mean = pw
+                    allowed = leg.fixed or _allowed(leg, v, m, wind, params, limits, gust, tan_max, pw, bat)
+                    memo[mk] = pw_mean if allowed else np.nan
+                p[j] = memo[mk]
             cache[key] = p
         p = cache[key]
         good = np.isfinite(p)
@@ -457,9 +470,10 @@ def _masses(legs, mission, params, speeds):
 
 def plan_speeds(mission: ms.Mission, params: HybridParams, limits: PlanLimits | None = None,
                 arrive_by_s: float | None = None, time_price_l_per_h: float | None = None,
-                step_m_s: float | None = None) -> SpeedPlan:
+                step_m_s: float | None = None, memo: dict | None = None) -> SpeedPlan:
     """The per-leg speeds minimising the leg model's fuel (plus ``time_price_l_per_h`` × time, or within
-    ``arrive_by_s`` of path time) by DP over legs × speed. The mission's ``wind.mean_ned_m_s`` is the forecast."""
+    ``arrive_by_s`` of path time) by DP over legs × speed. The mission's ``wind.mean_ned_m_s`` is the forecast.
+    ``memo``: shared by calls on one mission, parameters and limits (:func:`_tables`)."""
     limits = PlanLimits() if limits is None else limits
     if arrive_by_s is not None and time_price_l_per_h is not None:
         raise PlanError("a deadline or a price of time, not both")
@@ -473,7 +487,7 @@ def plan_speeds(mission: ms.Mission, params: HybridParams, limits: PlanLimits | 
     tab = None
     for _ in range(2):                        # masses from the nominal flight, then from the first plan
         tab = _tables(legs, params, wind, limits, gust, _masses(legs, mission, params, speeds), step,
-                      gust_points_ned(mission))
+                      gust_points_ned(mission), memo)
         price = 0.0 if time_price_l_per_h is None else time_price_l_per_h * rho / L_H_PER_KG_S
         if time_price_l_per_h is not None and time_price_l_per_h < 0:
             raise PlanError(f"time price {time_price_l_per_h} L/h must be ≥ 0")
@@ -917,7 +931,8 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
     """Everything ``companion plan`` writes: the speeds, the genset schedule, predicted fuel and duration of the
     plan and of the nominal flight, and the bound with the planner's gap to it."""
     limits = PlanLimits() if limits is None else limits
-    sp = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h)
+    memo: dict = {}                  # the pieces' loads at a speed, shared by the planner's DP and the bound's finer one
+    sp = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h, memo=memo)
     nom_m = nominal_mission(mission)
     pl_m = planned_mission(mission, sp.legs, sp.speeds_m_s)
     # on a variable-speed genset the nominal flight is predicted as the plan is (its governor's cost included), so that
@@ -927,7 +942,8 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
     rho = params.fuel.density_kg_l
     bound = {}
     if with_bound:
-        fine = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h, step_m_s=limits.bound_step_m_s)
+        fine = plan_speeds(mission, params, limits, arrive_by_s, time_price_l_per_h, step_m_s=limits.bound_step_m_s,
+                           memo=memo)
         b_prof = predict_profile(same_window(planned_mission(mission, fine.legs, fine.speeds_m_s), pl_m), params)
         b = bound_fuel_kg(b_prof, params, soc0)
         b_own = bound_fuel_kg(prof, params, soc0)     # the planner's own speeds, as a check of the fine DP
