@@ -27,7 +27,8 @@ the commands :func:`replay_command` gives every control period (the same functio
 It is a prediction on the planned load: what the flown load adds inside the second (turbulence, tracking) it does
 not see.
 
-**Measured** (seed 0, ``companion plan --mission Mk --plant-params variable_speed`` then ``companion evaluate
+**Measured** before :func:`smooth_generator` (which took 0.3-1 % more off; docs/planning.md has the figures after
+it) (seed 0, ``companion plan --mission Mk --plant-params variable_speed`` then ``companion evaluate
 --missions Mk --params variable_speed --plan plan.json --policies ...,genset-plan``): flown by ``genset-plan``
 against this prediction, M1 127.0 / 126.1 mL (+0.7 %), M3 +1.2 %, M5 +0.5 %; in M2's gusts +4.8 % on the 1-s
 load (a gust's 0.1-s load step reaches the engine before the battery's next command, and its enrichment is not in
@@ -136,9 +137,10 @@ def smooth_generator(load_w, generator_w, params: HybridParams, soc0: float, dt_
     ``(generator_w, battery_w, soc)``, or None when the window is shorter than two steps or the SOC leaves its
     window. Why: the static LP follows the load second by second (its map has no cost for a change), but on a
     variable-speed genset every rise of the generator power is a rise of the set point the governor must follow,
-    paid for in reserve and lead; averaged over 10 s the set point rises earlier and less often. Measured through the
-    plant's powertrain (:func:`predict`): M1 125.79 → 125.32 mL, M4 92.08 → 91.99, M5 105.75 → 104.35, M2 seed 0 in
-    its own gusts 144.12 → 143.75 (torque 0.82 of WOT; 5 and 20 s gave the same within 0.05 mL on M1)."""
+    paid for in reserve and lead; averaged over 10 s the set point rises earlier and less often. Predicted through
+    the plant's powertrain (:func:`predict`): M1 125.78 → 125.31 mL, M4 91.99 → 91.93, M5 105.77 → 104.36, M2 seed 0
+    in its own gusts 144.12 → 143.50; flown by ``genset-plan`` M1 126.66 → 126.36, M2 seed 0 144.39 → 143.90, M5
+    106.28 → 105.23 mL (torque 0.82 of WOT; windows of 5 and 20 s gave the same within 0.2 mL)."""
     w = int(round(window_s / dt_s))
     load, g = np.asarray(load_w, float), np.asarray(generator_w, float)
     if w < 2 or g.size < w:
