@@ -137,10 +137,11 @@ def smooth_generator(load_w, generator_w, params: HybridParams, soc0: float, dt_
     ``(generator_w, battery_w, soc)``, or None when the window is shorter than two steps or the SOC leaves its
     window. Why: the static LP follows the load second by second (its map has no cost for a change), but on a
     variable-speed genset every rise of the generator power is a rise of the set point the governor must follow,
-    paid for in reserve and lead; averaged over 10 s the set point rises earlier and less often. Predicted through
-    the plant's powertrain (:func:`predict`): M1 125.78 → 125.31 mL, M4 91.99 → 91.93, M5 105.77 → 104.36, M2 seed 0
-    in its own gusts 144.12 → 143.50; flown by ``genset-plan`` M1 126.66 → 126.36, M2 seed 0 144.39 → 143.90, M5
-    106.28 → 105.23 mL (torque 0.82 of WOT; windows of 5 and 20 s gave the same within 0.2 mL)."""
+    paid for in reserve and lead; averaged over 10 s the set point rises earlier and less often. Predicted
+    through the plant's powertrain (:func:`predict`): M1 125.78 → 125.31 mL, M4 91.99 → 91.93, M5 105.77 → 104.36,
+    M2 seed 0 in its own gusts 144.12 → 143.50; flown by ``genset-plan`` M1 126.66 → 126.36, M2 seed 0 144.39 →
+    143.90, M5 106.28 → 105.23 mL (torque 0.82 of WOT; in a first trial on M1, not yet within the C-rates, windows
+    of 5, 10 and 20 s gave 125.33, 125.32 and 125.30 mL)."""
     w = int(round(window_s / dt_s))
     load, g = np.asarray(load_w, float), np.asarray(generator_w, float)
     if w < 2 or g.size < w:
