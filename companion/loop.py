@@ -442,14 +442,14 @@ class _Flight:
             self.dash.log_reference(np.array([self.ms.reference(self.mission, t)[0] for t in ts]))
 
     # -------------------------------------------------------------------------------------------- per period
-    def _model_dry_mass_kg(self) -> float:
-        """Everything but fuel on the plant now, as the model counts it (the payload until released)."""
+    def _fuel_kg(self) -> float:
+        """The fuel left as the vehicle reports it (its EFI's fuel used, from the plant's tank)."""
         p = self.params
-        return p.airframe.dry_mass_kg + (0.0 if self.released else p.airframe.payload_kg)
+        return max(p.fuel.tank_l - self.link.tel.fuel_used_l, 0.0) * p.fuel.density_kg_l
 
     def _mass_kg(self) -> float:
-        p = self.params
-        return self._model_dry_mass_kg() + max(p.fuel.tank_l - self.link.tel.fuel_used_l, 0.0) * p.fuel.density_kg_l
+        a = self.params.airframe
+        return a.dry_mass_kg + (0.0 if self.released else a.payload_kg) + self._fuel_kg()
 
     def _observation(self, t: float) -> dp.Observation:
         tel, p = self.link.tel, self.params
@@ -470,7 +470,7 @@ class _Flight:
         self._est_t, self._est_vd = t, vd
         from companion.estimator import force_from_attitude
         # the force from attitude with the estimator's own mass (the identified model's: its drag is per that mass)
-        force = force_from_attitude(self._mass_kg() + self.est.model.dry_mass_kg - self._model_dry_mass_kg(),
+        force = force_from_attitude(self.est.model.dry_mass_kg + self._fuel_kg(),
                                     tel.roll_rad, tel.pitch_rad, tel.yaw_rad, a_d if math.isfinite(a_d) else 0.0)
         fuel_kg = (p.fuel.tank_l - tel.fuel_used_l) * p.fuel.density_kg_l if math.isfinite(tel.fuel_used_l) \
             else None

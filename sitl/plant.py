@@ -35,7 +35,6 @@ from sitl.model.wind import DrydenWind
 
 __all__ = ["Command", "PlantState", "Plant", "Powertrain", "PowertrainOutput"]
 
-_TWO_PI = 2.0 * math.pi
 _ENGINE_STOPPED_RAD_S = 300.0 * RPM_TO_RAD_S    # below this a coasting engine is taken as stopped
 
 
