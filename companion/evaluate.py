@@ -145,11 +145,12 @@ def fly(mission: ms.Mission, params: HybridParams, policy: dp.DispatchPolicy, so
         w0 = time.perf_counter()
         engine, rpm = policy.engine_command(obs)
         setpoint = policy.dispatch(obs)
+        gen = policy.generator_setpoint(obs)
         wall += time.perf_counter() - w0
         release = False
         if release_t is not None and not released and t >= release_t:
             release = released = True
-        state = plant.step(Command(acc, yaw, setpoint, engine, rpm, release), CONTROL_DT_S)
+        state = plant.step(Command(acc, yaw, setpoint, engine, rpm, release, gen), CONTROL_DT_S)
         e = state.pos_ned_m - pos_ref
         err2 += float(e @ e)
         load_j += state.load_power_w * CONTROL_DT_S

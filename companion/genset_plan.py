@@ -20,6 +20,19 @@ ramp: the set point leads, the speed is there when the load comes). The battery 
 generator-power plan (it takes what the load asks beyond the planned generator power, with a proportional pull
 to the plan's SOC), so the engine sees the planned, smooth power.
 
+**The converter holds the generator's power.** A battery setpoint held for the 0.1-s control period leaves every
+change of the load inside it to the engine: a gust's step (185 W RMS of 0.1-s steps on M2) reaches the governor
+before the next command, which pays for it in enrichment and reserve. On a variable-speed genset the plan therefore
+asks the DC-DC to regulate the generator's delivered power (``ScheduleRule.regulate_generator``,
+:attr:`sitl.plant.Command.gen_power_setpoint_w`): the battery's setpoint is recomputed at every 0.01-s sub-step
+(:func:`sitl.model.powertrain.battery_setpoint_for_generator_w`), the converter's losses paid on what it moves.
+Predicted through the powertrain with the rule of 0.82 of WOT, 10-s smoothing: M1 125.31 → 125.22 mL, M2 seed 0 in
+its own gusts 143.50 → 140.13 mL (enrichment 4.4 → 1.2 mL). With it the best rule moved: 0.84 of WOT (less reserve:
+the load's steps no longer need it), the generator smoothed over 20 s, the SOC pull 5000 W per unit SOC (the battery
+now absorbs the gusts' energy; a stiffer pull passes it back to the engine): M1 124.65, M2 seed 0 139.66 mL
+(a sweep of 0.80-0.86, 10-30 s, 2000-20000 W on both; 0.85 was best calm, 0.82 in gusts). A link that carries only
+a battery setpoint (``companion run`` over MAVLink) flies :func:`replay_command`'s battery setpoint instead.
+
 **The prediction.** :func:`predict` runs :class:`sitl.plant.Powertrain` (the plant's sub-step code: bus, governor
 with its slew, throttle lag and anti-windup, engine inertia, enrichment, battery ECM) on the plan's 1-s load with
 the commands :func:`replay_command` gives every control period (the same function the dispatch policy
@@ -68,18 +81,22 @@ SUB_DT_S = 0.01             # the plant's sub-step (sitl.plant.Plant.internal_dt
 
 
 class ScheduleRule(NamedTuple):
-    """How the speed set point is laid along the planned generator power. Defaults: the best flown of a sweep of
-    torque 0.80-0.85, lead 0-3 s and ramp 250-1000 rpm/s on the planned M1 and M2 (seed 0): less reserve saves
-    friction on the calm M1 and costs enrichment in M2's gusts, no lead costs 1-2 % on both."""
+    """How the speed set point is laid along the planned generator power. Defaults: with the battery setpoint held
+    per period, the best flown of a sweep of torque 0.80-0.85, lead 0-3 s and ramp 250-1000 rpm/s on the planned M1
+    and M2 (seed 0) was 0.82, 2 s, 250 rpm/s (less reserve saved friction on the calm M1 and cost enrichment in M2's
+    gusts, no lead cost 1-2 % on both); with the generator's power regulated (module docstring) the best of torque
+    0.80-0.86, smoothing 10-30 s and pull 2000-20000 W is 0.84, 20 s, 5000 W."""
 
-    torque_frac: float = 0.82        # planned shaft torque / WOT torque at the set point
+    torque_frac: float = 0.84        # planned shaft torque / WOT torque at the set point
     lead_s: int = 2                  # the set point for the next lead_s seconds' highest power
     ramp_rpm_s: float = 250.0        # the set point rises no faster than this (≤ the plant's 2000 rpm/s slew)
-    k_soc_w: float = 20000.0         # W per unit SOC pulling the battery back to the plan's SOC
+    k_soc_w: float = 5000.0          # W per unit SOC pulling the battery back to the plan's SOC
     start_ramp_w_s: float = 1000.0   # from the start at idle the generator's share rises no faster (the battery
                                      # covers what the engine cannot yet give while it spins up)
-    smooth_s: float = 10.0           # the LP's generator power averaged over this centred window, the battery taking
+    smooth_s: float = 20.0           # the LP's generator power averaged over this centred window, the battery taking
                                      # the difference (:func:`smooth_generator`; 0: the LP's own)
+    regulate_generator: bool = True  # variable speed: the DC-DC holds the generator's power inside the period, the
+                                     # battery taking the load's changes (:func:`replay_command`)
 
 
 class GensetPlan(NamedTuple):
@@ -137,11 +154,11 @@ def smooth_generator(load_w, generator_w, params: HybridParams, soc0: float, dt_
     ``(generator_w, battery_w, soc)``, or None when the window is shorter than two steps or the SOC leaves its
     window. Why: the static LP follows the load second by second (its map has no cost for a change), but on a
     variable-speed genset every rise of the generator power is a rise of the set point the governor must follow,
-    paid for in reserve and lead; averaged over 10 s the set point rises earlier and less often. Predicted
-    through the plant's powertrain (:func:`predict`): M1 125.78 → 125.31 mL, M4 91.99 → 91.93, M5 105.77 → 104.36,
-    M2 seed 0 in its own gusts 144.12 → 143.50; flown by ``genset-plan`` M1 126.66 → 126.36, M2 seed 0 144.39 →
-    143.90, M5 106.28 → 105.23 mL (torque 0.82 of WOT; in a first trial on M1, not yet within the C-rates, windows
-    of 5, 10 and 20 s gave 125.33, 125.32 and 125.30 mL)."""
+    paid for in reserve and lead; averaged the set point rises earlier and less often. Predicted through the
+    plant's powertrain (:func:`predict`), 10-s window, torque 0.82 of WOT, battery setpoint per period: M1 125.78 →
+    125.31 mL, M4 91.99 → 91.93, M5 105.77 → 104.36, M2 seed 0 in its own gusts 144.12 → 143.50; flown by
+    ``genset-plan`` M1 126.66 → 126.36, M2 seed 0 144.39 → 143.90, M5 106.28 → 105.23 mL. With the generator's
+    power regulated, 20 s beat 10 s (M1 at 0.85 of WOT: 124.58 against 124.88 mL; 30 s 124.53, M2 about the same)."""
     w = int(round(window_s / dt_s))
     load, g = np.asarray(load_w, float), np.asarray(generator_w, float)
     if w < 2 or g.size < w:
@@ -179,14 +196,18 @@ def genset_plan(load_w, params: HybridParams, soc0: float, dt_s: float = 1.0,
 
 
 def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
-                   params: HybridParams) -> tuple[float, float | None]:
-    """(battery terminal power setpoint W, governor rpm or None) at ``t_s``: the battery takes the load beyond the
+                   params: HybridParams) -> tuple[float, float | None, float | None]:
+    """(battery terminal power setpoint W, governor rpm or None, generator setpoint W or None) at ``t_s``: the
+    battery takes the load beyond the
     planned generator power (its step means interpolated between step centres, so the engine sees no step at a
     boundary; from the start at idle no faster than ``start_ramp_w_s``) plus ``k_soc_w`` × (SOC − the plan's SOC);
     the set point is the plan's for the step, or the one for the generator's planned power plus that pull when the
     battery is below its plan (the generator then makes more than planned and needs the speed for it). ``load_w`` is
     the last period's mean load; in the first step, before the take-off load has been seen, the planned one if
-    larger."""
+    larger. On a variable-speed genset with ``rule.regulate_generator`` the generator setpoint is that planned power
+    plus the pull, for the DC-DC to hold inside the period (:attr:`sitl.plant.Command.gen_power_setpoint_w`); the
+    battery setpoint is the same command for a link that carries only that (it leaves the load's changes inside the
+    period to the engine)."""
     n = plan.generator_w.size
     dt = plan.dt_s
     x = t_s / dt - 0.5
@@ -208,7 +229,8 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
         rpm = float(plan.rpm[k])
         if pull > 0.0:                                    # the set point for what the generator is now asked
             rpm = max(rpm, _steady_speed_rad_s(pg + pull, params, plan.rule.torque_frac) / RPM_TO_RAD_S)
-    return float(bus / eta if bus >= 0.0 else bus * eta), rpm
+    gen = max(pg + pull, 0.0) if plan.rpm is not None and plan.rule.regulate_generator else None
+    return float(bus / eta if bus >= 0.0 else bus * eta), rpm, gen
 
 
 class Prediction(NamedTuple):
@@ -226,11 +248,11 @@ def _period(plan: GensetPlan, load, centres, i: int, seen_w: float, soc: float, 
     period's mean load and the SOC, and the load at its sub-steps: the planned one interpolated between step
     centres, or ``flown``'s (one value per sub-step; its last value held past its end)."""
     t = i * CONTROL_DT_S
-    batt, gov = replay_command(plan, t, seen_w, soc, params)
+    batt, gov, gen = replay_command(plan, t, seen_w, soc, params)
     if flown is not None:
         j = min(i * subs, flown.size - subs)
-        return t, batt, gov, flown[j:j + subs]
-    return t, batt, gov, np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
+        return t, batt, gov, gen, flown[j:j + subs]
+    return t, batt, gov, gen, np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
 
 
 def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w=None) -> Prediction:
@@ -256,8 +278,8 @@ def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
-            co = trn.substeps(batt, "run", gov, h)
+            t, batt, gov, gen, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
+            co = trn.substeps(batt, "run", gov, h, gen)
             next(co)
             for i in range(subs):
                 co.send(float(fine[i]))
@@ -312,11 +334,11 @@ def fuel_terms(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flow
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t, batt, gov, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
+            t, batt, gov, gen, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
             acc = 0.0
             for i in range(subs):
                 w = trn.omega
-                out = trn.step(float(fine[i]), h, batt, "run", gov)
+                out = trn.step(float(fine[i]), h, batt, "run", gov, gen)
                 acc += out.load_power_w
                 if not trn.engine_on:
                     continue

@@ -46,6 +46,8 @@ class Command:
     engine: str = "run"                   # "run" | "idle" | "stop"
     governor_rpm: float | None = None     # engine speed setpoint; None = the governor's schedule
     release_payload: bool = False
+    gen_power_setpoint_w: float | None = None   # the DC-DC regulating the generator's power instead (the battery takes
+                                                # the rest at every sub-step); overrides batt_power_setpoint_w
 
 
 class _MassOf:
@@ -146,10 +148,12 @@ class Powertrain:
         return max(0.0, min(100.0, 100.0 * torque / self.params.engine.wot_torque_nm))
 
     def step(self, load_power_w: float, h_s: float, batt_power_setpoint_w: float | None = None,
-             engine: str = "run", governor_rpm: float | None = None) -> PowertrainOutput:
+             engine: str = "run", governor_rpm: float | None = None,
+             gen_power_setpoint_w: float | None = None) -> PowertrainOutput:
         """Advance one sub-step of ``h_s`` at the bus load ``load_power_w`` (rotors and avionics; the cranking
-        power is added here while the engine cranks). ``batt_power_setpoint_w`` None = passive bus."""
-        co = self.substeps(batt_power_setpoint_w, engine, governor_rpm, h_s)
+        power is added here while the engine cranks). ``batt_power_setpoint_w`` None = passive bus;
+        ``gen_power_setpoint_w``: the active bus regulating the generator's power instead (:class:`Command`)."""
+        co = self.substeps(batt_power_setpoint_w, engine, governor_rpm, h_s, gen_power_setpoint_w)
         next(co)
         co.send(float(load_power_w))
         try:
@@ -158,12 +162,19 @@ class Powertrain:
             pass
         return self.last
 
-    def substeps(self, batt_power_setpoint_w: float | None, engine: str, governor_rpm: float | None, h: float):
+    def substeps(self, batt_power_setpoint_w: float | None, engine: str, governor_rpm: float | None, h: float,
+                 gen_power_setpoint_w: float | None = None):
         """Coroutine over the sub-steps of one control step: applies the engine mode at once, then yields the fuel
-        mass (kg) before each sub-step; send each sub-step's bus load (W), then None to end (means into ``last``)."""
+        mass (kg) before each sub-step; send each sub-step's bus load (W), then None to end (means into ``last``).
+        ``gen_power_setpoint_w``: the active bus with the battery's setpoint recomputed at every sub-step so that
+        the generator delivers that power (:func:`sitl.model.powertrain.battery_setpoint_for_generator_w`)."""
         p = self.params
         ep, gp, bp, fp = p.engine, p.generator, p.battery, p.fuel
         self._engine_mode(engine)
+        gen_reg = gen_power_setpoint_w is not None
+        if gen_reg:
+            batt_power_setpoint_w = 0.0
+            p_g_cmd = float(gen_power_setpoint_w)
         passive = batt_power_setpoint_w is None
         p_b_cmd = 0.0 if passive else float(batt_power_setpoint_w)
         p_b_bus_cmd = p_b_cmd * p.bus.converter_eff if p_b_cmd > 0.0 else p_b_cmd / p.bus.converter_eff
@@ -193,6 +204,9 @@ class Powertrain:
             n += 1
             if self.crank_left_s > 0.0:
                 p_load += crank_w
+            if gen_reg:
+                p_b_cmd = pt.battery_setpoint_for_generator_w(p_load, p_g_cmd, p.bus)
+                p_b_bus_cmd = p_load - p_g_cmd
             # bus
             emf = pt.generator_emf_v(omega, ep, gp) if omega > _ENGINE_STOPPED_RAD_S else 0.0
             ocv = pt.ocv_v(soc, bp)
@@ -345,7 +359,8 @@ class Plant:
         wn, we, wd = (float(v) for v in self.wind_ned)
         if cmd.release_payload:
             self.payload_kg = 0.0
-        power = self.powertrain.substeps(cmd.batt_power_setpoint_w, cmd.engine, cmd.governor_rpm, h)
+        power = self.powertrain.substeps(cmd.batt_power_setpoint_w, cmd.engine, cmd.governor_rpm, h,
+                                         cmd.gen_power_setpoint_w)
         fuel_kg = next(power)                           # the engine mode applies now (a restart's fuel lump)
 
         fz, idle_rotors, roll_d, pitch_d = tracking.attitude_command(cmd.accel_ned_m_s2, self.yaw,

@@ -57,6 +57,13 @@ class DispatchPolicy:
     def engine_command(self, obs: Observation) -> tuple[str, float | None]:
         return "run", None
 
+    def generator_setpoint(self, obs: Observation) -> float | None:
+        """The generator power (W) the DC-DC regulates to this period, the battery taking the rest of the load at
+        every sub-step (:attr:`sitl.plant.Command.gen_power_setpoint_w`), or None: the battery follows
+        :meth:`dispatch`'s setpoint. Where the link carries only a battery setpoint (``companion run``), the
+        policy's :meth:`dispatch` is flown."""
+        return None
+
     # helpers -----------------------------------------------------------------------------------------------
     def forecast_rest(self, t_s: float) -> tuple[np.ndarray, int]:
         """The forecast from the step holding ``t_s`` to the mission's end, and that step's index."""

@@ -214,3 +214,6 @@ class GensetPlanned(DispatchPolicy):
 
     def dispatch(self, obs):
         return self._command(obs)[0]
+
+    def generator_setpoint(self, obs):
+        return self._command(obs)[2]

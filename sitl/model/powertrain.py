@@ -231,6 +231,17 @@ def clamp_battery_power_w(p_cmd_w: float, soc: float, e_v: float, bp: BatteryPar
     return p_cmd_w if p_cmd_w > p_min else p_min
 
 
+def battery_setpoint_for_generator_w(p_load_w: float, p_gen_cmd_w: float, busp: BusParams) -> float:
+    """The DC-DC regulating the generator's delivered power instead of the battery's: the battery gives the bus
+    what the load needs beyond ``p_gen_cmd_w``, P_b,bus = P_L − P_g*, drawn at its terminals as P_b,bus / η
+    discharging and η P_b,bus charging (:func:`active_bus`'s converter, inverted), W. Applied at every sub-step of
+    the load, the engine sees the commanded power and the battery every change of the load inside the control
+    period (a converter's current loop is far faster than the 0.1-s command)."""
+    bus = p_load_w - p_gen_cmd_w
+    eta = busp.converter_eff
+    return bus / eta if bus >= 0.0 else bus * eta
+
+
 def active_bus(p_load_w: float, p_batt_cmd_w: float, emf_v: float, ocv_v_: float, v1_v: float, soc: float,
                omega_rad_s: float, ep: EngineParams, gp: GeneratorParams, bp: BatteryParams,
                busp: BusParams, i_gen_max_a: float | None = None) -> BusSolution:

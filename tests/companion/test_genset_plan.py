@@ -113,14 +113,14 @@ def test_the_set_points_lead_a_load_rise_on_the_ramp():
 
 
 def test_the_smoothed_generator_power_keeps_the_battery_in_its_limits_and_saves(planned_flight):
-    # the LP's generator power averaged over 10 s, the battery taking the difference: the load is served (bus balance
-    # on the planning battery), the battery within its C-rates and its SOC window, the SOC the planning battery's
-    # integral; through the plant's powertrain it burns less than the LP's own second-by-second power (the set point
-    # rises earlier and less often: measured on this plan 34.72 against 34.94 mL, on M1 125.31 against 125.79 mL)
+    # the LP's generator power averaged over the rule's window, the battery taking the difference: the load is
+    # served (bus balance on the planning battery), the battery within its C-rates and its SOC window, the SOC the
+    # planning battery's integral; through the plant's powertrain it burns less than the LP's own second-by-second
+    # power (the set point rises earlier and less often: measured on this plan 34.54 against 34.78 mL)
     p, r, g, pred, _, _ = planned_flight
     load = g.load_w
     lp = opt.optimal_dispatch_lp(load, 1.0, p, 0.8)
-    gs_w, batt_w, soc = gs.smooth_generator(load, lp.generator_power_w, p, 0.8, 1.0, 10.0)
+    gs_w, batt_w, soc = gs.smooth_generator(load, lp.generator_power_w, p, 0.8, 1.0, gs.ScheduleRule().smooth_s)
     bat = opt.planning_battery(p, 0.8)
     bus = np.where(batt_w >= 0.0, batt_w * bat.eta_conv, batt_w / bat.eta_conv)
     assert np.allclose(gs_w + bus, load)
@@ -145,7 +145,7 @@ def test_a_fixed_speed_genset_is_unaffected(preset):
     pol = dp.GensetPlanned(plan=g)
     pol.reset(p, 0.8, load)
     obs = dp.Observation(3.0, 0.1, 1800.0, 1800.0, 0.0, 0.8, 48.0, 48.0, 8000.0, True, 1.0, 20.0)
-    assert pol.engine_command(obs) == ("run", None)
+    assert pol.engine_command(obs) == ("run", None) and pol.generator_setpoint(obs) is None
     sched = pl.genset_schedule(pl.Profile(np.arange(30.0), load, np.zeros(30), np.full(30, 20.0), 0.0), p, 0.8)
     assert "fuel_dynamic_corrected_kg" not in sched
     assert np.allclose(sched["engine_rpm"], p.engine.rated_rpm)
@@ -186,3 +186,30 @@ def test_the_fuel_terms_add_up_to_the_predicted_flight():
                                                                                                          rel=1e-9)
     assert ft.speed_kg > 0.002 * ft.fuel_kg and ft.enrichment_kg >= 0.0 and ft.closed_kg <= 1e-12
     assert abs(ft.kinetic_kg) < 0.002 * ft.fuel_kg      # the engine ends near where it started: ½Jω² ≈ 0.4 kJ
+
+
+def test_the_converter_holding_the_generator_power_keeps_the_load_steps_off_the_engine(planned_flight):
+    # a load that steps every 0.1 s about the planned 1-s load (185 W RMS, M2's replayed gusts' size; seeded), flown
+    # through the powertrain with the plan's commands: with the battery setpoint held per period every step reaches
+    # the governor, with the converter holding the generator's power (the default on this genset) the battery takes
+    # it; the enrichment falls by more than half and the corrected fuel falls (measured 0.11 against 0.96 mL of
+    # enrichment, 34.43 against 35.41 mL corrected)
+    p, r, g, _, _, _ = planned_flight
+    load = g.load_w
+    rng = np.random.default_rng(7)
+    steps = rng.normal(0.0, 185.0, load.size * 10)
+    fine = np.repeat(load, 100) + np.repeat(steps, 10)
+    held = gs.genset_plan(load, p, 0.8, rule=gs.ScheduleRule(regulate_generator=False))
+    assert g.rule.regulate_generator and np.array_equal(held.generator_w, g.generator_w)
+    on = gs.predict(load, g, p, 0.8, fine)
+    off = gs.predict(load, held, p, 0.8, fine)
+    assert on.enrichment_kg < 0.5 * off.enrichment_kg
+    assert on.fuel_corrected_kg < off.fuel_corrected_kg
+    obs = dp.Observation(30.0, 0.1, 1800.0, 1800.0, 0.0, 0.8, 48.0, 48.0, 5000.0, True, 1.0, 20.0)
+    pol = dp.GensetPlanned(plan=g)
+    pol.reset(p, 0.8, load)
+    batt, rpm, gen = gs.replay_command(g, 30.0, 1800.0, 0.8, p)
+    assert pol.generator_setpoint(obs) == gen and pol.dispatch(obs) == batt
+    # the battery setpoint a battery-only link flies is the same command: the load less that generator power
+    eta = p.bus.converter_eff
+    assert gen == pytest.approx(1800.0 - (batt * eta if batt >= 0.0 else batt / eta))

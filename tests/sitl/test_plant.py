@@ -10,7 +10,7 @@ import pytest
 
 from sitl.model import missions, params, powertrain as pt
 from sitl.model.constants import GRAVITY_M_S2
-from sitl.plant import Command, Plant, PlantState
+from sitl.plant import Command, Plant, PlantState, Powertrain
 
 DT = 0.1
 
@@ -33,7 +33,8 @@ def test_api_fields_exact():
         "batt_current_a", "gen_current_a", "soc", "batt_consumed_ah", "engine_rpm", "engine_on", "throttle_pct",
         "fuel_l", "fuel_used_l", "fuel_flow_l_h", "fuel_capacity_l", "wind_ned_m_s", "payload_kg"]
     assert [f.name for f in dataclasses.fields(Command)] == [
-        "accel_ned_m_s2", "yaw_rad", "batt_power_setpoint_w", "engine", "governor_rpm", "release_payload"]
+        "accel_ned_m_s2", "yaw_rad", "batt_power_setpoint_w", "engine", "governor_rpm", "release_payload",
+        "gen_power_setpoint_w"]
     assert Plant.internal_dt_s == 0.01
 
 
@@ -207,3 +208,33 @@ def test_variable_speed_preset_runs_slower_and_burns_less_in_hover():
     assert var.state.engine_rpm < 7000.0 < fixed.state.engine_rpm
     # LIMITS: the variable-speed governor alone saves 11-13 % on the missions
     assert (var.state.fuel_used_l - v0) < 0.92 * (fixed.state.fuel_used_l - f0)
+
+
+def test_the_converter_holds_the_generator_power_and_the_battery_takes_the_load_inside_the_period():
+    # gen_power_setpoint_w: the battery's setpoint is recomputed at every 0.01-s sub-step, so a load that jumps by
+    # 600 W inside one control period leaves the generator's delivered power at the command (to 1 W: the bus balance
+    # is exact, the generator's current solves its droop exactly) and the battery gives the bus the rest through the
+    # converter (η = 0.965 discharging: its terminal power is the bus share over η); where the battery cannot (its
+    # 1 C charge limit, the SOC at the window's top) the generator takes what is left, as with a battery setpoint
+    p = params.variable_speed()
+    trn = Powertrain(p, 0.8)
+    for _ in range(600):                                         # settle at 1.4 kW generator, 1.4 kW load
+        trn.step(1400.0, 0.01, None, "run", None, 1400.0)
+    eta = p.bus.converter_eff
+    for load in (1400.0, 2000.0, 1700.0, 1250.0):
+        out = trn.step(load, 0.01, None, "run", None, 1400.0)
+        assert out.gen_power_w == pytest.approx(1400.0, abs=1.0)
+        bus = load - 1400.0
+        assert out.batt_power_w == pytest.approx(bus / eta if bus >= 0.0 else bus * eta, rel=1e-6, abs=1e-6)
+        assert out.load_power_w == pytest.approx(load)
+    out = trn.step(900.0, 0.01, None, "run", None, 1400.0)      # 500 W of charge is beyond 1 C (5 A)
+    assert out.batt_current_a == pytest.approx(-p.battery.max_charge_c * p.battery.capacity_ah)
+    assert out.gen_power_w == pytest.approx(900.0 - out.batt_power_w / eta, abs=1.0)
+    full = Powertrain(p, p.battery.soc_max)
+    out = full.step(900.0, 0.01, None, "run", None, 1400.0)     # at the window's top: no charge at all
+    assert out.batt_power_w == 0.0 and out.gen_power_w == pytest.approx(900.0, abs=1.0)
+    # through the Plant: the command field reaches the powertrain (hovering, the generator holds 1 kW)
+    plant = Plant(p)
+    state = _fly_to_hover(plant, gen_power_setpoint_w=1000.0)
+    assert state.gen_power_w == pytest.approx(1000.0, abs=1.0)
+    assert state.batt_power_w == pytest.approx((state.load_power_w - 1000.0) / eta, rel=1e-3)
