@@ -150,8 +150,9 @@ POLICY_TEXT = {
                   "--policy excitation --yaw 0`; not flown by default)",
     "genset-plan": "the LP planned on the mission-plan forecast, replayed as a generator-power plan with the "
                    "governor's engine-speed set points of `companion.genset_plan` (on a variable-speed genset: "
-                   "82 % of the WOT torque, raised ahead of a load rise on a ramp; none at fixed speed; not "
-                   "flown by default)",
+                   "{torque_pct:g} % of the WOT torque, raised {lead_s:g} s ahead of a load rise on a ramp, the "
+                   "generator's power smoothed over {smooth_s:g} s and held by the DC-DC inside each control "
+                   "period, the battery taking the load's changes; none at fixed speed; not flown by default)",
 }
 
 
@@ -168,6 +169,9 @@ def policies() -> str:
         with contextlib.suppress(ValueError):
             p = dp.make_policy(n)
             attrs.update({k: v for k, v in vars(p).items() if isinstance(v, (int, float))})
+            rule = getattr(p, "rule", None)
+            if rule is not None:                       # genset-plan's schedule rule
+                attrs.update(torque_pct=100.0 * rule.torque_frac, lead_s=rule.lead_s, smooth_s=rule.smooth_s)
         for k in ("horizon_s", "replan_s", "midflight_min_s"):
             if k in attrs:
                 attrs[k.replace("_s", "_min").replace("_min_min", "_min")] = attrs[k] / 60.0
