@@ -97,6 +97,8 @@ class ScheduleRule(NamedTuple):
                                      # the difference (:func:`smooth_generator`; 0: the LP's own)
     regulate_generator: bool = True  # variable speed: the DC-DC holds the generator's power inside the period, the
                                      # battery taking the load's changes (:func:`replay_command`)
+    cap_frac: float = 0.84           # variable speed: the generator asked at most this share of WOT torque at the
+                                     # engine's present speed (0: no cap; at the set point the plan's power is there)
 
 
 class GensetPlan(NamedTuple):
@@ -195,8 +197,23 @@ def genset_plan(load_w, params: HybridParams, soc0: float, dt_s: float = 1.0,
                       float(lam), float(lp.fuel_kg), rule)
 
 
+def _generator_w_at_shaft(shaft_w: float, omega: float, params: HybridParams) -> float:
+    """The generator's electrical output whose shaft power (:func:`generator_shaft_w`) is ``shaft_w`` at ``omega``,
+    W (≥ 0; the copper loss's current by a fixed point, as :func:`_steady_speed_rad_s`)."""
+    ep, gp = params.engine, params.generator
+    p = shaft_w - pt.generator_loss_w(0.0, omega, ep, gp)
+    if p <= 0.0:
+        return 0.0
+    emf = pt.generator_emf_v(omega, ep, gp)
+    q = p
+    for _ in range(3):
+        _, i = pt.steady_generator(q, emf, gp)
+        q = p - gp.r_loss_ohm * i * i
+    return max(q, 0.0)
+
+
 def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
-                   params: HybridParams) -> tuple[float, float | None, float | None]:
+                   params: HybridParams, rpm_now: float | None = None) -> tuple[float, float | None, float | None]:
     """(battery terminal power setpoint W, governor rpm or None, generator setpoint W or None) at ``t_s``: the
     battery takes the load beyond the
     planned generator power (its step means interpolated between step centres, so the engine sees no step at a
@@ -207,7 +224,9 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     larger. On a variable-speed genset with ``rule.regulate_generator`` the generator setpoint is that planned power
     plus the pull, for the DC-DC to hold inside the period (:attr:`sitl.plant.Command.gen_power_setpoint_w`); the
     battery setpoint is the same command for a link that carries only that (it leaves the load's changes inside the
-    period to the engine)."""
+    period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator is asked no more than
+    it makes at ``rule.cap_frac`` of the WOT torque at that speed, the battery taking the rest, so that an engine
+    below its set point is not loaded into the enrichment while the governor brings it up."""
     n = plan.generator_w.size
     dt = plan.dt_s
     x = t_s / dt - 0.5
@@ -222,14 +241,19 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     f = min(max(xs - k, 0.0), 1.0)
     soc_want = plan.soc[k] + f * (plan.soc[k + 1] - plan.soc[k])
     pull = plan.rule.k_soc_w * (soc_want - soc)          # > 0: the generator makes up a battery below its plan
-    bus = load_w - pg - pull
+    want = pg + pull
     eta = params.bus.converter_eff
     rpm = None
     if plan.rpm is not None:
         rpm = float(plan.rpm[k])
         if pull > 0.0:                                    # the set point for what the generator is now asked
-            rpm = max(rpm, _steady_speed_rad_s(pg + pull, params, plan.rule.torque_frac) / RPM_TO_RAD_S)
-    gen = max(pg + pull, 0.0) if plan.rpm is not None and plan.rule.regulate_generator else None
+            rpm = max(rpm, _steady_speed_rad_s(want, params, plan.rule.torque_frac) / RPM_TO_RAD_S)
+        if rpm_now is not None and plan.rule.cap_frac > 0.0:
+            w_now = rpm_now * RPM_TO_RAD_S
+            want = min(want, _generator_w_at_shaft(plan.rule.cap_frac * params.engine.wot_torque_nm * w_now,
+                                                   w_now, params))
+    bus = load_w - want
+    gen = max(want, 0.0) if plan.rpm is not None and plan.rule.regulate_generator else None
     return float(bus / eta if bus >= 0.0 else bus * eta), rpm, gen
 
 
@@ -243,12 +267,12 @@ class Prediction(NamedTuple):
 
 
 def _period(plan: GensetPlan, load, centres, i: int, seen_w: float, soc: float, params: HybridParams, subs: int,
-            h: float, flown=None):
+            h: float, flown=None, rpm_now: float | None = None):
     """Control period ``i`` of a replayed flight: its time, the commands :func:`replay_command` gives from the last
     period's mean load and the SOC, and the load at its sub-steps: the planned one interpolated between step
     centres, or ``flown``'s (one value per sub-step; its last value held past its end)."""
     t = i * CONTROL_DT_S
-    batt, gov, gen = replay_command(plan, t, seen_w, soc, params)
+    batt, gov, gen = replay_command(plan, t, seen_w, soc, params, rpm_now)
     if flown is not None:
         j = min(i * subs, flown.size - subs)
         return t, batt, gov, gen, flown[j:j + subs]
@@ -278,7 +302,8 @@ def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t, batt, gov, gen, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
+            t, batt, gov, gen, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown,
+                                              trn.omega / RPM_TO_RAD_S)
             co = trn.substeps(batt, "run", gov, h, gen)
             next(co)
             for i in range(subs):
@@ -334,7 +359,8 @@ def fuel_terms(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flow
     centres = (np.arange(n) + 0.5) * plan.dt_s
     for k in range(n):
         for j in range(per):
-            t, batt, gov, gen, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown)
+            t, batt, gov, gen, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown,
+                                              trn.omega / RPM_TO_RAD_S)
             acc = 0.0
             for i in range(subs):
                 w = trn.omega

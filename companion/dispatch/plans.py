@@ -204,9 +204,10 @@ class GensetPlanned(DispatchPolicy):
     def _command(self, obs):
         """The period's (battery setpoint, governor rpm), computed once: the loop asks for the engine command and
         the dispatch of the same observation."""
-        key = (obs.t_s, obs.load_w, obs.soc)
+        key = (obs.t_s, obs.load_w, obs.soc, obs.engine_rpm)
         if self._last is None or self._last[0] != key:
-            self._last = (key, gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params))
+            self._last = (key, gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params,
+                                                 obs.engine_rpm if obs.engine_on else None))
         return self._last[1]
 
     def engine_command(self, obs):

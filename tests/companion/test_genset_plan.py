@@ -213,3 +213,11 @@ def test_the_converter_holding_the_generator_power_keeps_the_load_steps_off_the_
     # the battery setpoint a battery-only link flies is the same command: the load less that generator power
     eta = p.bus.converter_eff
     assert gen == pytest.approx(1800.0 - (batt * eta if batt >= 0.0 else batt / eta))
+    # an engine below its set point is asked no more than the rule's share of WOT torque at its present speed (the
+    # battery takes the rest; the governor then brings it up out of the enrichment)
+    slow = 4200.0
+    w = slow * P.RPM_TO_RAD_S
+    b_slow, _, capped = gs.replay_command(g, 30.0, 1800.0, 0.8, p, slow)
+    assert capped < gen
+    assert gs.generator_shaft_w(capped, w, p) == pytest.approx(g.rule.cap_frac * p.engine.wot_torque_nm * w, rel=1e-3)
+    assert capped == pytest.approx(1800.0 - b_slow * eta)
