@@ -365,6 +365,9 @@ def plan_cmd(args) -> int:
             line += f", bound {1e3 * b['fuel_l']:.1f} mL (gap {b['gap_pct']:.2f} %)"
             if b.get("dp_fuel_l") is not None:     # variable speed: the bound with the governor's transients too
                 line += f", transient bound {1e3 * b['dp_fuel_l']:.1f} mL (gap {b['dp_gap_pct']:.2f} %)"
+                if b.get("dp_dcdc_fuel_l") is not None:    # the same for the flights through the DC-DC
+                    line += (f", through the DC-DC {1e3 * b['dp_dcdc_fuel_l']:.1f} mL "
+                             f"(gap {b['dp_dcdc_gap_pct']:.2f} %)")
         sys.stdout.write(line + "\n")
     return 0
 

@@ -961,6 +961,11 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
                 raise PlanError(f"genset bound: {exc}") from None
             bound.update(dp_fuel_l=d.fuel_kg / rho, dp_lam=d.lam, dp_flywheel_l=d.flywheel_kg / rho,
                          dp_gap_pct=100.0 * (planned["fuel_corrected_l"] * rho - d.fuel_kg) / d.fuel_kg)
+            # the same bound for the flights that command the battery through the DC-DC (every policy but the
+            # passive bus; genset-plan among them): the converter's losses priced, a tighter bound for that class
+            a = gsb.dual_bound(prof.load_w, params, PROFILE_DT_S, converter=True)
+            bound.update(dp_dcdc_fuel_l=a.fuel_kg / rho, dp_dcdc_lam=a.lam,
+                         dp_dcdc_gap_pct=100.0 * (planned["fuel_corrected_l"] * rho - a.fuel_kg) / a.fuel_kg)
     rule = dict(kind="deadline" if arrive_by_s is not None else ("price" if time_price_l_per_h is not None else "free"),
                 arrive_by_s=arrive_by_s, time_price_l_per_h=time_price_l_per_h,
                 multiplier_l_per_h=sp.time_price_l_per_h)

@@ -92,6 +92,14 @@ def test_no_policy_flown_beats_the_bound(planned_flight):
         assert fl.fuel_used_kg / rho + r.bound["dp_lam"] * e / p.fuel.lhv_j_kg / rho > dp_l
     assert abs(dp_l / bound - 1.0) < 0.01, (dp_l, bound)
     assert r.bound["dp_gap_pct"] > 0.0
+    # for the flights through the DC-DC (both of these are) the converter's losses priced: at or above the bound for
+    # every flight, below both flights at its own λ, and the planner's gap to it smaller
+    dcdc = r.bound["dp_dcdc_fuel_l"]
+    assert dcdc >= dp_l
+    for fl in (flown, f):
+        e = opt.battery_chem_energy_j(fl.soc_end, fl.soc_start, p)
+        assert fl.fuel_used_kg / rho + r.bound["dp_dcdc_lam"] * e / p.fuel.lhv_j_kg / rho > dcdc
+    assert 0.0 < r.bound["dp_dcdc_gap_pct"] < r.bound["dp_gap_pct"]
 
 
 def test_the_set_points_lead_a_load_rise_on_the_ramp():
