@@ -30,8 +30,13 @@ Predicted through the powertrain with the rule of 0.82 of WOT, 10-s smoothing: M
 its own gusts 143.50 → 140.13 mL (enrichment 4.4 → 1.2 mL). With it the best rule moved: 0.84 of WOT (less reserve:
 the load's steps no longer need it), the generator smoothed over 20 s, the SOC pull 5000 W per unit SOC (the battery
 now absorbs the gusts' energy; a stiffer pull passes it back to the engine): M1 124.65, M2 seed 0 139.66 mL
-(a sweep of 0.80-0.86, 10-30 s, 2000-20000 W on both; 0.85 was best calm, 0.82 in gusts). A link that carries only
-a battery setpoint (``companion run`` over MAVLink) flies :func:`replay_command`'s battery setpoint instead.
+(a sweep of 0.80-0.86, 10-30 s, 2000-20000 W on both; 0.85 was best calm, 0.82 in gusts). What enrichment was left
+came where the engine had fallen below its set point (500-800 rpm in M2's gusts) and the PI opened to WOT while the
+generator kept its power; so an engine below its set point is asked no more than ``cap_frac`` (0.84) of WOT torque
+at its present speed, the battery taking the rest while it comes up: M2 seed 0 139.66 → 138.88 mL, enrichment
+1.81 → 0.92 mL, M1 124.65 → 124.64 (a cap of 0.82 or 0.80 left M2 the same and cost M1; holding the set point
+within 50-100 rpm of the speed cost both). A link that carries only a battery setpoint (``companion run`` over
+MAVLink) flies :func:`replay_command`'s battery setpoint instead.
 
 **The prediction.** :func:`predict` runs :class:`sitl.plant.Powertrain` (the plant's sub-step code: bus, governor
 with its slew, throttle lag and anti-windup, engine inertia, enrichment, battery ECM) on the plan's 1-s load with
