@@ -36,7 +36,7 @@ generator kept its power; so an engine below its set point is asked no more than
 at its present speed, the battery taking the rest while it comes up: M2 seed 0 139.66 → 138.88 mL, enrichment
 1.81 → 0.92 mL, M1 124.65 → 124.64 (a cap of 0.82 or 0.80 left M2 the same and cost M1; holding the set point
 within 50-100 rpm of the speed cost both). A link that carries only a battery setpoint (``companion run`` over
-MAVLink) flies :func:`replay_command`'s battery setpoint instead.
+MAVLink) flies :func:`replay_command`'s battery setpoint instead, uncapped.
 
 **The prediction.** :func:`predict` runs :class:`sitl.plant.Powertrain` (the plant's sub-step code: bus, governor
 with its slew, throttle lag and anti-windup, engine inertia, enrichment, battery ECM) on the plan's 1-s load with
@@ -229,9 +229,12 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     larger. On a variable-speed genset with ``rule.regulate_generator`` the generator setpoint is that planned power
     plus the pull, for the DC-DC to hold inside the period (:attr:`sitl.plant.Command.gen_power_setpoint_w`); the
     battery setpoint is the same command for a link that carries only that (it leaves the load's changes inside the
-    period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator is asked no more than
-    it makes at ``rule.cap_frac`` of the WOT torque at that speed, the battery taking the rest, so that an engine
-    below its set point is not loaded into the enrichment while the governor brings it up."""
+    period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator setpoint is no more
+    than the generator makes at ``rule.cap_frac`` of the WOT torque at that speed, the battery taking the rest, so
+    that an engine below its set point is not loaded into the enrichment while the governor brings it up. The
+    battery setpoint is not capped: over a link that carries no set point (``companion run`` on a vehicle whose
+    engine follows its own schedule from the load it sees) a cap would keep the engine slow, and measured on our
+    vehicle over MAVLink it drained the battery from 0.80 to 0.67 SOC on M1."""
     n = plan.generator_w.size
     dt = plan.dt_s
     x = t_s / dt - 0.5
@@ -253,12 +256,15 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
         rpm = float(plan.rpm[k])
         if pull > 0.0:                                    # the set point for what the generator is now asked
             rpm = max(rpm, _steady_speed_rad_s(want, params, plan.rule.torque_frac) / RPM_TO_RAD_S)
-        if rpm_now is not None and plan.rule.cap_frac > 0.0:
+    gen = None
+    if plan.rpm is not None and plan.rule.regulate_generator:
+        gen = want
+        if rpm_now is not None and math.isfinite(rpm_now) and plan.rule.cap_frac > 0.0:
             w_now = rpm_now * RPM_TO_RAD_S
-            want = min(want, _generator_w_at_shaft(plan.rule.cap_frac * params.engine.wot_torque_nm * w_now,
-                                                   w_now, params))
+            gen = min(gen, _generator_w_at_shaft(plan.rule.cap_frac * params.engine.wot_torque_nm * w_now,
+                                                 w_now, params))
+        gen = max(gen, 0.0)
     bus = load_w - want
-    gen = max(want, 0.0) if plan.rpm is not None and plan.rule.regulate_generator else None
     return float(bus / eta if bus >= 0.0 else bus * eta), rpm, gen
 
 

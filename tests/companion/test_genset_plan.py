@@ -228,4 +228,5 @@ def test_the_converter_holding_the_generator_power_keeps_the_load_steps_off_the_
     b_slow, _, capped = gs.replay_command(g, 30.0, 1800.0, 0.8, p, slow)
     assert capped < gen
     assert gs.generator_shaft_w(capped, w, p) == pytest.approx(g.rule.cap_frac * p.engine.wot_torque_nm * w, rel=1e-3)
-    assert capped == pytest.approx(1800.0 - b_slow * eta)
+    # the battery setpoint (a link without the set point, whose engine follows the load it sees) is not capped
+    assert b_slow == batt
