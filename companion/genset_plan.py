@@ -220,16 +220,16 @@ def _generator_w_at_shaft(shaft_w: float, omega: float, params: HybridParams) ->
 def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
                    params: HybridParams, rpm_now: float | None = None) -> tuple[float, float | None, float | None]:
     """(battery terminal power setpoint W, governor rpm or None, generator setpoint W or None) at ``t_s``: the
-    battery takes the load beyond the
-    planned generator power (its step means interpolated between step centres, so the engine sees no step at a
-    boundary; from the start at idle no faster than ``start_ramp_w_s``) plus ``k_soc_w`` × (SOC − the plan's SOC);
+    battery takes the load beyond the planned generator power (its step means interpolated between step centres, so
+    the engine sees no step at a boundary; from the start at idle no faster than ``start_ramp_w_s``) plus
+    ``k_soc_w`` × (SOC − the plan's SOC);
     the set point is the plan's for the step, or the one for the generator's planned power plus that pull when the
     battery is below its plan (the generator then makes more than planned and needs the speed for it). ``load_w`` is
     the last period's mean load; in the first step, before the take-off load has been seen, the planned one if
     larger. On a variable-speed genset with ``rule.regulate_generator`` the generator setpoint is that planned power
     plus the pull, for the DC-DC to hold inside the period (:attr:`sitl.plant.Command.gen_power_setpoint_w`); the
-    battery setpoint is the same command for a link that carries only that (it leaves the load's changes inside the
-    period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator setpoint is no more
+    battery setpoint is that command for a link that carries only a battery setpoint (it leaves the load's changes
+    inside the period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator setpoint is no more
     than the generator makes at ``rule.cap_frac`` of the WOT torque at that speed, the battery taking the rest, so
     that an engine below its set point is not loaded into the enrichment while the governor brings it up. The
     battery setpoint is not capped: over a link that carries no set point (``companion run`` on a vehicle whose
