@@ -335,8 +335,10 @@ def test_rerun_connect_streams_the_flight_to_a_running_rerun_server(tmp_path, pr
     env = dict(os.environ, RERUN_ANALYTICS="0")          # XDG_* already point at the tests' scratch folder
     subprocess.run([rerun_bin, "analytics", "disable"], env=env, capture_output=True, timeout=30)
     rport, got = free_port(), tmp_path / "received.rrd"
+    # in its own session: the `rerun` script runs the server binary as a child, and the stop below must reach both
+    # (a SIGINT to the script alone left the server running after the test)
     server = subprocess.Popen([rerun_bin, "--bind", "127.0.0.1", "--port", str(rport), "--save", str(got)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 30
         while True:                                     # the server is up once its port accepts
@@ -357,12 +359,22 @@ def test_rerun_connect_streams_the_flight_to_a_running_rerun_server(tmp_path, pr
         s = json.loads(summary.read_text())
         time.sleep(1.0)                                 # let the server write what it received
     finally:
-        server.send_signal(signal.SIGINT)               # its documented stop: the file is flushed and closed
+        os.killpg(server.pid, signal.SIGINT)            # its documented stop: the file is flushed and closed
         try:
             server.wait(timeout=15)
         except subprocess.TimeoutExpired:
-            server.kill()
+            os.killpg(server.pid, signal.SIGKILL)
             server.wait(timeout=5)
+        deadline = time.monotonic() + 10                # the binary, not only the script, has ended
+        while time.monotonic() < deadline:
+            try:
+                os.killpg(server.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            os.killpg(server.pid, signal.SIGKILL)
+            pytest.fail("the rerun server outlived its SIGINT")
     _, bps, chunks, views = read_rrd(got)
     assert bps and "Position vs reference, NED (m)" in views
     t, soc = scalars(chunks, "/battery/soc/policy")
