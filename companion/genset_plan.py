@@ -229,9 +229,9 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     larger. On a variable-speed genset with ``rule.regulate_generator`` the generator setpoint is that planned power
     plus the pull, for the DC-DC to hold inside the period (:attr:`sitl.plant.Command.gen_power_setpoint_w`); the
     battery setpoint is that command for a link that carries only a battery setpoint (it leaves the load's changes
-    inside the period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator setpoint is no more
-    than the generator makes at ``rule.cap_frac`` of the WOT torque at that speed, the battery taking the rest, so
-    that an engine below its set point is not loaded into the enrichment while the governor brings it up. The
+    inside the period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator setpoint
+    is no more than the generator makes at ``rule.cap_frac`` of the WOT torque at that speed, the battery taking the
+    rest, so that an engine below its set point is not loaded into the enrichment while the governor brings it up. The
     battery setpoint is not capped: over a link that carries no set point (``companion run`` on a vehicle whose
     engine follows its own schedule from the load it sees) a cap would keep the engine slow, and measured on our
     vehicle over MAVLink it drained the battery from 0.80 to 0.67 SOC on M1."""
@@ -250,7 +250,6 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     soc_want = plan.soc[k] + f * (plan.soc[k + 1] - plan.soc[k])
     pull = plan.rule.k_soc_w * (soc_want - soc)          # > 0: the generator makes up a battery below its plan
     want = pg + pull
-    eta = params.bus.converter_eff
     rpm = None
     if plan.rpm is not None:
         rpm = float(plan.rpm[k])
@@ -264,8 +263,7 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
             gen = min(gen, _generator_w_at_shaft(plan.rule.cap_frac * params.engine.wot_torque_nm * w_now,
                                                  w_now, params))
         gen = max(gen, 0.0)
-    bus = load_w - want
-    return float(bus / eta if bus >= 0.0 else bus * eta), rpm, gen
+    return float(pt.battery_setpoint_for_generator_w(load_w, want, params.bus)), rpm, gen
 
 
 class Prediction(NamedTuple):
