@@ -217,8 +217,9 @@ def _generator_w_at_shaft(shaft_w: float, omega: float, params: HybridParams) ->
     return max(q, 0.0)
 
 
-def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
-                   params: HybridParams, rpm_now: float | None = None) -> tuple[float, float | None, float | None]:
+def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float, params: HybridParams,
+                   rpm_now: float | None = None,
+                   speed_commanded: bool = True) -> tuple[float, float | None, float | None]:
     """(battery terminal power setpoint W, governor rpm or None, generator setpoint W or None) at ``t_s``: the
     battery takes the load beyond the planned generator power (its step means interpolated between step centres, so
     the engine sees no step at a boundary; from the start at idle no faster than ``start_ramp_w_s``) plus
@@ -234,7 +235,10 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     rest, so that an engine below its set point is not loaded into the enrichment while the governor brings it up. The
     battery setpoint is not capped: over a link that carries no set point (``companion run`` on a vehicle whose
     engine follows its own schedule from the load it sees) a cap would keep the engine slow, and measured on our
-    vehicle over MAVLink it drained the battery from 0.80 to 0.67 SOC on M1."""
+    vehicle over MAVLink it drained the battery from 0.80 to 0.67 SOC on M1. ``speed_commanded`` False: the engine
+    keeps its own governor's schedule (a link that cannot carry a set point: ArduPilot's generator drivers take
+    run / idle / stop only): no set point, and no cap (the schedule sets the speed from the power the generator is
+    asked, at 85 % of WOT torque; a cap at 84 % of the present speed's would walk both down to the speed floor)."""
     n = plan.generator_w.size
     dt = plan.dt_s
     x = t_s / dt - 0.5
@@ -251,14 +255,14 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float,
     pull = plan.rule.k_soc_w * (soc_want - soc)          # > 0: the generator makes up a battery below its plan
     want = pg + pull
     rpm = None
-    if plan.rpm is not None:
+    if plan.rpm is not None and speed_commanded:
         rpm = float(plan.rpm[k])
         if pull > 0.0:                                    # the set point for what the generator is now asked
             rpm = max(rpm, _steady_speed_rad_s(want, params, plan.rule.torque_frac) / RPM_TO_RAD_S)
     gen = None
     if plan.rpm is not None and plan.rule.regulate_generator:
         gen = want
-        if rpm_now is not None and math.isfinite(rpm_now) and plan.rule.cap_frac > 0.0:
+        if speed_commanded and rpm_now is not None and math.isfinite(rpm_now) and plan.rule.cap_frac > 0.0:
             w_now = rpm_now * RPM_TO_RAD_S
             gen = min(gen, _generator_w_at_shaft(plan.rule.cap_frac * params.engine.wot_torque_nm * w_now,
                                                  w_now, params))
@@ -276,24 +280,26 @@ class Prediction(NamedTuple):
 
 
 def _period(plan: GensetPlan, load, centres, i: int, seen_w: float, soc: float, params: HybridParams, subs: int,
-            h: float, flown=None, rpm_now: float | None = None):
+            h: float, flown=None, rpm_now: float | None = None, speed_commanded: bool = True):
     """Control period ``i`` of a replayed flight: its time, the commands :func:`replay_command` gives from the last
     period's mean load and the SOC, and the load at its sub-steps: the planned one interpolated between step
     centres, or ``flown``'s (one value per sub-step; its last value held past its end)."""
     t = i * CONTROL_DT_S
-    batt, gov, gen = replay_command(plan, t, seen_w, soc, params, rpm_now)
+    batt, gov, gen = replay_command(plan, t, seen_w, soc, params, rpm_now, speed_commanded)
     if flown is not None:
         j = min(i * subs, flown.size - subs)
         return t, batt, gov, gen, flown[j:j + subs]
     return t, batt, gov, gen, np.interp(t + (np.arange(subs) + 0.5) * h, centres, load)
 
 
-def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w=None) -> Prediction:
+def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w=None,
+            speed_commanded: bool = True) -> Prediction:
     """The plan flown by :class:`sitl.plant.Powertrain` on the planned load (the step means interpolated between
     step centres at every 0.01-s sub-step: a flown load has no steps),
     the commands of :func:`replay_command` every 0.1 s (from the last period's mean load and the SOC, as a policy
     sees them), the engine started at idle as the plant does. ``flown_w``: the load per 0.01-s sub-step instead
-    (:func:`companion.planner.gust_replay_load`: what the load does inside the plan's second)."""
+    (:func:`companion.planner.gust_replay_load`: what the load does inside the plan's second). ``speed_commanded``
+    False: the engine on its own governor's schedule (:func:`replay_command`)."""
     from sitl.plant import Powertrain
     load = np.asarray(load_w, float)
     flown = None if flown_w is None else np.asarray(flown_w, float)
@@ -312,7 +318,7 @@ def predict(load_w, plan: GensetPlan, params: HybridParams, soc0: float, flown_w
     for k in range(n):
         for j in range(per):
             t, batt, gov, gen, fine = _period(plan, load, centres, k * per + j, seen, trn.soc, params, subs, h, flown,
-                                              trn.omega / RPM_TO_RAD_S)
+                                              trn.omega / RPM_TO_RAD_S, speed_commanded)
             co = trn.substeps(batt, "run", gov, h, gen)
             next(co)
             for i in range(subs):

@@ -50,7 +50,7 @@ from infra.mavlink.commands import (AUX_GENERATOR, AUX_GENERATOR_POSITIONS, CMD_
                                     CMD_DO_AUX_FUNCTION, CMD_DO_GRIPPER, CMD_DO_SET_MODE, CMD_LOWEHEISER_SET_STATE,
                                     CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, COPTER_MODES,
                                     MISSION_ACCEPTED, MISSION_TYPE_MISSION, RESULT_ACCEPTED)
-from infra.mavlink.dialect import BATTERY_SETPOINT_NAME
+from infra.mavlink.dialect import BATTERY_SETPOINT_NAME, GENERATOR_SETPOINT_NAME
 from infra.mavlink.frames import FRAME_LOCAL_NED, MASK_ACC, MASK_POS, MASK_VEL, MASK_YAW, MASK_YAW_RATE
 from infra.mavlink.mission import MissionWireItem
 from infra.mavlink.signing import check_signing_key, enable_signing
@@ -133,6 +133,7 @@ class Link:
         self.counters: dict[str, int] = {}
         self.sent_setpoints = 0
         self.sent_battery = 0
+        self.sent_generator = 0
         self.last_battery_w: float | None = None
         self.on_message = None           # optional callable(msg) after each message is taken
         self.command_timeout_s = 0.5     # per attempt: a lost command or ack costs this much
@@ -656,4 +657,19 @@ class Link:
             self.mav.named_value_float_send(boot_ms, BATTERY_SETPOINT_NAME.encode(), value)
         self.sent_battery += 1
         self.last_battery_w = None if power_w is None else value
+        return value
+
+    def send_generator_setpoint(self, power_w: float | None) -> float:
+        """NAMED_VALUE_FLOAT ``HBS_GEN``: the generator power the DC-DC holds, W at the bus (clamped to 0 and up);
+        None = none (NaN on the wire: the battery setpoint rules). Sent after the period's battery setpoint, which a
+        vehicle without this input flies. Returns what was sent; NonFiniteSetpoint as for the battery's."""
+        if power_w is None:
+            value = math.nan
+        else:
+            if not math.isfinite(power_w):
+                raise NonFiniteSetpoint(f"generator setpoint {power_w}")
+            value = max(float(power_w), 0.0)
+        boot_ms = int(max(0.0, self.tel.time_boot_s) * 1e3) & 0xFFFFFFFF
+        self.mav.named_value_float_send(boot_ms, GENERATOR_SETPOINT_NAME.encode(), value)
+        self.sent_generator += 1
         return value

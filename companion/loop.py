@@ -101,6 +101,7 @@ from companion.limits import NonFiniteSetpoint, SetpointLimits
 from companion.link import SCRIPT_PARAM, Link, LinkError
 from companion.mission_plan import VEHICLE_MISSION, MissionError, mission_from_items
 from companion.summary import FlightStats, download_failure_summary, flight_summary
+from companion.telemetry import generator_fields_for
 from infra.cli import EXIT_DONE, EXIT_FAILSAFE, Stopped
 from infra.mavlink.commands import (AUX_GENERATOR, AUX_GENERATOR_POSITIONS, CMD_DO_AUX_FUNCTION, CMD_DO_SET_MODE,
                                     COPTER_MODES, LOCKSTEP_IGNORED_TEXT, LOCKSTEP_WAITING_TEXT, RESULT_ACCEPTED,
@@ -118,6 +119,8 @@ STREAMS = ("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS
 VERTICAL_HOLD_KV, VERTICAL_HOLD_KP = 1.0, 0.25
 #: ArduCopter's GUIDED options parameter: a vehicle that has it treats acceleration targets as ArduCopter does
 GUIDED_OPTIONS_PARAM = "GUID_OPTIONS"
+#: the generator driver's type (ArduPilot's GEN_TYPE; ours answers 6): how its GENERATOR_STATUS reads
+GEN_TYPE_PARAM = "GEN_TYPE"
 #: streams the loop does not use, stopped to save both ends the encoding and decoding
 UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POSITION")
 #: (mission, seed, params, soc0) -> (forecast W per s, deficit price, surplus price): a --compare flight reuses it
@@ -222,6 +225,7 @@ class _Flight:
         self.t_offset = 0.0            # reference time at the start (after a --takeoff)
         self.released = False
         self.engine_sent = ("run", None)
+        self.gen_sent = None
         self.yaw = 0.0
         self.wall0 = time.monotonic()
         self.last_t = 0.0
@@ -281,8 +285,11 @@ class _Flight:
                             + _last_text(link))
         tel = link.tel
         self._clock_mark = (time.monotonic(), tel.time_boot_s)
-        found = link.read_params((SCRIPT_PARAM, GUIDED_OPTIONS_PARAM))   # one wait for both (ours has neither)
+        # one wait for all three (ours has neither of the first two)
+        found = link.read_params((SCRIPT_PARAM, GUIDED_OPTIONS_PARAM, GEN_TYPE_PARAM))
         link.resolve_battery_transport(SCRIPT_PARAM in found)
+        # what GENERATOR_STATUS's currents mean on this vehicle (companion.telemetry: ArduPilot's drivers differ)
+        tel.generator_fields = generator_fields_for(found.get(GEN_TYPE_PARAM))
         self.vehicle_holds_accel = GUIDED_OPTIONS_PARAM in found
         t_still = tel.time_boot_s
         # the pack's own 1 % SOC once, then coulomb counting from here (see the module docstring)
@@ -330,6 +337,9 @@ class _Flight:
         link = self.link
         r = link.command(CMD_DO_AUX_FUNCTION, (AUX_GENERATOR, AUX_GENERATOR_POSITIONS["run"]), retries=2)
         link.engine_transport = "aux" if r == RESULT_ACCEPTED else "loweheiser"
+        # the aux function carries no speed: the engine keeps its governor's own schedule (ArduPilot's Loweheiser
+        # driver sends "governed" in flight and takes no state change while armed: docs/loweheiser.md)
+        self.policy.speed_commanded = link.engine_transport != "aux"
 
     def _guided_and_armed(self) -> None:
         """GUIDED and armed, retried until the vehicle takes them or ``connect_timeout_s`` (wall) runs out: an
@@ -513,7 +523,7 @@ class _Flight:
             acc[2] = -VERTICAL_HOLD_KV * (tel.vel_ned_m_s[2] - vel_ref[2]) - VERTICAL_HOLD_KP * e_d
         return None, None, link.send_accel_target(acc, self.yaw)
 
-    def _powertrain(self, engine, rpm, setpoint) -> float:
+    def _powertrain(self, engine, rpm, setpoint, gen=None) -> float:
         link = self.link
         if (engine, rpm) != self.engine_sent and not (
                 engine == self.engine_sent[0] and rpm is not None and self.engine_sent[1] is not None
@@ -521,6 +531,11 @@ class _Flight:
             link.send_engine(engine, rpm)
             self.engine_sent = (engine, rpm)
         sent = link.send_battery_setpoint(setpoint, self.soc)
+        if gen is not None or self.gen_sent is not None:
+            # the generator's power for the DC-DC to hold (after the battery's, which a vehicle without it flies);
+            # None once to hand the converter back to the battery setpoint
+            link.send_generator_setpoint(gen if setpoint is not None else None)
+            self.gen_sent = gen if setpoint is not None else None
         return sent
 
     def _account(self, t_ref: float, pos_ref, sent_batt: float, latency_ms: float, vel_ref=None) -> None:
@@ -636,8 +651,9 @@ class _Flight:
             obs = self._observation(t_ref)
             engine, rpm = self.policy.engine_command(obs)
             setpoint = self.policy.dispatch(obs)
+            gen = self.policy.generator_setpoint(obs)
             self._release(t_ref)
-            sent_batt = self._powertrain(engine, rpm, setpoint)
+            sent_batt = self._powertrain(engine, rpm, setpoint, gen)
             self._lateral_target(t_ref, pos_ref, vel_ref)     # the tick
             latency_ms = 1e3 * (time.perf_counter() - w0)
             s.latencies_ms.append(latency_ms)
@@ -658,7 +674,7 @@ class _Flight:
         link, s, period = self.link, self.stats, self.period
         pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
         fut = None
-        good = (("run", None), None)        # last good (engine command, battery setpoint)
+        good = (("run", None), None, None)  # last good (engine command, battery setpoint, generator setpoint)
         link.poll(0.0)
         link.deaf_threshold_s = period      # a stall of ours longer than a period defers the staleness checks
         wall_period = self.wall_period      # the period on the vehicle's clock, in our seconds (_measure_clock)
@@ -696,9 +712,9 @@ class _Flight:
                         s.plan_late += 1
                 else:
                     s.plan_late += 1
-                (engine, rpm), setpoint = good
+                (engine, rpm), setpoint, gen = good
                 self._release(t_ref)
-                sent_batt = self._powertrain(engine, rpm, setpoint)
+                sent_batt = self._powertrain(engine, rpm, setpoint, gen)
                 self._lateral_target(t_ref, pos_ref, vel_ref)
                 done = time.monotonic()
                 latency_ms = 1e3 * (done - wake)
@@ -717,7 +733,7 @@ class _Flight:
             pool.shutdown(wait=False, cancel_futures=True)
 
     def _policy_step(self, obs):
-        return self.policy.engine_command(obs), self.policy.dispatch(obs)
+        return self.policy.engine_command(obs), self.policy.dispatch(obs), self.policy.generator_setpoint(obs)
 
     # ------------------------------------------------------------------------------------------------ ending
     def failsafe(self) -> None:
@@ -727,6 +743,8 @@ class _Flight:
             return                    # a vehicle never taken over is left as it is
         try:
             link.send_battery_setpoint(None)
+            if self.gen_sent is not None:
+                link.send_generator_setpoint(None)
             link.command_nowait(CMD_DO_SET_MODE, (1, COPTER_MODES["LOITER"]))
         except OSError:
             pass

@@ -850,7 +850,10 @@ def genset_schedule(profile: Profile, params: HybridParams, soc0: float) -> dict
                fuel_gen_only_pwl_kg=gen_only, lam=lp.lam)
     if lp.rpm is not None:
         pred = gsp.predict(profile.load_w, lp, params, soc0)
-        out.update(fuel_dynamic_corrected_kg=pred.fuel_corrected_kg, enrichment_kg=pred.enrichment_kg, plan=lp)
+        # the same plan where the engine keeps its own governor's schedule (a link without a speed set point)
+        own = gsp.predict(profile.load_w, lp, params, soc0, speed_commanded=False)
+        out.update(fuel_dynamic_corrected_kg=pred.fuel_corrected_kg, enrichment_kg=pred.enrichment_kg, plan=lp,
+                   fuel_own_governor_corrected_kg=own.fuel_corrected_kg)
     return out
 
 
@@ -922,6 +925,10 @@ def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
                 dyn_kg = prof.fuel_points_kg * (1.0 - saving) + float(np.mean(cost))
             out["fuel_corrected_l"] = dyn_kg / rho
             out["enrichment_l"] = sched["enrichment_kg"] / rho
+            # flown on the engine's own speed schedule (companion run over ArduPilot's generator aux function):
+            # the prediction less what the set points save on the calm profile
+            out["fuel_corrected_own_governor_l"] = (dyn_kg + sched["fuel_own_governor_corrected_kg"]
+                                                    - sched["fuel_dynamic_corrected_kg"]) / rho
     return out, prof, sched
 
 

@@ -21,10 +21,12 @@ lockstep, duration_s, flown_s, steps, link_counters (stale/duplicate packets dro
 (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step time), estimator (its
 other counters, and the process noise its innovations matched at the end), lateral_state, lateral_design_model ("identified" / "plant", None without a lateral law),
 lateral_design_source, dispatch_plan_load ("plant" / "identified": what the dispatch's load forecast came from),
-mission_source, mission_duration_s, setpoints_sent and battery_setpoints_sent, vehicle_clock_ratio (vehicle seconds
-per wall second the loop was paced by: a SITL's speed-up, 1 in real time), battery_transport / engine_transport (how
-the setpoints travelled), battery_echo_count / battery_echo_last_w (the ArduPilot script's HBS_W reports of the
-setpoint it applied, None passive). A value that is not finite is None (JSON has no NaN).
+mission_source, mission_duration_s, setpoints_sent, battery_setpoints_sent and generator_setpoints_sent (HBS_GEN),
+vehicle_clock_ratio (vehicle seconds per wall second the loop was paced by: a SITL's speed-up, 1 in real time),
+battery_transport / engine_transport (how the setpoints travelled), generator_fields (how the vehicle's
+GENERATOR_STATUS was read: companion.telemetry's GENERATOR_FIELDS, from its GEN_TYPE), battery_echo_count /
+battery_echo_last_w (the ArduPilot script's HBS_W reports of the setpoint it applied, None passive), plan_* (a
+--plan flight: plan_prediction says which of the plan's predictions it is compared with). A value that is not finite is None (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -84,16 +86,22 @@ def _json_ready(out: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 
-def _plan_keys(plan: dict | None, corrected_l: float) -> dict:
+def _plan_keys(plan: dict | None, corrected_l: float, speed_commanded: bool = True) -> dict:
     """A flight of ``companion run --plan``: what the plan predicted (SOC-corrected fuel, path time) and how far the
-    flown corrected fuel is from it, %."""
+    flown corrected fuel is from it, %. ``speed_commanded`` False (the link carried no speed set point): a
+    variable-speed plan's prediction on the engine's own governor schedule (``fuel_corrected_own_governor_l``),
+    named in ``plan_prediction``."""
     if plan is None:
         return {}
     pred = (plan.get("predicted") or {}).get("planned") or {}
+    which = "scheduled"
     want = pred.get("fuel_corrected_l")
+    own = pred.get("fuel_corrected_own_governor_l")
+    if not speed_commanded and isinstance(own, (int, float)):
+        want, which = own, "own-governor"
     want = float(want) if isinstance(want, (int, float)) else math.nan
     off = 100.0 * (corrected_l - want) / want if math.isfinite(corrected_l) and want > 0 else math.nan
-    return dict(plan_predicted_fuel_corrected_l=want, plan_path_time_s=pred.get("path_time_s"),
+    return dict(plan_predicted_fuel_corrected_l=want, plan_prediction=which, plan_path_time_s=pred.get("path_time_s"),
                 plan_flown_vs_predicted_pct=off, plan_time_rule=(plan.get("time_rule") or {}).get("kind"))
 
 
@@ -153,11 +161,13 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                yaw="travel" if getattr(cfg, "yaw_deg", None) is None else float(cfg.yaw_deg),
                mission_source=("vehicle" if mission.name == VEHICLE_MISSION
                                else "plan" if getattr(cfg, "plan", None) is not None else "named"),
-               **_plan_keys(getattr(cfg, "plan", None), corrected),
+               **_plan_keys(getattr(cfg, "plan", None), corrected, link.engine_transport != "aux"),
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,
+               generator_setpoints_sent=link.sent_generator,
                vehicle_clock_ratio=clock_ratio, battery_transport=link.battery_transport,
-               engine_transport=link.engine_transport, battery_echo_count=link.echo_count,
+               engine_transport=link.engine_transport, generator_fields=link.tel.generator_fields,
+               battery_echo_count=link.echo_count,
                battery_echo_last_w=link.echo_w,
                link_counters=dict(link.counters))
     return _json_ready(out)

@@ -9,6 +9,17 @@ GENERATOR_STATUS, EFI_STATUS and WIND. A LOCAL_POSITION_NED or ATTITUDE whose ``
 one held (a lossy or reordering link) is dropped and reported as :class:`Stale`, so that the link can count it and
 tell a reboot (the clock going back by more than a little) from a late packet. Everything else about the link
 (commands, missions, parameters, who sends) is :mod:`companion.link`'s.
+
+GENERATOR_STATUS's currents mean different things on different vehicles (:data:`GENERATOR_FIELDS`, set from the
+vehicle's ``GEN_TYPE`` by :func:`generator_fields_for`). MAVLink's definition and our vehicle: ``load_current`` the
+load's, ``power_generated`` the generator's. ArduPilot's generator drivers put the generator's own output current
+in ``load_current`` (RichenPower and the Intelligent Energy fuel cells: their output current, with
+``power_generated`` NaN; Loweheiser: the unit's ``curr_gen``, and in ``power_generated`` its ``curr_rot`` times the
+bus voltage, which is the load's power: docs/loweheiser.md). Read the MAVLink way on ArduCopter with a Loweheiser,
+the "load" is the generator's power, and a policy setting the battery from the load feeds its own setpoint back
+(measured: the battery setpoint alternating by 40 W every 0.1-0.3 s on M1, +4 % fuel on the variable-speed genset).
+:meth:`Telemetry.take` decodes each convention into the same fields: :attr:`load_power_w` the load,
+:attr:`gen_power_w` the generator.
 """
 
 from __future__ import annotations
@@ -21,7 +32,7 @@ import numpy as np
 
 from infra.mavlink.commands import MODE_NAMES
 
-__all__ = ["Telemetry", "Stale", "TELEMETRY_MESSAGES"]
+__all__ = ["Telemetry", "Stale", "TELEMETRY_MESSAGES", "GENERATOR_FIELDS", "generator_fields_for"]
 
 UINT16_MAX = 65535                # "unknown" in BATTERY_STATUS voltages and GENERATOR_STATUS generator_speed
 MAV_MODE_FLAG_SAFETY_ARMED = 128
@@ -29,6 +40,24 @@ MAV_GENERATOR_STATUS_FLAG_OFF = 1
 #: the message types :meth:`Telemetry.take` decodes
 TELEMETRY_MESSAGES = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS",
                                 "EFI_STATUS", "WIND"})
+#: how GENERATOR_STATUS fills its currents (module docstring): ``spec`` (MAVLink's definition, our vehicle),
+#: ``output`` (load_current the generator's output current: ArduPilot's RichenPower and IE drivers), ``loweheiser``
+#: (ArduPilot's Loweheiser driver: load_current the generator's current, power_generated the load's power)
+GENERATOR_FIELDS = ("spec", "output", "loweheiser")
+#: ArduPilot's GEN_TYPE values (AP_Generator.h) whose driver puts the generator's output current in load_current
+_GEN_TYPE_OUTPUT = (1, 2, 3)            # IE 650/800, IE 2400, RichenPower
+_GEN_TYPE_LOWEHEISER = 4
+
+
+def generator_fields_for(gen_type) -> str:
+    """The :data:`GENERATOR_FIELDS` convention of a vehicle whose ``GEN_TYPE`` parameter is ``gen_type`` (None: it
+    has none). ArduPilot's Cortex driver (5) and our vehicle (6, no ArduPilot driver) report the MAVLink way."""
+    if gen_type is None or not math.isfinite(float(gen_type)):
+        return "spec"
+    g = int(round(float(gen_type)))
+    if g == _GEN_TYPE_LOWEHEISER:
+        return "loweheiser"
+    return "output" if g in _GEN_TYPE_OUTPUT else "spec"
 
 
 @dataclass(frozen=True)
@@ -65,13 +94,13 @@ class Telemetry:
     mode: str = ""
     armed: bool = False
     batt_voltage_v: float = math.nan              # BATTERY_STATUS id 0 (cells summed), mV on the wire
-    batt_current_a: float = math.nan              # GENERATOR_STATUS battery_current (float) when present, else cA
+    batt_current_a: float = math.nan              # GENERATOR_STATUS battery_current (float) when given, else cA
     batt_consumed_ah: float = math.nan            # BATTERY_STATUS id 0 current_consumed, mAh on the wire
     batt_remaining: float = math.nan              # BATTERY_STATUS id 0 battery_remaining, 0..1 (1 % steps)
     soc: float = math.nan                         # the loop's estimate (coulomb counting), 0..1
     bus_voltage_v: float = math.nan               # GENERATOR_STATUS
     gen_power_w: float = math.nan
-    load_current_a: float = math.nan
+    load_current_a: float = math.nan              # the load's current (whatever field carries it: GENERATOR_FIELDS)
     gen_speed_rpm: float = math.nan
     gen_status_flags: int = 0
     batt_current_setpoint_a: float = math.nan
@@ -80,6 +109,8 @@ class Telemetry:
     fuel_flow_l_h: float = math.nan
     fuel_frac: float = math.nan                   # BATTERY_STATUS id 2 (the generator-fuel monitor, BAT[2])
     wind_ned_m_s: np.ndarray = field(default_factory=lambda: np.zeros(3))   # WIND if the vehicle sends it
+    generator_fields: str = "spec"                # GENERATOR_FIELDS: how this vehicle's GENERATOR_STATUS reads
+    _gen_batt_current: bool = field(default=False, repr=False)   # the last GENERATOR_STATUS gave the battery current
     last_seen: dict = field(default_factory=dict)
     counts: dict = field(default_factory=dict)
 
@@ -140,8 +171,8 @@ class Telemetry:
             if msg.id == 0:
                 cells = [v for v in msg.voltages if v != UINT16_MAX]
                 self.batt_voltage_v = sum(cells) * 1e-3 if cells else math.nan
-                # GENERATOR_STATUS's float current is the better one; the centiamperes only until it comes
-                if not math.isfinite(self.gen_power_w) and msg.current_battery != -1:
+                # GENERATOR_STATUS's float current is the better one; the centiamperes while it gives none
+                if not self._gen_batt_current and msg.current_battery != -1:
                     self.batt_current_a = msg.current_battery * 1e-2
                 # -1 is "not provided"; any other negative count is real: a hybrid's generator charges the pack
                 # past what it had drawn (ArduPilot's monitor counts down then, and the wire field is signed)
@@ -153,10 +184,23 @@ class Telemetry:
         elif t == "GENERATOR_STATUS":
             self.gen_status_flags = int(msg.status)
             self.gen_speed_rpm = float(msg.generator_speed) if msg.generator_speed != UINT16_MAX else math.nan
-            self.batt_current_a = float(msg.battery_current)
-            self.load_current_a = float(msg.load_current)
-            self.gen_power_w = float(msg.power_generated)
-            self.bus_voltage_v = float(msg.bus_voltage)
+            self.bus_voltage_v = v = float(msg.bus_voltage)
+            self._gen_batt_current = math.isfinite(msg.battery_current)
+            if self._gen_batt_current:
+                self.batt_current_a = float(msg.battery_current)
+            if self.generator_fields == "loweheiser":
+                self.gen_power_w = float(msg.load_current) * v
+                self.load_current_a = float(msg.power_generated) / v if v > 1.0 else math.nan
+            elif self.generator_fields == "output":
+                # the load is the generator's output and what the battery adds (its terminal power: the passive
+                # bus's; through a DC-DC the converter's loss on the battery's share is not in it)
+                self.gen_power_w = float(msg.load_current) * v
+                pb = self.batt_power_w
+                self.load_current_a = (self.gen_power_w + (pb if math.isfinite(pb) else 0.0)) / v if v > 1.0 \
+                    else math.nan
+            else:
+                self.load_current_a = float(msg.load_current)
+                self.gen_power_w = float(msg.power_generated)
             self.batt_current_setpoint_a = float(msg.bat_current_setpoint)
         elif t == "EFI_STATUS":
             self.engine_rpm = float(msg.rpm)

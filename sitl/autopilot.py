@@ -120,6 +120,7 @@ class ModeState:
     phase: str = ""                 # RTL: climb / return / land; AUTO: land
     landing: bool = False
     batt_power_setpoint_w: float | None = None   # active DC-DC battery power, W (> 0 discharge); None = passive
+    gen_power_setpoint_w: float | None = None    # the generator power the DC-DC holds instead (W); None = none
     engine: str = "run"                          # "run" | "idle" | "stop"
     governor_rpm: float | None = None
     release_payload: bool = False
@@ -230,13 +231,16 @@ class Autopilot:
         """One control period: the plant command for ``state`` (a PlantState) in the mode ``ms`` describes.
 
         Returns a ``command_type`` (the plant's Command): the acceleration and yaw from the cascade, the
-        powertrain settings (battery setpoint, engine, governor, payload) copied from ``ms``.
+        powertrain settings (battery and generator setpoints, engine, governor, payload) copied from ``ms`` (the
+        generator's only with the converter active: a passive bus has nothing to hold it with).
         """
         acc = self._accel(state, ms, dt_s)
         yaw = self._heading(state, ms, dt_s)
         return self.command_type(accel_ned_m_s2=acc, yaw_rad=float(yaw),
                                  batt_power_setpoint_w=ms.batt_power_setpoint_w, engine=ms.engine,
-                                 governor_rpm=ms.governor_rpm, release_payload=ms.release_payload)
+                                 governor_rpm=ms.governor_rpm, release_payload=ms.release_payload,
+                                 gen_power_setpoint_w=(ms.gen_power_setpoint_w if ms.batt_power_setpoint_w is not None
+                                                       else None))
 
     def _accel(self, state, ms: ModeState, dt_s: float) -> np.ndarray:
         if not ms.armed:

@@ -25,7 +25,9 @@ with the rotors' electrical load. The frames are the clock; nothing here reads t
 factor's report, so a run is deterministic for a seed and the firmware's inputs.
 
 The battery power setpoint comes from the servo output ``hybrid_battery_setpoint.lua`` drives (SERVO10, function
-94 Script1, ``HBS_*`` defaults: 1000 µs passive, 1100..1900 µs = −2000..+2000 W) unless a setter overrides it; the
+94 Script1, ``HBS_*`` defaults: 1000 µs passive, 1100..1900 µs = −2000..+2000 W) unless a setter overrides it; with
+it, the generator power the DC-DC holds from the second output (SERVO11, Script2: 1000 µs none, 1100..1900 µs =
+0..4000 W; :attr:`sitl.plant.Command.gen_power_setpoint_w`, the battery then set at every frame); the
 engine mode and governor speed from :meth:`JSONPhysics.set_engine` (a generator device plugs in there). Devices
 attached with :meth:`JSONPhysics.attach` get ``on_frame(t_s, state)`` every frame with the :class:`FrameState`.
 The plant's truth is kept at ``record_every_s`` and written as CSV by :meth:`JSONPhysics.write_truth` (atomic).
@@ -49,7 +51,7 @@ from sitl.model.wind import DrydenWind
 from sitl.plant import Powertrain
 
 __all__ = ["SERVO_MAGIC_16", "SERVO_MAGIC_32", "JSON_PORT", "parse_servo_packet", "servo_packet", "reply_line",
-           "FrameState", "JSONPhysics", "TRUTH_COLUMNS", "setpoint_from_pwm"]
+           "FrameState", "JSONPhysics", "TRUTH_COLUMNS", "setpoint_from_pwm", "generator_setpoint_from_pwm"]
 
 SERVO_MAGIC_16 = 18458
 SERVO_MAGIC_32 = 29569
@@ -62,6 +64,10 @@ WIND_PERIOD_S = 0.1                     # the plant's control period: one Dryden
 SETPOINT_SERVO = 10
 HBS_PWM_PASS, HBS_PWM_MIN, HBS_PWM_MAX = 1000.0, 1100.0, 1900.0
 HBS_PWR_MIN, HBS_PWR_MAX = -2000.0, 2000.0
+#: the generator setpoint servo (the same script: HBS_GSRV_FN 95 Script2, hybrid.parm SERVO11_FUNCTION 95; 0 W at
+#: HBS_PWM_MIN .. HBS_GEN_MAX at HBS_PWM_MAX, HBS_PWM_PASS none)
+GEN_SETPOINT_SERVO = 11
+HBS_GEN_MAX = 4000.0
 
 
 def parse_servo_packet(data: bytes) -> tuple[int, int, tuple[int, ...]]:
@@ -99,6 +105,15 @@ def setpoint_from_pwm(pwm_us: float) -> float | None:
         return None
     u = (min(max(pwm_us, HBS_PWM_MIN), HBS_PWM_MAX) - HBS_PWM_MIN) / (HBS_PWM_MAX - HBS_PWM_MIN)
     return HBS_PWR_MIN + u * (HBS_PWR_MAX - HBS_PWR_MIN)
+
+
+def generator_setpoint_from_pwm(pwm_us: float) -> float | None:
+    """The generator power setpoint (W at the bus) of the script's second servo output; None = none (the battery
+    setpoint rules: the script's HBS_PWM_PASS, or no output at all)."""
+    if pwm_us < 0.5 * (HBS_PWM_PASS + HBS_PWM_MIN):
+        return None
+    u = (min(max(pwm_us, HBS_PWM_MIN), HBS_PWM_MAX) - HBS_PWM_MIN) / (HBS_PWM_MAX - HBS_PWM_MIN)
+    return u * HBS_GEN_MAX
 
 
 @dataclass(frozen=True)
@@ -176,6 +191,7 @@ class JSONPhysics:
         self._setpoint_override = False
         self._setpoint_w: float | None = None
         self.batt_setpoint_w: float | None = None
+        self.gen_setpoint_w: float | None = None
         self.devices: list = []
         self.record_every_s = float(record_every_s)
         self._next_record_t = 0.0
@@ -248,8 +264,12 @@ class JSONPhysics:
         else:
             sp = setpoint_from_pwm(pwm[SETPOINT_SERVO - 1]) if len(pwm) >= SETPOINT_SERVO else None
         self.batt_setpoint_w = sp
+        gen = None
+        if sp is not None and not self._setpoint_override and len(pwm) >= GEN_SETPOINT_SERVO:
+            gen = generator_setpoint_from_pwm(pwm[GEN_SETPOINT_SERVO - 1])
+        self.gen_setpoint_w = gen
         body.step(pwm, h, self.mass_kg, self.wind_ned)
-        out = w.step(body.electrical_power_w, h, sp, self.engine_mode, self.governor_rpm)
+        out = w.step(body.electrical_power_w, h, sp, self.engine_mode, self.governor_rpm, gen)
         self.t += h
         self.frames += 1
         self._last_reply = reply_line(self.t, body.gyro_body, body.specific_force_body, body.pos, body.vel, body.q,

@@ -366,6 +366,18 @@ class Vehicle:
         self.ms.batt_power_setpoint_w = float(power_w)
         return ACCEPTED
 
+    def set_generator_setpoint(self, power_w: float | None) -> Result:
+        """The generator power (W at the bus) the DC-DC holds, the battery taking the rest of the load at every
+        plant sub-step (:attr:`sitl.plant.Command.gen_power_setpoint_w`); None or NaN = none (the battery setpoint
+        rules). It acts only while the converter is active (a battery setpoint given); clamped to 0 and up."""
+        if power_w is None or math.isnan(power_w):
+            self.ms.gen_power_setpoint_w = None
+            return ACCEPTED
+        if math.isinf(power_w):
+            return Result("denied", f"generator setpoint {power_w}")
+        self.ms.gen_power_setpoint_w = max(float(power_w), 0.0)
+        return ACCEPTED
+
     def set_engine(self, engine: str, governor_rpm: float | None = None) -> Result:
         if engine not in ("run", "idle", "stop"):
             return Result("denied", f"engine state {engine}")

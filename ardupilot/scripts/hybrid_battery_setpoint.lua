@@ -10,6 +10,12 @@
 --     named-value`).
 --
 -- power_w > 0 discharges the battery into the bus, < 0 charges it, NaN hands it back to the passive bus.
+--
+-- A second setpoint, NAMED_VALUE_FLOAT "HBS_GEN" (W at the bus, NaN none): the generator power the converter holds,
+-- setting the battery's power itself at its own rate so that the load's changes inside the companion's period go
+-- to the battery, not to the engine. Output: SERVOn_FUNCTION = HBS_GSRV_FN (95 = Script2); 0..HBS_GEN_MAX W onto
+-- HBS_PWM_MIN..HBS_PWM_MAX us, HBS_PWM_PASS us = none. It acts only with a battery setpoint in force (the converter
+-- active) and lapses with it (disarmed, disabled, timed out).
 -- Output: SERVOn_FUNCTION = HBS_SRV_FN (94 = Script1); HBS_PWR_MIN..HBS_PWR_MAX W maps linearly onto
 -- HBS_PWM_MIN..HBS_PWM_MAX us (clamped); passive is HBS_PWM_PASS us (the converter's "off" input).
 -- Safety: passive while disarmed, when HBS_ENABLE = 0, and when no setpoint has come for HBS_TIMEOUT ms (the
@@ -22,11 +28,12 @@ local PREFIX = "HBS_"
 local MSGID_SETPOINT = 42200
 local MSGID_NAMED_VALUE_FLOAT = 251
 local NAMED_SETPOINT = "HBS_SETP"
+local NAMED_GENERATOR = "HBS_GEN"
 local SEVERITY_WARNING, SEVERITY_INFO = 4, 6
 local RUN_EVERY_MS = 20
 local REPORT_EVERY_MS = 500
 
-assert(param:add_table(PARAM_KEY, PREFIX, 9), "hybrid_battery_setpoint: could not add the HBS_ parameter table")
+assert(param:add_table(PARAM_KEY, PREFIX, 11), "hybrid_battery_setpoint: could not add the HBS_ parameter table")
 local function bind(idx, name, default)
   assert(param:add_param(PARAM_KEY, idx, name, default), "hybrid_battery_setpoint: could not add HBS_" .. name)
   return Parameter(PREFIX .. name)
@@ -40,6 +47,8 @@ local PWM_PASS = bind(6, "PWM_PASS", 1000)   -- the converter's passive / off in
 local TIMEOUT = bind(7, "TIMEOUT", 1000)     -- ms without a setpoint before going passive
 local SRV_FN = bind(8, "SRV_FN", 94)         -- SERVOn_FUNCTION to drive (94..109 = Script1..16)
 local SRC_SYS = bind(9, "SRC_SYS", 0)        -- accept setpoints only from this system id (0: any)
+local GEN_MAX = bind(10, "GEN_MAX", 4000)    -- W at HBS_PWM_MAX on the generator setpoint's output
+local GSRV_FN = bind(11, "GSRV_FN", 95)      -- SERVOn_FUNCTION of the generator setpoint (95 = Script2)
 -- the vehicle's own system id: MAV_SYSID since ArduPilot 4.7, SYSID_THISMAV before
 local function own_sysid()
   return param:get("MAV_SYSID") or param:get("SYSID_THISMAV") or 1
@@ -50,6 +59,7 @@ mavlink:register_rx_msgid(MSGID_SETPOINT)
 mavlink:register_rx_msgid(MSGID_NAMED_VALUE_FLOAT)
 
 local setpoint_w = nil          -- last accepted setpoint (nil: passive asked for, or none yet)
+local generator_w = nil         -- last accepted generator setpoint (nil: none)
 local last_rx_ms = nil          -- when it came
 local timed_out = false
 local last_report_ms = 0
@@ -75,7 +85,7 @@ local function is_nan(x)
   return x ~= x
 end
 
--- the setpoint of a received frame: (true, power_w or nil for passive), or false when it is not for us
+-- the setpoint of a received frame: (true, power_w or nil for passive, is_generator), or false when it is not for us
 local function parse(msg)
   local sysid, _, msgid, payload = frame(msg, 26)
   if sysid == nil then
@@ -96,13 +106,15 @@ local function parse(msg)
     return true, power_w
   elseif msgid == MSGID_NAMED_VALUE_FLOAT then
     local _, value, name = string.unpack("<I4fc10", payload)
-    if string.gsub(name, "%z+$", "") ~= NAMED_SETPOINT then
+    name = string.gsub(name, "%z+$", "")
+    local gen = name == NAMED_GENERATOR
+    if name ~= NAMED_SETPOINT and not gen then
       return false
     end
     if is_nan(value) then
-      return true, nil
+      return true, nil, gen
     end
-    return true, value
+    return true, value, gen
   end
   return false
 end
@@ -121,8 +133,10 @@ local function update()
     if msg == nil then
       break
     end
-    local ok, power_w = parse(msg)
-    if ok then
+    local ok, power_w, gen = parse(msg)
+    if ok and gen then
+      generator_w = power_w
+    elseif ok then
       setpoint_w, last_rx_ms = power_w, now
       if timed_out then
         timed_out = false
@@ -132,7 +146,7 @@ local function update()
   end
   if last_rx_ms ~= nil and not timed_out and now - last_rx_ms > TIMEOUT:get() then
     timed_out = true
-    setpoint_w = nil
+    setpoint_w, generator_w = nil, nil
     gcs:send_text(SEVERITY_WARNING, "HBS: no battery setpoint, converter passive")
   end
   local applied = nil
@@ -141,6 +155,12 @@ local function update()
     pwm, applied = pwm_for(setpoint_w)
   end
   SRV_Channels:set_output_pwm(math.floor(SRV_FN:get()), pwm)
+  local gpwm = math.floor(PWM_PASS:get())
+  if applied ~= nil and generator_w ~= nil then
+    local g = math.max(0, math.min(GEN_MAX:get(), generator_w))
+    gpwm = math.floor(PWM_MIN:get() + g / math.max(GEN_MAX:get(), 1) * (PWM_MAX:get() - PWM_MIN:get()) + 0.5)
+  end
+  SRV_Channels:set_output_pwm(math.floor(GSRV_FN:get()), gpwm)
   if now - last_report_ms >= REPORT_EVERY_MS then
     last_report_ms = now
     gcs:send_named_float("HBS_W", applied or (0 / 0))

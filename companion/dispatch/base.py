@@ -40,6 +40,10 @@ class DispatchPolicy:
 
     name = "base"
     active = True            # False: the passive bus (dispatch returns None)
+    #: False when the engine keeps its own governor's schedule whatever the policy asks (``companion run`` over a
+    #: link that carries run / idle / stop only: ArduPilot's generator aux function); a policy that plans the speed
+    #: then plans without it (genset-plan)
+    speed_commanded = True
 
     def reset(self, params: HybridParams, soc0: float, forecast_w: np.ndarray | None = None,
               forecast_dt_s: float = 1.0, duration_s: float | None = None) -> None:
@@ -60,8 +64,8 @@ class DispatchPolicy:
     def generator_setpoint(self, obs: Observation) -> float | None:
         """The generator power (W) the DC-DC regulates to this period, the battery taking the rest of the load at
         every sub-step (:attr:`sitl.plant.Command.gen_power_setpoint_w`), or None: the battery follows
-        :meth:`dispatch`'s setpoint. Where the link carries only a battery setpoint (``companion run``), the
-        policy's :meth:`dispatch` is flown."""
+        :meth:`dispatch`'s setpoint. ``companion run`` sends both (the generator's as NAMED_VALUE_FLOAT
+        ``HBS_GEN``); a vehicle without a generator setpoint input flies :meth:`dispatch`'s."""
         return None
 
     # helpers -----------------------------------------------------------------------------------------------

@@ -177,7 +177,8 @@ class GensetPlanned(DispatchPolicy):
     """``genset-plan``: the genset plan of :func:`companion.genset_plan.genset_plan` replayed by time through
     :func:`companion.genset_plan.replay_command` (the function its prediction flies): the battery takes the load
     beyond the planned generator power (with a pull to the plan's SOC), the governor gets the plan's speed set point
-    (``Command.governor_rpm``; None on a fixed-speed genset, where it is the plain generator-power replay). Given no
+    (``Command.governor_rpm``; None on a fixed-speed genset, where it is the plain generator-power replay, and with
+    :attr:`speed_commanded` False, where the engine's own governor sets the speed). Given no
     plan, it makes one at :meth:`reset` on the mission-plan forecast (the harness's, or ``companion run``'s)."""
 
     name = "genset-plan"
@@ -207,7 +208,7 @@ class GensetPlanned(DispatchPolicy):
         key = (obs.t_s, obs.load_w, obs.soc, obs.engine_rpm)
         if self._last is None or self._last[0] != key:
             self._last = (key, gs.replay_command(self.plan, obs.t_s, obs.load_w, obs.soc, self.params,
-                                                 obs.engine_rpm if obs.engine_on else None))
+                                                 obs.engine_rpm if obs.engine_on else None, self.speed_commanded))
         return self._last[1]
 
     def engine_command(self, obs):

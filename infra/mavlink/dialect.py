@@ -24,6 +24,10 @@ MODULE_NAME = "hybrid_uav"
 #: The battery setpoint as stock ArduPilot firmware can carry it: a NAMED_VALUE_FLOAT of this name (W; NaN =
 #: passive), read by ``ardupilot/scripts/hybrid_battery_setpoint.lua``; HYBRID_BATTERY_SETPOINT needs this dialect.
 BATTERY_SETPOINT_NAME = "HBS_SETP"
+#: The generator power the DC-DC holds (W at the bus; NaN = none: the battery setpoint rules), NAMED_VALUE_FLOAT of
+#: this name: the converter then sets the battery's power at its own rate so that the generator delivers it
+#: (sitl.plant.Command.gen_power_setpoint_w); read by the same script and by our vehicle.
+GENERATOR_SETPOINT_NAME = "HBS_GEN"
 _loaded: ModuleType | None = None
 
 

@@ -1,6 +1,7 @@
 """What commands the simulated vehicle: COMMAND_LONG / COMMAND_INT (acked as ArduCopter acks them), SET_MODE, the
 GUIDED setpoints (SET_POSITION_TARGET_LOCAL_NED; in lockstep each one also advances the clock one period) and the
-battery setpoint (HYBRID_BATTERY_SETPOINT, or NAMED_VALUE_FLOAT ``HBS_SETP`` as stock firmware carries it).
+battery setpoint (HYBRID_BATTERY_SETPOINT, or NAMED_VALUE_FLOAT ``HBS_SETP`` as stock firmware carries it) and the
+generator setpoint the DC-DC holds (NAMED_VALUE_FLOAT ``HBS_GEN``; NaN none).
 
 Unknown commands get COMMAND_ACK UNSUPPORTED, invalid arguments DENIED, refusals in the current state FAILED;
 non-finite or absurd setpoints are dropped and counted (``setpoint_rejected``); battery setpoints beyond
@@ -476,8 +477,12 @@ class CommandHandler:
 
     def _on_named_value_float(self, link, msg) -> None:
         # the transport stock ArduPilot firmware can carry (ardupilot/scripts/hybrid_battery_setpoint.lua reads it)
-        if text_field(msg.name) == dialect.BATTERY_SETPOINT_NAME:
+        name = text_field(msg.name)
+        if name == dialect.BATTERY_SETPOINT_NAME:
             self._battery_setpoint(msg.value)
+        elif name == dialect.GENERATOR_SETPOINT_NAME:
+            if not self.ep.vehicle.set_generator_setpoint(msg.value).ok:
+                self.ep.count("setpoint_refused")
 
     def _battery_setpoint(self, p: float) -> None:
         if math.isinf(p):

@@ -229,3 +229,32 @@ def test_the_applied_setpoint_is_reported_at_2_hz(mav):
     ap.rx.append(dialect_frame(mav, math.nan))
     ap.step(500)
     assert math.isnan(ap.named[-1][1])                                      # passive: NaN
+
+
+def test_the_generator_setpoint_drives_its_own_output_while_the_converter_is_active(mav):
+    ap = FakeArduPilot()
+    gen_out = lambda: ap.pwm[int(ap.params["HBS_GSRV_FN"])]     # noqa: E731
+    ap.rx.append(named_frame(mav, 1500.0, name=b"HBS_GEN"))
+    ap.step(40)
+    assert gen_out() == 1000                                 # no battery setpoint yet: the converter is passive
+    ap.rx.append(named_frame(mav, 100.0))
+    ap.step(40)
+    assert ap.out == 1520 and gen_out() == 1400              # 0..HBS_GEN_MAX (4000 W) onto 1100..1900 us
+    for power_w, pwm in ((0.0, 1100), (4000.0, 1900), (9e3, 1900), (-50.0, 1100)):
+        ap.rx.append(named_frame(mav, power_w, name=b"HBS_GEN"))
+        ap.step(40)
+        assert gen_out() == pwm, power_w
+    ap.rx.append(named_frame(mav, math.nan, name=b"HBS_GEN"))
+    ap.step(40)
+    assert gen_out() == 1000 and ap.out == 1520              # NaN: none; the battery setpoint stays
+    ap.rx.append(named_frame(mav, 2000.0, name=b"HBS_GEN"))
+    ap.step(40)
+    ap.armed = False
+    ap.step(40)
+    assert gen_out() == 1000 and ap.out == 1000              # disarmed: both passive
+    ap.armed = True
+    ap.rx.append(named_frame(mav, 100.0))
+    ap.step(40)
+    assert gen_out() == 1500                                 # 2000 W held while disarmed, applied again armed
+    ap.step(1200)
+    assert gen_out() == 1000 and ap.out == 1000              # silence past HBS_TIMEOUT: both lapse

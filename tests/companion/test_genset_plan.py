@@ -230,3 +230,41 @@ def test_the_converter_holding_the_generator_power_keeps_the_load_steps_off_the_
     assert gs.generator_shaft_w(capped, w, p) == pytest.approx(g.rule.cap_frac * p.engine.wot_torque_nm * w, rel=1e-3)
     # the battery setpoint (a link without the set point, whose engine follows the load it sees) is not capped
     assert b_slow == batt
+
+
+def test_without_a_speed_set_point_the_plan_flies_on_the_engines_own_schedule(planned_flight):
+    # a link that carries run / idle / stop only (ArduPilot's generator aux function): genset-plan sends no set point
+    # and does not cap the generator at the present speed (the governor's schedule sets the speed from what the
+    # generator is asked, at 85 % of WOT; a cap at 84 % would walk both down to the floor); plan.json holds the
+    # prediction for that flight beside the scheduled one
+    p, r, g, pred, _, _ = planned_flight
+    batt, rpm, gen = gs.replay_command(g, 30.0, 1800.0, 0.8, p, 4200.0)
+    b_own, rpm_own, gen_own = gs.replay_command(g, 30.0, 1800.0, 0.8, p, 4200.0, speed_commanded=False)
+    assert rpm is not None and rpm_own is None
+    assert gen_own > gen and b_own == batt                   # no cap; the battery setpoint is the same command
+    pol = dp.GensetPlanned(plan=g)
+    pol.reset(p, 0.8, g.load_w)
+    pol.speed_commanded = False
+    obs = dp.Observation(30.0, 0.1, 1800.0, 1800.0, 0.0, 0.8, 48.0, 48.0, 4200.0, True, 1.0, 20.0)
+    assert pol.engine_command(obs) == ("run", None) and pol.generator_setpoint(obs) == gen_own
+    own = gs.predict(g.load_w, g, p, 0.8, speed_commanded=False)
+    # the schedule's lead saves its enrichment: the own governor's flight burns more, by 1.2 % on this plan
+    assert pred.fuel_corrected_kg < own.fuel_corrected_kg < 1.02 * pred.fuel_corrected_kg
+    planned = r.predicted_planned
+    rho = p.fuel.density_kg_l
+    assert planned["fuel_corrected_own_governor_l"] == pytest.approx(
+        planned["fuel_corrected_l"] + (own.fuel_corrected_kg - pred.fuel_corrected_kg) / rho, abs=1e-9)
+
+
+def test_companion_run_compares_with_the_prediction_for_the_engine_it_flew():
+    from companion.summary import _plan_keys
+    plan = {"predicted": {"planned": {"fuel_corrected_l": 0.1246, "fuel_corrected_own_governor_l": 0.1249,
+                                      "path_time_s": 470.7}}, "time_rule": {"kind": "free"}}
+    sched = _plan_keys(plan, 0.1234, speed_commanded=True)
+    own = _plan_keys(plan, 0.1234, speed_commanded=False)
+    assert sched["plan_prediction"] == "scheduled" and sched["plan_predicted_fuel_corrected_l"] == 0.1246
+    assert own["plan_prediction"] == "own-governor" and own["plan_predicted_fuel_corrected_l"] == 0.1249
+    assert own["plan_flown_vs_predicted_pct"] == pytest.approx(100.0 * (0.1234 - 0.1249) / 0.1249)
+    # a fixed-speed plan has no own-governor prediction: the one prediction stands
+    del plan["predicted"]["planned"]["fuel_corrected_own_governor_l"]
+    assert _plan_keys(plan, 0.1234, speed_commanded=False)["plan_prediction"] == "scheduled"

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import os
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 
 
@@ -28,3 +30,34 @@ def test_consumed_charge_below_zero_is_a_count_and_minus_one_is_unknown():
     assert tel.batt_consumed_ah == -0.42
     tel.take(_battery(mav, -1), 1)
     assert math.isnan(tel.batt_consumed_ah)
+
+
+def _generator(mav, batt_a, load_field_a, power_field_w, bus_v=48.0):
+    # GENERATOR_STATUS: status, speed, battery_current, load_current, power_generated, bus_voltage, ...
+    return mav.generator_status_encode(0, 5000, batt_a, load_field_a, power_field_w, bus_v, 32767, math.nan, 32767,
+                                       0, 0)
+
+
+def test_generator_status_is_read_in_the_convention_of_the_vehicles_driver():
+    """Our vehicle fills GENERATOR_STATUS as MAVLink defines it (load_current the load's); ArduPilot's Loweheiser
+    driver puts the unit's generator current in load_current and curr_rot x bus voltage (the load) in
+    power_generated; its RichenPower driver the generator's output current, with the rest NaN. The same flight
+    state (load 1600 W, generator 1300 W, battery 300 W at a 48 V bus) reads the same in each."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    from companion.telemetry import Telemetry, generator_fields_for
+
+    assert [generator_fields_for(g) for g in (None, math.nan, 0, 3, 4, 5, 6)] == \
+        ["spec", "spec", "spec", "output", "loweheiser", "spec", "spec"]
+    mav = apm.MAVLink(None, 1, 1)
+    for fields, msg in (("spec", _generator(mav, 6.25, 1600.0 / 48.0, 1300.0)),
+                        ("loweheiser", _generator(mav, 6.25, 1300.0 / 48.0, 1600.0)),
+                        ("output", _generator(mav, math.nan, 1300.0 / 48.0, math.nan))):
+        tel = Telemetry(generator_fields=fields)
+        tel.batt_voltage_v = 48.0
+        if fields == "output":                               # the battery's current from its own monitor (cA)
+            tel.take(mav.battery_status_encode(0, 0, 0, 32767, [48000] + [65535] * 9, 625, 0, -1, 60), 1)
+        tel.take(msg, 1)
+        assert tel.load_power_w == pytest.approx(1600.0, abs=0.01), fields
+        assert tel.gen_power_w == pytest.approx(1300.0, abs=0.01), fields
+        assert tel.batt_current_a == pytest.approx(6.25), fields

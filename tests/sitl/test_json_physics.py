@@ -16,8 +16,8 @@ import struct
 import numpy as np
 import pytest
 
-from sitl.json_physics import (JSONPhysics, SERVO_MAGIC_16, SERVO_MAGIC_32, TRUTH_COLUMNS, parse_servo_packet,
-                               reply_line, servo_packet, setpoint_from_pwm)
+from sitl.json_physics import (JSONPhysics, SERVO_MAGIC_16, SERVO_MAGIC_32, TRUTH_COLUMNS, generator_setpoint_from_pwm,
+                               parse_servo_packet, reply_line, servo_packet, setpoint_from_pwm)
 from sitl.model import params
 from sitl.model.constants import GRAVITY_M_S2
 
@@ -95,6 +95,35 @@ def test_battery_setpoint_from_the_servo_and_the_setter():
     phys.set_engine("stop")
     _fly(phys, 2.0, count0=20_000)
     assert not phys.state.engine_on and phys.state.gen_power_w == 0.0
+
+
+def test_the_generator_setpoint_servo_has_the_converter_hold_the_generator_power():
+    # the script's second output (SERVO11): 1000 us none, 1100..1900 us = 0..4000 W, clamped
+    assert generator_setpoint_from_pwm(0) is None and generator_setpoint_from_pwm(1000) is None
+    assert generator_setpoint_from_pwm(1100) == 0.0 and generator_setpoint_from_pwm(1500) == 2000.0
+    assert generator_setpoint_from_pwm(2000) == 4000.0
+    phys = JSONPhysics(params=params.default(), seed=0)
+    rate = 800
+
+    def frame(k, motors, gen_pwm, batt_pwm=1500):
+        return phys.frame([motors] * 6 + [0] * 3 + [batt_pwm, gen_pwm] + [0] * 5, rate, k)
+    k = 0
+    for k in range(rate):                                    # 1 s: 1200 W asked of the generator (1340 us)
+        frame(k, HOVER_PWM, 1340)
+    assert phys.gen_setpoint_w == pytest.approx(1200.0)
+    seen = []
+    for j in range(1, 161):                                  # 0.2 s of a load step (the motors to 1790 us)
+        frame(k + j, HOVER_PWM + 150, 1340)
+        seen.append((phys.state.gen_power_w, phys.state.load_power_w))
+    gen, load = np.array(seen).T
+    assert np.ptp(load) > 200.0                              # the load rises by hundreds of watts ...
+    assert np.abs(gen - 1200.0).max() < 1.0                  # ... and the generator holds its 1200 W to 1 W
+    for j in range(161, 161 + rate // 2):                    # the setpoint gone: the battery's 0 W rules again
+        frame(k + j, HOVER_PWM, 1000)
+    assert phys.gen_setpoint_w is None
+    assert abs(phys.state.batt_current_a * phys.state.batt_voltage_v) < 5.0
+    frame(k + 2000, HOVER_PWM, 1340, batt_pwm=1000)           # a passive bus holds no generator setpoint
+    assert phys.gen_setpoint_w is None and phys.batt_setpoint_w is None
 
 
 def test_a_device_sees_every_frame():

@@ -312,6 +312,32 @@ def test_battery_setpoint_message_reaches_the_plant():
         assert sim.ep.counters.get("other_system", 0) >= 1
 
 
+def test_generator_setpoint_named_value_reaches_the_plant_with_the_converter_active():
+    # NAMED_VALUE_FLOAT HBS_GEN (what companion run sends after the battery setpoint, and the ArduPilot script reads):
+    # the plant's Command carries it while a battery setpoint keeps the converter active; NaN clears it
+    with Sim(lockstep=True) as sim:
+        mav = sim.gcs.mav
+
+        def send(name, value):
+            mav.named_value_float_send(0, name, value)
+            mav.set_position_target_local_ned_send(0, 1, 1, 1, 0xDFF, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+            n = sim.vehicle.steps + 1
+            end = time.monotonic() + 2
+            while sim.vehicle.steps < n and time.monotonic() < end:
+                time.sleep(0.005)
+            time.sleep(0.02)
+            return sim.vehicle.last_command
+
+        assert send(b"HBS_GEN", 1500.0).gen_power_setpoint_w is None     # a passive bus holds no generator power
+        c = send(b"HBS_SETP", 100.0)
+        assert c.batt_power_setpoint_w == pytest.approx(100.0) and c.gen_power_setpoint_w == pytest.approx(1500.0)
+        assert send(b"HBS_GEN", -20.0).gen_power_setpoint_w == 0.0        # clamped to 0 and up
+        assert send(b"HBS_GEN", float("nan")).gen_power_setpoint_w is None
+        assert send(b"HBS_GEN", 1200.0).gen_power_setpoint_w == pytest.approx(1200.0)
+        c = send(b"HBS_SETP", float("nan"))                               # passive again: nothing to hold it with
+        assert c.batt_power_setpoint_w is None and c.gen_power_setpoint_w is None
+
+
 def test_hostile_input_never_crashes_and_gets_the_right_ack():
     mavlink = mavutil.mavlink
     with Sim(speed=20.0) as sim:
