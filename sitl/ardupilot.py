@@ -267,14 +267,15 @@ class ArduPilotSITL:
     rate_hz : ArduPilot's ``--rate`` (physics frames per simulated second); None = ArduPilot's default (1200 for
         JSON). With the plant the default is 800: the firmware's pre-arm check wants the gyro (one sample per
         frame) at 1.8x its 400 Hz loop.
-    plant : the :class:`sitl.json_physics.JSONPhysics` to serve (physics "plant"; default one built from ``seed``
-        and the mission's wind). Devices attach to it before :meth:`start`.
+    plant : the :class:`sitl.json_physics.JSONPhysics` to serve (physics "plant"; default one built from ``seed``,
+        the mission's wind and ``plant_params``). Devices attach to it before :meth:`start`.
+    plant_params : the plant's :class:`sitl.model.params.HybridParams` for that default (None: the default plant).
     """
 
     def __init__(self, binary, out="udp:127.0.0.1:14550", generator: str = "loweheiser", mission: str | None = None,
                  seed: int = 0, speedup: float = 1.0, workdir=None, params: dict | None = None, params_files=(),
                  instance: int = 0, home=HOME, isolate: str = "auto", serial_devices: dict | None = None,
-                 physics: str = "builtin", rate_hz: int | None = None, plant=None):
+                 physics: str = "builtin", rate_hz: int | None = None, plant=None, plant_params=None):
         self.binary = find_binary(binary)
         outs = [out] if isinstance(out, str) else list(out)
         if not outs or len(outs) > len(OUT_SERIALS):
@@ -333,7 +334,8 @@ class ArduPilotSITL:
         if physics == "plant" and plant is None:
             from sitl.json_physics import JSONPhysics, standing_yaw_rad
             wind = getattr(self.mission, "wind", None)
-            self.plant = JSONPhysics(seed=self.seed, wind=wind, yaw_rad=standing_yaw_rad(self.home[3]))
+            self.plant = JSONPhysics(params=plant_params, seed=self.seed, wind=wind,
+                                     yaw_rad=standing_yaw_rad(self.home[3]))
         self._physics_stop = threading.Event()
         self._physics_thread: threading.Thread | None = None
         self._json_sock: socket.socket | None = None

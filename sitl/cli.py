@@ -22,7 +22,7 @@ it up to the kill; SIGINT, SIGTERM and SIGHUP stop the vehicle cleanly with the 
 
     sitl ardupilot [--bin PATH] [--generator loweheiser|richenpower|none] [--mission M1..M5] --out udp:HOST:PORT
                    [--speedup N] [--duration S] [--workdir DIR] [--params FILE.parm ...] [--instance N] [--seed N]
-                   [--physics builtin|plant] [--rate HZ]
+                   [--physics builtin|plant] [--rate HZ] [--plant-params SET]
 
 runs ArduCopter SITL (``--bin`` or ``$ARDUPILOT_SITL``) as our hexa with the generator's parameters, the battery
 setpoint's Lua script and the mission uploaded, its MAVLink bridged to each ``--out`` (SERIAL0, SERIAL1, SERIAL2) on
@@ -31,7 +31,8 @@ setpoint's Lua script and the mission uploaded, its MAVLink bridged to each ``--
 keeps up) or until SIGINT/SIGTERM/SIGHUP, then stops the firmware and prints where ArduPilot's DataFlash log is
 (the working folder is kept). ``--physics plant`` flies our plant instead of ArduPilot's hexa model, through
 ArduPilot's JSON backend (:mod:`sitl.json_physics`, ``--rate`` frames per simulated second, default 800); the
-plant's truth is written to ``plant_truth.csv`` in the working folder and the real-time factor printed. Exit codes:
+plant's truth is written to ``plant_truth.csv`` in the working folder and the real-time factor printed;
+``--plant-params`` picks that plant (a preset name such as ``variable_speed``, or a TOML file). Exit codes:
 0 done, 2 bad usage or an unusable binary (one line), 3 the firmware stopped on its own, 128 + N stopped by signal N.
 """
 
@@ -115,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ArduPilot's own hexa model (builtin, default) or our plant through its JSON backend")
     a.add_argument("--rate", type=int, metavar="HZ",
                    help="physics frames per simulated second (ArduPilot's --rate; plant default 800)")
+    a.add_argument("--plant-params", metavar="SET",
+                   help="with --physics plant: the plant's parameters, a preset (default, variable_speed, ...) or a "
+                        "TOML file (sitl.model.params)")
     return p
 
 
@@ -268,11 +272,20 @@ def ardupilot(args) -> int:
         raise UsageError("--speedup must be a number")
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise UsageError(f"--duration must be > 0, got {args.duration}")
+    plant_params = None
+    if args.plant_params is not None:
+        if args.physics != "plant":
+            raise UsageError("--plant-params needs --physics plant (ArduPilot's own model has no such parameters)")
+        from sitl.model.params import params_from_spec
+        try:
+            plant_params = params_from_spec(args.plant_params)
+        except ValueError as exc:
+            raise UsageError(f"--plant-params {args.plant_params}: {exc}") from None
     try:
         sim = ArduPilotSITL(args.bin or None, out=args.out or ["udp:127.0.0.1:14550"], generator=args.generator,
                             mission=args.mission, seed=args.seed, speedup=args.speedup, workdir=args.workdir,
                             params_files=args.params, instance=args.instance, physics=args.physics,
-                            rate_hz=args.rate)
+                            rate_hz=args.rate, plant_params=plant_params)
     except ArduPilotError as exc:
         raise UsageError(str(exc)) from None
     say = lambda text: (sys.stderr.write(f"sitl: {text}\n"), sys.stderr.flush())  # noqa: E731

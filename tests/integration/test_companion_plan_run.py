@@ -10,7 +10,9 @@ import json
 import subprocess
 import sys
 
-from tests.arducopter import arducopter_binary
+import numpy as np
+
+from tests.arducopter import arducopter_binary, log_records, newest_log
 from tests.integration.flights import Proc
 from tests.logpaths import REPO
 from tests.net import free_port
@@ -21,18 +23,18 @@ from tests.net import free_port
 PLAN_TOL_PCT = 2.0
 
 
-def _plan(tmp_path, mission="M1") -> tuple[dict, object]:
+def _plan(tmp_path, mission="M1", *extra) -> tuple[dict, object]:
     out = tmp_path / "plan.json"
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "plan", "--mission", mission, "-o", str(out), "-q"],
-                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "plan", "--mission", mission, "-o", str(out), "-q",
+                        *extra], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return json.loads(out.read_text()), out
 
 
-def _fly_ours(tmp_path, procs, name, *extra) -> dict:
+def _fly_ours(tmp_path, procs, name, *extra, sitl_extra=()) -> dict:
     port = free_port()
     sitl = Proc(["-m", "sitl.cli", "run", "--mission", "M1", "--lockstep", "--out", f"udp:127.0.0.1:{port}",
-                 "--duration", "700", "--wall-timeout", "120"], "sitl run")
+                 "--duration", "700", "--wall-timeout", "120", *sitl_extra], "sitl run")
     procs.append(sitl)
     summary = tmp_path / f"{name}.json"
     comp = Proc(["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--lockstep", "--takeoff",
@@ -58,6 +60,25 @@ def test_plan_flown_over_mavlink_on_our_vehicle_matches_its_prediction_and_saves
     assert saved >= 10.0, saved                                                  # the goal, time free
     print(json.dumps({"ours_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
                       "ours_saved_vs_nominal_pct": saved, "ours_planned_tracking_m": s["tracking_rms_m"]}))
+
+
+def test_a_variable_speed_plan_over_mavlink_on_our_vehicle_matches_its_own_governor_prediction(tmp_path, procs):
+    # our vehicle takes the engine command as ArduPilot's generator aux function (no speed, as stock ArduPilot's
+    # drivers): genset-plan flies without the plan's set points, its generator setpoint goes as HBS_GEN, and the
+    # summary compares with the plan's prediction on the engine's own schedule. Measured -1.62 % (real ArduCopter
+    # flying our variable-speed plant, by hand: -1.22 %)
+    plan, path = _plan(tmp_path, "M1", "--plant-params", "variable_speed")
+    pred = plan["predicted"]["planned"]
+    toml = tmp_path / "vs.toml"
+    toml.write_text('preset = "variable_speed"\n')
+    s = _fly_ours(tmp_path, procs, "vs", "--plan", str(path), "--params", "variable_speed", "--policy",
+                  "genset-plan", sitl_extra=("--params", str(toml)))
+    assert s["engine_transport"] == "aux" and s["generator_fields"] == "spec"
+    assert s["plan_prediction"] == "own-governor"
+    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_own_governor_l"]
+    assert s["generator_setpoints_sent"] == s["battery_setpoints_sent"] > 4000      # one per period, 0.1 s
+    assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
+    print(json.dumps({"ours_variable_speed_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"]}))
 
 
 def test_plan_refused_with_one_line(tmp_path, capsys):
@@ -100,6 +121,46 @@ def test_plan_flown_through_arducopter_on_our_plant(tmp_path, procs, firmware_cl
     assert sitl.wait(60) == 130
     print(json.dumps({"arducopter_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
                       "arducopter_planned_tracking_m": s["tracking_rms_m"]}))
+
+
+def test_a_variable_speed_plan_flown_through_arducopter_on_our_plant(tmp_path, procs, firmware_cleanup):
+    # real ArduCopter on our variable-speed plant (sitl ardupilot --plant-params variable_speed), genset-plan over
+    # stock firmware: GENERATOR_STATUS read as its Loweheiser driver fills it, the generator setpoint through the
+    # Lua script's second output (SERVO11, in ArduPilot's own log), no speed set point (the aux function) and the
+    # plan's own-governor prediction. Measured -1.22 % (+8.0 % before the three were done)
+    plan, path = _plan(tmp_path, "M1", "--plant-params", "variable_speed")
+    pred = plan["predicted"]["planned"]
+    port = free_port()
+    wd = tmp_path / "firmware"
+    firmware_cleanup.append(wd)
+    sitl = Proc(["-m", "sitl.cli", "ardupilot", "--bin", str(arducopter_binary()), "--physics", "plant",
+                 "--plant-params", "variable_speed", "--generator", "loweheiser", "--mission", "M1", "--out",
+                 f"udp:127.0.0.1:{port}", "--speedup", "10", "--workdir", str(wd)], "sitl ardupilot")
+    procs.append(sitl)
+    summary = tmp_path / "arducopter_vs.json"
+    comp = Proc(["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--takeoff", "--policy",
+                 "genset-plan", "--params", "variable_speed", "--plan", str(path), "--summary", str(summary),
+                 "--connect-timeout", "90"], "companion")
+    procs.append(comp)
+    rc = comp.wait(400)
+    s = json.loads(summary.read_text())
+    assert rc == 0, (s.get("reason"), comp.stderr[-2000:], sitl.stderr[-2000:])
+    assert s["reason"] == "mission complete" and s["mission_source"] == "plan"
+    assert s["generator_fields"] == "loweheiser" and s["engine_transport"] == "aux"
+    assert s["plan_prediction"] == "own-governor"
+    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_own_governor_l"]
+    assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
+    sitl.p.send_signal(2)
+    assert sitl.wait(60) == 130
+    rec = log_records(newest_log(wd), ("RCOU",))
+    armed = [m for m in rec["RCOU"] if m.C1 > 1100]               # motors running
+    gen = np.array([m.C11 for m in armed], float)                  # SERVO11 = Script2: the generator setpoint
+    held = gen[gen != 1000]
+    assert held.size > 0.5 * gen.size, "the generator setpoint output stayed at none"
+    # 1100..1900 us = 0..4000 W: the flight's generator power, about 1100-1900 W (1375-1575 us), varying
+    assert ((held > 1100) & (held < 1900)).all() and np.unique(held).size > 20
+    print(json.dumps({"arducopter_variable_speed_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
+                      "arducopter_variable_speed_tracking_m": s["tracking_rms_m"]}))
 
 
 def _waypoints_plan(tmp_path):

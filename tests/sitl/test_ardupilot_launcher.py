@@ -45,6 +45,15 @@ def test_missing_or_unusable_binary_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2 and "new or empty" in r.stderr, r.stderr
 
 
+def test_plant_params_want_our_plant_and_a_known_set(tmp_path):
+    base = ("ardupilot", "--bin", str(tmp_path / "nope"), "--out", "udp:127.0.0.1:14999")
+    r = sitl_cli(*base, "--plant-params", "variable_speed")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--physics plant" in r.stderr, r.stderr
+    r = sitl_cli(*base, "--physics", "plant", "--plant-params", "no_such_set")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--plant-params no_such_set" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+
+
 def test_framer_cuts_whole_frames_and_drops_junk():
     from pymavlink.dialects.v20 import ardupilotmega as apm
 
