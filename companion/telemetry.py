@@ -13,11 +13,11 @@ tell a reboot (the clock going back by more than a little) from a late packet. E
 GENERATOR_STATUS's currents mean different things on different vehicles (:data:`GENERATOR_FIELDS`, set from the
 vehicle's ``GEN_TYPE`` by :func:`generator_fields_for`). MAVLink's definition and our vehicle: ``load_current`` the
 load's, ``power_generated`` the generator's. ArduPilot's generator drivers put the generator's own output current
-in ``load_current`` (RichenPower and the Intelligent Energy fuel cells: their output current, with
-``power_generated`` NaN; Loweheiser: the unit's ``curr_gen``, and in ``power_generated`` its ``curr_rot`` times the
+in ``load_current`` (RichenPower: its output current, ``power_generated`` NaN; the Intelligent Energy fuel cells:
+their output current; Loweheiser: the unit's ``curr_gen``, and in ``power_generated`` its ``curr_rot`` times the
 bus voltage, which is the load's power: docs/loweheiser.md). Read the MAVLink way on ArduCopter with a Loweheiser,
 the "load" is the generator's power, and a policy setting the battery from the load feeds its own setpoint back
-(measured: the battery setpoint alternating by 40 W every 0.1-0.3 s on M1, +4 % fuel on the variable-speed genset).
+(measured: genset-plan's battery setpoint alternating by 40 W every 0.1-0.3 s on M1).
 :meth:`Telemetry.take` decodes each convention into the same fields: :attr:`load_power_w` the load,
 :attr:`gen_power_w` the generator.
 """
