@@ -49,7 +49,8 @@ from companion.telemetry import TELEMETRY_MESSAGES, Stale, Telemetry
 from infra.mavlink.commands import (AUX_GENERATOR, AUX_GENERATOR_POSITIONS, CMD_COMPONENT_ARM_DISARM,
                                     CMD_DO_AUX_FUNCTION, CMD_DO_GRIPPER, CMD_DO_SET_MODE, CMD_LOWEHEISER_SET_STATE,
                                     CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, COPTER_MODES,
-                                    MISSION_ACCEPTED, MISSION_TYPE_MISSION, RESULT_ACCEPTED)
+                                    LOWEHEISER_FULL_THROTTLE_RPM, MISSION_ACCEPTED, MISSION_TYPE_MISSION,
+                                    RESULT_ACCEPTED)
 from infra.mavlink.dialect import BATTERY_SETPOINT_NAME, GENERATOR_SETPOINT_NAME
 from infra.mavlink.frames import FRAME_LOCAL_NED, MASK_ACC, MASK_POS, MASK_VEL, MASK_YAW, MASK_YAW_RATE
 from infra.mavlink.mission import MissionWireItem
@@ -584,7 +585,7 @@ class Link:
 
     def send_engine(self, engine: str, governor_rpm: float | None) -> None:
         """Engine state (``run``/``idle``/``stop``) and governed speed (None = the governor's own schedule), as
-        MAV_CMD_LOWEHEISER_SET_STATE (throttle % carries the speed demand, 6000 rpm = 100 %), or with
+        MAV_CMD_LOWEHEISER_SET_STATE (throttle % carries the speed demand, 8000 rpm = 100 %), or with
         ``engine_transport == "aux"`` as ArduPilot's generator aux function (stop / idle / run; the governed speed
         is the generator driver's own business there)."""
         if governor_rpm is not None and not math.isfinite(governor_rpm):
@@ -598,7 +599,7 @@ class Link:
         else:
             if not math.isfinite(governor_rpm):
                 raise NonFiniteSetpoint(f"governor rpm {governor_rpm}")
-            pct = min(max(100.0 * governor_rpm / 6000.0, 0.0), 100.0)
+            pct = min(max(100.0 * governor_rpm / LOWEHEISER_FULL_THROTTLE_RPM, 0.0), 100.0)
             self.command_nowait(CMD_LOWEHEISER_SET_STATE, (0, state, 0, pct))
 
     def release_payload(self) -> None:

@@ -34,6 +34,9 @@ CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 CMD_LOWEHEISER_SET_STATE = 10151
+#: its manual throttle's scale as a speed demand: 0..100 % = 0..8000 rpm (ArduPilot's SIM_Loweheiser update_send; our
+#: plant's rated speed, sitl.model.params.EngineParams.rated_rpm)
+LOWEHEISER_FULL_THROTTLE_RPM = 8000.0
 REPOSITION_FLAG_CHANGE_MODE = 1  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 ARM_FORCE_MAGIC = 21196          # param2 of COMPONENT_ARM_DISARM that skips the pre-arm checks
 #: ArduPilot's aux function "generator" (RC_Channel::AUX_FUNC::GENERATOR) and its positions: stop, idle, run

@@ -23,6 +23,7 @@ from infra.mavlink.commands import (ARM_FORCE_MAGIC, AUX_GENERATOR, AUX_GENERATO
                                     CMD_NAV_LAND, CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_TAKEOFF,
                                     CMD_PREFLIGHT_REBOOT_SHUTDOWN, CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                     CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, LOCKSTEP_IGNORED_TEXT,
+                                    LOWEHEISER_FULL_THROTTLE_RPM,
                                     REPOSITION_FLAG_CHANGE_MODE, RESULT_ACCEPTED, RESULT_DENIED, RESULT_FAILED,
                                     RESULT_UNSUPPORTED)
 from infra.mavlink.frames import (FRAME_BODY_NED, FRAME_BODY_OFFSET_NED, FRAME_GLOBAL, FRAME_LOCAL_OFFSET_NED,
@@ -197,7 +198,7 @@ class CommandHandler:
             return res(v.set_engine("run" if p[0] == 1.0 else "stop", v.ms.governor_rpm))
         if cmd == CMD_LOWEHEISER_SET_STATE:
             # p2 engine state 0 off / 1 run (2 = idle, our extension); p3 governor 0 manual / 1 governed;
-            # p4 manual throttle % (taken as a speed demand: rpm = 6000 x throttle / 100, the unit's nominal).
+            # p4 manual throttle % (taken as a speed demand: rpm = 8000 x throttle / 100, SIM_Loweheiser's scale).
             if not all(math.isfinite(x) for x in p[1:3]) or p[1] not in (0.0, 1.0, 2.0) or p[2] not in (0.0, 1.0):
                 return RESULT_DENIED
             engine = {0.0: "stop", 1.0: "run", 2.0: "idle"}[p[1]]
@@ -205,7 +206,7 @@ class CommandHandler:
             if p[2] == 0.0:
                 if not math.isfinite(p[3]) or not 0.0 <= p[3] <= 100.0:
                     return RESULT_DENIED
-                rpm = 6000.0 * p[3] / 100.0
+                rpm = LOWEHEISER_FULL_THROTTLE_RPM * p[3] / 100.0
             return res(v.set_engine(engine, rpm))
         if cmd == CMD_DO_GRIPPER:
             return res(v.release_payload()) if p[1] == 0.0 else RESULT_ACCEPTED

@@ -401,10 +401,13 @@ def test_generator_commands_and_data_streams():
         assert sim.command(mavlink.MAV_CMD_DO_ENGINE_CONTROL, 0).result == mavlink.MAV_RESULT_ACCEPTED
         assert tick().engine == "stop"
         assert sim.command(mavlink.MAV_CMD_DO_ENGINE_CONTROL, 3).result == mavlink.MAV_RESULT_DENIED
-        # Loweheiser: EFI 0, state 1 run, governor 0 manual, throttle 50 % -> a speed demand
+        # Loweheiser: EFI 0, state 1 run, governor 0 manual, throttle 50 % -> a speed demand, 0..100 % = 0..8000 rpm
+        # (SIM_Loweheiser's scale, the plant's rated speed: a plan's 7600 rpm fits)
         assert sim.command(10151, 0, 1, 0, 50).result == mavlink.MAV_RESULT_ACCEPTED
         cmd = tick()
-        assert cmd.engine == "run" and cmd.governor_rpm == pytest.approx(3000.0)
+        assert cmd.engine == "run" and cmd.governor_rpm == pytest.approx(4000.0)
+        assert sim.command(10151, 0, 1, 0, 95).result == mavlink.MAV_RESULT_ACCEPTED
+        assert tick().governor_rpm == pytest.approx(7600.0)
         assert sim.command(10151, 0, 2, 1).result == mavlink.MAV_RESULT_ACCEPTED
         cmd = tick()
         assert cmd.engine == "idle" and cmd.governor_rpm is None
