@@ -45,7 +45,7 @@ import time
 import numpy as np
 
 from companion.limits import NonFiniteSetpoint, SetpointLimits, all_finite
-from companion.telemetry import TELEMETRY_MESSAGES, Stale, Telemetry
+from companion.telemetry import TELEMETRY_MESSAGES, Stale, Telemetry, generator_fields_for
 from infra.mavlink.commands import (AUX_GENERATOR, AUX_GENERATOR_POSITIONS, CMD_COMPONENT_ARM_DISARM,
                                     CMD_DO_AUX_FUNCTION, CMD_DO_GRIPPER, CMD_DO_SET_MODE, CMD_LOWEHEISER_SET_STATE,
                                     CMD_NAV_TAKEOFF, CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, COPTER_MODES,
@@ -566,6 +566,12 @@ class Link:
                 has_script = SCRIPT_PARAM in self.read_params((SCRIPT_PARAM,))
             self.battery_transport = "named-value" if has_script else "dialect"
         return self.battery_transport
+
+    def set_generator_type(self, gen_type: float | None) -> str:
+        """How this vehicle's GENERATOR_STATUS is read, from its ``GEN_TYPE`` (None: it has none):
+        :func:`companion.telemetry.generator_fields_for`; returns the convention."""
+        self.tel.generator_fields = generator_fields_for(gen_type)
+        return self.tel.generator_fields
 
     def read_params(self, names, timeout_s: float | None = None, retries: int = 1) -> dict[str, float]:
         """PARAM_REQUEST_READ of each name, all waited for together; {name: value} of those the vehicle answered

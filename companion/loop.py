@@ -101,7 +101,6 @@ from companion.limits import NonFiniteSetpoint, SetpointLimits
 from companion.link import SCRIPT_PARAM, Link, LinkError
 from companion.mission_plan import VEHICLE_MISSION, MissionError, mission_from_items
 from companion.summary import FlightStats, download_failure_summary, flight_summary
-from companion.telemetry import generator_fields_for
 from infra.cli import EXIT_DONE, EXIT_FAILSAFE, Stopped
 from infra.mavlink.commands import (AUX_GENERATOR, AUX_GENERATOR_POSITIONS, CMD_DO_AUX_FUNCTION, CMD_DO_SET_MODE,
                                     COPTER_MODES, LOCKSTEP_IGNORED_TEXT, LOCKSTEP_WAITING_TEXT, RESULT_ACCEPTED,
@@ -289,7 +288,7 @@ class _Flight:
         found = link.read_params((SCRIPT_PARAM, GUIDED_OPTIONS_PARAM, GEN_TYPE_PARAM))
         link.resolve_battery_transport(SCRIPT_PARAM in found)
         # what GENERATOR_STATUS's currents mean on this vehicle (companion.telemetry: ArduPilot's drivers differ)
-        tel.generator_fields = generator_fields_for(found.get(GEN_TYPE_PARAM))
+        link.set_generator_type(found.get(GEN_TYPE_PARAM))
         self.vehicle_holds_accel = GUIDED_OPTIONS_PARAM in found
         t_still = tel.time_boot_s
         # the pack's own 1 % SOC once, then coulomb counting from here (see the module docstring)
@@ -651,7 +650,7 @@ class _Flight:
             obs = self._observation(t_ref)
             engine, rpm = self.policy.engine_command(obs)
             setpoint = self.policy.dispatch(obs)
-            gen = self.policy.generator_setpoint(obs)
+            gen = self._generator_setpoint(obs)
             self._release(t_ref)
             sent_batt = self._powertrain(engine, rpm, setpoint, gen)
             self._lateral_target(t_ref, pos_ref, vel_ref)     # the tick
@@ -733,7 +732,13 @@ class _Flight:
             pool.shutdown(wait=False, cancel_futures=True)
 
     def _policy_step(self, obs):
-        return self.policy.engine_command(obs), self.policy.dispatch(obs), self.policy.generator_setpoint(obs)
+        return self.policy.engine_command(obs), self.policy.dispatch(obs), self._generator_setpoint(obs)
+
+    def _generator_setpoint(self, obs):
+        """The policy's generator setpoint (:meth:`companion.dispatch.DispatchPolicy.generator_setpoint`); None for a
+        policy without one (a policy need only have reset / engine_command / dispatch)."""
+        f = getattr(self.policy, "generator_setpoint", None)
+        return None if f is None else f(obs)
 
     # ------------------------------------------------------------------------------------------------ ending
     def failsafe(self) -> None:

@@ -1,7 +1,8 @@
 """Issue 17's flight over MAVLink: ``companion plan`` writes plan.json, ``companion run --plan`` flies its planned
 mission as the GUIDED reference against a vehicle, and the summary compares the flown SOC-corrected fuel with the
 plan's prediction (the issue: within 2 % over MAVLink). On our vehicle in lockstep (``sitl run --lockstep``, M1 at
-the plan's speeds and as given); on real ArduCopter SITL flying our plant, in tests that need its binary.
+the plan's speeds and as given, on the default and the variable-speed plant); on real ArduCopter SITL flying our
+variable-speed plant, in a test that needs its binary.
 """
 
 from __future__ import annotations
@@ -17,9 +18,9 @@ from tests.integration.flights import Proc
 from tests.logpaths import REPO
 from tests.net import free_port
 
-#: flown SOC-corrected fuel against the plan's prediction, %: the issue's bound over MAVLink. Measured: -0.59 on our
-#: vehicle, -0.21 on ArduCopter flying our plant (the prediction is a static map over the planned speed profile; the
-#: flight adds the tracking's accelerations and the governor's transients)
+#: flown SOC-corrected fuel against the plan's prediction, %: the issue's bound over MAVLink. Measured: -1.26 on our
+#: vehicle (default plant), -1.62 on it and -1.20 on ArduCopter flying our variable-speed plant (the loop's own
+#: GUIDED targets make less of the catch-up and overshoot the prediction's cascade flies: docs/planning.md)
 PLAN_TOL_PCT = 2.0
 
 
@@ -97,37 +98,13 @@ def test_plan_refused_with_one_line(tmp_path, capsys):
         assert not summary.exists()
 
 
-def test_plan_flown_through_arducopter_on_our_plant(tmp_path, procs, firmware_cleanup):
-    plan, path = _plan(tmp_path)
-    port = free_port()
-    wd = tmp_path / "firmware"
-    firmware_cleanup.append(wd)
-    sitl = Proc(["-m", "sitl.cli", "ardupilot", "--bin", str(arducopter_binary()), "--physics", "plant",
-                 "--generator", "loweheiser", "--mission", "M1", "--out", f"udp:127.0.0.1:{port}", "--speedup", "10",
-                 "--workdir", str(wd)], "sitl ardupilot")
-    procs.append(sitl)
-    summary = tmp_path / "arducopter.json"
-    comp = Proc(["-m", "companion.run_cli", "--connect", f"udpin:127.0.0.1:{port}", "--takeoff", "--policy",
-                 "passive", "--plan", str(path), "--summary", str(summary), "--connect-timeout", "90"], "companion")
-    procs.append(comp)
-    rc = comp.wait(400)
-    s = json.loads(summary.read_text())
-    assert rc == 0, (s.get("reason"), comp.stderr[-2000:], sitl.stderr[-2000:])
-    assert s["reason"] == "mission complete" and s["mission_source"] == "plan"
-    assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
-    # measured 0.22 m (1.41 m before the law sent ArduCopter motion instead of force per unit mass)
-    assert s["tracking_rms_m"] <= 2.0, s["tracking_rms_m"]
-    sitl.p.send_signal(2)
-    assert sitl.wait(60) == 130
-    print(json.dumps({"arducopter_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"],
-                      "arducopter_planned_tracking_m": s["tracking_rms_m"]}))
-
-
 def test_a_variable_speed_plan_flown_through_arducopter_on_our_plant(tmp_path, procs, firmware_cleanup):
-    # real ArduCopter on our variable-speed plant (sitl ardupilot --plant-params variable_speed), genset-plan over
-    # stock firmware: GENERATOR_STATUS read as its Loweheiser driver fills it, the generator setpoint through the
-    # Lua script's second output (SERVO11, in ArduPilot's own log), no speed set point (the aux function) and the
-    # plan's own-governor prediction. Measured -1.22 % (+8.0 % before the three were done)
+    # real ArduCopter on our variable-speed plant (sitl ardupilot --plant-params variable_speed) flying the plan's
+    # speeds with genset-plan over stock firmware: GENERATOR_STATUS read as its Loweheiser driver fills it, the
+    # generator setpoint through the Lua script's second output (SERVO11, in ArduPilot's own log), no speed set point
+    # (the aux function) and the plan's own-governor prediction. Measured -1.20 % (+8.0 % before the three were
+    # done). The default plant's plan flown the same way with `passive` read -1.13 % (this file's test until this
+    # flight replaced it: one ArduCopter plan flight in CI, this one, which flies the genset plan as well)
     plan, path = _plan(tmp_path, "M1", "--plant-params", "variable_speed")
     pred = plan["predicted"]["planned"]
     port = free_port()
@@ -150,6 +127,8 @@ def test_a_variable_speed_plan_flown_through_arducopter_on_our_plant(tmp_path, p
     assert s["plan_prediction"] == "own-governor"
     assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_own_governor_l"]
     assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
+    # measured 0.22 m (1.41 m before the law sent ArduCopter motion instead of force per unit mass)
+    assert s["tracking_rms_m"] <= 2.0, s["tracking_rms_m"]
     sitl.p.send_signal(2)
     assert sitl.wait(60) == 130
     rec = log_records(newest_log(wd), ("RCOU",))
