@@ -26,7 +26,8 @@ vehicle_clock_ratio (vehicle seconds per wall second the loop was paced by: a SI
 battery_transport / engine_transport (how the setpoints travelled), generator_fields (how the vehicle's
 GENERATOR_STATUS was read: companion.telemetry's GENERATOR_FIELDS, from its GEN_TYPE), battery_echo_count /
 battery_echo_last_w (the ArduPilot script's HBS_W reports of the setpoint it applied, None passive), plan_* (a
---plan flight: plan_prediction says which of the plan's predictions it is compared with). A value that is not finite is None (JSON has no NaN).
+--plan flight: plan_prediction says which of the plan's predictions it is compared with). A value that is not
+finite is None (JSON has no NaN).
 """
 
 from __future__ import annotations
