@@ -567,6 +567,12 @@ class Link:
             self.battery_transport = "named-value" if has_script else "dialect"
         return self.battery_transport
 
+    @property
+    def carries_engine_speed(self) -> bool:
+        """Whether an engine command reaches the engine with a speed: not as ArduPilot's generator aux function
+        (run / idle / stop; its Loweheiser driver sends "governed" in flight: docs/loweheiser.md)."""
+        return self.engine_transport != "aux"
+
     def set_generator_type(self, gen_type: float | None) -> str:
         """How this vehicle's GENERATOR_STATUS is read, from its ``GEN_TYPE`` (None: it has none):
         :func:`companion.telemetry.generator_fields_for`; returns the convention."""
@@ -660,8 +666,7 @@ class Link:
         if self.battery_transport != "named-value":     # "dialect", or "auto" not resolved yet
             self.mav.hybrid_battery_setpoint_send(self.target_system, self.target_component, value)
         else:
-            boot_ms = int(max(0.0, self.tel.time_boot_s) * 1e3) & 0xFFFFFFFF
-            self.mav.named_value_float_send(boot_ms, BATTERY_SETPOINT_NAME.encode(), value)
+            self._send_named_value(BATTERY_SETPOINT_NAME, value)
         self.sent_battery += 1
         self.last_battery_w = None if power_w is None else value
         return value
@@ -676,7 +681,11 @@ class Link:
             if not math.isfinite(power_w):
                 raise NonFiniteSetpoint(f"generator setpoint {power_w}")
             value = max(float(power_w), 0.0)
-        boot_ms = int(max(0.0, self.tel.time_boot_s) * 1e3) & 0xFFFFFFFF
-        self.mav.named_value_float_send(boot_ms, GENERATOR_SETPOINT_NAME.encode(), value)
+        self._send_named_value(GENERATOR_SETPOINT_NAME, value)
         self.sent_generator += 1
         return value
+
+    def _send_named_value(self, name: str, value: float) -> None:
+        """NAMED_VALUE_FLOAT ``name`` = ``value``, stamped with the vehicle's boot time as last reported."""
+        boot_ms = int(max(0.0, self.tel.time_boot_s) * 1e3) & 0xFFFFFFFF
+        self.mav.named_value_float_send(boot_ms, name.encode(), value)

@@ -336,9 +336,8 @@ class _Flight:
         link = self.link
         r = link.command(CMD_DO_AUX_FUNCTION, (AUX_GENERATOR, AUX_GENERATOR_POSITIONS["run"]), retries=2)
         link.engine_transport = "aux" if r == RESULT_ACCEPTED else "loweheiser"
-        # the aux function carries no speed: the engine keeps its governor's own schedule (ArduPilot's Loweheiser
-        # driver sends "governed" in flight and takes no state change while armed: docs/loweheiser.md)
-        self.policy.speed_commanded = link.engine_transport != "aux"
+        # the aux function carries no speed: the engine keeps its governor's own schedule
+        self.policy.speed_commanded = link.carries_engine_speed
 
     def _guided_and_armed(self) -> None:
         """GUIDED and armed, retried until the vehicle takes them or ``connect_timeout_s`` (wall) runs out: an
@@ -530,11 +529,13 @@ class _Flight:
             link.send_engine(engine, rpm)
             self.engine_sent = (engine, rpm)
         sent = link.send_battery_setpoint(setpoint, self.soc)
+        if setpoint is None:
+            gen = None                # a passive bus holds no generator power
         if gen is not None or self.gen_sent is not None:
             # the generator's power for the DC-DC to hold (after the battery's, which a vehicle without it flies);
             # None once to hand the converter back to the battery setpoint
-            link.send_generator_setpoint(gen if setpoint is not None else None)
-            self.gen_sent = gen if setpoint is not None else None
+            link.send_generator_setpoint(gen)
+            self.gen_sent = gen
         return sent
 
     def _account(self, t_ref: float, pos_ref, sent_batt: float, latency_ms: float, vel_ref=None) -> None:

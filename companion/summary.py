@@ -162,7 +162,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                yaw="travel" if getattr(cfg, "yaw_deg", None) is None else float(cfg.yaw_deg),
                mission_source=("vehicle" if mission.name == VEHICLE_MISSION
                                else "plan" if getattr(cfg, "plan", None) is not None else "named"),
-               **_plan_keys(getattr(cfg, "plan", None), corrected, link.engine_transport != "aux"),
+               **_plan_keys(getattr(cfg, "plan", None), corrected, link.carries_engine_speed),
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,
                generator_setpoints_sent=link.sent_generator,

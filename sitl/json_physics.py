@@ -98,22 +98,24 @@ def reply_line(t_s, gyro, accel, pos, vel, quat, battery=None) -> bytes:
     return (s + "}\n").encode()
 
 
-def setpoint_from_pwm(pwm_us: float) -> float | None:
-    """The battery power setpoint (W, > 0 discharge) of the script's servo output; None = passive (the script's
-    HBS_PWM_PASS, or no output at all)."""
+def _power_from_pwm(pwm_us: float, p_lo: float, p_hi: float) -> float | None:
+    """The script's pulse width back to its power: HBS_PWM_MIN..MAX onto ``p_lo..p_hi`` (clamped); None below the
+    middle of HBS_PWM_PASS and HBS_PWM_MIN (the passive / none width, or no output at all)."""
     if pwm_us < 0.5 * (HBS_PWM_PASS + HBS_PWM_MIN):
         return None
     u = (min(max(pwm_us, HBS_PWM_MIN), HBS_PWM_MAX) - HBS_PWM_MIN) / (HBS_PWM_MAX - HBS_PWM_MIN)
-    return HBS_PWR_MIN + u * (HBS_PWR_MAX - HBS_PWR_MIN)
+    return p_lo + u * (p_hi - p_lo)
+
+
+def setpoint_from_pwm(pwm_us: float) -> float | None:
+    """The battery power setpoint (W, > 0 discharge) of the script's servo output; None = passive."""
+    return _power_from_pwm(pwm_us, HBS_PWR_MIN, HBS_PWR_MAX)
 
 
 def generator_setpoint_from_pwm(pwm_us: float) -> float | None:
     """The generator power setpoint (W at the bus) of the script's second servo output; None = none (the battery
-    setpoint rules: the script's HBS_PWM_PASS, or no output at all)."""
-    if pwm_us < 0.5 * (HBS_PWM_PASS + HBS_PWM_MIN):
-        return None
-    u = (min(max(pwm_us, HBS_PWM_MIN), HBS_PWM_MAX) - HBS_PWM_MIN) / (HBS_PWM_MAX - HBS_PWM_MIN)
-    return u * HBS_GEN_MAX
+    setpoint rules)."""
+    return _power_from_pwm(pwm_us, 0.0, HBS_GEN_MAX)
 
 
 @dataclass(frozen=True)

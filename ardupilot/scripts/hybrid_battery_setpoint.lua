@@ -119,8 +119,9 @@ local function parse(msg)
   return false
 end
 
-local function pwm_for(power_w)
-  local lo, hi = PWR_MIN:get(), PWR_MAX:get()
+-- power_w clamped to lo..hi (default HBS_PWR_MIN..HBS_PWR_MAX) and mapped onto HBS_PWM_MIN..HBS_PWM_MAX: (pwm, power)
+local function pwm_for(power_w, lo, hi)
+  lo, hi = lo or PWR_MIN:get(), hi or PWR_MAX:get()
   local p = math.max(lo, math.min(hi, power_w))
   local u = (hi > lo) and (p - lo) / (hi - lo) or 0.5
   return math.floor(PWM_MIN:get() + u * (PWM_MAX:get() - PWM_MIN:get()) + 0.5), p
@@ -157,8 +158,7 @@ local function update()
   SRV_Channels:set_output_pwm(math.floor(SRV_FN:get()), pwm)
   local gpwm = math.floor(PWM_PASS:get())
   if applied ~= nil and generator_w ~= nil then
-    local g = math.max(0, math.min(GEN_MAX:get(), generator_w))
-    gpwm = math.floor(PWM_MIN:get() + g / math.max(GEN_MAX:get(), 1) * (PWM_MAX:get() - PWM_MIN:get()) + 0.5)
+    gpwm = pwm_for(generator_w, 0, GEN_MAX:get())
   end
   SRV_Channels:set_output_pwm(math.floor(GSRV_FN:get()), gpwm)
   if now - last_report_ms >= REPORT_EVERY_MS then
