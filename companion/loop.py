@@ -74,7 +74,10 @@ boot time went back, or its address now speaks as another system; the reason the
 vehicle process was seen on the port before the heartbeat or stale rule fired), or a non-finite setpoint. Then
 commanding stops, the battery goes back to the passive bus, LOITER is requested once (not waited for), and the loop
 returns at once with the summary of what was flown. The mission's end (``duration_s`` of reference time flown) is
-exit code 0.
+exit code 0. With ``takeoff`` the flight starts at the takeoff command: the reference clock, the fuel and the SOC
+count from there, the vehicle's own takeoff climbs at the reference's first-leg speed with the policy's powertrain
+commands going out, and the reference picks up at the time the climb took (``_Flight._takeoff``), so the flight
+covers the window the prediction and ``companion evaluate`` fly, the climb included.
 
 Powertrain commands: the battery setpoint (HYBRID_BATTERY_SETPOINT, NaN = passive) every period; the policy's
 engine command only when it changes (MAV_CMD_LOWEHEISER_SET_STATE); the payload release (MAV_CMD_DO_GRIPPER) once
@@ -120,6 +123,8 @@ VERTICAL_HOLD_KV, VERTICAL_HOLD_KP = 1.0, 0.25
 GUIDED_OPTIONS_PARAM = "GUID_OPTIONS"
 #: the generator driver's type (ArduPilot's GEN_TYPE; ours answers 6): how its GENERATOR_STATUS reads
 GEN_TYPE_PARAM = "GEN_TYPE"
+#: the climb speed of a GUIDED takeoff, cm/s (ArduCopter's and ours): set to the reference's for --takeoff
+CLIMB_SPEED_PARAM = "WPNAV_SPEED_UP"
 #: streams the loop does not use, stopped to save both ends the encoding and decoding
 UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POSITION")
 #: (mission, seed, params, soc0) -> (forecast W per s, deficit price, surplus price): a --compare flight reuses it
@@ -211,7 +216,6 @@ class _Flight:
         self.mission = cfg.mission if isinstance(cfg.mission, ms.Mission) else ms.get_mission(cfg.mission, cfg.seed)
         self.duration = float(self.mission.duration_s if cfg.duration_s is None else cfg.duration_s)
         self.period = 1.0 / cfg.rate_hz
-        self.n_steps = int(round(self.duration / self.period))
         self.speed_limit = reference_speed_limit_m_s(self.mission)
         self.label = cfg.label or cfg.policy
         self.stats = FlightStats()
@@ -221,7 +225,9 @@ class _Flight:
         self.fuel0 = math.nan
         self.consumed0 = math.nan
         self.t0 = 0.0                  # vehicle time of reference time 0
-        self.t_offset = 0.0            # reference time at the start (after a --takeoff)
+        self.t_offset = 0.0            # reference time when the loop starts (a --takeoff's climb, on the
+        #                                vehicle's clock from the takeoff command; 0 without one)
+        self.climb_speed_cm_s = None   # the vehicle's WPNAV_SPEED_UP
         self.released = False
         self.engine_sent = ("run", None)
         self.gen_sent = None
@@ -285,7 +291,8 @@ class _Flight:
         tel = link.tel
         self._clock_mark = (time.monotonic(), tel.time_boot_s)
         # one wait for all three (ours has neither of the first two)
-        found = link.read_params((SCRIPT_PARAM, GUIDED_OPTIONS_PARAM, GEN_TYPE_PARAM))
+        found = link.read_params((SCRIPT_PARAM, GUIDED_OPTIONS_PARAM, GEN_TYPE_PARAM, CLIMB_SPEED_PARAM))
+        self.climb_speed_cm_s = found.get(CLIMB_SPEED_PARAM)
         link.resolve_battery_transport(SCRIPT_PARAM in found)
         # what GENERATOR_STATUS's currents mean on this vehicle (companion.telemetry: ArduPilot's drivers differ)
         link.set_generator_type(found.get(GEN_TYPE_PARAM))
@@ -314,19 +321,25 @@ class _Flight:
         if cfg.takeoff:               # asked to: GUIDED, arm, and the vehicle's own takeoff
             self.took_over = True
             self._guided_and_armed()
+            if not cfg.lockstep:
+                self._measure_clock()
+                self._soc_realtime()
+            # the flight starts at the takeoff: its climb is the reference's first leg (as the prediction flies it)
+            self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
             self._takeoff()
         elif not link.wait_for(lambda: link.tel.armed and link.tel.mode == "GUIDED", cfg.connect_timeout_s):
             # not asked to: the operator arms and selects GUIDED; the companion never does it on its own
             raise _Failsafe(f"the vehicle was not armed in GUIDED within {cfg.connect_timeout_s:g} s (mode "
                             f"{link.tel.mode or '?'}, {'armed' if link.tel.armed else 'disarmed'}): the operator "
                             f"arms it and selects GUIDED, or --takeoff has the companion do both and take off")
-        self.took_over = True
-        link.poll(0.0)
-        if not cfg.lockstep:
-            self._measure_clock()
-            self._soc_realtime()
-        # what the mission itself uses (not the setup's idling or a --takeoff climb)
-        self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
+        else:
+            self.took_over = True
+            link.poll(0.0)
+            if not cfg.lockstep:
+                self._measure_clock()
+                self._soc_realtime()
+            # what the mission itself uses (not the setup's idling)
+            self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
         self.setup_s = time.monotonic() - self.wall0
 
     def _start_generator(self) -> None:
@@ -380,14 +393,43 @@ class _Flight:
         self.wall_period = self.period / self.clock_ratio
 
     def _takeoff(self) -> None:
+        """The vehicle's own takeoff to the mission's altitude, climbing at the reference's first-leg speed (the
+        vehicle's WPNAV_SPEED_UP for the climb, then back as it was), the policy's powertrain commands going out
+        every period of it as in the rest of the flight: the climb is the flight's, as the prediction and
+        ``companion evaluate`` fly it. The reference picks up at the time it has reached when the climb settles
+        (the first waypoint's hold absorbs the vehicle's spool-up and settling)."""
         link, cfg = self.link, self.cfg
         alt = float(self.mission.altitude_m)
+        climb = abs(float(self.ms._timeline(self.mission.waypoints)[3][0][2]))
+        restore = None
+        if self.climb_speed_cm_s is not None and climb > 0.0:
+            want = float(min(max(round(100.0 * climb), 10), 1000))
+            if abs(want - self.climb_speed_cm_s) >= 0.5:
+                if link.set_param(CLIMB_SPEED_PARAM, want):
+                    restore = self.climb_speed_cm_s
+                else:
+                    link.count("param_refused")
         if not link.takeoff(alt):
             raise _Failsafe("the vehicle refused the takeoff")
         end = time.monotonic() + 120.0
-        while link.tel.pos_ned_m[2] > -(alt - 0.3):
+        t_sent = settle_end = -math.inf
+
+        def commands() -> None:         # this period's powertrain commands, on the vehicle's clock
+            nonlocal t_sent
+            t_ref = link.tel.time_boot_s - self.t0
+            if t_ref >= t_sent + self.period - 1e-6:
+                obs = self._observation(t_ref)
+                self._powertrain(*self.policy.engine_command(obs), self.policy.dispatch(obs),
+                                 self._generator_setpoint(obs))
+                t_sent = t_ref
+
+        def climbing() -> bool:
+            return link.tel.pos_ned_m[2] > -(alt - 0.3)
+
+        while climbing() or (abs(link.tel.vel_ned_m_s[2]) > 0.1 and time.monotonic() < settle_end):
             if time.monotonic() > end:
                 raise _Failsafe("takeoff did not reach its altitude within 120 s")
+            commands()
             if cfg.lockstep:
                 t_prev = link.tel.time_boot_s
                 link.send_tick()
@@ -395,13 +437,15 @@ class _Flight:
                     raise _Failsafe("link lost during the takeoff")
                 self._soc_lockstep()
             else:
-                link.poll(0.05)
-        # and the climb settled (an ArduCopter's accel targets start from the velocity it has when they begin)
-        settle_end = time.monotonic() + 10.0
-        while abs(link.tel.vel_ned_m_s[2]) > 0.1 and time.monotonic() < settle_end and not cfg.lockstep:
-            link.poll(0.05)
-        # start the reference where the climb to the first waypoint ends
-        self.t_offset = float(self.ms._timeline(self.mission.waypoints)[1][0])
+                link.poll(0.02)
+                self._soc_realtime()
+            if climbing():
+                # and then the climb settled (an ArduCopter's accel targets start from the velocity it has)
+                settle_end = time.monotonic() + (0.0 if cfg.lockstep else 10.0)
+        if restore is not None and not link.set_param(CLIMB_SPEED_PARAM, restore):
+            link.count("param_refused")
+        # the reference time the climb took (from the takeoff command): where the reference picks up
+        self.t_offset = float(link.tel.time_boot_s - self.t0)
 
     def _make_policy(self) -> None:
         from companion import evaluate as ev
@@ -642,7 +686,7 @@ class _Flight:
 
     def run_lockstep(self) -> None:
         link, s = self.link, self.stats
-        for k in range(self.n_steps):
+        for k in range(max(int(round((self.duration - self.t_offset) / self.period)), 0)):
             t_ref = self.t_offset + k * self.period
             t_prev = link.tel.time_boot_s
             w0 = time.perf_counter()
@@ -679,7 +723,7 @@ class _Flight:
         link.deaf_threshold_s = period      # a stall of ours longer than a period defers the staleness checks
         wall_period = self.wall_period      # the period on the vehicle's clock, in our seconds (_measure_clock)
         t_next = time.monotonic()
-        t_end_ref = self.t_offset + self.duration
+        t_end_ref = self.duration
         try:
             while True:
                 t_next += wall_period
@@ -693,7 +737,7 @@ class _Flight:
                 link.poll(0.0)
                 self._check_link(wake)
                 self._soc_realtime()
-                t_ref = self.t_offset + (link.tel.time_boot_s - self.t0)
+                t_ref = link.tel.time_boot_s - self.t0
                 if t_ref >= t_end_ref - 1e-9:
                     self.last_t = t_ref
                     return
@@ -765,7 +809,8 @@ class _Flight:
             exit_code=exit_code, reason=self.reason, duration_s=self.duration, period_s=self.period,
             stats=self.stats, link=self.link, estimator=self.est, params=self.params, fuel0_l=self.fuel0,
             soc_start=self.soc_start, soc_end=self.soc, prices=(self.lam, self.lam_surplus) if planned else None,
-            lateral_law_flown=getattr(self, "lateral", None) is not None, flown_s=self.last_t - self.t_offset,
+            lateral_law_flown=getattr(self, "lateral", None) is not None, flown_s=self.last_t,
+            takeoff_s=self.t_offset if cfg.takeoff else None,
             wall_s=time.monotonic() - self.wall0, setup_s=self.setup_s, clock_ratio=self.clock_ratio)
 
 

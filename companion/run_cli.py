@@ -74,10 +74,11 @@ def add_run_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate, Hz (default 10)")
     r.add_argument("--lockstep", action="store_true", help="the vehicle is in lockstep: each setpoint is a tick")
     r.add_argument("--takeoff", action="store_true",
-                   help="switch to GUIDED, arm and take off to the mission altitude first (default: wait for the "
-                        "operator to arm the vehicle in GUIDED; the reference then flies the climb)")
+                   help="switch to GUIDED, arm and take off to the mission altitude at the reference's climb speed, "
+                        "the flight (its reference clock and fuel) starting at the takeoff command (default: wait "
+                        "for the operator to arm the vehicle in GUIDED; the reference then flies the climb)")
     r.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="reference seconds to fly (default: the mission's duration)")
+                   help="reference seconds to fly, a --takeoff climb included (default: the mission's duration)")
     r.add_argument("--yaw", default="travel", metavar="travel|DEG",
                    help="heading: face the reference's travel (default, as companion evaluate flies) or hold DEG "
                         "degrees from north (an identification flight: the drag axes stay on north/east)")

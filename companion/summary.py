@@ -3,31 +3,32 @@
 :func:`download_failure_summary` (the short one when the vehicle's mission could not be downloaded) and
 :func:`write_summary` (``companion run``'s stdout and ``--summary`` file).
 
-Keys of :func:`flight_summary`: fuel_used_l (EFI_STATUS, from the mission start), fuel_used_corrected_l
-(:func:`companion.optimal.corrected_fuel_kg` at the plan's end-energy prices, ``lambda`` / ``lambda_surplus``),
-soc_start/soc_end (the loop's estimate), soc_reported_end (the pack's own), tracking_rms_m (position after each
-period against the reference the setpoint was made for, as the harness scores it), tracking_along_mean_m /
-tracking_along_rms_m / tracking_cross_rms_m (its horizontal part along the reference's travel, > 0 ahead, and across
-it, over the periods the reference moves faster than 0.5 m/s: a mean along-track error is a lag), wind_mean_ne_m_s (the mean of the
-WIND the vehicle sent, north/east: what the aware law's preview was given), violations_s (the harness's flags that
-telemetry can see: thrust saturation it cannot) and violations (each flag), loop_overruns (a period whose work ended
-after the next period's deadline) and overruns (the first :data:`OVERRUN_LOG_MAX` of them: reference time, the
-monotonic deadline, how late the work ended, how late the loop woke, the work's wall time), plan_late,
-control_period_s, deaf_count / deaf_max_ms (the companion's own stalls, :meth:`companion.link.Link.poll`),
-latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms (lockstep: tick sent → its
-LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), wall_s / setup_s / loop_wall_s, speed_x_real_time (reference
-seconds flown per wall second of the loop, set-up excluded), policy, lateral, mission, seed, run, exit_code, reason,
-lockstep, duration_s, flown_s, steps, link_counters (stale/duplicate packets dropped, ...), estimator_outliers
-(measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step time), estimator (its
-other counters, and the process noise its innovations matched at the end), lateral_state, lateral_design_model ("identified" / "plant", None without a lateral law),
-lateral_design_source, dispatch_plan_load ("plant" / "identified": what the dispatch's load forecast came from),
-mission_source, mission_duration_s, setpoints_sent, battery_setpoints_sent and generator_setpoints_sent (HBS_GEN),
-vehicle_clock_ratio (vehicle seconds per wall second the loop was paced by: a SITL's speed-up, 1 in real time),
-battery_transport / engine_transport (how the setpoints travelled), generator_fields (how the vehicle's
-GENERATOR_STATUS was read: companion.telemetry's GENERATOR_FIELDS, from its GEN_TYPE), battery_echo_count /
-battery_echo_last_w (the ArduPilot script's HBS_W reports of the setpoint it applied, None passive), plan_* (a
---plan flight: plan_prediction says which of the plan's predictions it is compared with). A value that is not
-finite is None (JSON has no NaN).
+Keys of :func:`flight_summary`: fuel_used_l (EFI_STATUS, from the mission start: the takeoff command with --takeoff),
+fuel_used_corrected_l (:func:`companion.optimal.corrected_fuel_kg` at the plan's end-energy prices, ``lambda`` /
+``lambda_surplus``), soc_start/soc_end (the loop's estimate), soc_reported_end (the pack's own), tracking_rms_m
+(position after each period against the reference the setpoint was made for, as the harness scores it),
+tracking_along_mean_m / tracking_along_rms_m / tracking_cross_rms_m (its horizontal part along the reference's travel, >
+0 ahead, and across it, over the periods the reference moves faster than 0.5 m/s: a mean along-track error is a lag),
+wind_mean_ne_m_s (the mean of the WIND the vehicle sent, north/east: what the aware law's preview was given),
+violations_s (the harness's flags that telemetry can see: thrust saturation it cannot) and violations (each flag),
+loop_overruns (a period whose work ended after the next period's deadline) and overruns (the first
+:data:`OVERRUN_LOG_MAX` of them: reference time, the monotonic deadline, how late the work ended, how late the loop
+woke, the work's wall time), plan_late, control_period_s, deaf_count / deaf_max_ms (the companion's own stalls,
+:meth:`companion.link.Link.poll`), latency_p50/p99_ms (telemetry complete or wake-up → setpoints sent), rtt_p50/p99_ms
+(lockstep: tick sent → its LOCAL_POSITION_NED), jitter_p50/p99_ms (real time), wall_s / setup_s / loop_wall_s,
+speed_x_real_time (reference seconds flown per wall second of the loop, set-up excluded), policy, lateral, mission,
+seed, run, exit_code, reason, lockstep, duration_s, flown_s (reference seconds, the --takeoff climb included), takeoff_s
+(that climb, as the vehicle flew it; None without --takeoff), steps, link_counters (stale/duplicate packets dropped,
+...), estimator_outliers (measurement groups the estimator's chi-square gate rejected), estimator_step_ms_p99 (its step
+time), estimator (its other counters, and the process noise its innovations matched at the end), lateral_state,
+lateral_design_model ("identified" / "plant", None without a lateral law), lateral_design_source, dispatch_plan_load
+("plant" / "identified": what the dispatch's load forecast came from), mission_source, mission_duration_s,
+setpoints_sent, battery_setpoints_sent and generator_setpoints_sent (HBS_GEN), vehicle_clock_ratio (vehicle seconds per
+wall second the loop was paced by: a SITL's speed-up, 1 in real time), battery_transport / engine_transport (how the
+setpoints travelled), generator_fields (how the vehicle's GENERATOR_STATUS was read: companion.telemetry's
+GENERATOR_FIELDS, from its GEN_TYPE), battery_echo_count / battery_echo_last_w (the ArduPilot script's HBS_W reports of
+the setpoint it applied, None passive), plan_* (a --plan flight: plan_prediction says which of the plan's predictions it
+is compared with). A value that is not finite is None (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ def _plan_keys(plan: dict | None, corrected_l: float, speed_commanded: bool = Tr
 def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, reason: str, duration_s: float, period_s: float,
                    stats: FlightStats, link, estimator, params, fuel0_l: float, soc_start: float, soc_end: float,
                    prices: tuple[float, float] | None, lateral_law_flown: bool, flown_s: float, wall_s: float,
-                   setup_s: float, clock_ratio: float = 1.0) -> dict:
+                   setup_s: float, clock_ratio: float = 1.0, takeoff_s: float | None = None) -> dict:
     """The summary of one flight (the keys in the module docstring).
 
     ``cfg``: the flight's :class:`companion.loop.RunConfig`; ``mission`` the mission flown; ``label`` the run's
@@ -118,7 +119,9 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
     :class:`companion.estimator.OnlineEstimator`; ``fuel0_l`` the EFI fuel used at the mission start, l;
     ``prices`` (deficit, surplus) end-energy prices of the plan, None when no plan was made (the flight ended in
     its set-up); ``lateral_law_flown`` whether a lateral law (lqr-*) was made for the flight; ``flown_s`` reference
-    seconds flown; ``wall_s`` / ``setup_s`` the flight's wall time and the part of it before the first period, s.
+    seconds flown (from the takeoff command with --takeoff); ``takeoff_s`` the part of them the vehicle's own
+    takeoff climbed (None without one); ``wall_s`` / ``setup_s`` the flight's wall time and the part of it before
+    the first period, s.
     """
     s, tel, est = stats, link.tel, estimator
     rho = params.fuel.density_kg_l
@@ -131,7 +134,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
     out = dict(policy=cfg.policy, lateral=lateral,
                mission=mission.name, seed=cfg.seed, run=label,
                exit_code=exit_code, reason=reason, lockstep=cfg.lockstep,
-               duration_s=duration_s, flown_s=flown_s, steps=s.steps,
+               duration_s=duration_s, flown_s=flown_s, takeoff_s=takeoff_s, steps=s.steps,
                fuel_used_l=fuel_l, fuel_used_corrected_l=corrected,
                soc_start=soc_start, soc_end=soc_end, soc_reported_end=tel.batt_remaining,
                tracking_rms_m=math.sqrt(s.err2 / s.n_err) if s.n_err else math.nan,
@@ -147,7 +150,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                rtt_p50_ms=percentile(s.rtts_ms, 50), rtt_p99_ms=percentile(s.rtts_ms, 99),
                jitter_p50_ms=percentile(s.jitter_ms, 50), jitter_p99_ms=percentile(s.jitter_ms, 99),
                wall_s=wall_s, setup_s=setup_s, loop_wall_s=loop_wall,
-               speed_x_real_time=flown_s / loop_wall if flown_s > 0 else 0.0,
+               speed_x_real_time=max(flown_s - (takeoff_s or 0.0), 0.0) / loop_wall,
                **{"lambda": lam}, lambda_surplus=lam_surplus,
                estimator_outliers=est.outliers,
                estimator_step_ms_p99=est.step_ms_percentile(99.0), lateral_state=cfg.lateral_state,

@@ -289,8 +289,9 @@ def test_link_notices_restarts():
 # ----------------------------------------------------------------------------------------------- --takeoff
 def test_takeoff_climbs_in_guided_then_flies_the_reference(tmp_path, procs):
     """`--takeoff` on a disarmed vehicle: the companion switches it to GUIDED, arms it, has it take off to the mission
-    altitude, then flies the reference from the end of its climb; the mission's flight is scored from there (the
-    climb is setup, not mission)."""
+    altitude at the reference's climb speed, then flies the reference from the time the climb took; the flight (its
+    reference clock, fuel and SOC) starts at the takeoff command, as the prediction and the in-process harness fly
+    the climb."""
     port = free_port()
     procs.append(Proc(vehicle(port, 120.0, "--lockstep", wall_timeout=60, armed_guided=False), "vehicle"))
     summary = tmp_path / "takeoff.json"
@@ -299,6 +300,11 @@ def test_takeoff_climbs_in_guided_then_flies_the_reference(tmp_path, procs):
     assert c.wait(timeout=90) == 0, c.stderr
     assert "Traceback" not in c.stderr
     s = json.loads(summary.read_text())
-    # the reference starts at the end of M1's climb (10 m at 1.5 m/s: 6.7 s), so 20 s of it is about 200 periods
-    assert 190 <= s["steps"] <= 210, s["steps"]
+    # M1 climbs 10 m at 1.5 m/s (6.7 s); the vehicle's takeoff at that speed (WPNAV_SPEED_UP, 2.5 m/s unset: 4 s)
+    # ends within the first waypoint's 5-s hold
+    assert 6.5 <= s["takeoff_s"] <= 6.7 + 5.0, s["takeoff_s"]
+    assert "param_refused" not in s["link_counters"], s["link_counters"]
+    # 20 s of reference time from the takeoff command: the rest after the climb, a period each
+    assert abs(s["steps"] - (20.0 - s["takeoff_s"]) / 0.1) <= 1.0, (s["steps"], s["takeoff_s"])
+    assert s["flown_s"] == pytest.approx(20.0, abs=0.1)
     assert s["exit_code"] == 0 and s["tracking_rms_m"] < 2.0
