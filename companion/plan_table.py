@@ -26,13 +26,19 @@ __all__ = ["flown_corrected_l", "must_show_rows", "pareto_rows", "table_cmd"]
 
 
 def flown_corrected_l(mission: ms.Mission, params: HybridParams, soc0: float = 0.8,
-                      policy: str = "passive", forecast: bool = False) -> tuple[float, float]:
+                      policy: str = "passive", forecast: bool = False,
+                      lateral: str | None = None) -> tuple[float, float]:
     """(SOC-corrected fuel L, tracking RMS m) of ``mission`` flown in-process with a dispatch policy (default the
     passive battery: the bus with no EMS; on a variable-speed genset its buffer lets the governor follow the schedule,
     where generator-only must keep a torque reserve). ``forecast``: give the policy the mission-plan load forecast
-    (:func:`companion.evaluate.forecast_load`, as ``companion evaluate`` does; ``genset-plan`` needs it)."""
+    (:func:`companion.evaluate.forecast_load`, as ``companion evaluate`` does; ``genset-plan`` needs it).
+    ``lateral``: a lateral law ("lqr-aware", ...) flying the reference instead of the position cascade."""
     fc = ev.forecast_load(mission, params, soc0) if forecast else None
-    f = ev.fly(mission, params, dp.make_policy(policy), soc0, fc)
+    law = None
+    if lateral is not None:
+        from companion.lateral import make_lateral_law
+        law = make_lateral_law(lateral)
+    f = ev.fly(mission, params, dp.make_policy(policy), soc0, fc, lateral=law)
     try:
         lam, lam_s = opt.end_energy_prices(f.trace["load_w"], 1.0, params, soc0)
     except ValueError:

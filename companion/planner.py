@@ -619,15 +619,26 @@ def reference_speed_limit_m_s(mission: ms.Mission) -> float:
     return 1.2 * max(w.speed_m_s for w in mission.waypoints) + 1.0
 
 
-def _cascade(mission: ms.Mission, dt_s: float, on_period=None):
+def _cascade(mission: ms.Mission, dt_s: float, on_period=None, law: str | None = None,
+             params: HybridParams | None = None):
     """The in-process flight's control law as :func:`sitl.model.tracking.follow_reference` calls it: ArduCopter's
     position cascade (:class:`sitl.autopilot.Autopilot`) on the reference's position and velocity, the yaw facing the
-    reference velocity above 1 m/s (:func:`companion.evaluate.yaw_for`). ``on_period(t_s, vel_ref)`` is called first
-    in every period."""
+    reference velocity above 1 m/s (:func:`companion.evaluate.yaw_for`). ``law`` ("lqr-aware" / "lqr-blind",
+    designed on ``params``) replaces the horizontal acceleration once off the ground, as ``companion evaluate`` and
+    ``companion run --lateral`` fly it (the law sees the commanded heading, the full-tank mass and the mean wind).
+    ``on_period(t_s, vel_ref)`` is called first in every period."""
     auto = Autopilot()
     speed = reference_speed_limit_m_s(mission)
     state = _Kinematic(np.zeros(3), np.zeros(3))
     yaw = [0.0]
+    lateral = None
+    if law is not None:
+        from companion.lateral import make_lateral_law
+        lateral = make_lateral_law(law)
+        lateral.reset(mission, params, dt_s)
+        ap = params.airframe
+        state.mass_kg = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
+        state.wind_ned_m_s = np.asarray(mission.wind.mean_ned_m_s, float)
 
     def control(t, pos, vel):
         pos_ref, vel_ref = ms.reference(mission, t)
@@ -637,19 +648,22 @@ def _cascade(mission: ms.Mission, dt_s: float, on_period=None):
         acc = auto.position_control(state, pos_ref, vel_ff_m_s=vel_ref, dt_s=dt_s, speed_xy_m_s=speed)
         if math.hypot(vel_ref[0], vel_ref[1]) > 1.0:
             yaw[0] = math.atan2(vel_ref[1], vel_ref[0])
+        if lateral is not None and pos[2] < -0.05:
+            state.yaw_rad = yaw[0]
+            acc[:2] = lateral.accel_xy(state, t)
         return acc, yaw[0]
     return control
 
 
 def tracked_motion(mission: ms.Mission, params: HybridParams, dt_s: float = FINE_DT_S,
-                   substep_s: float = TRACK_SUBSTEP_S):
+                   substep_s: float = TRACK_SUBSTEP_S, law: str | None = None):
     """The motion the vehicle makes flying the mission's reference in its mean wind: ArduCopter's position cascade
-    (:func:`_cascade`, the reference's position and velocity as the in-process flight feeds it) on the plant's
-    translational dynamics (:func:`sitl.model.tracking.follow_reference`). Returns (vel (n, 3), accel (n, 3), yaw (n,),
-    the reference velocity (n, 3)) every ``dt_s``."""
+    (:func:`_cascade`, the reference's position and velocity as the in-process flight feeds it; ``law`` a lateral law
+    in its place) on the plant's translational dynamics (:func:`sitl.model.tracking.follow_reference`). Returns
+    (vel (n, 3), accel (n, 3), yaw (n,), the reference velocity (n, 3)) every ``dt_s``."""
     ap = params.airframe
     refs = []
-    control = _cascade(mission, dt_s, lambda t, vel_ref: refs.append(vel_ref))
+    control = _cascade(mission, dt_s, lambda t, vel_ref: refs.append(vel_ref), law, params)
     m0 = ap.dry_mass_kg + ap.payload_kg + params.fuel.tank_l * params.fuel.density_kg_l
     n = int(round(mission.duration_s / dt_s))
     vel, acc, yaws = follow_reference(control, n, dt_s, ap, m0, mission.wind.mean_ned_m_s, substep_s)
@@ -719,16 +733,17 @@ def gust_replay_load(mission: ms.Mission, params: HybridParams, substep_s: float
 
 def predict_profile(mission: ms.Mission, params: HybridParams, response_s: float = 2.0,
                     accel_limit_m_s2: float = PlanLimits.accel_m_s2, expect_gusts: bool = True,
-                    tracked: bool = True) -> Profile:
+                    tracked: bool = True, law: str | None = None) -> Profile:
     """The load the mission's flight draws, at 0.1 s and averaged to 1 s. The motion is :func:`tracked_motion`'s
     (the position cascade flying the reference: its lag, catch-up and overshoot, the yaw's lag); with
     ``tracked=False`` it is the reference's own velocity with its acceleration smoothed over ``response_s``, its
     horizontal size within ``accel_limit_m_s2``, the heading facing the reference velocity. The drag is in the
     heading frame, as the plant; the mass falls with the fuel burnt (generator following the load) and the payload
-    drop; in turbulence the load is its mean over the gust points of :func:`gust_points_ned`."""
+    drop; in turbulence the load is its mean over the gust points of :func:`gust_points_ned`. ``law``: the motion of
+    that lateral law flying the reference instead of the cascade (:func:`_cascade`)."""
     ap = params.airframe
     if tracked:
-        vel, acc, yaws, vel_ref = tracked_motion(mission, params, FINE_DT_S)
+        vel, acc, yaws, vel_ref = tracked_motion(mission, params, FINE_DT_S, law=law)
     else:
         vel, acc = ms.reference_motion(mission, FINE_DT_S, response_s)
         vel_ref = vel
@@ -884,7 +899,11 @@ class Plan:
     inputs: dict
 
 
-def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
+#: the lateral law ``companion run`` flies by default: the plan predicts its flight beside the cascade's
+PREDICTED_LAW = "lqr-aware"
+
+
+def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool, law: str | None = None):
     prof = predict_profile(mission, params)
     out = dict(path_time_s=ms.path_time_s(mission), duration_s=mission.duration_s,
                fuel_gen_only_l=prof.fuel_gen_only_kg / params.fuel.density_kg_l,
@@ -929,6 +948,18 @@ def _flight_summary(mission: ms.Mission, params, soc0, schedule: bool):
             # the prediction less what the set points save on the calm profile
             out["fuel_corrected_own_governor_l"] = (dyn_kg + sched["fuel_own_governor_corrected_kg"]
                                                     - sched["fuel_dynamic_corrected_kg"]) / rho
+        if law is not None:
+            # flown with the lateral law instead of the cascade (companion run's default): the predictions plus the
+            # difference of the two motions' steady fuel (the expectation over the gust points), less the genset's
+            # saving. The law tracks the reference's speed steps with its preview where the cascade lags and
+            # overshoots: M3's plan -2.2 % (flown in process and over MAVLink -2.0 %)
+            law_prof = predict_profile(mission, params, law=law)
+            delta = (law_prof.fuel_points_kg - prof.fuel_points_kg) * (1.0 - saving) / rho
+            key = law.replace("-", "_")
+            out[f"{key}_delta_l"] = delta
+            out[f"fuel_corrected_{key}_l"] = out["fuel_corrected_l"] + delta
+            if "fuel_corrected_own_governor_l" in out:
+                out[f"fuel_corrected_own_governor_{key}_l"] = out["fuel_corrected_own_governor_l"] + delta
     return out, prof, sched
 
 
@@ -945,7 +976,7 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
     # on a variable-speed genset the nominal flight is predicted as the plan is (its governor's cost included), so that
     # the two compare; on a fixed-speed one its generator following the load is the comparison (≤ 0.03 % apart)
     nominal, _, _ = _flight_summary(nom_m, params, soc0, params.engine.speed_mode != "fixed")
-    planned, prof, sched = _flight_summary(pl_m, params, soc0, True)
+    planned, prof, sched = _flight_summary(pl_m, params, soc0, True, PREDICTED_LAW)
     rho = params.fuel.density_kg_l
     bound = {}
     if with_bound:

@@ -27,8 +27,9 @@ setpoints_sent, battery_setpoints_sent and generator_setpoints_sent (HBS_GEN), v
 wall second the loop was paced by: a SITL's speed-up, 1 in real time), battery_transport / engine_transport (how the
 setpoints travelled), generator_fields (how the vehicle's GENERATOR_STATUS was read: companion.telemetry's
 GENERATOR_FIELDS, from its GEN_TYPE), battery_echo_count / battery_echo_last_w (the ArduPilot script's HBS_W reports of
-the setpoint it applied, None passive), plan_* (a --plan flight: plan_prediction says which of the plan's predictions it
-is compared with). A value that is not finite is None (JSON has no NaN).
+the setpoint it applied, None passive), plan_* (a --plan flight: plan_prediction and plan_prediction_lateral say
+which of the plan's predictions it is compared with: the genset's side and the lateral law's). A value that is not
+finite is None (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -88,11 +89,15 @@ def _json_ready(out: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
 
 
-def _plan_keys(plan: dict | None, corrected_l: float, speed_commanded: bool = True) -> dict:
+def _plan_keys(plan: dict | None, corrected_l: float, speed_commanded: bool = True,
+               lateral: str = "vehicle") -> dict:
     """A flight of ``companion run --plan``: what the plan predicted (SOC-corrected fuel, path time) and how far the
     flown corrected fuel is from it, %. ``speed_commanded`` False (the link carried no speed set point): a
-    variable-speed plan's prediction on the engine's own governor schedule (``fuel_corrected_own_governor_l``),
-    named in ``plan_prediction``."""
+    variable-speed plan's prediction on the engine's own governor schedule (``fuel_corrected_own_governor_l``);
+    ``lateral`` the law flown: for the one the plan also predicts (``companion.planner.PREDICTED_LAW``) its
+    prediction (``fuel_corrected_lqr_aware_l``, ...), else the cascade's (the vehicle's own position controller, as
+    ``companion evaluate`` flies it). ``plan_prediction`` names the genset's side, ``plan_prediction_lateral`` the
+    motion's ("cascade" also for a plan written before the law was predicted)."""
     if plan is None:
         return {}
     pred = (plan.get("predicted") or {}).get("planned") or {}
@@ -101,10 +106,16 @@ def _plan_keys(plan: dict | None, corrected_l: float, speed_commanded: bool = Tr
     own = pred.get("fuel_corrected_own_governor_l")
     if not speed_commanded and isinstance(own, (int, float)):
         want, which = own, "own-governor"
+    motion = "cascade"
+    key = lateral.replace("-", "_")
+    law_key = f"fuel_corrected_{key}_l" if which == "scheduled" else f"fuel_corrected_own_governor_{key}_l"
+    if lateral != "vehicle" and isinstance(pred.get(law_key), (int, float)):
+        want, motion = pred[law_key], lateral
     want = float(want) if isinstance(want, (int, float)) else math.nan
     off = 100.0 * (corrected_l - want) / want if math.isfinite(corrected_l) and want > 0 else math.nan
-    return dict(plan_predicted_fuel_corrected_l=want, plan_prediction=which, plan_path_time_s=pred.get("path_time_s"),
-                plan_flown_vs_predicted_pct=off, plan_time_rule=(plan.get("time_rule") or {}).get("kind"))
+    return dict(plan_predicted_fuel_corrected_l=want, plan_prediction=which, plan_prediction_lateral=motion,
+                plan_path_time_s=pred.get("path_time_s"), plan_flown_vs_predicted_pct=off,
+                plan_time_rule=(plan.get("time_rule") or {}).get("kind"))
 
 
 def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, reason: str, duration_s: float, period_s: float,
@@ -165,7 +176,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                yaw="travel" if getattr(cfg, "yaw_deg", None) is None else float(cfg.yaw_deg),
                mission_source=("vehicle" if mission.name == VEHICLE_MISSION
                                else "plan" if getattr(cfg, "plan", None) is not None else "named"),
-               **_plan_keys(getattr(cfg, "plan", None), corrected, link.carries_engine_speed),
+               **_plan_keys(getattr(cfg, "plan", None), corrected, link.carries_engine_speed, lateral),
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,
                generator_setpoints_sent=link.sent_generator,

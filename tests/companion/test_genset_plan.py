@@ -268,3 +268,22 @@ def test_companion_run_compares_with_the_prediction_for_the_engine_it_flew():
     # a fixed-speed plan has no own-governor prediction: the one prediction stands
     del plan["predicted"]["planned"]["fuel_corrected_own_governor_l"]
     assert _plan_keys(plan, 0.1234, speed_commanded=False)["plan_prediction"] == "scheduled"
+
+
+def test_companion_run_compares_with_the_prediction_for_the_lateral_law_it_flew():
+    from companion.summary import _plan_keys
+    planned = {"fuel_corrected_l": 1.2753, "fuel_corrected_lqr_aware_l": 1.2474,
+               "fuel_corrected_own_governor_l": 1.2900, "fuel_corrected_own_governor_lqr_aware_l": 1.2621}
+    plan = {"predicted": {"planned": planned}, "time_rule": {"kind": "free"}}
+    law = _plan_keys(plan, 1.2402, lateral="lqr-aware")
+    assert (law["plan_prediction_lateral"], law["plan_predicted_fuel_corrected_l"]) == ("lqr-aware", 1.2474)
+    own = _plan_keys(plan, 1.2402, speed_commanded=False, lateral="lqr-aware")
+    assert (own["plan_prediction"], own["plan_predicted_fuel_corrected_l"]) == ("own-governor", 1.2621)
+    # the vehicle's own position controller: the cascade's prediction (as companion evaluate flies the plan)
+    veh = _plan_keys(plan, 1.2645, lateral="vehicle")
+    assert (veh["plan_prediction_lateral"], veh["plan_predicted_fuel_corrected_l"]) == ("cascade", 1.2753)
+    # a law the plan does not predict, or a plan written before it predicted one: the cascade's, and it says so
+    assert _plan_keys(plan, 1.2402, lateral="lqr-blind")["plan_prediction_lateral"] == "cascade"
+    del planned["fuel_corrected_lqr_aware_l"]
+    old = _plan_keys(plan, 1.2402, lateral="lqr-aware")
+    assert (old["plan_prediction_lateral"], old["plan_predicted_fuel_corrected_l"]) == ("cascade", 1.2753)

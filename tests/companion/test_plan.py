@@ -112,6 +112,25 @@ def test_planned_vs_flown_within_1_percent_in_process(tmp_path):
     assert planned2.duration_s == r.planned.duration_s
 
 
+def test_the_lateral_laws_flight_is_predicted_within_1_percent_in_process():
+    # companion run flies the lqr-aware law by default: its preview tracks the planned reference's speed steps where
+    # the cascade lags and overshoots, so the plan predicts that flight too (fuel_corrected_lqr_aware_l: the cascade's
+    # prediction plus the two motions' difference). M1: the law's flight in process against it, and the two
+    # predictions apart by the two flights' difference within 0.5 % of the fuel (measured on M3's plan: predicted
+    # -2.2 %, flown -2.0 %; over MAVLink on our vehicle -0.58 % from the law's prediction, -2.75 % from the cascade's)
+    from companion.plan_table import flown_corrected_l
+    p = P.default()
+    r = pl.plan(ms.get_mission("M1", 0), p, with_bound=False)
+    pred = r.predicted_planned
+    law, rms = flown_corrected_l(r.planned, p, lateral=pl.PREDICTED_LAW)
+    cascade, _ = flown_corrected_l(r.planned, p)
+    assert abs(law / pred["fuel_corrected_lqr_aware_l"] - 1.0) < 0.01, (law, pred)
+    assert pred["fuel_corrected_lqr_aware_l"] == pytest.approx(pred["fuel_corrected_l"] + pred["lqr_aware_delta_l"],
+                                                               abs=2e-4)                  # plan.json's 4 decimals
+    assert abs(pred["lqr_aware_delta_l"] - (law - cascade)) < 0.005 * cascade, (pred["lqr_aware_delta_l"], law - cascade)
+    assert rms < 2.0
+
+
 def _square(side_m=120.0, laps=3, wind=(-4.0, 3.0, 0.0), w20_kt=0.0) -> ms.Mission:
     """Laps of a square at 10 m/s in a mean wind: every heading to the wind, turns, a climb and a stop."""
     wps = [ms.Waypoint(0.0, 0.0, -10.0, ms.CLIMB_SPEED_M_S, 2.0)]

@@ -54,7 +54,9 @@ def test_plan_flown_over_mavlink_on_our_vehicle_matches_its_prediction_and_saves
     s = _fly_ours(tmp_path, procs, "planned", "--plan", str(path))
     assert s["mission_source"] == "plan" and s["mission"] == "M1"
     assert abs(s["flown_s"] - pred["duration_s"]) <= 0.2                       # the planned mission's length
-    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_l"]
+    # flown with companion run's default lateral law, compared with the plan's prediction for it
+    assert s["plan_prediction_lateral"] == "lqr-aware"
+    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_lqr_aware_l"]
     assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
     nominal = _fly_ours(tmp_path, procs, "nominal", "--mission", "M1")
     saved = 100.0 * (1.0 - s["fuel_used_corrected_l"] / nominal["fuel_used_corrected_l"])
@@ -76,7 +78,8 @@ def test_a_variable_speed_plan_over_mavlink_on_our_vehicle_matches_its_own_gover
                   "genset-plan", sitl_extra=("--params", str(toml)))
     assert s["engine_transport"] == "aux" and s["generator_fields"] == "spec"
     assert s["plan_prediction"] == "own-governor"
-    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_own_governor_l"]
+    assert s["plan_prediction_lateral"] == "lqr-aware"
+    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_own_governor_lqr_aware_l"]
     assert s["generator_setpoints_sent"] == s["battery_setpoints_sent"] > 4000      # one per period, 0.1 s
     assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
     print(json.dumps({"ours_variable_speed_plan_flown_vs_predicted_pct": s["plan_flown_vs_predicted_pct"]}))
@@ -125,7 +128,8 @@ def test_a_variable_speed_plan_flown_through_arducopter_on_our_plant(tmp_path, p
     assert s["reason"] == "mission complete" and s["mission_source"] == "plan"
     assert s["generator_fields"] == "loweheiser" and s["engine_transport"] == "aux"
     assert s["plan_prediction"] == "own-governor"
-    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_own_governor_l"]
+    assert s["plan_prediction_lateral"] == "lqr-aware"
+    assert s["plan_predicted_fuel_corrected_l"] == pred["fuel_corrected_own_governor_lqr_aware_l"]
     assert abs(s["plan_flown_vs_predicted_pct"]) <= PLAN_TOL_PCT, s["plan_flown_vs_predicted_pct"]
     # measured 0.22 m (1.41 m before the law sent ArduCopter motion instead of force per unit mass)
     assert s["tracking_rms_m"] <= 2.0, s["tracking_rms_m"]
