@@ -419,6 +419,11 @@ class _Flight:
             t_ref = link.tel.time_boot_s - self.t0
             if t_ref >= t_sent + self.period - 1e-6:
                 obs = self._observation(t_ref)
+                if not all(math.isfinite(v) for v in (obs.load_w, obs.soc, obs.bus_voltage_v)):
+                    # an ArduCopter's generator reports no power until it spins up: a policy's state (a filter
+                    # started from the first load) must not start from a NaN; it starts when the telemetry does
+                    link.count("takeoff_telemetry_incomplete")
+                    return
                 self._powertrain(*self.policy.engine_command(obs), self.policy.dispatch(obs),
                                  self._generator_setpoint(obs))
                 t_sent = t_ref

@@ -36,8 +36,10 @@ SPEEDUP = 10
 #: measured 0.89 m (both policies); 2 m is issue 15's goal for the law through GUIDED
 TRACKING_M = 2.0
 #: the corrected-fuel ratio decentralized/passive over ArduCopter against companion evaluate's on M1 (the issue's
-#: 1 %): measured 1.0025 against 1.0053. A different autopilot flies a different lateral load and the flights start
-#: after ArduCopter's own take-off at the SOC its ground time left (0.789 for evaluate's 0.8)
+#: 1 %): measured 1.0043 against 1.0053 (1.0025 when the flights were scored from the end of the climb). A different
+#: autopilot flies a different lateral load and the flights start at the takeoff command at the SOC the ground time
+#: left (0.797 for evaluate's 0.8). Decentralized's filter starts from the first load: before the takeoff's commands
+#: waited for the generator's first power report, a NaN load started it and every setpoint was NaN (a failsafe)
 RATIO_TOL = 0.01
 
 
