@@ -321,11 +321,7 @@ class _Flight:
         if cfg.takeoff:               # asked to: GUIDED, arm, and the vehicle's own takeoff
             self.took_over = True
             self._guided_and_armed()
-            if not cfg.lockstep:
-                self._measure_clock()
-                self._soc_realtime()
-            # the flight starts at the takeoff: its climb is the reference's first leg (as the prediction flies it)
-            self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
+            self._mark_start()        # the climb is the reference's first leg (as the prediction flies it)
             self._takeoff()
         elif not link.wait_for(lambda: link.tel.armed and link.tel.mode == "GUIDED", cfg.connect_timeout_s):
             # not asked to: the operator arms and selects GUIDED; the companion never does it on its own
@@ -335,12 +331,17 @@ class _Flight:
         else:
             self.took_over = True
             link.poll(0.0)
-            if not cfg.lockstep:
-                self._measure_clock()
-                self._soc_realtime()
-            # what the mission itself uses (not the setup's idling)
-            self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
+            self._mark_start()
         self.setup_s = time.monotonic() - self.wall0
+
+    def _mark_start(self) -> None:
+        """Reference time 0 here: the vehicle's clock (measured against ours in real time), its fuel and the SOC
+        the flight is counted from (not the set-up's idling)."""
+        tel = self.link.tel
+        if not self.cfg.lockstep:
+            self._measure_clock()
+            self._soc_realtime()
+        self.t0, self.fuel0, self.soc_start = tel.time_boot_s, tel.fuel_used_l, self.soc
 
     def _start_generator(self) -> None:
         """The generator to "run" with ArduPilot's generator aux function (what its generator drivers obey; their
@@ -424,8 +425,8 @@ class _Flight:
                     # started from the first load) must not start from a NaN; it starts when the telemetry does
                     link.count("takeoff_telemetry_incomplete")
                     return
-                self._powertrain(*self.policy.engine_command(obs), self.policy.dispatch(obs),
-                                 self._generator_setpoint(obs))
+                (engine, rpm), setpoint, gen = self._policy_step(obs)
+                self._powertrain(engine, rpm, setpoint, gen)
                 t_sent = t_ref
 
         def climbing() -> bool:
