@@ -66,14 +66,14 @@ def firmware_cleanup():
         kill_firmware(wd)
 
 
-# ---------------------------------------------------------------------------------------- two phases (make test)
+# ---------------------------------------------------------------------------------------- two workers (make test)
 #: the test files whose processes load the machine or whose loops run on the wall clock: ArduCopter SITL (the
-#: lockstep flights on our plant use both cores: firmware, JSON bridge, companion; the others fly at a --speedup on
-#: the firmware's clock), real-time flights and relays, MAVProxy, Dask clusters, the fleet's kill and stop signals, a
-#: browser. They carry the marker ``processes``. `make test` runs the rest first on two pytest-xdist workers (in
-#: process: nothing in them runs on the wall clock), then these alone, one at a time, as a serial run does: beside
-#: another worker the real-time ArduCopter flight of tests/integration/test_companion_ardupilot.py tracked 2.14 m
-#: against its 2 m (0.75-0.78 m alone).
+#: lockstep flights on our plant use both cores: firmware, JSON bridge, companion), real-time flights and relays,
+#: MAVProxy, Dask clusters, the fleet's kill and stop signals, a browser. `make test` runs two pytest-xdist workers
+#: with ``--dist loadgroup``: these share one group, so they run one at a time on one worker, as in a serial run,
+#: while the other worker takes the rest (in process, or a lockstep flight of our vehicle: about one core; the
+#: demo is one of them). Measured on this machine: 1892 s serial, 1295 s on two workers (every file here in the
+#: group, the demo included).
 PROCESS_FILES = {
     "tests/companion/test_evaluate.py",
     "tests/logtools/test_fleet.py",
@@ -89,4 +89,4 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         rel = pathlib.Path(item.path).resolve().relative_to(root).as_posix()
         if rel in PROCESS_FILES or rel.startswith(PROCESS_DIRS):
-            item.add_marker(pytest.mark.processes)
+            item.add_marker(pytest.mark.xdist_group("processes"))
