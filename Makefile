@@ -19,7 +19,7 @@ demo: $(STAMP)
 	$(VENV)/bin/python -m examples.demo
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q --durations=25 -n 2 --dist loadgroup
+	$(VENV)/bin/python -m pytest -q --durations=25
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m bench.run_all --write-docs

@@ -64,29 +64,3 @@ def firmware_cleanup():
     yield folders
     for wd in folders:
         kill_firmware(wd)
-
-
-# ---------------------------------------------------------------------------------------- two workers (make test)
-#: the test files whose processes load the machine or whose loops run on the wall clock: ArduCopter SITL (the
-#: lockstep flights on our plant use both cores: firmware, JSON bridge, companion), real-time flights and relays,
-#: MAVProxy, Dask clusters, the fleet's kill and stop signals, a browser. `make test` runs two pytest-xdist workers
-#: with ``--dist loadgroup``: these share one group, so they run one at a time on one worker, as in a serial run,
-#: while the other worker takes the rest (in process, or a lockstep flight of our vehicle: about one core; the
-#: demo is one of them). Measured on this machine: 1892 s serial, 1295 s on two workers (every file here in the
-#: group, the demo included).
-PROCESS_FILES = {
-    "tests/companion/test_evaluate.py",
-    "tests/logtools/test_fleet.py",
-    "tests/sitl/test_ardupilot_launcher.py", "tests/sitl/test_json_physics.py", "tests/sitl/test_live_log.py",
-    "tests/sitl/test_loweheiser_device.py", "tests/sitl/test_signing.py", "tests/sitl/test_vehicle.py",
-    "tests/sitl/test_wire_mavproxy.py",
-}
-PROCESS_DIRS = ("tests/integration/", "tests/conformance/")
-
-
-def pytest_collection_modifyitems(config, items):
-    root = pathlib.Path(__file__).resolve().parent.parent
-    for item in items:
-        rel = pathlib.Path(item.path).resolve().relative_to(root).as_posix()
-        if rel in PROCESS_FILES or rel.startswith(PROCESS_DIRS):
-            item.add_marker(pytest.mark.xdist_group("processes"))
