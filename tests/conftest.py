@@ -64,3 +64,29 @@ def firmware_cleanup():
     yield folders
     for wd in folders:
         kill_firmware(wd)
+
+
+# ---------------------------------------------------------------------------------------- two phases (make test)
+#: the test files whose processes load the machine or whose loops run on the wall clock: ArduCopter SITL (the
+#: lockstep flights on our plant use both cores: firmware, JSON bridge, companion; the others fly at a --speedup on
+#: the firmware's clock), real-time flights and relays, MAVProxy, Dask clusters, the fleet's kill and stop signals, a
+#: browser. They carry the marker ``processes``. `make test` runs the rest first on two pytest-xdist workers (in
+#: process: nothing in them runs on the wall clock), then these alone, one at a time, as a serial run does: beside
+#: another worker the real-time ArduCopter flight of tests/integration/test_companion_ardupilot.py tracked 2.14 m
+#: against its 2 m (0.75-0.78 m alone).
+PROCESS_FILES = {
+    "tests/companion/test_evaluate.py",
+    "tests/logtools/test_fleet.py",
+    "tests/sitl/test_ardupilot_launcher.py", "tests/sitl/test_json_physics.py", "tests/sitl/test_live_log.py",
+    "tests/sitl/test_loweheiser_device.py", "tests/sitl/test_signing.py", "tests/sitl/test_vehicle.py",
+    "tests/sitl/test_wire_mavproxy.py",
+}
+PROCESS_DIRS = ("tests/integration/", "tests/conformance/")
+
+
+def pytest_collection_modifyitems(config, items):
+    root = pathlib.Path(__file__).resolve().parent.parent
+    for item in items:
+        rel = pathlib.Path(item.path).resolve().relative_to(root).as_posix()
+        if rel in PROCESS_FILES or rel.startswith(PROCESS_DIRS):
+            item.add_marker(pytest.mark.processes)
