@@ -35,8 +35,15 @@ came where the engine had fallen below its set point (500-800 rpm in M2's gusts)
 generator kept its power; so an engine below its set point is asked no more than ``cap_frac`` (0.84) of WOT torque
 at its present speed, the battery taking the rest while it comes up: M2 seed 0 139.66 → 138.88 mL, enrichment
 1.81 → 0.92 mL, M1 124.65 → 124.64 (a cap of 0.82 or 0.80 left M2 the same and cost M1; holding the set point
-within 50-100 rpm of the speed cost both). A link that carries only a battery setpoint (``companion run`` over
-MAVLink) flies :func:`replay_command`'s battery setpoint instead, uncapped.
+within 50-100 rpm of the speed cost both). What was left of it came from the governor's own acceleration: the
+cap leaves the engine at 84 % on the load, and bringing it up (a set point that rises with the SOC pull's power, or
+on the 250 rpm/s ramp while the planned power rises) needs J ω dω/dt ≈ 2-4 % of WOT more. So an engine more than
+``accel_band_rpm`` (60) below its set point is asked at most ``accel_cap_frac`` (0.78): predicted in each seed's own
+gusts, M2 seeds 0-4 −0.41 to −0.56 mL (−0.3 to −0.4 %; enrichment 0.85-0.92 → 0.13-0.17 mL), M3 1163.80 →
+1162.30 mL, M1 −0.04, M4 −0.01, M5 −0.04 mL (a sweep of 0.78-0.82 × 10-100 rpm on M2 seeds 0 and 3 and M1: at 10-20
+rpm the battery drained for half of what it saved; 0.78-0.80 at 40-60 rpm were within 0.1 mL of this one). With it
+the 2-s lead no longer paid (:class:`ScheduleRule`). A link that carries only a battery setpoint (``companion run``
+over MAVLink) flies :func:`replay_command`'s battery setpoint instead, uncapped.
 
 **The prediction.** :func:`predict` runs :class:`sitl.plant.Powertrain` (the plant's sub-step code: bus, governor
 with its slew, throttle lag and anti-windup, engine inertia, enrichment, battery ECM) on the plan's 1-s load with
@@ -90,10 +97,13 @@ class ScheduleRule(NamedTuple):
     per period, the best flown of a sweep of torque 0.80-0.85, lead 0-3 s and ramp 250-1000 rpm/s on the planned M1
     and M2 (seed 0) was 0.82, 2 s, 250 rpm/s (less reserve saved friction on the calm M1 and cost enrichment in M2's
     gusts, no lead cost 1-2 % on both); with the generator's power regulated (module docstring) the best of torque
-    0.80-0.86, smoothing 10-30 s and pull 2000-20000 W is 0.84, 20 s, 5000 W."""
+    0.80-0.86, smoothing 10-30 s and pull 2000-20000 W is 0.84, 20 s, 5000 W; with the acceleration cap
+    (``accel_cap_frac``, module docstring) the battery covers the spin-up and a lead no longer pays: lead 0-2 s ×
+    ramp 250 rpm/s or none × torque 0.84-0.85, on M1, M2 seeds 0 and 3 and M4, put no lead first on every one (M1
+    124.60 → 124.53 mL, M2 seed 0 138.33 → 138.30)."""
 
     torque_frac: float = 0.84        # planned shaft torque / WOT torque at the set point
-    lead_s: int = 2                  # the set point for the next lead_s seconds' highest power
+    lead_s: int = 0                  # the set point for the next lead_s seconds' highest power
     ramp_rpm_s: float = 250.0        # the set point rises no faster than this (≤ the plant's 2000 rpm/s slew)
     k_soc_w: float = 5000.0          # W per unit SOC pulling the battery back to the plan's SOC
     start_ramp_w_s: float = 1000.0   # from the start at idle the generator's share rises no faster (the battery
@@ -104,6 +114,8 @@ class ScheduleRule(NamedTuple):
                                      # battery taking the load's changes (:func:`replay_command`)
     cap_frac: float = 0.84           # variable speed: the generator asked at most this share of WOT torque at the
                                      # engine's present speed (0: no cap; at the set point the plan's power is there)
+    accel_cap_frac: float = 0.78     # ... and at most this share while the engine is more than accel_band_rpm below
+    accel_band_rpm: float = 60.0     # its set point (the governor's acceleration torque comes on top; 0: off)
 
 
 class GensetPlan(NamedTuple):
@@ -231,8 +243,10 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float, para
     plus the pull, for the DC-DC to hold inside the period (:attr:`sitl.plant.Command.gen_power_setpoint_w`); the
     battery setpoint is that command for a link that carries only a battery setpoint (it leaves the load's changes
     inside the period to the engine). ``rpm_now``, the engine's speed now (variable speed): the generator setpoint
-    is no more than the generator makes at ``rule.cap_frac`` of the WOT torque at that speed, the battery taking the
-    rest, so that an engine below its set point is not loaded into the enrichment while the governor brings it up. The
+    is no more than the generator makes at ``rule.cap_frac`` of the WOT torque at that speed, at ``rule.accel_cap_frac``
+    while the engine is more than ``rule.accel_band_rpm`` below its set point (the governor's acceleration torque,
+    J ω dω/dt ≈ 2-4 % of WOT at a 250-500 rpm/s ramp, comes on top of the load's), the battery taking the rest, so
+    that an engine below its set point is not loaded into the enrichment while the governor brings it up. The
     battery setpoint is not capped: over a link that carries no set point (``companion run`` on a vehicle whose
     engine follows its own schedule from the load it sees) a cap would keep the engine slow, and measured on our
     vehicle over MAVLink it drained the battery from 0.80 to 0.67 SOC on M1. ``speed_commanded`` False: the engine
@@ -264,8 +278,10 @@ def replay_command(plan: GensetPlan, t_s: float, load_w: float, soc: float, para
         gen = want
         if speed_commanded and rpm_now is not None and math.isfinite(rpm_now) and plan.rule.cap_frac > 0.0:
             w_now = rpm_now * RPM_TO_RAD_S
-            gen = min(gen, _generator_w_at_shaft(plan.rule.cap_frac * params.engine.wot_torque_nm * w_now,
-                                                 w_now, params))
+            frac = plan.rule.cap_frac
+            if rpm is not None and plan.rule.accel_cap_frac > 0.0 and rpm_now < rpm - plan.rule.accel_band_rpm:
+                frac = min(frac, plan.rule.accel_cap_frac)
+            gen = min(gen, _generator_w_at_shaft(frac * params.engine.wot_torque_nm * w_now, w_now, params))
         gen = max(gen, 0.0)
     return float(pt.battery_setpoint_for_generator_w(load_w, want, params.bus)), rpm, gen
 

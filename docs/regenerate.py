@@ -150,9 +150,11 @@ POLICY_TEXT = {
                   "--policy excitation --yaw 0`; not flown by default)",
     "genset-plan": "the LP planned on the mission-plan forecast, replayed as a generator-power plan with the "
                    "governor's engine-speed set points of `companion.genset_plan` (on a variable-speed genset: "
-                   "{torque_pct:g} % of the WOT torque, raised {lead_s:g} s ahead of a load rise on a ramp, the "
-                   "generator's power smoothed over {smooth_s:g} s and held by the DC-DC inside each control "
-                   "period, the battery taking the load's changes; none at fixed speed; not flown by default)",
+                   "{torque_pct:g} % of the WOT torque{lead}, reached on a ramp, the generator's power smoothed "
+                   "over {smooth_s:g} s and held by the DC-DC inside each control period, the battery taking the "
+                   "load's changes and, while the engine is more than {band_rpm:g} rpm below its set point, what "
+                   "the generator would make above {accel_pct:g} % of WOT; none at fixed speed; not flown by "
+                   "default)",
 }
 
 
@@ -171,7 +173,9 @@ def policies() -> str:
             attrs.update({k: v for k, v in vars(p).items() if isinstance(v, (int, float))})
             rule = getattr(p, "rule", None)
             if rule is not None:                       # genset-plan's schedule rule
-                attrs.update(torque_pct=100.0 * rule.torque_frac, lead_s=rule.lead_s, smooth_s=rule.smooth_s)
+                attrs.update(torque_pct=100.0 * rule.torque_frac, smooth_s=rule.smooth_s,
+                             lead=f", raised {rule.lead_s:g} s ahead of a load rise" if rule.lead_s else "",
+                             band_rpm=rule.accel_band_rpm, accel_pct=100.0 * rule.accel_cap_frac)
         for k in ("horizon_s", "replan_s", "midflight_min_s"):
             if k in attrs:
                 attrs[k.replace("_s", "_min").replace("_min_min", "_min")] = attrs[k] / 60.0

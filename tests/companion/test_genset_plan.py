@@ -63,11 +63,13 @@ def test_the_replayed_schedule_lands_on_its_prediction(planned_flight):
 
 
 def test_the_schedule_saves_the_governors_transients(planned_flight):
-    # on the same load and battery plan, the governor's own schedule (85 % torque, no lead) burns more through the
-    # powertrain than the planned set points: its enrichment is the transient cost the static map misses
+    # on the same load and battery plan, the governor's own schedule (85 % torque, its set point at once, the
+    # generator never capped) burns more through the powertrain than the planned set points with the caps: its
+    # enrichment is the transient cost the static map misses
     p, r, g, pred, _, _ = planned_flight
     load = g.load_w
-    plain = gs.genset_plan(load, p, 0.8, rule=gs.ScheduleRule(torque_frac=0.85, lead_s=0, ramp_rpm_s=1e9))
+    plain = gs.genset_plan(load, p, 0.8, rule=gs.ScheduleRule(torque_frac=0.85, lead_s=0, ramp_rpm_s=1e9,
+                                                              cap_frac=0.0, accel_cap_frac=0.0))
     plain_pred = gs.predict(load, plain, p, 0.8)
     assert plain_pred.enrichment_kg > 2.0 * pred.enrichment_kg
     assert plain_pred.fuel_corrected_kg > pred.fuel_corrected_kg
@@ -213,6 +215,11 @@ def test_the_converter_holding_the_generator_power_keeps_the_load_steps_off_the_
     off = gs.predict(load, held, p, 0.8, fine)
     assert on.enrichment_kg < 0.5 * off.enrichment_kg
     assert on.fuel_corrected_kg < off.fuel_corrected_kg
+    # the acceleration cap: without it the governor's spin-up in these steps is paid in enrichment
+    free = gs.predict(load, g._replace(rule=g.rule._replace(accel_cap_frac=0.0)), p, 0.8, fine)
+    print("enrichment mg, with / without the acceleration cap:", 1e6 * on.enrichment_kg, 1e6 * free.enrichment_kg,
+          " corrected g:", 1e3 * on.fuel_corrected_kg, 1e3 * free.fuel_corrected_kg)
+    assert on.enrichment_kg < free.enrichment_kg
     obs = dp.Observation(30.0, 0.1, 1800.0, 1800.0, 0.0, 0.8, 48.0, 48.0, 5000.0, True, 1.0, 20.0)
     pol = dp.GensetPlanned(plan=g)
     pol.reset(p, 0.8, load)
@@ -223,13 +230,22 @@ def test_the_converter_holding_the_generator_power_keeps_the_load_steps_off_the_
     assert gen == pytest.approx(1800.0 - (batt * eta if batt >= 0.0 else batt / eta))
     # an engine below its set point is asked no more than the rule's share of WOT torque at its present speed (the
     # battery takes the rest; the governor then brings it up out of the enrichment)
+    # (within accel_band_rpm of the set point cap_frac; further below, while the governor accelerates it, the
+    # smaller accel_cap_frac: its acceleration torque comes on top of the load's)
+    wot = p.engine.wot_torque_nm
     slow = 4200.0
     w = slow * P.RPM_TO_RAD_S
     b_slow, _, capped = gs.replay_command(g, 30.0, 1800.0, 0.8, p, slow)
-    assert capped < gen
-    assert gs.generator_shaft_w(capped, w, p) == pytest.approx(g.rule.cap_frac * p.engine.wot_torque_nm * w, rel=1e-3)
+    assert rpm - slow > g.rule.accel_band_rpm and capped < gen
+    assert gs.generator_shaft_w(capped, w, p) == pytest.approx(g.rule.accel_cap_frac * wot * w, rel=1e-3)
     # the battery setpoint (a link without the set point, whose engine follows the load it sees) is not capped
     assert b_slow == batt
+    # inside the band: cap_frac only (above the acceleration cap's power at that speed)
+    near = rpm - 0.5 * g.rule.accel_band_rpm
+    w = near * P.RPM_TO_RAD_S
+    _, _, capped = gs.replay_command(g, 30.0, 1800.0, 0.8, p, near)
+    shaft = gs.generator_shaft_w(capped, w, p)
+    assert g.rule.accel_cap_frac * wot * w * 1.001 < shaft <= g.rule.cap_frac * wot * w * 1.001
 
 
 def test_without_a_speed_set_point_the_plan_flies_on_the_engines_own_schedule(planned_flight):
@@ -248,7 +264,8 @@ def test_without_a_speed_set_point_the_plan_flies_on_the_engines_own_schedule(pl
     obs = dp.Observation(30.0, 0.1, 1800.0, 1800.0, 0.0, 0.8, 48.0, 48.0, 4200.0, True, 1.0, 20.0)
     assert pol.engine_command(obs) == ("run", None) and pol.generator_setpoint(obs) == gen_own
     own = gs.predict(g.load_w, g, p, 0.8, speed_commanded=False)
-    # the schedule's lead saves its enrichment: the own governor's flight burns more, by 1.2 % on this plan
+    # the schedule's set points and the generator's caps save its enrichment: the own governor's flight burns more
+    # (by less than 2 % on this plan)
     assert pred.fuel_corrected_kg < own.fuel_corrected_kg < 1.02 * pred.fuel_corrected_kg
     planned = r.predicted_planned
     rho = p.fuel.density_kg_l
