@@ -1016,7 +1016,8 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
 
 # --------------------------------------------------------------------------------------- plan.json content
 def _r(x, nd=7):
-    """A plan.json number: litres to 0.0001 mL (a 0.01 % difference of a 100-mL flight is 0.01 mL)."""
+    """A plan.json number of the predictions and the bound, to ``nd`` decimals: litres to 0.0001 mL (a 0.01 %
+    difference of a 100-mL flight is 0.01 mL). None for a non-finite one."""
     if x is None or isinstance(x, str):
         return x
     return round(float(x), nd) if math.isfinite(float(x)) else None

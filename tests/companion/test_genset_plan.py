@@ -217,8 +217,6 @@ def test_the_converter_holding_the_generator_power_keeps_the_load_steps_off_the_
     assert on.fuel_corrected_kg < off.fuel_corrected_kg
     # the acceleration cap: without it the governor's spin-up in these steps is paid in enrichment
     free = gs.predict(load, g._replace(rule=g.rule._replace(accel_cap_frac=0.0)), p, 0.8, fine)
-    print("enrichment mg, with / without the acceleration cap:", 1e6 * on.enrichment_kg, 1e6 * free.enrichment_kg,
-          " corrected g:", 1e3 * on.fuel_corrected_kg, 1e3 * free.fuel_corrected_kg)
     assert on.enrichment_kg < free.enrichment_kg
     obs = dp.Observation(30.0, 0.1, 1800.0, 1800.0, 0.0, 0.8, 48.0, 48.0, 5000.0, True, 1.0, 20.0)
     pol = dp.GensetPlanned(plan=g)
