@@ -127,6 +127,9 @@ GEN_TYPE_PARAM = "GEN_TYPE"
 CLIMB_SPEED_PARAM = "WPNAV_SPEED_UP"
 #: streams the loop does not use, stopped to save both ends the encoding and decoding
 UNUSED_STREAMS = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYSTEM_TIME", "HOME_POSITION")
+#: a SITL run faster than real time is paced again on every this many of its seconds (its positions' time against
+#: ours): a lockstep physics backend's pace is the machine's, and it changes with the machine's load
+PACE_WINDOW_S = 5.0
 #: (mission, seed, params, soc0) -> (forecast W per s, deficit price, surplus price): a --compare flight reuses it
 _PLANS: dict = {}
 
@@ -238,6 +241,8 @@ class _Flight:
         self.wall_period = self.period  # the loop's period in wall seconds: period / the vehicle's clock ratio
         self.clock_ratio = 1.0         # vehicle seconds per wall second, measured in the set-up (SITL --speedup)
         self._clock_mark = None        # (wall, vehicle time) when the vehicle's positions first came
+        self.pace_ratio = 1.0          # the clock ratio the loop paces on now (_repace; the set-up's, then measured)
+        self._pace_mark = None         # (wall, vehicle time) of _repace's window start
         self.vehicle_holds_accel = False   # the vehicle has ArduCopter's GUID_OPTIONS (see _lateral_target)
         self.took_over = False         # commanding the vehicle (after --takeoff's GUIDED, or the operator's)
         if cfg.lateral_state not in LATERAL_STATES:
@@ -391,7 +396,27 @@ class _Flight:
         dw, dt = time.monotonic() - wall0, link.tel.time_boot_s - t0
         ratio = dt / dw if dw > 0 and math.isfinite(dt) and dt > 0 else 1.0
         self.clock_ratio = 1.0 if abs(ratio - 1.0) < 0.1 else ratio
+        self.pace_ratio = self.clock_ratio
         self.wall_period = self.period / self.clock_ratio
+
+    def _repace(self, wake: float, t_ref: float) -> None:
+        """A SITL run faster than real time, paced again: every :data:`PACE_WINDOW_S` of its clock the ratio is
+        measured anew over that window and the period in our seconds follows it. The set-up's one measurement held
+        while a lockstep backend (ArduCopter on our plant: the frames are its clock) slowed or sped up with the
+        machine's load, so the policy's period on the vehicle's clock drifted with it. A vehicle whose positions
+        stopped (dead, or a lost link) completes no window: the ratio stays, and the staleness checks act."""
+        mark = self._pace_mark
+        if mark is None or not math.isfinite(t_ref) or t_ref < mark[1]:
+            self._pace_mark = (wake, t_ref)
+            return
+        dw, dt = wake - mark[0], t_ref - mark[1]
+        if dt < PACE_WINDOW_S or dw <= 0.0:
+            return
+        self._pace_mark = (wake, t_ref)
+        ratio = dt / dw
+        if 0.2 <= ratio <= 200.0:
+            self.pace_ratio = ratio
+            self.wall_period = self.period / ratio
 
     def _takeoff(self) -> None:
         """The vehicle's own takeoff to the mission's altitude, climbing at the reference's first-leg speed (the
@@ -744,6 +769,9 @@ class _Flight:
                 self._check_link(wake)
                 self._soc_realtime()
                 t_ref = link.tel.time_boot_s - self.t0
+                if self.clock_ratio != 1.0:         # faster than real time: on the vehicle's pace as it is now
+                    self._repace(wake, t_ref)
+                    wall_period = self.wall_period
                 if t_ref >= t_end_ref - 1e-9:
                     self.last_t = t_ref
                     return
@@ -817,7 +845,8 @@ class _Flight:
             soc_start=self.soc_start, soc_end=self.soc, prices=(self.lam, self.lam_surplus) if planned else None,
             lateral_law_flown=getattr(self, "lateral", None) is not None, flown_s=self.last_t,
             takeoff_s=self.t_offset if cfg.takeoff else None,
-            wall_s=time.monotonic() - self.wall0, setup_s=self.setup_s, clock_ratio=self.clock_ratio)
+            wall_s=time.monotonic() - self.wall0, setup_s=self.setup_s, clock_ratio=self.clock_ratio,
+            pace_ratio=self.pace_ratio)
 
 
 class _Failsafe(Exception):

@@ -24,12 +24,13 @@ time), estimator (its other counters, and the process noise its innovations matc
 lateral_design_model ("identified" / "plant", None without a lateral law), lateral_design_source, dispatch_plan_load
 ("plant" / "identified": what the dispatch's load forecast came from), mission_source, mission_duration_s,
 setpoints_sent, battery_setpoints_sent and generator_setpoints_sent (HBS_GEN), vehicle_clock_ratio (vehicle seconds per
-wall second the loop was paced by: a SITL's speed-up, 1 in real time), battery_transport / engine_transport (how the
-setpoints travelled), generator_fields (how the vehicle's GENERATOR_STATUS was read: companion.telemetry's
-GENERATOR_FIELDS, from its GEN_TYPE), battery_echo_count / battery_echo_last_w (the ArduPilot script's HBS_W reports of
-the setpoint it applied, None passive), plan_* (a --plan flight: plan_prediction and plan_prediction_lateral say
-which of the plan's predictions it is compared with: the genset's side and the lateral law's). A value that is not
-finite is None (JSON has no NaN).
+wall second the loop was paced by in the set-up: a SITL's speed-up, 1 in real time), vehicle_pace_ratio (the same over
+the flight's last 5 s of the vehicle's clock: a SITL faster than real time is paced again as its speed changes),
+battery_transport / engine_transport (how the setpoints travelled), generator_fields (how the vehicle's
+GENERATOR_STATUS was read: companion.telemetry's GENERATOR_FIELDS, from its GEN_TYPE), battery_echo_count /
+battery_echo_last_w (the ArduPilot script's HBS_W reports of the setpoint it applied, None passive), plan_* (a
+--plan flight: plan_prediction and plan_prediction_lateral say which of the plan's predictions it is compared with:
+the genset's side and the lateral law's). A value that is not finite is None (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -121,7 +122,8 @@ def _plan_keys(plan: dict | None, corrected_l: float, speed_commanded: bool = Tr
 def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, reason: str, duration_s: float, period_s: float,
                    stats: FlightStats, link, estimator, params, fuel0_l: float, soc_start: float, soc_end: float,
                    prices: tuple[float, float] | None, lateral_law_flown: bool, flown_s: float, wall_s: float,
-                   setup_s: float, clock_ratio: float = 1.0, takeoff_s: float | None = None) -> dict:
+                   setup_s: float, clock_ratio: float = 1.0, takeoff_s: float | None = None,
+                   pace_ratio: float | None = None) -> dict:
     """The summary of one flight (the keys in the module docstring).
 
     ``cfg``: the flight's :class:`companion.loop.RunConfig`; ``mission`` the mission flown; ``label`` the run's
@@ -180,7 +182,8 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,
                generator_setpoints_sent=link.sent_generator,
-               vehicle_clock_ratio=clock_ratio, battery_transport=link.battery_transport,
+               vehicle_clock_ratio=clock_ratio, vehicle_pace_ratio=clock_ratio if pace_ratio is None else pace_ratio,
+               battery_transport=link.battery_transport,
                engine_transport=link.engine_transport, generator_fields=link.tel.generator_fields,
                battery_echo_count=link.echo_count,
                battery_echo_last_w=link.echo_w,
