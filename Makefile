@@ -18,12 +18,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/python -m examples.demo
 
-# the tests in two phases (tests/conftest.py): the in-process ones on two workers, then the ones that start
-# processes or run on the wall clock alone, one at a time; it fails if either phase does
+# the tests in two phases (tests/conftest.py): the in-process ones and those whose outcome does not depend on the
+# machine's speed on two workers, then the ones that run on the wall clock alone, one at a time; it fails if either
+# phase does
 test: $(STAMP)
 	status=0; \
-	$(VENV)/bin/python -m pytest -q --durations=15 -n 2 -m "not processes" || status=$$?; \
-	$(VENV)/bin/python -m pytest -q --durations=15 -m processes || status=$$?; \
+	$(VENV)/bin/python -m pytest -q --durations=15 -n 2 -m "not processes or load_tolerant" || status=$$?; \
+	$(VENV)/bin/python -m pytest -q --durations=15 -m "processes and not load_tolerant" || status=$$?; \
 	exit $$status
 
 bench: $(STAMP)

@@ -82,11 +82,42 @@ PROCESS_FILES = {
     "tests/sitl/test_wire_mavproxy.py",
 }
 PROCESS_DIRS = ("tests/integration/", "tests/conformance/")
+#: of those, the ones whose outcome does not depend on the machine's speed, marked ``load_tolerant`` as well: the
+#: flights in lockstep (ArduCopter on our plant: the JSON frames are the firmware's clock, and the companion paces
+#: again on it every 5 s of it, companion.loop._Flight._repace; our vehicle with --lockstep: the companion's ticks
+#: are its clock) and the Dask clusters (the same rows and bytes however fast). `make test` runs them in its first
+#: phase beside the in-process tests, the longest first: measured alone they used 1.1-1.5 of the two cores for
+#: 720 s of the second phase's 1279 s (a second phase that averaged 1.06 cores).
+LOAD_TOLERANT = {
+    "tests/integration/test_companion_plant_ardupilot.py",
+    "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_flown_through_arducopter_on_our_plant",
+    "tests/integration/test_companion_plan_run.py::test_plan_flown_over_mavlink_on_our_vehicle_matches_its_prediction"
+    "_and_saves",
+    "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_over_mavlink_on_our_vehicle_matches_its"
+    "_own_governor_prediction",
+    "tests/integration/test_companion_run.py::test_m1_lockstep_end_to_end",
+    "tests/integration/test_companion_run.py::test_m1_corrected_fuel_ratio_matches_inprocess",
+    "tests/sitl/test_json_physics.py",
+    "tests/companion/test_evaluate.py",
+    "tests/logtools/test_fleet.py",
+}
+#: the longest of them, started first so that no worker is left with one at the end
+LOAD_TOLERANT_FIRST = (
+    "tests/integration/test_companion_plant_ardupilot.py",
+    "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_flown_through_arducopter_on_our_plant")
 
 
 def pytest_collection_modifyitems(config, items):
     root = pathlib.Path(__file__).resolve().parent.parent
+    first = []
     for item in items:
         rel = pathlib.Path(item.path).resolve().relative_to(root).as_posix()
         if rel in PROCESS_FILES or rel.startswith(PROCESS_DIRS):
             item.add_marker(pytest.mark.processes)
+            node = rel + "::" + item.name
+            if rel in LOAD_TOLERANT or node in LOAD_TOLERANT:
+                item.add_marker(pytest.mark.load_tolerant)
+            if rel in LOAD_TOLERANT_FIRST or node in LOAD_TOLERANT_FIRST:
+                first.append(item)
+    if first:
+        items[:] = first + [i for i in items if i not in first]
