@@ -238,7 +238,6 @@ class _Flight:
         self.wall0 = time.monotonic()
         self.last_t = 0.0
         self.setup_s = 0.0
-        self.wall_period = self.period  # the loop's period in wall seconds: period / the vehicle's clock ratio
         self.clock_ratio = 1.0         # vehicle seconds per wall second, measured in the set-up (SITL --speedup)
         self._clock_mark = None        # (wall, vehicle time) when the vehicle's positions first came
         self.pace_ratio = 1.0          # the clock ratio the loop paces on now (_repace; the set-up's, then measured)
@@ -397,7 +396,6 @@ class _Flight:
         ratio = dt / dw if dw > 0 and math.isfinite(dt) and dt > 0 else 1.0
         self.clock_ratio = 1.0 if abs(ratio - 1.0) < 0.1 else ratio
         self.pace_ratio = self.clock_ratio
-        self.wall_period = self.period / self.clock_ratio
 
     def _repace(self, wake: float, t_ref: float) -> None:
         """A SITL run faster than real time, paced again: every :data:`PACE_WINDOW_S` of its clock the ratio is
@@ -416,7 +414,11 @@ class _Flight:
         ratio = dt / dw
         if 0.2 <= ratio <= 200.0:
             self.pace_ratio = ratio
-            self.wall_period = self.period / ratio
+
+    @property
+    def wall_period(self) -> float:
+        """The loop's period in wall seconds: the period on the vehicle's clock over the ratio it is paced on."""
+        return self.period / self.pace_ratio
 
     def _takeoff(self) -> None:
         """The vehicle's own takeoff to the mission's altitude, climbing at the reference's first-leg speed (the

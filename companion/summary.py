@@ -123,7 +123,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                    stats: FlightStats, link, estimator, params, fuel0_l: float, soc_start: float, soc_end: float,
                    prices: tuple[float, float] | None, lateral_law_flown: bool, flown_s: float, wall_s: float,
                    setup_s: float, clock_ratio: float = 1.0, takeoff_s: float | None = None,
-                   pace_ratio: float | None = None) -> dict:
+                   pace_ratio: float = 1.0) -> dict:
     """The summary of one flight (the keys in the module docstring).
 
     ``cfg``: the flight's :class:`companion.loop.RunConfig`; ``mission`` the mission flown; ``label`` the run's
@@ -182,7 +182,7 @@ def flight_summary(*, cfg, mission, label: str, lateral: str, exit_code: int, re
                mission_duration_s=mission.duration_s,
                setpoints_sent=link.sent_setpoints, battery_setpoints_sent=link.sent_battery,
                generator_setpoints_sent=link.sent_generator,
-               vehicle_clock_ratio=clock_ratio, vehicle_pace_ratio=clock_ratio if pace_ratio is None else pace_ratio,
+               vehicle_clock_ratio=clock_ratio, vehicle_pace_ratio=pace_ratio,
                battery_transport=link.battery_transport,
                engine_transport=link.engine_transport, generator_fields=link.tel.generator_fields,
                battery_echo_count=link.echo_count,

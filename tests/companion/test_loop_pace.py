@@ -12,7 +12,11 @@ from companion import loop
 
 
 def _flight(ratio: float, period: float = 0.1):
-    return types.SimpleNamespace(period=period, _pace_mark=None, pace_ratio=ratio, wall_period=period / ratio)
+    return types.SimpleNamespace(period=period, _pace_mark=None, pace_ratio=ratio)
+
+
+def _wall_period(f) -> float:
+    return loop._Flight.wall_period.fget(f)
 
 
 def _fly(f, wall_s: float, speed: float, wall0: float, t0: float, step_wall: float = 0.02):
@@ -34,7 +38,7 @@ def test_the_pace_follows_a_vehicle_that_slows_and_speeds_up():
     # in our seconds is its 0.1 s again (2 % for the position stream's 0.05-s quantum over a 5-s window)
     w, t = _fly(f, 4.0, 2.5, w, t)
     assert f.pace_ratio == pytest.approx(2.5, rel=0.02)
-    assert f.wall_period == pytest.approx(0.1 / 2.5, rel=0.02)
+    assert _wall_period(f) == pytest.approx(0.1 / 2.5, rel=0.02)
     w, t = _fly(f, 8.0, 9.0, w, t)
     assert f.pace_ratio == pytest.approx(9.0, rel=0.02)
 
@@ -42,9 +46,9 @@ def test_the_pace_follows_a_vehicle_that_slows_and_speeds_up():
 def test_a_stopped_clock_leaves_the_pace_as_it_was():
     f = _flight(5.0)
     w, t = _fly(f, 3.0, 5.0, 0.0, 0.0)
-    before = (f.pace_ratio, f.wall_period)
+    before = (f.pace_ratio, _wall_period(f))
     _fly(f, 30.0, 0.0, w, t)                # the firmware killed: its positions' time stands still
-    assert (f.pace_ratio, f.wall_period) == before
+    assert (f.pace_ratio, _wall_period(f)) == before
     # a vehicle time that goes back (a restart) starts a new window instead of a negative ratio
     loop._Flight._repace(f, w + 31.0, 1.0)
     assert f._pace_mark == (w + 31.0, 1.0) and f.pace_ratio == before[0]
