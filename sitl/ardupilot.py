@@ -125,7 +125,8 @@ def find_binary(path: str | os.PathLike | None = None) -> Path:
         raise ArduPilotError(f"{p}: no such file ({where})")
     if not p.is_file() or not os.access(p, os.X_OK):
         raise ArduPilotError(f"{p}: not an executable file ({where})")
-    return p
+    # absolute: the firmware is started in its working folder, where a relative path names nothing
+    return p.resolve()
 
 
 _NETNS: list | None = None

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import pathlib
+import shutil
 import tempfile
 
 import pytest
@@ -11,6 +13,7 @@ import pytest
 # Before anything imports pymavlink's mavutil (GENERATOR_STATUS is MAVLink 2 only).
 os.environ.setdefault("MAVLINK20", "1")
 _SCRATCH = pathlib.Path(tempfile.mkdtemp(prefix="hybrid-uav-tests-"))
+atexit.register(shutil.rmtree, _SCRATCH, ignore_errors=True)
 for var in ("MPLCONFIGDIR", "XDG_CONFIG_HOME", "XDG_CACHE_HOME", "XDG_DATA_HOME"):
     os.environ[var] = str(_SCRATCH / var.lower())
     os.makedirs(os.environ[var], exist_ok=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import shutil
 import signal
 import subprocess
 import sys
@@ -58,3 +59,4 @@ class MAVProxy:
             os.kill(self.p.pid, signal.SIGKILL)
         self.p.wait(10)
         self._t.join(5)
+        shutil.rmtree(self.home, ignore_errors=True)

@@ -45,6 +45,18 @@ def test_missing_or_unusable_binary_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2 and "new or empty" in r.stderr, r.stderr
 
 
+def test_a_relative_binary_path_is_made_absolute(tmp_path, monkeypatch):
+    # the firmware starts in its own working folder, where a path relative to the user's folder names nothing
+    from sitl.ardupilot import find_binary
+    (tmp_path / "build").mkdir()
+    prog = tmp_path / "build" / "arducopter"
+    prog.write_text("#!/bin/sh\n")
+    prog.chmod(0o755)
+    monkeypatch.chdir(tmp_path)
+    found = find_binary("build/arducopter")
+    assert found.is_absolute() and found == prog.resolve()
+
+
 def test_plant_params_want_our_plant_and_a_known_set(tmp_path):
     base = ("ardupilot", "--bin", str(tmp_path / "nope"), "--out", "udp:127.0.0.1:14999")
     r = sitl_cli(*base, "--plant-params", "variable_speed")
