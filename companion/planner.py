@@ -222,20 +222,28 @@ def _fuel_table(params: HybridParams, p_max_w: float, n: int = 601):
     return xs, fs
 
 
-def _leg_power_w(leg: Leg, v: float, mass_kg: float, wind, params: HybridParams, extra_air_m_s: float = 0.0):
+def _leg_power_w(leg: Leg, v, mass_kg: float, wind, params: HybridParams, extra_air_m_s: float = 0.0):
     """The leg's electrical load at ground speed v (heading frame, mean centripetal acceleration), W, and the
-    air-relative speed."""
-    u = np.asarray(leg.unit_ned)
-    va = v * u - wind
+    air-relative speed. ``v`` a float or an array of speeds (both results then arrays)."""
+    many = isinstance(v, np.ndarray)
+    u = leg.unit_ned
+    va = [v * float(u[i]) - float(wind[i]) for i in range(3)]
     c, s = (math.cos(leg.heading_rad), math.sin(leg.heading_rad)) if math.isfinite(leg.heading_rad) else (1.0, 0.0)
-    vb = np.array([c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]])
-    air_h = math.hypot(vb[0], vb[1])
-    if extra_air_m_s > 0.0 and air_h > 1e-9:
-        vb[:2] *= (air_h + extra_air_m_s) / air_h
+    vb = [c * va[0] + s * va[1], -s * va[0] + c * va[1], va[2]]
+    air_h = np.hypot(vb[0], vb[1]) if many else math.hypot(vb[0], vb[1])
+    if extra_air_m_s > 0.0 and many:
+        moving = air_h > 1e-9
+        scale = np.where(moving, (air_h + extra_air_m_s) / np.where(moving, air_h, 1.0), 1.0)
+        vb[0] = np.where(moving, vb[0] * scale, extra_air_m_s)
+        vb[1] = np.where(moving, vb[1] * scale, vb[1])
+    elif extra_air_m_s > 0.0 and air_h > 1e-9:
+        scale = (air_h + extra_air_m_s) / air_h
+        vb[0], vb[1] = vb[0] * scale, vb[1] * scale
     elif extra_air_m_s > 0.0:
         vb[0] = extra_air_m_s
-    a_c = v * v * (leg.turn_in_rad + leg.turn_out_rad) / (2.0 * leg.leg_length_m) if leg.length_m > 0 else 0.0
-    return load_power_w(mass_kg, vb, (0.0, a_c, 0.0), params.airframe), math.hypot(vb[0], vb[1])
+    a_c = v * v * (leg.turn_in_rad + leg.turn_out_rad) / (2.0 * leg.leg_length_m) if leg.length_m > 0 else 0.0 * v
+    p = load_power_w(mass_kg, vb, (0.0 * v, a_c, 0.0 * v), params.airframe)
+    return p, (np.hypot(vb[0], vb[1]) if many else math.hypot(vb[0], vb[1]))
 
 
 class _Tables(NamedTuple):
@@ -313,18 +321,21 @@ def _tables(legs, params, wind, limits, gust, masses, step, gust_pts=None, memo=
         if key not in cache:
             idx = [int(np.argmin(np.abs(grid - leg.nominal_m_s)))] if leg.fixed else range(g)
             p = np.full(g, np.nan)
+            mks = {j: (key, round(m, 9), round(float(grid[j]), 9)) for j in idx}
+            todo = np.array([j for j in idx if mks[j] not in memo], int)
+            if todo.size:                            # every speed not yet known, at once
+                vs = grid[todo]
+                pw, _ = _leg_power_w(leg, vs, m, wind, params)
+                if gust_pts is not None:             # the expected load in the turbulence (gust_points_ned)
+                    pw_mean = np.mean([_leg_power_w(leg, vs, m, wind + gp, params)[0] for gp in gust_pts], axis=0)
+                else:
+                    pw_mean = pw
+                allowed = (np.ones(todo.size, bool) if leg.fixed
+                           else _allowed(leg, vs, m, wind, params, limits, gust, tan_max, pw, bat))
+                for j, pm, ok in zip(todo.tolist(), pw_mean.tolist(), allowed.tolist()):
+                    memo[mks[j]] = pm if ok else np.nan
             for j in idx:
-                v = float(grid[j])
-                mk = (key, round(m, 9), round(v, 9))
-                if mk not in memo:
-                    pw, _ = _leg_power_w(leg, v, m, wind, params)
-                    if gust_pts is not None:         # the expected load in the turbulence (gust_points_ned)
-                        pw_mean = float(np.mean([_leg_power_w(leg, v, m, wind + g, params)[0] for g in gust_pts]))
-                    else:
-                        pw_mean = pw
-                    allowed = leg.fixed or _allowed(leg, v, m, wind, params, limits, gust, tan_max, pw, bat)
-                    memo[mk] = pw_mean if allowed else np.nan
-                p[j] = memo[mk]
+                p[j] = memo[mks[j]]
             cache[key] = p
         p = cache[key]
         good = np.isfinite(p)
@@ -340,29 +351,27 @@ def _hover_w(mass_kg, params):
     return hover_electrical_power_w(mass_kg, params.airframe)
 
 
-def _allowed(leg, v, m, wind, params, limits, gust, tan_max, p_mean, bat) -> bool:
+def _allowed(leg, v, m, wind, params, limits, gust, tan_max, p_mean, bat):
+    """Whether the piece at speed ``v`` (``p_mean`` its load there) keeps within the limits: speed, climb and descent,
+    the end turns, the tilt at the gust airspeed, the generator and battery. ``v`` a float (a bool back) or an array
+    of speeds with their loads (a bool array)."""
     ap = params.airframe
-    if v < limits.min_speed_m_s - 1e-9 or v > limits.max_speed_m_s + 1e-9:
-        return False
+    ok = (v >= limits.min_speed_m_s - 1e-9) & (v <= limits.max_speed_m_s + 1e-9)
     rate = v * leg.climb_m / leg.length_m
-    if rate > limits.climb_m_s + 1e-9 or -rate > limits.descent_m_s + 1e-9:
-        return False
+    ok &= (rate <= limits.climb_m_s + 1e-9) & (-rate <= limits.descent_m_s + 1e-9)
     # the turn at each end of the leg as an arc of radius (shorter leg)/θ, flown at the pieces' speeds there
-    turn_r = 0.0
+    turn_r = 0.0 * v
     if leg.first and leg.turn_in_rad > 0.0:
         turn_r = v * v * leg.turn_in_rad / max(leg.turn_len_in_m, 1e-6)
     if leg.last and leg.turn_out_rad > 0.0:
-        turn_r = max(turn_r, v * v * leg.turn_out_rad / max(leg.turn_len_out_m, 1e-6))
-    if turn_r > limits.turn_accel_frac * limits.accel_m_s2:
-        return False
+        turn_r = np.maximum(turn_r, v * v * leg.turn_out_rad / max(leg.turn_len_out_m, 1e-6))
+    ok &= turn_r <= limits.turn_accel_frac * limits.accel_m_s2
     p_gust, air_g = _leg_power_w(leg, v, m, wind, params, gust)
     drag = drag_axis_n(air_g, ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3, ap.drag_blend_lo_m_s,
                        ap.drag_blend_hi_m_s)
-    if math.hypot(drag, m * turn_r) > tan_max * m * GRAVITY_M_S2:
-        return False
-    if p_mean > params.generator.rated_power_w or p_gust > params.generator.rated_power_w + bat.pd_max_bus_w:
-        return False
-    return True
+    ok &= np.hypot(drag, m * turn_r) <= tan_max * m * GRAVITY_M_S2
+    ok &= (p_mean <= params.generator.rated_power_w) & (p_gust <= params.generator.rated_power_w + bat.pd_max_bus_w)
+    return ok if isinstance(v, np.ndarray) else bool(ok)
 
 
 def _feasible_step(v1, v2, l1, l2, a):

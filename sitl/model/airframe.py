@@ -54,11 +54,13 @@ def horizontal_force_from_attitude(mass_kg, roll_rad, pitch_rad, yaw_rad, accel_
 # ------------------------------------------------------------------------------------------------------- drag
 # Scalar (float) functions: the plant calls them 10^5 times per mission, where math on floats beats numpy.
 
-def smoothstep(u: float) -> float:
-    """3u² − 2u³ on [0, 1], clamped outside."""
-    if u <= 0.0:
+def smoothstep(u):
+    """3u² − 2u³ on [0, 1], clamped outside. Arrays OK (one value per element)."""
+    if isinstance(u, np.ndarray):
+        u = np.clip(u, 0.0, 1.0)
+    elif u <= 0.0:
         return 0.0
-    if u >= 1.0:
+    elif u >= 1.0:
         return 1.0
     return u * u * (3.0 - 2.0 * u)
 
@@ -68,12 +70,12 @@ def drag_axis_n(v_air_m_s: float, b_lin_n_s_m: float, cda_m2: float, rho_kg_m3: 
     """Drag force along one axis, N, positive along the air-relative velocity (subtract it from the thrust).
 
     Linear ``b v`` below ``v_lo``, quadratic ``½ρ C_D A |v| v`` above ``v_hi``, smoothstep blend between
-    (CONTROL_AND_MODEL §3.2, §2.4; the thesis's linear fit holds below ~6 m/s).
+    (CONTROL_AND_MODEL §3.2, §2.4; the thesis's linear fit holds below ~6 m/s). Arrays of ``v_air_m_s`` OK.
     """
     speed = abs(v_air_m_s)
     s = smoothstep((speed - v_lo_m_s) / (v_hi_m_s - v_lo_m_s))
     lin = b_lin_n_s_m * v_air_m_s
-    if s == 0.0:
+    if not isinstance(s, np.ndarray) and s == 0.0:
         return lin
     quad = 0.5 * rho_kg_m3 * cda_m2 * speed * v_air_m_s
     return lin + s * (quad - lin)

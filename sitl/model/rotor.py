@@ -1,9 +1,12 @@
 """Rotor power from momentum theory (CONTROL_AND_MODEL §3.2).
 
-Scalar float functions (the plant's inner loop calls them every 10 ms); they also accept NumPy arrays where noted.
+Scalar float functions (the plant's inner loop calls them every 10 ms); they also accept NumPy arrays where noted
+(the planner evaluates a piece of path at every speed of its grid at once).
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from sitl.model.params import AirframeParams
 
@@ -24,7 +27,12 @@ def induced_velocity_m_s(v_h_m_s, airspeed_m_s):
     Arrays OK."""
     v2 = airspeed_m_s * airspeed_m_s
     vh4 = v_h_m_s ** 4
-    return (2.0 * vh4 / (v2 + (v2 * v2 + 4.0 * vh4) ** 0.5)) ** 0.5 if vh4 > 0 else 0.0 * v_h_m_s
+    den = v2 + (v2 * v2 + 4.0 * vh4) ** 0.5
+    if isinstance(den, np.ndarray):
+        den = np.where(den > 0.0, den, np.inf)           # no thrust in still air: v_i = 0
+    elif not den > 0.0:
+        return 0.0 * v_h_m_s
+    return (2.0 * vh4 / den) ** 0.5
 
 
 def shaft_power_w(thrust_n: float, airspeed_m_s: float, thrust_work_w: float, p: AirframeParams) -> float:
@@ -38,9 +46,15 @@ def shaft_power_w(thrust_n: float, airspeed_m_s: float, thrust_work_w: float, p:
     airspeed_m_s : horizontal air-relative speed, m/s (the Glauert inflow; vertical motion enters via thrust_work_w).
     thrust_work_w : T⃗·v⃗_a, the power the thrust vector delivers to the airframe, W (drag, climb and acceleration work;
         = D·V in steady level flight).
+
+    Arrays OK (one value per element).
     """
-    if thrust_n <= 0.0:
+    many = isinstance(thrust_n, np.ndarray)
+    if not many and thrust_n <= 0.0:
         return 0.0
+    given = thrust_n
+    if many:
+        thrust_n = np.maximum(thrust_n, 0.0)             # no thrust, no power (masked below)
     p_id = hover_ideal_power_w(thrust_n, p)
     v_h = hover_induced_velocity_m_s(thrust_n, p)
     v_i = induced_velocity_m_s(v_h, airspeed_m_s)
@@ -48,6 +62,8 @@ def shaft_power_w(thrust_n: float, airspeed_m_s: float, thrust_work_w: float, p:
     p_pr0 = p_id * (1.0 / p.figure_of_merit - p.induced_kappa)
     shaft = p.induced_kappa * thrust_n * v_i + p_pr0 * (1.0 + 4.65 * mu * mu) + thrust_work_w
     floor = p.shaft_power_floor_frac * p_id / p.figure_of_merit
+    if many:
+        return np.where(given > 0.0, np.maximum(shaft, floor), 0.0)
     return shaft if shaft > floor else floor
 
 
@@ -88,14 +104,19 @@ def load_power_w(mass_kg: float, vel_air_ned_m_s, accel_ned_m_s2, p: AirframePar
     Parameters
     ----------
     mass_kg : vehicle mass, kg.
-    vel_air_ned_m_s : air-relative velocity (north, east, down), m/s.
-    accel_ned_m_s2 : acceleration (north, east, down), m/s².
+    vel_air_ned_m_s : air-relative velocity (north, east, down), m/s; each component a float or an array (one
+        value per sample, the result then an array).
+    accel_ned_m_s2 : acceleration (north, east, down), m/s², the same way.
     """
     from sitl.model.airframe import drag_axis_n
     from sitl.model.constants import GRAVITY_M_S2
     g = GRAVITY_M_S2 if g_m_s2 is None else g_m_s2
-    vn, ve, vd = (float(v) for v in vel_air_ned_m_s)
-    an, ae, ad = (float(v) for v in accel_ned_m_s2)
+    if isinstance(vel_air_ned_m_s[0], np.ndarray) and vel_air_ned_m_s[0].ndim > 0:     # components as arrays
+        vn, ve, vd = (np.asarray(v, float) for v in vel_air_ned_m_s)
+        an, ae, ad = (np.asarray(v, float) for v in accel_ned_m_s2)
+    else:
+        vn, ve, vd = (float(v) for v in vel_air_ned_m_s)
+        an, ae, ad = (float(v) for v in accel_ned_m_s2)
     lo, hi, rho = p.drag_blend_lo_m_s, p.drag_blend_hi_m_s, p.air_density_kg_m3
     tn = mass_kg * an + drag_axis_n(vn, p.drag_b_x_n_s_m, p.drag_cda_x_m2, rho, lo, hi)
     te = mass_kg * ae + drag_axis_n(ve, p.drag_b_y_n_s_m, p.drag_cda_y_m2, rho, lo, hi)

@@ -65,6 +65,26 @@ def test_drag_blend_continuous_and_derivative():
 
 
 # ------------------------------------------------------------------------------------------------ powertrain
+def test_the_load_on_arrays_is_the_load_at_each_sample():
+    # the planner evaluates a piece at every speed of its grid at once: the same numbers as one sample at a time,
+    # through the drag blend (below, inside and above it), zero airspeed, climbs and descents
+    ap = params.default().airframe
+    rng = np.random.default_rng(3)
+    vel = rng.uniform(-22.0, 22.0, (3, 200))
+    vel[:, :5] = 0.0
+    vel[2] *= 0.2
+    acc = rng.uniform(-3.0, 3.0, (3, 200))
+    many = rotor.load_power_w(17.0, tuple(vel), tuple(acc), ap)
+    one = [rotor.load_power_w(17.0, vel[:, i], acc[:, i], ap) for i in range(200)]
+    assert np.array_equal(many, np.array(one))
+    d = drag_axis_n(vel[0], ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3, ap.drag_blend_lo_m_s,
+                    ap.drag_blend_hi_m_s)
+    assert np.array_equal(d, [drag_axis_n(float(v), ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3,
+                                          ap.drag_blend_lo_m_s, ap.drag_blend_hi_m_s) for v in vel[0]])
+    assert rotor.shaft_power_w(np.array([0.0, -1.0]), np.array([3.0, 3.0]), np.zeros(2), ap).tolist() == [0.0, 0.0]
+    assert rotor.induced_velocity_m_s(np.array([0.0]), np.array([0.0])).tolist() == [0.0]
+
+
 def test_hover_fuel_rate_about_1p2_l_h():
     p_el = rotor.hover_electrical_power_w(18.0, P.airframe)
     rate = pt.fuel_rate_l_h(pt.steady_fuel_power_w(p_el, P), P.fuel)
