@@ -364,9 +364,11 @@ def plan_cmd(args) -> int:
         if b:
             line += f", bound {1e3 * b['fuel_l']:.1f} mL (gap {b['gap_pct']:.2f} %)"
             if b.get("dp_fuel_l") is not None:     # variable speed: the bound with the governor's transients too
-                line += f", transient bound {1e3 * b['dp_fuel_l']:.1f} mL (gap {b['dp_gap_pct']:.2f} %)"
+                # at the plan's own SOC price, which the gap is taken against (planner.plan)
+                line += (f", transient bound {1e3 * b['dp_fuel_at_plan_lam_l']:.1f} mL at the plan's SOC price "
+                         f"(gap {b['dp_gap_pct']:.2f} %)")
                 if b.get("dp_dcdc_fuel_l") is not None:    # the same for the flights through the DC-DC
-                    line += (f", through the DC-DC {1e3 * b['dp_dcdc_fuel_l']:.1f} mL "
+                    line += (f", through the DC-DC {1e3 * b['dp_dcdc_fuel_at_plan_lam_l']:.1f} mL "
                              f"(gap {b['dp_dcdc_gap_pct']:.2f} %)")
         sys.stdout.write(line + "\n")
     return 0

@@ -68,7 +68,8 @@ import numpy as np
 from sitl.model import powertrain as pt
 from sitl.model.params import HybridParams, RPM_TO_RAD_S
 
-__all__ = ["DualBound", "band_traverse_s", "battery_chem_lower_w", "step_fuel_lower_w", "dual_value", "dual_bound"]
+__all__ = ["DualBound", "band_traverse_s", "battery_chem_lower_w", "step_fuel_lower_w", "dual_value", "dual_bound",
+           "bound_at_price"]
 
 
 class _Consts(NamedTuple):
@@ -278,24 +279,43 @@ def _maximise(f, lo: float, hi: float, tol: float):
     return (c, fc) if fc >= fd else (d, fd)
 
 
+def _banded(params: HybridParams, floor_rpm: float | None) -> HybridParams:
+    """Assumption A's band for the bound only: from ``floor_rpm``, by default half the governor's floor (a sagging
+    governor's 1-s mean speed stays far above it: ≥ 3500 rpm flown in M2's gusts), which costs the bound 0.02 mL
+    on M1, 0.016 % (the enrichment knee's speed at cruise power is above the floor anyway)."""
+    if floor_rpm is None:
+        floor_rpm = 0.5 * params.engine.speed_floor_rpm
+    return dataclasses.replace(params, engine=dataclasses.replace(params.engine, speed_floor_rpm=floor_rpm))
+
+
+def bound_at_price(load_w, params: HybridParams, lam: float, dt_s: float = 1.0, n_cells: int = 161,
+                   converter: bool = False, floor_rpm: float | None = None) -> float:
+    """``g(λ)`` in kg of fuel: the bound on ``F + λ ΔE_chem`` of every flight of the load, whatever its end SOC
+    (weak duality), so the one to hold a flight SOC-corrected at its own price ``λ`` against (a flight that does
+    not end where it started is not held by ``max_λ g``, which is :func:`dual_bound`'s)."""
+    load = np.asarray(load_w, float)
+    if load.size == 0:
+        raise ValueError("genset bound: empty load profile")
+    if params.engine.speed_mode == "fixed":
+        raise ValueError("genset bound: a fixed-speed genset has no speed band (use the static bound)")
+    params = _banded(params, floor_rpm)
+    return dual_value(load, params, float(lam), dt_s, n_cells, converter=converter)[0] / params.fuel.lhv_j_kg
+
+
 def dual_bound(load_w, params: HybridParams, dt_s: float = 1.0, n_cells: int = 161, n_p: int = 81, n_k: int = 321,
                lam_range=(0.0, 15.0), lam_tol: float = 0.01, converter: bool = False,
                floor_rpm: float | None = None) -> DualBound:
     """The dual bound (module docstring), kg: λ is the maximiser of the same bound with the speed state dropped
     (k ≡ 0: cheap, and the two differ by the flywheel's small term, so their maximisers nearly agree); the DP is then
     solved once at that λ, which is a valid bound at any λ (weak duality), short of the maximum by second order in
-    the maximisers' distance. ``floor_rpm``: the band's floor of assumption A (default half the governor's). ValueError on an empty load or a fixed-speed genset."""
+    the maximisers' distance. ``floor_rpm``: the band's floor of assumption A (default half the governor's).
+    ValueError on an empty load or a fixed-speed genset."""
     load = np.asarray(load_w, float)
     if load.size == 0:
         raise ValueError("genset bound: empty load profile")
     if params.engine.speed_mode == "fixed":
         raise ValueError("genset bound: a fixed-speed genset has no speed band (use the static bound)")
-    if floor_rpm is None:
-        floor_rpm = 0.5 * params.engine.speed_floor_rpm
-    # assumption A's band for the bound only: from half the governor's floor (a sagging governor's 1-s mean speed
-    # stays far above it: ≥ 3500 rpm flown in M2's gusts), which costs the bound < 0.01 % (the enrichment knee's
-    # speed at cruise power is above the floor anyway)
-    params = dataclasses.replace(params, engine=dataclasses.replace(params.engine, speed_floor_rpm=floor_rpm))
+    params = _banded(params, floor_rpm)
     g = _grids(params, n_cells, n_p, n_k, dt_s)
     lhv = params.fuel.lhv_j_kg
     lam, g0 = _maximise(lambda x: dual_value(load, params, x, dt_s, n_cells, grids=g, flywheel=False,

@@ -1006,13 +1006,20 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
                 d = gsb.dual_bound(prof.load_w, params, PROFILE_DT_S)
             except ValueError as exc:
                 raise PlanError(f"genset bound: {exc}") from None
-            bound.update(dp_fuel_l=d.fuel_kg / rho, dp_lam=d.lam, dp_flywheel_l=d.flywheel_kg / rho,
-                         dp_gap_pct=100.0 * (planned["fuel_corrected_l"] * rho - d.fuel_kg) / d.fuel_kg)
             # the same bound for the flights that command the battery through the DC-DC (every policy but the
             # passive bus; genset-plan among them): the converter's losses priced, a tighter bound for that class
             a = gsb.dual_bound(prof.load_w, params, PROFILE_DT_S, converter=True)
-            bound.update(dp_dcdc_fuel_l=a.fuel_kg / rho, dp_dcdc_lam=a.lam,
-                         dp_dcdc_gap_pct=100.0 * (planned["fuel_corrected_l"] * rho - a.fuel_kg) / a.fuel_kg)
+            # the plan's flight need not end at its start SOC (M1: 0.785), and its fuel is corrected at the plan's
+            # own price λ_f: max over λ of g bounds charge-sustaining flights, g(λ_f) bounds this one, so the gaps
+            # are taken against g(λ_f) (against max g they read up to 0.05 % smaller on M1)
+            lam_f = float(sched["lam"])
+            d_f = gsb.bound_at_price(prof.load_w, params, lam_f, PROFILE_DT_S)
+            a_f = gsb.bound_at_price(prof.load_w, params, lam_f, PROFILE_DT_S, converter=True)
+            f_kg = planned["fuel_corrected_l"] * rho
+            bound.update(dp_fuel_l=d.fuel_kg / rho, dp_lam=d.lam, dp_flywheel_l=d.flywheel_kg / rho,
+                         dp_dcdc_fuel_l=a.fuel_kg / rho, dp_dcdc_lam=a.lam, plan_lam=lam_f,
+                         dp_fuel_at_plan_lam_l=d_f / rho, dp_dcdc_fuel_at_plan_lam_l=a_f / rho,
+                         dp_gap_pct=100.0 * (f_kg - d_f) / d_f, dp_dcdc_gap_pct=100.0 * (f_kg - a_f) / a_f)
     rule = dict(kind="deadline" if arrive_by_s is not None else ("price" if time_price_l_per_h is not None else "free"),
                 arrive_by_s=arrive_by_s, time_price_l_per_h=time_price_l_per_h,
                 multiplier_l_per_h=sp.time_price_l_per_h)

@@ -102,6 +102,15 @@ def test_no_policy_flown_beats_the_bound(planned_flight):
         e = opt.battery_chem_energy_j(fl.soc_end, fl.soc_start, p)
         assert fl.fuel_used_kg / rho + r.bound["dp_dcdc_lam"] * e / p.fuel.lhv_j_kg / rho > dcdc
     assert 0.0 < r.bound["dp_dcdc_gap_pct"] < r.bound["dp_gap_pct"]
+    # the gaps are taken at the plan's own SOC price λ_f, at which its prediction is corrected: g(λ_f) is below both
+    # flights corrected at λ_f too, and the gap is the prediction over it
+    lam_f = r.bound["plan_lam"]
+    for key in ("dp_fuel_at_plan_lam_l", "dp_dcdc_fuel_at_plan_lam_l"):
+        for fl in (flown, f):
+            e = opt.battery_chem_energy_j(fl.soc_end, fl.soc_start, p)
+            assert fl.fuel_used_kg / rho + lam_f * e / p.fuel.lhv_j_kg / rho > r.bound[key], key
+    pred = r.predicted_planned["fuel_corrected_l"]
+    assert abs(r.bound["dp_dcdc_gap_pct"] - 100.0 * (pred / r.bound["dp_dcdc_fuel_at_plan_lam_l"] - 1.0)) < 1e-9
 
 
 def test_the_set_points_lead_a_load_rise_on_the_ramp():
