@@ -438,12 +438,15 @@ def test_mavsdk_reads_position_battery_mode_and_generator_status():
                 assert system is not None
                 tel = TelemetryAsync(system)
 
-                async def first(gen):
+                async def first(gen, want=lambda x: True):
                     async for x in gen:
-                        return x
+                        if want(x):
+                            return x
 
                 pv = await asyncio.wait_for(first(tel.subscribe_position_velocity_ned()), 5)
-                batt = await asyncio.wait_for(first(tel.subscribe_battery()), 5)
+                # the flight pack: BATTERY_STATUS id 0 (ids 1 and 2 are the generator and the fuel-flow monitors,
+                # the latter at a fixed 1 V; whichever the vehicle sent last may come first)
+                batt = await asyncio.wait_for(first(tel.subscribe_battery(), lambda b: b.id == 0), 5)
                 mode = await asyncio.wait_for(first(tel.subscribe_flight_mode()), 5)
                 gen = await asyncio.wait_for(first(MavlinkDirectAsync(system).subscribe_message("GENERATOR_STATUS")),
                                              5)
