@@ -708,6 +708,8 @@ class _Flight:
 
     def _soc_realtime(self) -> None:
         tel, bp = self.link.tel, self.params.battery
+        if not math.isfinite(self.consumed0):      # no count at set-up (-1: not provided yet): count from the first
+            self.consumed0 = tel.batt_consumed_ah
         if math.isfinite(tel.batt_consumed_ah) and math.isfinite(self.consumed0):
             self.soc = self.soc_initial - (tel.batt_consumed_ah - self.consumed0) / bp.capacity_ah
 

@@ -175,8 +175,11 @@ class Telemetry:
                 if not self._gen_batt_current and msg.current_battery != -1:
                     self.batt_current_a = msg.current_battery * 1e-2
                 # -1 is "not provided"; any other negative count is real: a hybrid's generator charges the pack
-                # past what it had drawn (ArduPilot's monitor counts down then, and the wire field is signed)
-                self.batt_consumed_ah = msg.current_consumed * 1e-3 if msg.current_consumed != -1 else math.nan
+                # past what it had drawn (ArduPilot's monitor counts down then, and the wire field is signed). Once a
+                # count has come, -1 is that count passing -1 mAh (a monitor does not stop counting mid-flight): read
+                # as unknown it froze the real-time SOC of a flight through ArduCopter at its start value
+                if msg.current_consumed != -1 or math.isfinite(self.batt_consumed_ah):
+                    self.batt_consumed_ah = msg.current_consumed * 1e-3
                 self.batt_remaining = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan
             elif msg.id == 2:
                 self.fuel_frac = msg.battery_remaining * 1e-2 if msg.battery_remaining >= 0 else math.nan

@@ -24,12 +24,16 @@ def test_consumed_charge_below_zero_is_a_count_and_minus_one_is_unknown():
 
     mav = apm.MAVLink(None, 1, 1)
     tel = Telemetry()
+    tel.take(_battery(mav, -1), 1)                  # before any count: not provided
+    assert math.isnan(tel.batt_consumed_ah)
     tel.take(_battery(mav, 250), 1)
     assert tel.batt_consumed_ah == 0.25
     tel.take(_battery(mav, -420), 1)
     assert tel.batt_consumed_ah == -0.42
+    # once counting, -1 is the count passing -1 mAh (a flight through ArduCopter on our plant sampled it at set-up,
+    # and its SOC stayed at its start value the whole flight: 0.80 to 0.80 where ArduPilot's own log went to 0.79)
     tel.take(_battery(mav, -1), 1)
-    assert math.isnan(tel.batt_consumed_ah)
+    assert tel.batt_consumed_ah == -0.001
 
 
 def _generator(mav, batt_a, load_field_a, power_field_w, bus_v=48.0):
