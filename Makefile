@@ -18,23 +18,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/python -m examples.demo
 
-# the tests in parts (tests/conftest.py): on two workers the in-process ones and the process tests whose outcome does
-# not depend on the machine's speed (lockstep flights, Dask); then those on the wall clock one at a time, with the
-# in-process logtools tests beside them at the lowest CPU priority (nice 19, one worker; marker beside); then, alone,
-# the real-time ArduCopter flight (marker alone). It fails if any part does.
+# the tests in two phases (tests/conftest.py): the in-process ones and those whose outcome does not depend on the
+# machine's speed on two workers, then the ones that run on the wall clock alone, one at a time; it fails if either
+# phase does
 test: $(STAMP)
-	@status=0; log=$$(mktemp); \
-	$(VENV)/bin/python -m pytest -q --durations=15 -n 2 -m "(not processes and not beside) or load_tolerant" \
-		|| status=$$?; \
-	nice -n 19 $(VENV)/bin/python -m pytest -q --durations=15 -m beside >$$log 2>&1 & bg=$$!; \
-	trap 'kill $$bg 2>/dev/null; rm -f $$log; exit 130' INT TERM; \
-	echo "make test: the tests on the wall clock (the logtools ones beside them at nice 19, their report next)"; \
-	$(VENV)/bin/python -m pytest -q --durations=15 -m "processes and not load_tolerant and not alone" \
-		|| status=$$?; \
-	wait $$bg || status=$$?; \
-	echo "make test: the in-process logtools tests (nice 19)"; cat $$log; rm -f $$log; \
-	echo "make test: the real-time ArduCopter flight, alone"; \
-	$(VENV)/bin/python -m pytest -q --durations=15 -m alone || status=$$?; \
+	status=0; \
+	$(VENV)/bin/python -m pytest -q --durations=15 -n 2 -m "not processes or load_tolerant" || status=$$?; \
+	$(VENV)/bin/python -m pytest -q --durations=15 -m "processes and not load_tolerant" || status=$$?; \
 	exit $$status
 
 bench: $(STAMP)

@@ -69,15 +69,14 @@ def firmware_cleanup():
         kill_firmware(wd)
 
 
-# ------------------------------------------------------------------------------------------------ parts (make test)
+# ---------------------------------------------------------------------------------------- two phases (make test)
 #: the test files whose processes load the machine or whose loops run on the wall clock: ArduCopter SITL (the
 #: lockstep flights on our plant use both cores: firmware, JSON bridge, companion; the others fly at a --speedup on
 #: the firmware's clock), real-time flights and relays, MAVProxy, Dask clusters, the fleet's kill and stop signals, a
-#: browser. They carry the marker ``processes``. `make test` runs these one at a time, as a serial run does.
-#: Beside them it runs the in-process tests of tests/logtools (marker ``beside``) on one worker at the lowest CPU
-#: priority (nice 19), which the wall-clock tests outrank. Alone it runs the real-time ArduCopter flight of
-#: tests/integration/test_companion_ardupilot.py (marker ``alone``): it tracked 0.75-0.78 m alone against its 2 m,
-#: 1.59 m beside one worker at nice 19, 2.14 m beside a worker at normal priority and 2.27 m beside two at nice 19.
+#: browser. They carry the marker ``processes``. `make test` runs the rest first on two pytest-xdist workers (in
+#: process: nothing in them runs on the wall clock), then these alone, one at a time, as a serial run does: beside
+#: another worker the real-time ArduCopter flight of tests/integration/test_companion_ardupilot.py tracked 2.14 m
+#: against its 2 m (0.75-0.78 m alone).
 PROCESS_FILES = {
     "tests/companion/test_evaluate.py",
     "tests/logtools/test_fleet.py",
@@ -89,11 +88,9 @@ PROCESS_DIRS = ("tests/integration/", "tests/conformance/")
 #: of those, the ones whose outcome does not depend on the machine's speed, marked ``load_tolerant`` as well: the
 #: flights in lockstep (ArduCopter on our plant: the JSON frames are the firmware's clock, and the companion paces
 #: again on it every 5 s of it, companion.loop._Flight._repace; our vehicle with --lockstep: the companion's ticks
-#: are its clock) and the Dask clusters (the same rows and bytes however fast). `make test` runs them first, on two
-#: workers beside the other in-process tests, the longest first: they tolerate a steady load, not a starved CPU. Run
-#: at nice 19 beside the wall-clock tests, the ArduCopter-on-plant flights failed with LOCAL_POSITION_NED stale for 3
-#: periods (the companion paces on the vehicle's clock, which stalls when the firmware or its bridge gets no CPU) and
-#: the lockstep M1 with an incomplete period; alone on two workers they took 736 s, beside the in-process tests 920.
+#: are its clock) and the Dask clusters (the same rows and bytes however fast). `make test` runs them in its first
+#: phase beside the in-process tests, the longest first: measured alone they used 1.1-1.5 of the two cores for
+#: 720 s of the second phase's 1279 s (a second phase that averaged 1.06 cores).
 LOAD_TOLERANT = {
     "tests/integration/test_companion_plant_ardupilot.py",
     "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_flown_through_arducopter_on_our_plant",
@@ -113,20 +110,11 @@ LOAD_TOLERANT_FIRST = (
     "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_flown_through_arducopter_on_our_plant")
 
 
-#: the in-process tests run beside the wall-clock ones (marker ``beside``): about 480 of the in-process tests'
-#: 1400 core-seconds, what the wall-clock tests leave of a core over their time
-BESIDE_DIRS = ("tests/logtools/",)
-#: the wall-clock test run with nothing beside it (marker ``alone``)
-ALONE = {"tests/integration/test_companion_ardupilot.py"}
-
-
 def pytest_collection_modifyitems(config, items):
     root = pathlib.Path(__file__).resolve().parent.parent
     first = []
     for item in items:
         rel = pathlib.Path(item.path).resolve().relative_to(root).as_posix()
-        if rel in ALONE:
-            item.add_marker(pytest.mark.alone)
         if rel in PROCESS_FILES or rel.startswith(PROCESS_DIRS):
             item.add_marker(pytest.mark.processes)
             node = rel + "::" + item.name
@@ -134,7 +122,5 @@ def pytest_collection_modifyitems(config, items):
                 item.add_marker(pytest.mark.load_tolerant)
             if rel in LOAD_TOLERANT_FIRST or node in LOAD_TOLERANT_FIRST:
                 first.append(item)
-        elif rel.startswith(BESIDE_DIRS):
-            item.add_marker(pytest.mark.beside)
     if first:
         items[:] = first + [i for i in items if i not in first]

@@ -1,5 +1,5 @@
-"""`make test`'s three parts (tests/conftest.py): every load-tolerant entry names a test that exists and starts
-processes. A renamed test would otherwise drop back among the wall-clock ones, or a new in-process one be listed for
+"""`make test`'s two phases (tests/conftest.py): every load-tolerant entry names a test that exists and starts
+processes. A renamed test would otherwise drop back into the second phase, or a new in-process one be listed for
 nothing, without anything saying so."""
 
 from __future__ import annotations
@@ -33,12 +33,3 @@ def test_every_load_tolerant_entry_is_a_process_test_that_exists():
 def test_the_ones_started_first_are_load_tolerant():
     for entry in conftest.LOAD_TOLERANT_FIRST:
         assert entry in conftest.LOAD_TOLERANT or entry.partition("::")[0] in conftest.LOAD_TOLERANT, entry
-
-
-def test_the_one_run_alone_is_a_wall_clock_test_and_the_ones_beside_are_in_process():
-    for rel in conftest.ALONE:
-        assert (ROOT / rel).is_file() and _tests_in(ROOT / rel), rel
-        assert rel in conftest.PROCESS_FILES or rel.startswith(conftest.PROCESS_DIRS), rel
-        assert rel not in conftest.LOAD_TOLERANT, rel
-    for d in conftest.BESIDE_DIRS:
-        assert (ROOT / d).is_dir() and not d.startswith(conftest.PROCESS_DIRS), d
