@@ -279,13 +279,19 @@ def _maximise(f, lo: float, hi: float, tol: float):
     return (c, fc) if fc >= fd else (d, fd)
 
 
-def _banded(params: HybridParams, floor_rpm: float | None) -> HybridParams:
-    """Assumption A's band for the bound only: from ``floor_rpm``, by default half the governor's floor (a sagging
-    governor's 1-s mean speed stays far above it: ≥ 3500 rpm flown in M2's gusts), which costs the bound 0.02 mL
-    on M1, 0.016 % (the enrichment knee's speed at cruise power is above the floor anyway)."""
+def _banded(load_w, params: HybridParams, floor_rpm: float | None) -> tuple[np.ndarray, HybridParams]:
+    """The load as an array (ValueError if empty, or on a fixed-speed genset) and the parameters with assumption A's
+    band for the bound only: from ``floor_rpm``, by default half the governor's floor (a sagging governor's 1-s mean
+    speed stays far above it: ≥ 3500 rpm flown in M2's gusts), which costs the bound 0.02 mL on M1, 0.016 % (the
+    enrichment knee's speed at cruise power is above the floor anyway)."""
+    load = np.asarray(load_w, float)
+    if load.size == 0:
+        raise ValueError("genset bound: empty load profile")
+    if params.engine.speed_mode == "fixed":
+        raise ValueError("genset bound: a fixed-speed genset has no speed band (use the static bound)")
     if floor_rpm is None:
         floor_rpm = 0.5 * params.engine.speed_floor_rpm
-    return dataclasses.replace(params, engine=dataclasses.replace(params.engine, speed_floor_rpm=floor_rpm))
+    return load, dataclasses.replace(params, engine=dataclasses.replace(params.engine, speed_floor_rpm=floor_rpm))
 
 
 def bound_at_price(load_w, params: HybridParams, lam: float, dt_s: float = 1.0, n_cells: int = 161,
@@ -293,12 +299,7 @@ def bound_at_price(load_w, params: HybridParams, lam: float, dt_s: float = 1.0, 
     """``g(λ)`` in kg of fuel: the bound on ``F + λ ΔE_chem`` of every flight of the load, whatever its end SOC
     (weak duality), so the one to hold a flight SOC-corrected at its own price ``λ`` against (a flight that does
     not end where it started is not held by ``max_λ g``, which is :func:`dual_bound`'s)."""
-    load = np.asarray(load_w, float)
-    if load.size == 0:
-        raise ValueError("genset bound: empty load profile")
-    if params.engine.speed_mode == "fixed":
-        raise ValueError("genset bound: a fixed-speed genset has no speed band (use the static bound)")
-    params = _banded(params, floor_rpm)
+    load, params = _banded(load_w, params, floor_rpm)
     return dual_value(load, params, float(lam), dt_s, n_cells, converter=converter)[0] / params.fuel.lhv_j_kg
 
 
@@ -310,12 +311,7 @@ def dual_bound(load_w, params: HybridParams, dt_s: float = 1.0, n_cells: int = 1
     solved once at that λ, which is a valid bound at any λ (weak duality), short of the maximum by second order in
     the maximisers' distance. ``floor_rpm``: the band's floor of assumption A (default half the governor's).
     ValueError on an empty load or a fixed-speed genset."""
-    load = np.asarray(load_w, float)
-    if load.size == 0:
-        raise ValueError("genset bound: empty load profile")
-    if params.engine.speed_mode == "fixed":
-        raise ValueError("genset bound: a fixed-speed genset has no speed band (use the static bound)")
-    params = _banded(params, floor_rpm)
+    load, params = _banded(load_w, params, floor_rpm)
     g = _grids(params, n_cells, n_p, n_k, dt_s)
     lhv = params.fuel.lhv_j_kg
     lam, g0 = _maximise(lambda x: dual_value(load, params, x, dt_s, n_cells, grids=g, flywheel=False,
