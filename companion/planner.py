@@ -1011,7 +1011,7 @@ def plan(mission: ms.Mission, params: HybridParams, soc0: float = 0.8, limits: P
             a = gsb.dual_bound(prof.load_w, params, PROFILE_DT_S, converter=True)
             # the plan's flight need not end at its start SOC (M1: 0.785), and its fuel is corrected at the plan's
             # own price λ_f: max over λ of g bounds charge-sustaining flights, g(λ_f) bounds this one, so the gaps
-            # are taken against g(λ_f) (against max g they read up to 0.05 % smaller on M1)
+            # are taken against g(λ_f) (against max g they read 0.03 % smaller on M1, up to 0.22 % on M2 in gusts)
             lam_f = float(sched["lam"])
             d_f = gsb.bound_at_price(prof.load_w, params, lam_f, PROFILE_DT_S)
             a_f = gsb.bound_at_price(prof.load_w, params, lam_f, PROFILE_DT_S, converter=True)
