@@ -76,11 +76,14 @@ def test_the_load_on_arrays_is_the_load_at_each_sample():
     acc = rng.uniform(-3.0, 3.0, (3, 200))
     many = rotor.load_power_w(17.0, tuple(vel), tuple(acc), ap)
     one = [rotor.load_power_w(17.0, vel[:, i], acc[:, i], ap) for i in range(200)]
-    assert np.array_equal(many, np.array(one))
+    # to rounding: numpy's array power and square root may round an ulp apart from Python's float ones, by the
+    # CPU's vector instructions (one sample of 200, 2e-13 W, on one machine; none on another)
+    np.testing.assert_allclose(many, np.array(one), rtol=1e-14, atol=0.0)
     d = drag_axis_n(vel[0], ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3, ap.drag_blend_lo_m_s,
                     ap.drag_blend_hi_m_s)
-    assert np.array_equal(d, [drag_axis_n(float(v), ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3,
-                                          ap.drag_blend_lo_m_s, ap.drag_blend_hi_m_s) for v in vel[0]])
+    np.testing.assert_allclose(d, [drag_axis_n(float(v), ap.drag_b_x_n_s_m, ap.drag_cda_x_m2, ap.air_density_kg_m3,
+                                               ap.drag_blend_lo_m_s, ap.drag_blend_hi_m_s) for v in vel[0]],
+                               rtol=1e-14, atol=0.0)
     assert rotor.shaft_power_w(np.array([0.0, -1.0]), np.array([3.0, 3.0]), np.zeros(2), ap).tolist() == [0.0, 0.0]
     assert rotor.induced_velocity_m_s(np.array([0.0]), np.array([0.0])).tolist() == [0.0]
 
