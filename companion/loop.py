@@ -370,11 +370,21 @@ class _Flight:
             present, _, health = link.sensors
             return not (present & SENSOR_PREARM_CHECK) or bool(health & SENSOR_PREARM_CHECK)
 
+        def generator_ok() -> bool:
+            # ArduPilot's generator drivers change their run state only while disarmed (AP_Generator_Loweheiser::
+            # update_runstate returns when armed), and its Loweheiser pre-arm check passes in IDLE: armed within a
+            # few frames of the "run" request, before the driver had moved from IDLE to RUN, the engine stayed at
+            # idle speed, ungoverned, all flight (a flight through ArduCopter on our plant: 4800 rpm, the
+            # generator at its current limit, SOC 0.80 -> 0.67). So the companion arms once GENERATOR_STATUS says
+            # GENERATING, which both drivers say in their run states
+            return link.tel.generating or link.tel.armed
+
         while not (link.tel.mode == "GUIDED" and link.tel.armed):
             if time.monotonic() > end:
-                what = "GUIDED" if link.tel.mode != "GUIDED" else "arming"
+                what = ("GUIDED" if link.tel.mode != "GUIDED" else
+                        "arming" if generator_ok() else "arming: its generator never reported GENERATING")
                 raise _Failsafe(f"the vehicle refused {what} for {cfg.connect_timeout_s:g} s" + _last_text(link))
-            if not prearm_ok():
+            if not prearm_ok() or not generator_ok():
                 link.poll(0.2)
                 continue
             if link.tel.mode != "GUIDED" and not link.set_mode("GUIDED"):

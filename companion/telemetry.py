@@ -37,6 +37,7 @@ __all__ = ["Telemetry", "Stale", "TELEMETRY_MESSAGES", "GENERATOR_FIELDS", "gene
 UINT16_MAX = 65535                # "unknown" in BATTERY_STATUS voltages and GENERATOR_STATUS generator_speed
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_GENERATOR_STATUS_FLAG_OFF = 1
+MAV_GENERATOR_STATUS_FLAG_GENERATING = 4
 #: the message types :meth:`Telemetry.take` decodes
 TELEMETRY_MESSAGES = frozenset({"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS", "GENERATOR_STATUS",
                                 "EFI_STATUS", "WIND"})
@@ -128,6 +129,12 @@ class Telemetry:
     def engine_on(self) -> bool:
         """Whether the generator reports itself running (its OFF flag clear)."""
         return not (self.gen_status_flags & MAV_GENERATOR_STATUS_FLAG_OFF)
+
+    @property
+    def generating(self) -> bool:
+        """Whether the generator reports GENERATING: ArduPilot's Loweheiser driver in its RUN state (governed), its
+        RichenPower driver in RUN, CHARGE or BALANCE; our vehicle with the engine running."""
+        return bool(self.gen_status_flags & MAV_GENERATOR_STATUS_FLAG_GENERATING)
 
     def age_s(self, name: str, now: float | None = None) -> float:
         """Wall time since ``name`` last arrived, s; inf if it never did."""

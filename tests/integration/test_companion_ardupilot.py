@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from tests.arducopter import arducopter_binary, kill_firmware, log_records, newest_log
+from tests.arducopter import arducopter_binary, governed_commands, kill_firmware, log_records, newest_log
 from tests.integration.flights import Proc
 from tests.net import free_port
 
@@ -135,6 +135,8 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     assert active.size > 0.5 * pwm.size, "the battery setpoint output stayed passive"
     assert ((active >= 1100) & (active <= 1900)).all() and np.unique(active).size > 5
     assert any(m.Name == "HBS_W" for m in rec["NVF"])              # the script's report, logged by ArduPilot
+    n, gov = governed_commands(newest_log(wd2))                    # the engine governed all flight
+    assert n > 100 and gov == n, (n, gov)
     print(json.dumps({"plant_design_tracking_m": s1["tracking_rms_m"], "plant_design_flown_s": s1["flown_s"],
                       "failsafe_after_kill_s": round(failed_after_s, 2), "b_x": model["params"]["b_x"]["value"],
                       "b_y": model["params"]["b_y"]["value"], "identified_design_tracking_m": s2["tracking_rms_m"],

@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-from tests.arducopter import arducopter_binary, log_records, newest_log
+from tests.arducopter import arducopter_binary, governed_commands, log_records, newest_log
 from tests.integration.flights import Proc
 from tests.logpaths import REPO
 from tests.net import free_port
@@ -66,6 +66,10 @@ def fly(tmp_path, procs, cleanup, name: str, mission: str, *extra) -> tuple[dict
     assert s["reason"] == "mission complete" and s["flown_s"] >= s["mission_duration_s"] - 1.0, s["reason"]
     sitl.p.send_signal(2)                                          # Ctrl-C: the firmware stopped, its log kept
     assert sitl.wait(60) == 130, sitl.stderr[-2000:]
+    # ArduPilot's Loweheiser driver governed the engine all flight (companion.loop: it arms once GENERATING; armed
+    # in IDLE once, a decentralized flight idled at 4800 rpm and drew SOC 0.80 -> 0.67)
+    n, gov = governed_commands(newest_log(wd))
+    assert n > 100 and gov == n, (name, n, gov)
     return s, wd
 
 
