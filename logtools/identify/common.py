@@ -53,9 +53,12 @@ def select_columns(df, segment, cols, missing=()):
 
 
 def simulate(x0, u, dt, p, model):
-    """Open-loop Heun simulation of ``model.f`` from ``x0`` on the inputs ``u`` (one row per sample)."""
+    """Open-loop Heun simulation of ``model.f`` from ``x0`` on the inputs ``u`` (one row per sample), (samples,
+    states). Several at once where ``model.f`` takes array-valued parameters (:mod:`sitl.model.thesis`): ``x0`` of
+    shape (states, runs) and ``p`` holding one value per run, the result (samples, states, runs), each run the same
+    numbers as alone (elementwise arithmetic)."""
     x = np.array(x0, float)
-    out = np.empty((u.shape[0], x.size))
+    out = np.empty((u.shape[0],) + x.shape)
     out[0] = x
     for k in range(u.shape[0] - 1):
         k1 = model.f(x, u[k], p)
