@@ -309,6 +309,7 @@ def test_arducopter_drives_our_generator_and_logs_our_numbers(tmp_path):
     assert sitl.serial_devices[5].startswith("uart:")             # ours replaced sim:loweheiser
     wall_end = time.monotonic() + WALL_LIMIT_S
     engine_at: dict[str, tuple] = {}
+    cranks = []                       # plant times at which a crank began (each one burns the restart's lump)
 
     def advance_until(cond, what):
         while not cond():
@@ -317,7 +318,10 @@ def test_arducopter_drives_our_generator_and_logs_our_numbers(tmp_path):
             client.pump()
             if client.fw_t is not None:
                 while plant.t + DT_S <= client.fw_t:
+                    cranking = plant.crank_left_s > 0.0
                     plant.step(cmd, DT_S)
+                    if plant.crank_left_s > 0.0 and not cranking:
+                        cranks.append(plant.t)
                     dev.on_frame(plant.t)
 
     def advance_for(seconds, what):
@@ -345,7 +349,7 @@ def test_arducopter_drives_our_generator_and_logs_our_numbers(tmp_path):
         client.aux(0)                                                # stop
         advance_until(lambda: cmd.engine == "stop" and not plant.state.engine_on, "the stop")
         advance_for(1.0, "the log")
-        fuel_used_l, restarts = plant.state.fuel_used_l, 1
+        fuel_used_l, restarts = plant.state.fuel_used_l, len(cranks)
     finally:
         log = sitl.stop()
         kill_firmware(wd)
@@ -358,6 +362,7 @@ def test_arducopter_drives_our_generator_and_logs_our_numbers(tmp_path):
     # the driver ran its starter for the restart (the plant's own restart model stands for it)
     assert any(c.starter and c.engine == "idle" for c in dev.received)
     assert "LH: running starter motor" in client.texts
+    assert restarts == 1, cranks                                    # one start from a standstill, one lump
     assert engine_at["run"][1] > plant.params.engine.idle_rpm + 1000.0
     assert engine_at["idle"][1] == pytest.approx(plant.params.engine.idle_rpm, abs=50.0)
     assert dev.counters.commands_denied == 0 and dev.counters.commands > 50
@@ -412,7 +417,13 @@ def test_arducopter_drives_our_generator_and_logs_our_numbers(tmp_path):
     burnt_ml = bat2[-1].CurrTot
     want_ml = (fc[-1] - fc[0] - lump_l) * 1000.0
     assert want_ml > 1.0
-    assert burnt_ml == pytest.approx(want_ml, abs=0.3 + 0.03 * want_ml)
+    # once (in make test, 2026-12-25) 2.73 against 3.27 mL, where 8 runs on a loaded machine since were within
+    # 0.04 mL: what the next miss needs to be understood goes with it
+    loeg_t = [m.TimeUS * 1e-6 for m in rows["LOEG"]]
+    why = dict(fc_first_ml=fc[0] * 1e3, fc_last_ml=fc[-1] * 1e3, cranks_at_s=cranks, loeg=len(loeg_t),
+               loeg_with_fc=len(fc), largest_loeg_gaps_s=sorted(np.diff(loeg_t))[-3:],
+               packets_sent=len(dev.sent), bat2_first_ml=bat2[0].CurrTot if bat2 else None)
+    assert burnt_ml == pytest.approx(want_ml, abs=0.3 + 0.03 * want_ml), why
     assert fc[-1] <= fuel_used_l
     assert bat2[-1].RemPct == math.floor(100.0 * (1.0 - burnt_ml / 4000.0))
 
