@@ -86,14 +86,14 @@ PROCESS_FILES = {
 }
 PROCESS_DIRS = ("tests/integration/", "tests/conformance/")
 #: of those, the ones whose outcome does not depend on the machine's speed, marked ``load_tolerant`` as well: the
-#: flights in lockstep (ArduCopter on our plant: the JSON frames are the firmware's clock, and the companion paces
-#: again on it every 5 s of it, companion.loop._Flight._repace; our vehicle with --lockstep: the companion's ticks
-#: are its clock) and the Dask clusters (the same rows and bytes however fast). `make test` runs them in its first
-#: phase beside the in-process tests, the longest first: measured alone they used 1.1-1.5 of the two cores for
-#: 720 s of the second phase's 1279 s (a second phase that averaged 1.06 cores).
+#: flights of our vehicle in lockstep (--lockstep: the companion's ticks are its clock) and the Dask clusters (the
+#: same rows and bytes however fast). `make test` runs them in its first phase beside the in-process tests, the
+#: longest first. ArduCopter on our plant is not among them: its JSON frames are the firmware's clock, but the
+#: companion flies on the wall clock at the firmware's measured pace (companion.loop._Flight._repace), so when the
+#: other worker's tests take the cores its ticks come late on the firmware's clock. Beside them its M1 flights
+#: passed in most runs and once idled the engine (the arming race companion.loop now waits out); once (2026-12-25)
+#: the passive flight's ticks came 20-186 ms late at --speedup 10 and it tracked 11.6 m against its 2 m.
 LOAD_TOLERANT = {
-    "tests/integration/test_companion_plant_ardupilot.py",
-    "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_flown_through_arducopter_on_our_plant",
     "tests/integration/test_companion_plan_run.py::test_plan_flown_over_mavlink_on_our_vehicle_matches_its_prediction"
     "_and_saves",
     "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_over_mavlink_on_our_vehicle_matches_its"
@@ -106,8 +106,9 @@ LOAD_TOLERANT = {
 }
 #: the longest of them, started first so that no worker is left with one at the end
 LOAD_TOLERANT_FIRST = (
-    "tests/integration/test_companion_plant_ardupilot.py",
-    "tests/integration/test_companion_plan_run.py::test_a_variable_speed_plan_flown_through_arducopter_on_our_plant")
+    "tests/integration/test_companion_plan_run.py::test_plan_flown_over_mavlink_on_our_vehicle_matches_its_prediction"
+    "_and_saves",
+    "tests/logtools/test_fleet.py")
 
 
 def pytest_collection_modifyitems(config, items):
