@@ -53,14 +53,14 @@ def kill_firmware(workdir) -> list[int]:
     return pids
 
 
-def governed_commands(log, settle_s: float = 6.0) -> tuple[int, int]:
+def governed_commands(rec, settle_s: float = 6.0) -> tuple[int, int]:
     """(how many of ArduPilot's Loweheiser commands, LOEC, it sent from ``settle_s`` after the first arming to the
-    end of ``log``, how many of them asked for the governor, GS 1): all of them in a flight whose generator was in
+    end of the log, how many of them asked for the governor, GS 1), from the log's ``ARM`` and ``LOEC`` records
+    (:func:`log_records`, read with whatever else the test reads): all of them in a flight whose generator was in
     its RUN state when it armed. The starter's 5 s from the "run" request send GS 0, hence the settling; armed in
     IDLE, the driver never leaves it (it changes state only while disarmed) and none of them do."""
-    rec = log_records(log, ("ARM", "LOEC"))
     armed = [m.TimeUS for m in rec["ARM"] if m.ArmState]
-    assert armed, f"{log}: never armed"
+    assert armed, "the log never armed"
     after = [m for m in rec["LOEC"] if m.TimeUS > armed[0] + settle_s * 1e6]
     return len(after), sum(1 for m in after if m.GS == 1)
 

@@ -71,6 +71,14 @@ def _params_from_vector(base, names, theta):
     return dataclasses.replace(base, **vals)
 
 
+def _nudged(th, h):
+    """(npar, npar + 1): column 0 the parameters ``th``, column j + 1 with parameter j moved by ``h[j]`` (forward
+    differences of the model in one call: thesis.f takes array-valued parameters)."""
+    cols = np.repeat(th[:, None], th.size + 1, axis=1)
+    cols[np.arange(th.size), np.arange(th.size) + 1] += h
+    return cols
+
+
 def _equation_error_fit(d, dt):
     """Least squares on differenced data (a starting point, and the process-noise rule)."""
     vx, vy, f = d["vx_m_s"], d["vy_m_s"], d["fuel_l"]
@@ -155,8 +163,7 @@ def identify_thesis(df, segment=None, mass_known_kg: float | None = None) -> dic
         # ∂f/∂θ by forward differences through the model, in one call: thesis.f takes array-valued parameters, so
         # column 0 is the nominal point and column j+1 has parameter j nudged.
         h = 1e-6 * np.maximum(1.0, np.abs(th))
-        cols = np.repeat(th[:, None], npar + 1, axis=1)
-        cols[np.arange(npar), np.arange(npar) + 1] += h
+        cols = _nudged(th, h)
         fv = thesis.f(np.repeat(x[:, None], npar + 1, axis=1), np.repeat(um[:, None], npar + 1, axis=1),
                       _params_from_vector(base, names, cols))
         return (fv[:, 1:] - fv[:, :1]) / h
@@ -222,8 +229,7 @@ def _output_error(d, dt, base, names, theta, thesis):
         # (thesis.f takes array-valued parameters): the same Jacobian for a seventh of the loop's time
         npar = th.size
         h = np.finfo(float).eps ** 0.5 * np.where(th >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(th))
-        cols = np.repeat(th[:, None], npar + 1, axis=1)
-        cols[np.arange(npar), np.arange(npar) + 1] = th + h
+        cols = _nudged(th, h)
         sim = simulate(np.repeat(meas[0][:, None], npar + 1, axis=1), u, dt, _params_from_vector(base, names, cols),
                        thesis)
         r = ((sim[:, 2:, :] - meas[:, 2:, None]) / scale[2:, None]).reshape(-1, npar + 1)

@@ -135,9 +135,9 @@ def test_a_variable_speed_plan_flown_through_arducopter_on_our_plant(tmp_path, p
     assert s["tracking_rms_m"] <= 2.0, s["tracking_rms_m"]
     sitl.p.send_signal(2)
     assert sitl.wait(60) == 130
-    n, gov = governed_commands(newest_log(wd))                     # the engine governed all flight
+    rec = log_records(newest_log(wd), ("RCOU", "ARM", "LOEC"))
+    n, gov = governed_commands(rec)                                # the engine governed all flight
     assert n > 100 and gov == n, (n, gov)
-    rec = log_records(newest_log(wd), ("RCOU",))
     armed = [m for m in rec["RCOU"] if m.C1 > 1100]               # motors running
     gen = np.array([m.C11 for m in armed], float)                  # SERVO11 = Script2: the generator setpoint
     held = gen[gen != 1000]

@@ -68,7 +68,7 @@ def fly(tmp_path, procs, cleanup, name: str, mission: str, *extra) -> tuple[dict
     assert sitl.wait(60) == 130, sitl.stderr[-2000:]
     # ArduPilot's Loweheiser driver governed the engine all flight (companion.loop: it arms once GENERATING; armed
     # in IDLE once, a decentralized flight idled at 4800 rpm and drew SOC 0.80 -> 0.67)
-    n, gov = governed_commands(newest_log(wd))
+    n, gov = governed_commands(log_records(newest_log(wd), ("ARM", "LOEC")))
     assert n > 100 and gov == n, (name, n, gov)
     return s, wd
 
