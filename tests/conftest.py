@@ -103,6 +103,8 @@ LOAD_TOLERANT = {
     "tests/sitl/test_json_physics.py",
     "tests/companion/test_evaluate.py",
     "tests/logtools/test_fleet.py",
+    # chromium compiling the viewer's wasm: heavy, but its waits are timeouts of 60-120 s against ~35 s alone
+    "tests/integration/test_dashboard_browser.py",
 }
 #: the longest of them, started first so that no worker is left with one at the end
 LOAD_TOLERANT_FIRST = (
