@@ -25,6 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from companion.dispatch import soc_limits_w  # noqa: E402
 from companion.evaluate import reference_speed_limit_m_s  # noqa: E402
 from companion.limits import SetpointLimits  # noqa: E402
+from infra.mavlink.commands import CMD_DO_SET_MODE  # noqa: E402
 from companion.link import Link  # noqa: E402
 from sitl.model import missions as ms  # noqa: E402
 from sitl.model.params import default  # noqa: E402
@@ -104,6 +105,7 @@ class _SetpointRecorder:
         self.targets: list = []
         self.battery: list[float] = []
         self.commands: list[int] = []        # COMMAND_LONG / COMMAND_INT ids; SET_MODE as -1
+        self.modes: list[int] = []           # the custom modes its MAV_CMD_DO_SET_MODE commands asked for
         self.param_sets: list[str] = []
         self.lock = threading.Lock()
 
@@ -122,6 +124,8 @@ class _SetpointRecorder:
                     self.battery.append(m.power_w)
                 elif t in ("COMMAND_LONG", "COMMAND_INT"):
                     self.commands.append(m.command)
+                    if m.command == CMD_DO_SET_MODE:          # param2: the custom mode
+                        self.modes.append(int(m.param2))
                 elif t == "SET_MODE":
                     self.commands.append(-1)
                 elif t == "PARAM_SET":

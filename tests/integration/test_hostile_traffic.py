@@ -6,7 +6,7 @@ vehicle's own address (through a router that merges a radio's traffic); to the v
 
 Must hold: neither process crashes (no traceback; the companion ends 0, or 3 when the injected telemetry trips a
 failsafe, which is the safe answer on an unsigned link); the vehicle obeys none of the commands (still GUIDED and
-armed, its clock running); every setpoint the companion sent is finite and inside the vehicle's limits; both count
+armed, its clock running; or in LOITER when the companion's own failsafe asked for it and the request got through); every setpoint the companion sent is finite and inside the vehicle's limits; both count
 what they dropped.
 """
 
@@ -21,6 +21,7 @@ import time
 
 import pytest
 
+from infra.mavlink.commands import COPTER_MODES
 from tests.integration.flights import PY, Proc, _SetpointRecorder, check_setpoints, companion, m1_limits, vehicle
 from tests.integration.relay import Router
 from tests.logpaths import REPO
@@ -74,7 +75,12 @@ def test_hostile_traffic_at_both_ends_is_survived_and_counted(tmp_path, procs, s
     # the vehicle: no crash, nothing obeyed, and its own count of what it refused
     assert vrc == 143 and "Traceback" not in v.stderr, v.stderr
     last = v.stderr.strip().splitlines()[-1]
-    assert "mode GUIDED" in last, last
+    # GUIDED: no hostile RTL, LAND or mode change obeyed. Or, once the injected telemetry tripped the companion's
+    # failsafe (exit 3), LOITER, which that failsafe asks for once without waiting (companion.loop). In the flood the
+    # request usually does not take (5 runs of 5 on 2026-12-25 ended in GUIDED with LOITER sent: a datagram among
+    # ~2000 a second may be dropped by the vehicle's socket), but in that day's fresh-clone run it did
+    asked_loiter = rc == 3 and COPTER_MODES["LOITER"] in rec.modes
+    assert "mode GUIDED" in last or (asked_loiter and "mode LOITER" in last), (last, rc, rec.modes)
     refused = ast.literal_eval(last.split("rejected ", 1)[1].split("}", 1)[0] + "}")  # the dict it prints
     assert refused.get("other_system", 0) > 100 or refused.get("unsigned", 0) + refused.get("bad_signature", 0) > 100, \
         last
