@@ -25,8 +25,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from companion.dispatch import soc_limits_w  # noqa: E402
 from companion.evaluate import reference_speed_limit_m_s  # noqa: E402
 from companion.limits import SetpointLimits  # noqa: E402
-from infra.mavlink.commands import CMD_DO_SET_MODE  # noqa: E402
 from companion.link import Link  # noqa: E402
+from infra.mavlink.commands import CMD_DO_SET_MODE  # noqa: E402
 from sitl.model import missions as ms  # noqa: E402
 from sitl.model.params import default  # noqa: E402
 from tests.logpaths import REPO  # noqa: E402

@@ -135,7 +135,7 @@ def test_companion_flies_arducopter_fails_safe_and_its_log_identifies(tmp_path, 
     assert active.size > 0.5 * pwm.size, "the battery setpoint output stayed passive"
     assert ((active >= 1100) & (active <= 1900)).all() and np.unique(active).size > 5
     assert any(m.Name == "HBS_W" for m in rec["NVF"])              # the script's report, logged by ArduPilot
-    n, gov = governed_commands(rec)                    # the engine governed all flight
+    n, gov = governed_commands(rec)                                # the engine governed all flight
     assert n > 100 and gov == n, (n, gov)
     print(json.dumps({"plant_design_tracking_m": s1["tracking_rms_m"], "plant_design_flown_s": s1["flown_s"],
                       "failsafe_after_kill_s": round(failed_after_s, 2), "b_x": model["params"]["b_x"]["value"],
